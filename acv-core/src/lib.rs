@@ -1,0 +1,40 @@
+//! # acv-core — the measuring heart of ACVISION
+//!
+//! ACVISION measures the six degrees of freedom of an artefact (a flat mirror plus a grid of
+//! calibrated reference points) with one camera: an autocollimation channel gives the mirror's
+//! two tilts to arc-second level, and a space resection on the reference points gives the rest.
+//! Plain 6-DOF resection of a small target far away confuses tilt with lateral position; feeding
+//! the measured tilts in leaves only four unknowns (Tx, Ty, Tz and the roll about the mirror
+//! normal), which are then well conditioned.
+//!
+//! This crate is `#![no_std]`, never allocates and contains no `unsafe`, so the same code runs in
+//! a host tool and as firmware on a Cortex-M class smart camera, with bit-identical results (all
+//! transcendental functions come from `libm`, see [`math`]). Every function that takes outside
+//! data validates it and answers with a typed error instead of panicking.
+//!
+//! ## Map of the crate
+//! - [`conventions`]: frames, pixel centres, rotation order and units — written down once.
+//! - [`math`]: the few numeric helpers the rest shares (skew matrices, `libm` wrappers).
+//! - [`rotation`]: SO(3) exponential and logarithm, Euler angles for reports.
+//! - [`pose`]: the rigid transform `X_c = R X_a + t` between artefact and camera.
+//! - [`camera`]: OpenCV-compatible pinhole + Brown–Conrady model with analytic Jacobians.
+//! - [`lm`]: a fixed-size Levenberg–Marquardt solver (const generic parameter count).
+//! - [`autocollimation`]: returned-spot pixel ⟷ mirror normal, exact and small-angle.
+//! - [`resection`]: 6-DOF, 4-DOF (the paper's method) and soft-constrained space resection.
+//! - [`uncertainty`]: pose covariance in the two reporting frames, standard uncertainties,
+//!   correlation matrices.
+#![no_std]
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+pub mod autocollimation;
+pub mod camera;
+pub mod conventions;
+pub mod lm;
+pub mod math;
+pub mod pose;
+pub mod resection;
+pub mod rotation;
+pub mod uncertainty;
+
+pub use nalgebra;

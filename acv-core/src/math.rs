@@ -1,0 +1,78 @@
+//! Numeric helpers shared by the crate.
+//!
+//! `core` has no `sqrt`, `sin`, … for `f64`, and the host's standard library would give results
+//! that differ in the last bit from a Cortex-M. Everything goes through [`libm`] instead, so host
+//! and firmware agree bit for bit.
+
+use nalgebra::{Matrix3, Vector3};
+
+/// 3-vector of `f64`.
+pub type Vec3 = Vector3<f64>;
+/// 3×3 matrix of `f64`.
+pub type Mat3 = Matrix3<f64>;
+
+/// Square root (`libm`).
+#[inline]
+pub fn sqrt(x: f64) -> f64 {
+    libm::sqrt(x)
+}
+
+/// Absolute value.
+#[inline]
+pub fn abs(x: f64) -> f64 {
+    libm::fabs(x)
+}
+
+/// Sine (`libm`).
+#[inline]
+pub fn sin(x: f64) -> f64 {
+    libm::sin(x)
+}
+
+/// Cosine (`libm`).
+#[inline]
+pub fn cos(x: f64) -> f64 {
+    libm::cos(x)
+}
+
+/// Four-quadrant arctangent (`libm`).
+#[inline]
+pub fn atan2(y: f64, x: f64) -> f64 {
+    libm::atan2(y, x)
+}
+
+/// Cube root (`libm`).
+#[inline]
+pub fn cbrt(x: f64) -> f64 {
+    libm::cbrt(x)
+}
+
+/// The cross-product matrix: `skew(a) * b == a × b`.
+#[inline]
+pub fn skew(a: &Vec3) -> Mat3 {
+    Mat3::new(0.0, -a.z, a.y, a.z, 0.0, -a.x, -a.y, a.x, 0.0)
+}
+
+/// Euclidean norm of a 3-vector through [`sqrt`] (nalgebra's `norm` would do too with
+/// `libm-force`; this one is explicit about it).
+#[inline]
+pub fn norm3(a: &Vec3) -> f64 {
+    sqrt(a.x * a.x + a.y * a.y + a.z * a.z)
+}
+
+/// True when every entry of the slice is finite.
+#[inline]
+pub fn all_finite(xs: &[f64]) -> bool {
+    xs.iter().all(|x| x.is_finite())
+}
+
+/// Two unit vectors that complete the unit vector `n` to a right-handed orthonormal basis
+/// `(b1, b2, n)`. Continuous away from `n ≈ ±x`; used for the tangent plane of a normal.
+pub fn tangent_basis(n: &Vec3) -> (Vec3, Vec3) {
+    // Pick the coordinate axis least aligned with n to avoid cancellation.
+    let a = if abs(n.x) < 0.9 { Vec3::x() } else { Vec3::y() };
+    let b1 = a - n * n.dot(&a);
+    let b1 = b1 / norm3(&b1);
+    let b2 = n.cross(&b1);
+    (b1, b2)
+}

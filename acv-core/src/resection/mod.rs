@@ -1,0 +1,777 @@
+//! Space resection: the pose of the artefact from the pixels of its calibrated points.
+//!
+//! Three estimators share one residual model (reprojection error through the full camera
+//! model, whitened by `sigma_px`):
+//!
+//! - [`resect_6dof`] — classic resection, all six DOF free. Planar artefacts start from both
+//!   IPPE solutions of the planar two-fold ambiguity; both are refined and the worse one's cost
+//!   is reported as the [`Resection::ambiguity_ratio`]. General point sets start from the DLT.
+//! - [`resect_4dof`] — the ACVISION method: the autocollimator measures the mirror normal
+//!   `n_c` in the camera frame, the artefact calibration gives it as `m_a` in the artefact frame,
+//!   so `R = R0 · Rot(m_a, φ)` with `R0 m_a = n_c`; only `φ` (the roll about the mirror normal)
+//!   and `t` are fitted. The linear start of [`init`] needs no planar disambiguation — the
+//!   measured normal has already chosen the solution.
+//! - [`resect_soft`] — all six DOF with a prior residual that pulls the predicted normal
+//!   `R m_a` towards `n_c`, weighted by the autocollimator's standard uncertainty; it tends to
+//!   the 4-DOF solution as that uncertainty goes to zero and to the 6-DOF one as it grows.
+//!
+//! Every estimator reports the pose covariance (see [`crate::uncertainty`]): `(JᵀJ)⁻¹` of the
+//! whitened problem, and for the 4-DOF solve also the part of the autocollimator's uncertainty
+//! that propagates through the fit, `S Σ_n Sᵀ` with `S = ∂pose/∂n_c` from the implicit-function
+//! theorem at the optimum.
+//!
+//! Success is never reported for a fit that is not one: the solver must meet a convergence test,
+//! every point must stay in front of the camera, and the RMS reprojection error must be within
+//! [`ResectOptions::max_rms_px`].
+
+mod init;
+
+use nalgebra::{SMatrix, SVector, Vector2};
+
+use crate::camera::Intrinsics;
+use crate::lm::{self, Accumulator, InvalidState, LmOptions, Loss, Problem, Termination};
+use crate::math::{Mat3, Vec3, all_finite, norm3, sqrt, tangent_basis};
+use crate::pose::Pose;
+use crate::rotation::{angle_between, axis_angle, exp_so3, rotation_between};
+use crate::uncertainty::{Cov6, PoseCovariance};
+
+/// Point correspondences: calibrated artefact points (mm) and their observed pixels, in the same
+/// order.
+#[derive(Clone, Copy, Debug)]
+pub struct Correspondences<'a> {
+    /// Artefact-frame coordinates, mm.
+    pub points_mm: &'a [[f64; 3]],
+    /// Observed pixel positions (OpenCV convention), px.
+    pub pixels: &'a [[f64; 2]],
+}
+
+impl<'a> Correspondences<'a> {
+    /// Pair up points and pixels (lengths are checked by the estimators).
+    pub fn new(points_mm: &'a [[f64; 3]], pixels: &'a [[f64; 2]]) -> Self {
+        Correspondences { points_mm, pixels }
+    }
+    /// Number of correspondences.
+    pub fn len(&self) -> usize {
+        self.points_mm.len()
+    }
+    /// True when there are none.
+    pub fn is_empty(&self) -> bool {
+        self.points_mm.is_empty()
+    }
+}
+
+/// The autocollimation measurement that constrains the tilt.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MirrorConstraint {
+    /// Calibrated mirror normal in the artefact frame (unit; normalised on use).
+    pub normal_artefact: Vec3,
+    /// Measured mirror normal in the camera frame (unit; normalised on use). Must face the
+    /// camera (`z < 0`).
+    pub normal_camera: Vec3,
+    /// Standard uncertainty of each of the two tilts of the measured normal, rad.
+    pub sigma_tilt_rad: f64,
+}
+
+/// Settings shared by the estimators.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ResectOptions {
+    /// Standard uncertainty of each pixel coordinate, px (weights and covariance).
+    pub sigma_px: f64,
+    /// Largest acceptable RMS reprojection error, px; a worse fit is an error.
+    pub max_rms_px: f64,
+    /// Huber threshold in units of `sigma` (per point), or `None` for least squares.
+    pub huber_sigmas: Option<f64>,
+    /// Levenberg–Marquardt settings (the loss field is set from `huber_sigmas`).
+    pub lm: LmOptions,
+}
+
+impl ResectOptions {
+    /// Options for a given pixel noise: RMS limit `max(1 px, 10 σ)`, least squares.
+    pub fn with_sigma(sigma_px: f64) -> Self {
+        ResectOptions {
+            sigma_px,
+            max_rms_px: if 10.0 * sigma_px > 1.0 { 10.0 * sigma_px } else { 1.0 },
+            huber_sigmas: None,
+            lm: LmOptions::default(),
+        }
+    }
+}
+
+/// Which estimator produced a [`Resection`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Mode {
+    /// Unconstrained 6-DOF.
+    SixDof,
+    /// Tilt fixed by the autocollimator; `φ, t` fitted (the paper's method).
+    FourDof,
+    /// 6-DOF with a weighted prior on the mirror normal.
+    Soft,
+}
+
+/// A successful resection.
+#[derive(Clone, Copy, Debug)]
+pub struct Resection {
+    /// The estimated pose (artefact → camera).
+    pub pose: Pose,
+    /// The estimator.
+    pub mode: Mode,
+    /// RMS reprojection error over all coordinates, px: `√(Σ r² / 2N)`.
+    pub rms_px: f64,
+    /// `χ² = Σ (r / σ)²` (including the prior residuals in soft mode).
+    pub chi2: f64,
+    /// Degrees of freedom of `χ²` (residuals minus parameters).
+    pub dof: usize,
+    /// Accepted LM iterations.
+    pub iterations: u32,
+    /// Why the solver stopped (always a convergence test here).
+    pub termination: Termination,
+    /// 6-DOF planar only: cost of the other local minimum of the planar ambiguity divided by the
+    /// cost of the chosen one. Close to 1 means the image hardly tells the two apart. `None`
+    /// when there is no distinct second minimum (non-planar set, both starts converged to the
+    /// same pose, or the other start failed) and in the constrained modes.
+    pub ambiguity_ratio: Option<f64>,
+    /// Pose covariance in both reporting frames.
+    pub covariance: PoseCovariance,
+}
+
+/// Why a resection failed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ResectError {
+    /// An input number (point, pixel, intrinsic, normal, sigma) is NaN or infinite.
+    NonFinite,
+    /// `points_mm` and `pixels` differ in length.
+    LengthMismatch {
+        /// Number of points.
+        points: usize,
+        /// Number of pixels.
+        pixels: usize,
+    },
+    /// Fewer correspondences than the estimator needs.
+    TooFewPoints {
+        /// Minimum for this estimator and point set.
+        needed: usize,
+        /// Given.
+        got: usize,
+    },
+    /// The points (nearly) coincide.
+    CoincidentPoints,
+    /// The points lie on one line: rotation about it is unobservable.
+    CollinearPoints,
+    /// The pixels are degenerate (coincident, or no homography / pose explains them).
+    DegenerateImage,
+    /// The geometry leaves a combination of parameters unobservable (singular normal equations).
+    DegenerateGeometry,
+    /// A focal length is not positive.
+    InvalidIntrinsics,
+    /// A pixel could not be undistorted (outside the valid region of the distortion model).
+    UndistortFailed,
+    /// `sigma_px`, `sigma_tilt_rad` or `max_rms_px` is not a valid positive number.
+    InvalidSigma,
+    /// A mirror normal has zero length.
+    ZeroNormal,
+    /// The measured mirror normal faces away from the camera (`n_z >= 0`): no autocollimation
+    /// return is possible.
+    MirrorFacesAway,
+    /// The solution puts points on or behind the camera.
+    PointBehindCamera,
+    /// The solver did not converge.
+    NotConverged {
+        /// Why it stopped.
+        termination: Termination,
+    },
+    /// The fit converged but does not explain the pixels.
+    BadFit {
+        /// Achieved RMS reprojection error, px.
+        rms_px: f64,
+        /// Allowed, px.
+        max_rms_px: f64,
+    },
+}
+
+impl core::fmt::Display for ResectError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        use ResectError::*;
+        match self {
+            NonFinite => write!(f, "an input value is NaN or infinite"),
+            LengthMismatch { points, pixels } => write!(f, "{points} points but {pixels} pixels"),
+            TooFewPoints { needed, got } => {
+                write!(f, "too few points: {got} given, {needed} needed")
+            }
+            CoincidentPoints => write!(f, "the artefact points coincide"),
+            CollinearPoints => write!(f, "the artefact points are collinear"),
+            DegenerateImage => write!(f, "the pixels are degenerate (no pose explains them)"),
+            DegenerateGeometry => write!(f, "degenerate geometry: the pose is not observable"),
+            InvalidIntrinsics => write!(f, "invalid camera intrinsics (focal length must be > 0)"),
+            UndistortFailed => write!(f, "a pixel lies outside the valid region of the distortion model"),
+            InvalidSigma => write!(f, "sigma and rms limits must be finite and positive"),
+            ZeroNormal => write!(f, "a mirror normal has zero length"),
+            MirrorFacesAway => write!(f, "the measured mirror normal faces away from the camera"),
+            PointBehindCamera => write!(f, "the solution puts points behind the camera"),
+            NotConverged { termination } => write!(f, "the fit did not converge ({termination:?})"),
+            BadFit { rms_px, max_rms_px } => {
+                write!(f, "bad fit: rms {rms_px:.4} px exceeds the limit {max_rms_px:.4} px")
+            }
+        }
+    }
+}
+
+fn pt(c: &Correspondences<'_>, i: usize) -> Vec3 {
+    let p = c.points_mm[i];
+    Vec3::new(p[0], p[1], p[2])
+}
+
+fn px(c: &Correspondences<'_>, i: usize) -> Vector2<f64> {
+    let p = c.pixels[i];
+    Vector2::new(p[0], p[1])
+}
+
+/// The prior of the soft estimator: `r = (b1·(R m_a), b2·(R m_a)) / σ`.
+#[derive(Clone, Copy, Debug)]
+struct Prior {
+    m_a: Vec3,
+    b1: Vec3,
+    b2: Vec3,
+    inv_sigma: f64,
+}
+
+/// 6-DOF reprojection problem (optionally with the normal prior). State: the pose; step
+/// `(dt, δ)` applied as `t + dt`, `exp([δ]×) R`.
+struct SixDof<'a> {
+    cam: &'a Intrinsics,
+    c: Correspondences<'a>,
+    inv_sigma: f64,
+    prior: Option<Prior>,
+}
+
+impl Problem<6> for SixDof<'_> {
+    type State = Pose;
+
+    fn evaluate(&self, pose: &Pose, acc: &mut Accumulator<6>) -> Result<(), InvalidState> {
+        let w = self.inv_sigma;
+        for i in 0..self.c.len() {
+            let xa = pt(&self.c, i);
+            if acc.want_jacobian() {
+                let p = self.cam.project_point(pose, &xa).map_err(|_| InvalidState)?;
+                acc.push(&((p.uv - px(&self.c, i)) * w), &(p.d_pose * w));
+            } else {
+                let uv = self.cam.project(&pose.transform(&xa)).map_err(|_| InvalidState)?;
+                acc.push_residual(&((uv - px(&self.c, i)) * w));
+            }
+        }
+        if let Some(pr) = &self.prior {
+            let v = pose.r * pr.m_a;
+            let r = Vector2::new(pr.b1.dot(&v), pr.b2.dot(&v)) * pr.inv_sigma;
+            if acc.want_jacobian() {
+                let mut j = SMatrix::<f64, 2, 6>::zeros();
+                let g1 = v.cross(&pr.b1) * pr.inv_sigma;
+                let g2 = v.cross(&pr.b2) * pr.inv_sigma;
+                for k in 0..3 {
+                    j[(0, 3 + k)] = g1[k];
+                    j[(1, 3 + k)] = g2[k];
+                }
+                acc.push(&r, &j);
+            } else {
+                acc.push_residual(&r);
+            }
+        }
+        Ok(())
+    }
+
+    fn retract(&self, pose: &Pose, d: &SVector<f64, 6>) -> Pose {
+        pose.perturbed(&Vec3::new(d[0], d[1], d[2]), &Vec3::new(d[3], d[4], d[5]))
+    }
+}
+
+/// 4-DOF problem: state `(φ, t)`, `R = R0 · Rot(m_a, φ)`; parameter order `tx, ty, tz, φ`.
+struct FourDof<'a> {
+    cam: &'a Intrinsics,
+    c: Correspondences<'a>,
+    inv_sigma: f64,
+    r0: Mat3,
+    m_a: Vec3,
+    n_c: Vec3,
+}
+
+impl FourDof<'_> {
+    fn pose(&self, s: &(f64, Vec3)) -> Pose {
+        Pose {
+            r: self.r0 * axis_angle(&self.m_a, s.0),
+            t_mm: s.1,
+        }
+    }
+}
+
+impl Problem<4> for FourDof<'_> {
+    type State = (f64, Vec3);
+
+    fn evaluate(&self, s: &(f64, Vec3), acc: &mut Accumulator<4>) -> Result<(), InvalidState> {
+        let pose = self.pose(s);
+        let w = self.inv_sigma;
+        for i in 0..self.c.len() {
+            let xa = pt(&self.c, i);
+            if acc.want_jacobian() {
+                let p = self.cam.project_point(&pose, &xa).map_err(|_| InvalidState)?;
+                let mut j = SMatrix::<f64, 2, 4>::zeros();
+                j.fixed_view_mut::<2, 3>(0, 0)
+                    .copy_from(&p.d_pose.fixed_view::<2, 3>(0, 0));
+                // ∂/∂φ: a rotation about n_c in the camera frame.
+                let jr = p.d_pose.fixed_view::<2, 3>(0, 3) * self.n_c;
+                j[(0, 3)] = jr[0];
+                j[(1, 3)] = jr[1];
+                acc.push(&((p.uv - px(&self.c, i)) * w), &(j * w));
+            } else {
+                let uv = self.cam.project(&pose.transform(&xa)).map_err(|_| InvalidState)?;
+                acc.push_residual(&((uv - px(&self.c, i)) * w));
+            }
+        }
+        Ok(())
+    }
+
+    fn retract(&self, s: &(f64, Vec3), d: &SVector<f64, 4>) -> (f64, Vec3) {
+        (s.0 + d[3], s.1 + Vec3::new(d[0], d[1], d[2]))
+    }
+}
+
+fn lm_options(opts: &ResectOptions) -> LmOptions {
+    let mut lm = opts.lm;
+    lm.loss = match opts.huber_sigmas {
+        Some(d) => Loss::Huber { delta: d },
+        None => Loss::Squared,
+    };
+    lm
+}
+
+fn validate_common(cam: &Intrinsics, c: &Correspondences<'_>, opts: &ResectOptions) -> Result<(), ResectError> {
+    if c.points_mm.len() != c.pixels.len() {
+        return Err(ResectError::LengthMismatch {
+            points: c.points_mm.len(),
+            pixels: c.pixels.len(),
+        });
+    }
+    if !all_finite(&cam.to_array()) {
+        return Err(ResectError::NonFinite);
+    }
+    if cam.validate().is_err() {
+        return Err(ResectError::InvalidIntrinsics);
+    }
+    for p in c.points_mm {
+        if !all_finite(p) {
+            return Err(ResectError::NonFinite);
+        }
+    }
+    for p in c.pixels {
+        if !all_finite(p) {
+            return Err(ResectError::NonFinite);
+        }
+    }
+    let pos = |x: f64| x.is_finite() && x > 0.0;
+    if !pos(opts.sigma_px) || !pos(opts.max_rms_px) {
+        return Err(ResectError::InvalidSigma);
+    }
+    if let Some(h) = opts.huber_sigmas
+        && !pos(h)
+    {
+        return Err(ResectError::InvalidSigma);
+    }
+    Ok(())
+}
+
+/// Normalised constraint: unit normals, faces-camera check, tangent basis, `R0`.
+struct Constraint {
+    m_a: Vec3,
+    n_c: Vec3,
+    b1: Vec3,
+    b2: Vec3,
+    r0: Mat3,
+    sigma: f64,
+}
+
+fn prepare_constraint(k: &MirrorConstraint) -> Result<Constraint, ResectError> {
+    if !(all_finite(k.normal_artefact.as_slice())
+        && all_finite(k.normal_camera.as_slice())
+        && k.sigma_tilt_rad.is_finite())
+    {
+        return Err(ResectError::NonFinite);
+    }
+    if !(k.sigma_tilt_rad >= 0.0) {
+        return Err(ResectError::InvalidSigma);
+    }
+    let na = norm3(&k.normal_artefact);
+    let nc = norm3(&k.normal_camera);
+    if na == 0.0 || nc == 0.0 {
+        return Err(ResectError::ZeroNormal);
+    }
+    let m_a = k.normal_artefact / na;
+    let n_c = k.normal_camera / nc;
+    if !(n_c.z < 0.0) {
+        return Err(ResectError::MirrorFacesAway);
+    }
+    let r0 = rotation_between(&m_a, &n_c).ok_or(ResectError::ZeroNormal)?;
+    let (b1, b2) = tangent_basis(&n_c);
+    Ok(Constraint {
+        m_a,
+        n_c,
+        b1,
+        b2,
+        r0,
+        sigma: k.sigma_tilt_rad,
+    })
+}
+
+fn check_fit(
+    cam: &Intrinsics,
+    c: &Correspondences<'_>,
+    pose: &Pose,
+    opts: &ResectOptions,
+    termination: Termination,
+) -> Result<(f64, f64), ResectError> {
+    if !termination.converged() {
+        return Err(ResectError::NotConverged { termination });
+    }
+    if !pose.is_finite() {
+        return Err(ResectError::NotConverged {
+            termination: Termination::NonFinite,
+        });
+    }
+    let mut ss = 0.0;
+    for i in 0..c.len() {
+        let xc = pose.transform(&pt(c, i));
+        let uv = cam.project(&xc).map_err(|_| ResectError::PointBehindCamera)?;
+        ss += (uv - px(c, i)).norm_squared();
+    }
+    let rms = sqrt(ss / (2 * c.len()) as f64);
+    if !(rms <= opts.max_rms_px) {
+        return Err(ResectError::BadFit {
+            rms_px: rms,
+            max_rms_px: opts.max_rms_px,
+        });
+    }
+    Ok((rms, ss / (opts.sigma_px * opts.sigma_px)))
+}
+
+fn invert_spd<const N: usize>(m: &SMatrix<f64, N, N>) -> Result<SMatrix<f64, N, N>, ResectError> {
+    // Jacobi-scaled inverse: robust to the mm/rad scale difference.
+    let mut d = SVector::<f64, N>::zeros();
+    for i in 0..N {
+        let v = m[(i, i)];
+        if !(v > 0.0) || !v.is_finite() {
+            return Err(ResectError::DegenerateGeometry);
+        }
+        d[i] = 1.0 / sqrt(v);
+    }
+    let s = SMatrix::<f64, N, N>::from_fn(|i, j| m[(i, j)] * d[i] * d[j]);
+    let ch = s.cholesky().ok_or(ResectError::DegenerateGeometry)?;
+    // Reject numerically singular systems: reciprocal condition of the scaled matrix.
+    let l = ch.l();
+    let mut lmin = f64::INFINITY;
+    let mut lmax = 0.0f64;
+    for i in 0..N {
+        let v = l[(i, i)];
+        lmin = lmin.min(v);
+        lmax = lmax.max(v);
+    }
+    if !(lmin > 1e-7 * lmax) {
+        return Err(ResectError::DegenerateGeometry);
+    }
+    let inv = ch.inverse();
+    Ok(SMatrix::<f64, N, N>::from_fn(|i, j| inv[(i, j)] * d[i] * d[j]))
+}
+
+/// Refine a 6-DOF pose (or soft, with `prior`) from `start` and package the result.
+fn finish_6dof(
+    cam: &Intrinsics,
+    c: Correspondences<'_>,
+    start: Pose,
+    opts: &ResectOptions,
+    prior: Option<Prior>,
+) -> Result<Resection, ResectError> {
+    let problem = SixDof {
+        cam,
+        c,
+        inv_sigma: 1.0 / opts.sigma_px,
+        prior,
+    };
+    let lmo = lm_options(opts);
+    let rep = lm::solve(&problem, start, &lmo);
+    let (rms, mut chi2) = check_fit(cam, &c, &rep.state, opts, rep.termination)?;
+    let acc = lm::normal_equations(&problem, &rep.state, lmo.loss).map_err(|_| ResectError::PointBehindCamera)?;
+    let cov = invert_spd(acc.jtj())?;
+    let mut dof = 2 * c.len() - 6;
+    if let Some(pr) = &prior {
+        let v = rep.state.r * pr.m_a;
+        chi2 += (pr.b1.dot(&v) * pr.inv_sigma) * (pr.b1.dot(&v) * pr.inv_sigma)
+            + (pr.b2.dot(&v) * pr.inv_sigma) * (pr.b2.dot(&v) * pr.inv_sigma);
+        dof += 2;
+    }
+    Ok(Resection {
+        pose: rep.state,
+        mode: if prior.is_some() { Mode::Soft } else { Mode::SixDof },
+        rms_px: rms,
+        chi2,
+        dof,
+        iterations: rep.iterations,
+        termination: rep.termination,
+        ambiguity_ratio: None,
+        covariance: PoseCovariance::from_frame_a(cov, &rep.state),
+    })
+}
+
+/// Classic 6-DOF space resection (no autocollimation). Needs 4 points on a plane or 6 in space.
+pub fn resect_6dof(cam: &Intrinsics, c: &Correspondences<'_>, opts: &ResectOptions) -> Result<Resection, ResectError> {
+    validate_common(cam, c, opts)?;
+    if c.len() < 4 {
+        return Err(ResectError::TooFewPoints {
+            needed: 4,
+            got: c.len(),
+        });
+    }
+    match init::analyse(c)? {
+        init::Shape::Collinear => Err(ResectError::CollinearPoints),
+        init::Shape::General => {
+            if c.len() < 6 {
+                return Err(ResectError::TooFewPoints {
+                    needed: 6,
+                    got: c.len(),
+                });
+            }
+            let start = init::dlt_pose(cam, c)?;
+            finish_6dof(cam, *c, start, opts, None)
+        }
+        init::Shape::Planar { centroid, basis } => {
+            let starts = init::planar_candidates(cam, c, &centroid, &basis)?;
+            let a = finish_6dof(cam, *c, starts[0], opts, None);
+            let b = finish_6dof(cam, *c, starts[1], opts, None);
+            let (mut best, other) = match (a, b) {
+                (Ok(a), Ok(b)) => {
+                    if a.chi2 <= b.chi2 {
+                        (a, Some(b))
+                    } else {
+                        (b, Some(a))
+                    }
+                }
+                (Ok(a), Err(_)) => (a, None),
+                (Err(_), Ok(b)) => (b, None),
+                (Err(e), Err(_)) => return Err(e),
+            };
+            if let Some(o) = other {
+                let distinct = angle_between(&best.pose.r, &o.pose.r) > 1e-6
+                    || norm3(&(best.pose.t_mm - o.pose.t_mm)) > 1e-6 * norm3(&best.pose.t_mm);
+                if distinct {
+                    best.ambiguity_ratio = Some(o.chi2 / best.chi2.max(f64::MIN_POSITIVE));
+                }
+            }
+            Ok(best)
+        }
+    }
+}
+
+/// Refine a 6-DOF pose from a given start (no initialisation; for tracking and benchmarks).
+pub fn refine_6dof(
+    cam: &Intrinsics,
+    c: &Correspondences<'_>,
+    start: &Pose,
+    opts: &ResectOptions,
+) -> Result<Resection, ResectError> {
+    validate_common(cam, c, opts)?;
+    if c.len() < 4 {
+        return Err(ResectError::TooFewPoints {
+            needed: 4,
+            got: c.len(),
+        });
+    }
+    if !start.is_finite() {
+        return Err(ResectError::NonFinite);
+    }
+    finish_6dof(cam, *c, *start, opts, None)
+}
+
+fn finish_4dof(
+    cam: &Intrinsics,
+    c: Correspondences<'_>,
+    k: &Constraint,
+    start: (f64, Vec3),
+    opts: &ResectOptions,
+) -> Result<Resection, ResectError> {
+    let problem = FourDof {
+        cam,
+        c,
+        inv_sigma: 1.0 / opts.sigma_px,
+        r0: k.r0,
+        m_a: k.m_a,
+        n_c: k.n_c,
+    };
+    let lmo = lm_options(opts);
+    let rep = lm::solve(&problem, start, &lmo);
+    let pose = problem.pose(&rep.state);
+    let (rms, chi2) = check_fit(cam, &c, &pose, opts, rep.termination)?;
+    // Normal equations of the 4-DOF fit and the cross term with the two tilt directions
+    // (δ = b1 ε1 + b2 ε2), both whitened, in one pass.
+    let w = 1.0 / opts.sigma_px;
+    let mut n4 = SMatrix::<f64, 4, 4>::zeros();
+    let mut cross = SMatrix::<f64, 4, 2>::zeros();
+    let bb = nalgebra::Matrix3x2::from_columns(&[k.b1, k.b2]);
+    for i in 0..c.len() {
+        let p = cam
+            .project_point(&pose, &pt(&c, i))
+            .map_err(|_| ResectError::PointBehindCamera)?;
+        let mut j = SMatrix::<f64, 2, 4>::zeros();
+        j.fixed_view_mut::<2, 3>(0, 0)
+            .copy_from(&p.d_pose.fixed_view::<2, 3>(0, 0));
+        let jrot = p.d_pose.fixed_view::<2, 3>(0, 3);
+        let jr = jrot * k.n_c;
+        j[(0, 3)] = jr[0];
+        j[(1, 3)] = jr[1];
+        let j = j * w;
+        let je = (jrot * bb) * w;
+        n4 += j.transpose() * j;
+        cross += j.transpose() * je;
+    }
+    let s4 = invert_spd(&n4)?;
+    // Implicit function theorem: d(t, φ)/dε = -N⁻¹ Jᵀ J_ε.
+    let dx = -(s4 * cross);
+    // Map to the 6-DOF frame A: M (6×4) for the fitted part, S (6×2) for the tilt part.
+    let mut m = SMatrix::<f64, 6, 4>::zeros();
+    for a in 0..3 {
+        m[(a, a)] = 1.0;
+        m[(3 + a, 3)] = k.n_c[a];
+    }
+    let mut s = SMatrix::<f64, 6, 2>::zeros();
+    for col in 0..2 {
+        let b = if col == 0 { k.b1 } else { k.b2 };
+        for a in 0..3 {
+            s[(a, col)] = dx[(a, col)];
+            s[(3 + a, col)] = b[a] + k.n_c[a] * dx[(3, col)];
+        }
+    }
+    let cov: Cov6 = m * s4 * m.transpose() + (s * s.transpose()) * (k.sigma * k.sigma);
+    let cov = (cov + cov.transpose()) * 0.5;
+    Ok(Resection {
+        pose,
+        mode: Mode::FourDof,
+        rms_px: rms,
+        chi2,
+        dof: 2 * c.len() - 4,
+        iterations: rep.iterations,
+        termination: rep.termination,
+        ambiguity_ratio: None,
+        covariance: PoseCovariance::from_frame_a(cov, &pose),
+    })
+}
+
+fn validate_constrained(
+    cam: &Intrinsics,
+    c: &Correspondences<'_>,
+    k: &MirrorConstraint,
+    opts: &ResectOptions,
+) -> Result<Constraint, ResectError> {
+    validate_common(cam, c, opts)?;
+    let kk = prepare_constraint(k)?;
+    if c.len() < 3 {
+        return Err(ResectError::TooFewPoints {
+            needed: 3,
+            got: c.len(),
+        });
+    }
+    Ok(kk)
+}
+
+/// The 4-DOF resection of ACVISION: the tilt comes from the measured mirror normal, `φ` and
+/// `t` from the pixels. Needs 3 points.
+pub fn resect_4dof(
+    cam: &Intrinsics,
+    c: &Correspondences<'_>,
+    k: &MirrorConstraint,
+    opts: &ResectOptions,
+) -> Result<Resection, ResectError> {
+    let kk = validate_constrained(cam, c, k, opts)?;
+    // Coincident points are rejected here; a line of points still fixes φ unless it is
+    // parallel to the normal, which the covariance test of `finish_4dof` catches.
+    init::analyse(c)?;
+    let start = init::fourdof_start(cam, c, &kk.r0, &kk.m_a)?;
+    finish_4dof(cam, *c, &kk, start, opts)
+}
+
+/// The `φ` of the constrained pose closest to `start`: `R0ᵀ R_start` is projected on rotations
+/// about `m_a`.
+fn phi_from_pose(k: &Constraint, start: &Pose) -> f64 {
+    let q = k.r0.transpose() * start.r;
+    // For Rot(m, φ): the component of the rotation about m. Use a vector ⊥ m and see where it goes.
+    let (p1, p2) = tangent_basis(&k.m_a);
+    let img = q * p1;
+    crate::math::atan2(img.dot(&p2), img.dot(&p1))
+}
+
+/// Refine a 4-DOF pose from a start (its tilt is replaced by the constraint's).
+pub fn refine_4dof(
+    cam: &Intrinsics,
+    c: &Correspondences<'_>,
+    k: &MirrorConstraint,
+    start: &Pose,
+    opts: &ResectOptions,
+) -> Result<Resection, ResectError> {
+    let kk = validate_constrained(cam, c, k, opts)?;
+    if !start.is_finite() {
+        return Err(ResectError::NonFinite);
+    }
+    finish_4dof(cam, *c, &kk, (phi_from_pose(&kk, start), start.t_mm), opts)
+}
+
+/// 6-DOF resection with a prior on the mirror normal weighted by `sigma_tilt_rad`. With
+/// `sigma_tilt_rad == 0` the prior is a hard constraint and the 4-DOF estimator is used.
+pub fn resect_soft(
+    cam: &Intrinsics,
+    c: &Correspondences<'_>,
+    k: &MirrorConstraint,
+    opts: &ResectOptions,
+) -> Result<Resection, ResectError> {
+    let kk = validate_constrained(cam, c, k, opts)?;
+    let start = init::fourdof_start(cam, c, &kk.r0, &kk.m_a)?;
+    let hard = finish_4dof(cam, *c, &kk, start, opts)?;
+    if kk.sigma == 0.0 {
+        return Ok(Resection {
+            mode: Mode::Soft,
+            ..hard
+        });
+    }
+    let prior = Prior {
+        m_a: kk.m_a,
+        b1: kk.b1,
+        b2: kk.b2,
+        inv_sigma: 1.0 / kk.sigma,
+    };
+    finish_6dof(cam, *c, hard.pose, opts, Some(prior))
+}
+
+/// Refine a soft-constrained pose from a start.
+pub fn refine_soft(
+    cam: &Intrinsics,
+    c: &Correspondences<'_>,
+    k: &MirrorConstraint,
+    start: &Pose,
+    opts: &ResectOptions,
+) -> Result<Resection, ResectError> {
+    let kk = validate_constrained(cam, c, k, opts)?;
+    if !start.is_finite() {
+        return Err(ResectError::NonFinite);
+    }
+    if kk.sigma == 0.0 {
+        let r = finish_4dof(cam, *c, &kk, (phi_from_pose(&kk, start), start.t_mm), opts)?;
+        return Ok(Resection { mode: Mode::Soft, ..r });
+    }
+    let prior = Prior {
+        m_a: kk.m_a,
+        b1: kk.b1,
+        b2: kk.b2,
+        inv_sigma: 1.0 / kk.sigma,
+    };
+    finish_6dof(cam, *c, *start, opts, Some(prior))
+}
+
+/// Rotation taking `m_a` to `n_c` composed with a roll `φ` about `m_a` — the constrained
+/// rotation of the 4-DOF model, exposed for simulations and tests.
+pub fn constrained_rotation(m_a: &Vec3, n_c: &Vec3, phi_rad: f64) -> Option<Mat3> {
+    let r0 = rotation_between(m_a, n_c)?;
+    Some(r0 * exp_so3(&(m_a / norm3(m_a) * phi_rad)))
+}

@@ -1,0 +1,105 @@
+//! Pose uncertainty: covariance matrices in the two reporting frames of
+//! [`crate::conventions`], standard uncertainties in report units, correlation matrices.
+//!
+//! A resection's covariance is computed in **frame A** (artefact origin in the camera frame,
+//! small rotations about the camera axes), the frame the solver works in. **Frame B** (camera
+//! centre `C = -Rᵀ t` in the artefact frame, small rotations of the camera about the artefact
+//! axes) follows by first-order propagation with the exact Jacobian
+//!
+//! ```text
+//! ∂(C, ω)/∂(t, δ) = [ -Rᵀ   -Rᵀ [t]× ]
+//!                   [  0     -Rᵀ      ]
+//! ```
+//!
+//! The two frames tell different stories: at 5 m a tilt error of the artefact barely moves its
+//! origin in frame A, but swings the camera centre through `5 m × angle` in frame B — the strong
+//! Tx–Ry and Ty–Rx correlations of photogrammetric resection live there.
+
+use nalgebra::{SMatrix, SVector};
+
+use crate::conventions::{ARCSEC_PER_RAD, UM_PER_MM};
+use crate::math::{Mat3, skew, sqrt};
+use crate::pose::Pose;
+
+/// 6×6 covariance, order `tx, ty, tz` (mm²) then `rx, ry, rz` (rad²).
+pub type Cov6 = SMatrix<f64, 6, 6>;
+
+/// Standard uncertainties of a pose in report units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct PoseStd {
+    /// `tx, ty, tz`, µm.
+    pub t_um: [f64; 3],
+    /// `rx, ry, rz`, arc-seconds.
+    pub r_arcsec: [f64; 3],
+}
+
+/// The Jacobian `∂(C, ω)/∂(t, δ)` taking a frame-A perturbation to frame B at `pose`.
+pub fn frame_b_jacobian(pose: &Pose) -> Cov6 {
+    let rt: Mat3 = pose.r.transpose();
+    let mut j = Cov6::zeros();
+    j.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-rt));
+    j.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-(rt * skew(&pose.t_mm))));
+    j.fixed_view_mut::<3, 3>(3, 3).copy_from(&(-rt));
+    j
+}
+
+/// The covariance of a pose in frame A together with the pose it belongs to.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PoseCovariance {
+    /// Covariance in frame A.
+    pub frame_a: Cov6,
+    /// Covariance in frame B (propagated from `frame_a`).
+    pub frame_b: Cov6,
+}
+
+impl PoseCovariance {
+    /// Build from a frame-A covariance at `pose` (frame B is derived).
+    pub fn from_frame_a(frame_a: Cov6, pose: &Pose) -> Self {
+        let j = frame_b_jacobian(pose);
+        let frame_b = j * frame_a * j.transpose();
+        PoseCovariance {
+            frame_a,
+            frame_b: symmetrise(&frame_b),
+        }
+    }
+}
+
+fn symmetrise(m: &Cov6) -> Cov6 {
+    (m + m.transpose()) * 0.5
+}
+
+/// Standard uncertainties (square roots of the diagonal) in µm and arc-seconds. A negative
+/// variance (impossible unless the input is broken) gives NaN rather than a plausible number.
+pub fn standard_uncertainties(cov: &Cov6) -> PoseStd {
+    let s = |i: usize| {
+        let v = cov[(i, i)];
+        if v >= 0.0 { sqrt(v) } else { f64::NAN }
+    };
+    PoseStd {
+        t_um: [s(0) * UM_PER_MM, s(1) * UM_PER_MM, s(2) * UM_PER_MM],
+        r_arcsec: [s(3) * ARCSEC_PER_RAD, s(4) * ARCSEC_PER_RAD, s(5) * ARCSEC_PER_RAD],
+    }
+}
+
+/// The correlation matrix `ρ_ij = Σ_ij / √(Σ_ii Σ_jj)`. Entries that involve a zero variance
+/// (a degree of freedom fixed exactly, e.g. the tilts of a 4-DOF solve with a perfect
+/// autocollimator) are undefined and returned as NaN; the diagonal is then NaN too.
+pub fn correlation(cov: &Cov6) -> Cov6 {
+    let mut sd = SVector::<f64, 6>::zeros();
+    for i in 0..6 {
+        let v = cov[(i, i)];
+        sd[i] = if v > 0.0 { sqrt(v) } else { f64::NAN };
+    }
+    let mut c = Cov6::zeros();
+    for i in 0..6 {
+        for j in 0..6 {
+            c[(i, j)] = if i == j && sd[i].is_finite() {
+                1.0
+            } else {
+                cov[(i, j)] / (sd[i] * sd[j])
+            };
+        }
+    }
+    c
+}

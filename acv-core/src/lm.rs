@@ -75,11 +75,14 @@ pub struct LmOptions {
     pub max_lambda: f64,
     /// Gradient test on `‖Jᵀr‖∞`.
     pub gradient_tol: f64,
-    /// Step test on `‖δ‖∞`.
+    /// Step test on [`Problem::step_size`] (by default `‖δ‖∞`).
     pub step_tol: f64,
     /// Absolute cost test.
     pub cost_abs_tol: f64,
-    /// Relative cost-decrease test.
+    /// Relative cost-decrease test, also applied to the decrease the Gauss–Newton model still
+    /// promises. The cost of a whitened problem is only known to about 1e-13 relative (rounding
+    /// of the residuals), and a promised decrease `Δc` means the optimum is `√(2 Δc)` standard
+    /// uncertainties away, so 1e-10 stops within 1e-4 σ of the optimum for any realistic cost.
     pub cost_rel_tol: f64,
     /// Robust loss.
     pub loss: Loss,
@@ -95,7 +98,7 @@ impl Default for LmOptions {
             gradient_tol: 1e-10,
             step_tol: 1e-12,
             cost_abs_tol: 1e-28,
-            cost_rel_tol: 1e-14,
+            cost_rel_tol: 1e-10,
             loss: Loss::Squared,
         }
     }
@@ -219,6 +222,13 @@ pub trait Problem<const N: usize> {
 
     /// Apply the step `delta` to `state`.
     fn retract(&self, state: &Self::State, delta: &SVector<f64, N>) -> Self::State;
+
+    /// The size of a step for the step test, relative to the state where that makes sense
+    /// (a translation step of 1e-12 mm is below rounding at 20 m). Default: `‖δ‖∞`.
+    fn step_size(&self, state: &Self::State, delta: &SVector<f64, N>) -> f64 {
+        let _ = state;
+        delta.amax()
+    }
 }
 
 /// What the solver returns.
@@ -270,6 +280,25 @@ pub fn solve<P: Problem<N>, const N: usize>(problem: &P, start: P::State, opts: 
         if iterations >= opts.max_iterations {
             return report(state, cost, evaluations, iterations, Termination::IterationLimit);
         }
+        // Best decrease the quadratic model promises (Gauss–Newton step, negligible damping):
+        // when even that is below rounding of the cost, we are at the minimum.
+        {
+            let mut a = acc.jtj;
+            let mut amax = 0.0f64;
+            for i in 0..N {
+                amax = amax.max(a[(i, i)]);
+            }
+            for i in 0..N {
+                a[(i, i)] += 1e-12 * amax;
+            }
+            if let Some(ch) = a.cholesky() {
+                let gn = ch.solve(&g);
+                let promised = 0.5 * g.dot(&gn);
+                if promised.is_finite() && promised <= opts.cost_rel_tol * cost {
+                    return report(state, cost, evaluations, iterations, Termination::Cost);
+                }
+            }
+        }
         // Scale for the damping: diag(JᵀJ), floored so that a zero column still gets damped.
         let mut diag = SVector::<f64, N>::zeros();
         let mut dmax = 0.0f64;
@@ -285,6 +314,7 @@ pub fn solve<P: Problem<N>, const N: usize>(problem: &P, start: P::State, opts: 
             diag[i] = if d > floor { d } else { floor };
         }
         let mut rejections = 0u32;
+        let mut smallest_step = f64::INFINITY;
         let accepted = loop {
             if lambda > opts.max_lambda || rejections > opts.max_rejections {
                 break None;
@@ -308,6 +338,7 @@ pub fn solve<P: Problem<N>, const N: usize>(problem: &P, start: P::State, opts: 
                 rejections += 1;
                 continue;
             }
+            smallest_step = smallest_step.min(problem.step_size(&state, &step));
             let trial = problem.retract(&state, &step);
             let mut tacc = Accumulator::<N>::new(false, opts.loss);
             evaluations += 1;
@@ -325,7 +356,7 @@ pub fn solve<P: Problem<N>, const N: usize>(problem: &P, start: P::State, opts: 
                 nu = 2.0;
                 break Some((trial, step, tacc.cost));
             }
-            if ok && actual == 0.0 && step.amax() <= opts.step_tol {
+            if ok && actual == 0.0 && problem.step_size(&state, &step) <= opts.step_tol {
                 // No representable progress left.
                 break Some((trial, step, tacc.cost));
             }
@@ -350,9 +381,10 @@ pub fn solve<P: Problem<N>, const N: usize>(problem: &P, start: P::State, opts: 
         if problem.evaluate(&trial, &mut nacc).is_err() || !finite_system(&nacc) {
             return report(state, cost, evaluations, iterations, Termination::NonFinite);
         }
+        let size = problem.step_size(&state, &step);
         state = trial;
         acc = nacc;
-        if step.amax() <= opts.step_tol {
+        if size <= opts.step_tol {
             return report(state, acc.cost, evaluations, iterations, Termination::Step);
         }
         if abs(cost - new_cost) <= opts.cost_rel_tol * cost {

@@ -282,6 +282,10 @@ impl Problem<6> for SixDof<'_> {
     fn retract(&self, pose: &Pose, d: &SVector<f64, 6>) -> Pose {
         pose.perturbed(&Vec3::new(d[0], d[1], d[2]), &Vec3::new(d[3], d[4], d[5]))
     }
+
+    fn step_size(&self, pose: &Pose, d: &SVector<f64, 6>) -> f64 {
+        relative_step(&pose.t_mm, d.fixed_rows::<3>(0).amax(), d.fixed_rows::<3>(3).amax())
+    }
 }
 
 /// 4-DOF problem: state `(φ, t)`, `R = R0 · Rot(m_a, φ)`; parameter order `tx, ty, tz, φ`.
@@ -332,6 +336,16 @@ impl Problem<4> for FourDof<'_> {
     fn retract(&self, s: &(f64, Vec3), d: &SVector<f64, 4>) -> (f64, Vec3) {
         (s.0 + d[3], s.1 + Vec3::new(d[0], d[1], d[2]))
     }
+
+    fn step_size(&self, s: &(f64, Vec3), d: &SVector<f64, 4>) -> f64 {
+        relative_step(&s.1, d.fixed_rows::<3>(0).amax(), crate::math::abs(d[3]))
+    }
+}
+
+/// Step size for the LM step test: translation relative to the distance, rotation in rad.
+fn relative_step(t_mm: &Vec3, dt_max_mm: f64, drot_max_rad: f64) -> f64 {
+    let rel_t = dt_max_mm / (1.0 + norm3(t_mm));
+    if rel_t > drot_max_rad { rel_t } else { drot_max_rad }
 }
 
 fn lm_options(opts: &ResectOptions) -> LmOptions {

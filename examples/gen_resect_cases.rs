@@ -22,13 +22,25 @@ fn board_points(cols: usize, rows: usize, s: f64) -> Vec<[f64; 3]> {
     let mut v = Vec::new();
     for j in 0..rows {
         for i in 0..cols {
-            v.push([(i as f64 - (cols - 1) as f64 / 2.0) * s, (j as f64 - (rows - 1) as f64 / 2.0) * s, 0.0]);
+            v.push([
+                (i as f64 - (cols - 1) as f64 / 2.0) * s,
+                (j as f64 - (rows - 1) as f64 / 2.0) * s,
+                0.0,
+            ]);
         }
     }
     v
 }
 
-fn case(name: &str, cam: &Intrinsics, pose: &Pose, pts: &[[f64; 3]], sigma_px: f64, constraint: Option<(&str, f64)>, seed: u64) -> (String, serde_json::Value, serde_json::Value) {
+fn case(
+    name: &str,
+    cam: &Intrinsics,
+    pose: &Pose,
+    pts: &[[f64; 3]],
+    sigma_px: f64,
+    constraint: Option<(&str, f64)>,
+    seed: u64,
+) -> (String, serde_json::Value, serde_json::Value) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let noise = Normal::new(0.0, sigma_px).unwrap();
     let pixels: Vec<[f64; 2]> = pts
@@ -66,14 +78,20 @@ fn case(name: &str, cam: &Intrinsics, pose: &Pose, pts: &[[f64; 3]], sigma_px: f
 pub fn cases() -> Vec<(String, serde_json::Value, serde_json::Value)> {
     let cam = paper_camera();
     let arcmin = 1.0f64.to_radians() / 60.0;
-    let paper = Pose { r: from_euler_xyz(3.0 * arcmin, -2.0 * arcmin, 2.0f64.to_radians()), t_mm: Vec3::new(0.0, 0.0, 5000.0) };
+    let paper = Pose {
+        r: from_euler_xyz(3.0 * arcmin, -2.0 * arcmin, 2.0f64.to_radians()),
+        t_mm: Vec3::new(0.0, 0.0, 5000.0),
+    };
     let board = board_points(9, 7, 30.0);
     // A non-planar artefact: the board corners plus eight points on posts 20-60 mm proud.
     let mut solid = board_points(5, 4, 50.0);
     for (k, p) in board_points(4, 2, 60.0).iter().enumerate() {
         solid.push([p[0], p[1], -20.0 - 5.0 * k as f64]);
     }
-    let near = Pose { r: from_euler_xyz(0.3, -0.2, 1.0), t_mm: Vec3::new(150.0, -80.0, 2000.0) };
+    let near = Pose {
+        r: from_euler_xyz(0.3, -0.2, 1.0),
+        t_mm: Vec3::new(150.0, -80.0, 2000.0),
+    };
     vec![
         case("paper-5m-6dof", &cam, &paper, &board, 0.05, None, 1),
         case("paper-5m-4dof", &cam, &paper, &board, 0.05, Some(("hard", 7.5)), 2),
@@ -87,8 +105,16 @@ fn main() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/resect");
     std::fs::create_dir_all(&dir).unwrap();
     for (name, c, truth) in cases() {
-        std::fs::write(dir.join(format!("{name}.json")), serde_json::to_string_pretty(&c).unwrap() + "\n").unwrap();
-        std::fs::write(dir.join(format!("{name}.truth.json")), serde_json::to_string_pretty(&truth).unwrap() + "\n").unwrap();
+        std::fs::write(
+            dir.join(format!("{name}.json")),
+            serde_json::to_string_pretty(&c).unwrap() + "\n",
+        )
+        .unwrap();
+        std::fs::write(
+            dir.join(format!("{name}.truth.json")),
+            serde_json::to_string_pretty(&truth).unwrap() + "\n",
+        )
+        .unwrap();
         println!("wrote {name}");
     }
 }

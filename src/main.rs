@@ -6,7 +6,11 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "acv", version, about = "ACVISION: 6-DOF measurement by autocollimation-constrained space resection")]
+#[command(
+    name = "acv",
+    version,
+    about = "ACVISION: 6-DOF measurement by autocollimation-constrained space resection"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -47,7 +47,17 @@ pub struct CameraJson {
 
 impl From<CameraJson> for Intrinsics {
     fn from(c: CameraJson) -> Self {
-        Intrinsics { fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy, k1: c.k1, k2: c.k2, p1: c.p1, p2: c.p2, k3: c.k3 }
+        Intrinsics {
+            fx: c.fx,
+            fy: c.fy,
+            cx: c.cx,
+            cy: c.cy,
+            k1: c.k1,
+            k2: c.k2,
+            p1: c.p1,
+            p2: c.p2,
+            k3: c.k3,
+        }
     }
 }
 
@@ -146,7 +156,11 @@ pub fn std_json(cov: &Cov6) -> Value {
 /// A 6×6 correlation matrix as nested arrays (undefined entries as `null`).
 pub fn correlation_json(cov: &Cov6) -> Value {
     let c = correlation(cov);
-    Value::Array((0..6).map(|i| Value::Array((0..6).map(|j| num(c[(i, j)])).collect())).collect())
+    Value::Array(
+        (0..6)
+            .map(|i| Value::Array((0..6).map(|j| num(c[(i, j)])).collect()))
+            .collect(),
+    )
 }
 
 /// The result object of the contract.

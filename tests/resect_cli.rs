@@ -14,8 +14,15 @@ fn root() -> PathBuf {
 }
 
 fn acv(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_acv")).args(args).output().expect("run acv");
-    (out.status.success(), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+    let out = Command::new(env!("CARGO_BIN_EXE_acv"))
+        .args(args)
+        .output()
+        .expect("run acv");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
 }
 
 fn resect_file(p: &Path) -> Value {
@@ -31,16 +38,22 @@ fn fixtures_match_their_generator() {
         let dir = root().join("fixtures/resect");
         let c = std::fs::read_to_string(dir.join(format!("{name}.json"))).unwrap();
         let t = std::fs::read_to_string(dir.join(format!("{name}.truth.json"))).unwrap();
-        assert_eq!(c, serde_json::to_string_pretty(&case).unwrap() + "\n", "{name}.json drifted");
-        assert_eq!(t, serde_json::to_string_pretty(&truth).unwrap() + "\n", "{name}.truth.json drifted");
+        assert_eq!(
+            c,
+            serde_json::to_string_pretty(&case).unwrap() + "\n",
+            "{name}.json drifted"
+        );
+        assert_eq!(
+            t,
+            serde_json::to_string_pretty(&truth).unwrap() + "\n",
+            "{name}.truth.json drifted"
+        );
     }
 }
 
 fn rot_err_arcsec(r: &Value, truth: &Value) -> [f64; 3] {
     // δ = log(R_est R_trueᵀ) about the camera axes (frame A), in arcsec.
-    let m = |v: &Value| {
-        acv_core::math::Mat3::from_fn(|i, j| v[i][j].as_f64().unwrap())
-    };
+    let m = |v: &Value| acv_core::math::Mat3::from_fn(|i, j| v[i][j].as_f64().unwrap());
     let d = acv_core::rotation::log_so3(&(m(r) * m(truth).transpose()));
     [d.x * 206264.806, d.y * 206264.806, d.z * 206264.806]
 }
@@ -53,15 +66,29 @@ fn fixtures_recover_truth_within_reported_uncertainty() {
     let dir = root().join("fixtures/resect");
     for (name, _, _) in generator::cases() {
         let out = resect_file(&dir.join(format!("{name}.json")));
-        let truth: Value = serde_json::from_str(&std::fs::read_to_string(dir.join(format!("{name}.truth.json"))).unwrap()).unwrap();
-        for key in ["R", "t_mm", "rms_px", "iterations", "ambiguity_ratio", "std_a", "std_b", "correlation_a", "correlation_b"] {
+        let truth: Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join(format!("{name}.truth.json"))).unwrap()).unwrap();
+        for key in [
+            "R",
+            "t_mm",
+            "rms_px",
+            "iterations",
+            "ambiguity_ratio",
+            "std_a",
+            "std_b",
+            "correlation_a",
+            "correlation_b",
+        ] {
             assert!(out.get(key).is_some(), "{name}: key {key} missing");
         }
         let sa = &out["std_a"];
         for (k, axis) in ["tx_um", "ty_um", "tz_um"].iter().enumerate() {
             let err_um = (out["t_mm"][k].as_f64().unwrap() - truth["t_mm"][k].as_f64().unwrap()) * 1000.0;
             let s = sa[axis].as_f64().unwrap();
-            assert!(err_um.abs() < 4.0 * s, "{name}: {axis} error {err_um:.3} um vs std {s:.3} um");
+            assert!(
+                err_um.abs() < 4.0 * s,
+                "{name}: {axis} error {err_um:.3} um vs std {s:.3} um"
+            );
         }
         let re = rot_err_arcsec(&out["R"], &truth["R"]);
         for (k, axis) in ["rx_arcsec", "ry_arcsec", "rz_arcsec"].iter().enumerate() {
@@ -107,13 +134,19 @@ fn expect_error(name: &str, case: &Value, needle: &str) {
     let (ok, out, err) = acv(&["resect", p.to_str().unwrap()]);
     assert!(!ok, "{name}: expected failure, got {out}");
     assert!(out.is_empty(), "{name}: nothing on stdout on error");
-    assert_eq!(err.trim_end().lines().count(), 1, "{name}: one-line message, got {err:?}");
+    assert_eq!(
+        err.trim_end().lines().count(),
+        1,
+        "{name}: one-line message, got {err:?}"
+    );
     assert!(err.contains(needle), "{name}: message {err:?} lacks {needle:?}");
 }
 
 #[test]
 fn bad_input_gives_one_line_typed_errors() {
-    let base: Value = serde_json::from_str(&std::fs::read_to_string(root().join("fixtures/resect/paper-5m-4dof.json")).unwrap()).unwrap();
+    let base: Value =
+        serde_json::from_str(&std::fs::read_to_string(root().join("fixtures/resect/paper-5m-4dof.json")).unwrap())
+            .unwrap();
 
     let p = write_case("garbage.json", "{ not json");
     let (ok, _, err) = acv(&["resect", p.to_str().unwrap()]);
@@ -146,7 +179,11 @@ fn bad_input_gives_one_line_typed_errors() {
     let mut c = base.clone();
     c["constraint"] = Value::Null;
     let n = c["points_mm"].as_array().unwrap().len();
-    c["points_mm"] = Value::Array((0..n).map(|i| serde_json::json!([i as f64, 2.0 * i as f64, 0.0])).collect());
+    c["points_mm"] = Value::Array(
+        (0..n)
+            .map(|i| serde_json::json!([i as f64, 2.0 * i as f64, 0.0]))
+            .collect(),
+    );
     expect_error("collinear.json", &c, "collinear");
 
     let mut c = base.clone();

@@ -150,7 +150,10 @@ impl Intrinsics {
         if !(x_c.z > 0.0) {
             return Err(CameraError::BehindCamera);
         }
-        let (d, _) = self.distort(x_c.x / x_c.z, x_c.y / x_c.z);
+        // The same arithmetic as `project_with_jacobian` (multiply by 1/z), so that cost-only
+        // and Jacobian passes of a solver see bit-identical residuals.
+        let iz = 1.0 / x_c.z;
+        let (d, _) = self.distort(x_c.x * iz, x_c.y * iz);
         Ok(Vector2::new(self.fx * d.x + self.cx, self.fy * d.y + self.cy))
     }
 
@@ -195,8 +198,9 @@ impl Intrinsics {
         if !(x_c.z > 0.0) {
             return Err(CameraError::BehindCamera);
         }
-        let a = x_c.x / x_c.z;
-        let b = x_c.y / x_c.z;
+        let iz = 1.0 / x_c.z;
+        let a = x_c.x * iz;
+        let b = x_c.y * iz;
         let (d, _) = self.distort(a, b);
         let r2 = a * a + b * b;
         let r4 = r2 * r2;

@@ -1,0 +1,151 @@
+//! The autocollimation spot renderer.
+
+use acv_core::math::Vec3;
+use rayon::prelude::*;
+
+use crate::kernel::{gauss_legendre, phi_cdf};
+use crate::scene::{SpotScene, SpotShape};
+use crate::{Image, SimError};
+
+/// First zero of `J1`.
+pub const J1_FIRST_ZERO: f64 = 3.831_705_970_207_512;
+
+/// The spot centre (px) the scene's mirror normal returns the beam to, or `None` when the
+/// mirror does not return it (faces away or tilted by 45° or more).
+pub fn spot_centre(scene: &SpotScene) -> Result<Option<[f64; 2]>, SimError> {
+    scene.validate()?;
+    let ac = scene.autocollimator.autocollimator();
+    ac.validate()
+        .map_err(|_| SimError::Invalid("autocollimator parameters invalid"))?;
+    match ac.spot_from_normal(&Vec3::from(scene.mirror_normal_camera)) {
+        Ok(c) => Ok(Some([c.x, c.y])),
+        Err(acv_core::autocollimation::AutocollimationError::FacesAway)
+        | Err(acv_core::autocollimation::AutocollimationError::OutOfRange)
+        | Err(acv_core::autocollimation::AutocollimationError::ZeroNormal) => Ok(None),
+        Err(_) => Err(SimError::Invalid("autocollimator parameters invalid")),
+    }
+}
+
+/// Normalised Airy PSF (integrates to 1 over the plane) at radius `r` px.
+#[inline]
+fn airy(r: f64, k: f64) -> f64 {
+    let x = k * r;
+    let f = if x.abs() < 1e-6 {
+        1.0 - x * x / 8.0
+    } else {
+        2.0 * libm::j1(x) / x
+    };
+    k * k / (4.0 * core::f64::consts::PI) * f * f
+}
+
+/// Ring-averaged far field of the normalised Airy PSF: `⟨(2 J1(x)/x)²⟩ = 4/(π x³)`.
+#[inline]
+fn airy_envelope(r: f64, k: f64) -> f64 {
+    1.0 / (core::f64::consts::PI * core::f64::consts::PI * k * r * r * r)
+}
+
+/// Mean electrons of every pixel of a spot scene (no noise, no quantisation).
+pub fn render_spot_electrons(scene: &SpotScene) -> Result<Image, SimError> {
+    let centre = spot_centre(scene)?;
+    let cam = &scene.camera;
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let mut spots: Vec<([f64; 2], f64)> = Vec::new();
+    if let Some(c) = centre {
+        spots.push((c, scene.spot_e));
+    }
+    for s in &scene.extra_spots {
+        spots.push((s.centre_px, s.spot_e));
+    }
+    // Vignetting acts on each spot's total (all its light comes from one field angle).
+    let spots: Vec<([f64; 2], f64)> = spots
+        .into_iter()
+        .map(|(c, e)| (c, e * scene.vignetting.factor(cam, c[0], c[1]).0))
+        .filter(|(_, e)| *e > 0.0)
+        .collect();
+    let mut data = vec![0.0; w * h];
+    let vig_none = scene.vignetting.is_none();
+    data.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        for (x, px) in row.iter_mut().enumerate() {
+            let f = if vig_none {
+                1.0
+            } else {
+                scene.vignetting.factor(cam, x as f64, y as f64).0
+            };
+            *px = scene.background_e * f;
+        }
+    });
+    let (glx, glw) = gauss_legendre(8);
+    for (c, e) in spots {
+        match scene.spot {
+            SpotShape::Gaussian { sigma_px } => {
+                let reach = 0.5 + 8.0 * sigma_px;
+                let profile = |c: f64, n: usize| -> Option<(usize, Vec<f64>)> {
+                    let lo = (c - reach).floor().max(0.0);
+                    let hi = (c + reach).ceil().min((n - 1) as f64);
+                    if !(lo <= hi) {
+                        return None;
+                    }
+                    let v = (lo as usize..=hi as usize)
+                        .map(|i| {
+                            let d = i as f64 - c;
+                            // Φ((d+½)/σ) − Φ((d−½)/σ), from the small side.
+                            if d > 0.0 {
+                                phi_cdf(-(d - 0.5) / sigma_px) - phi_cdf(-(d + 0.5) / sigma_px)
+                            } else {
+                                phi_cdf((d + 0.5) / sigma_px) - phi_cdf((d - 0.5) / sigma_px)
+                            }
+                        })
+                        .collect();
+                    Some((lo as usize, v))
+                };
+                let (Some((x0, px)), Some((y0, py))) = (profile(c[0], w), profile(c[1], h)) else {
+                    continue;
+                };
+                for (j, gy) in py.iter().enumerate() {
+                    let row = &mut data[(y0 + j) * w..(y0 + j + 1) * w];
+                    for (i, gx) in px.iter().enumerate() {
+                        row[x0 + i] += e * gx * gy;
+                    }
+                }
+            }
+            SpotShape::Airy {
+                first_zero_radius_px,
+                window_radius_px,
+            } => {
+                let k = J1_FIRST_ZERO / first_zero_radius_px;
+                let rw = window_radius_px;
+                // Exact Airy within `rw` of the centre (decided per integration point, so the
+                // boundary is a circle in continuous coordinates), its ring average
+                // 1/(π² k r³) beyond: radially symmetric everywhere, full energy.
+                let psf = |r: f64| if r <= rw { airy(r, k) } else { airy_envelope(r, k) };
+                let reach = rw + 1.0;
+                data.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+                    let dy = y as f64 - c[1];
+                    for (x, px) in row.iter_mut().enumerate() {
+                        let dx = x as f64 - c[0];
+                        let rc = (dx * dx + dy * dy).sqrt();
+                        let v = if rc > reach {
+                            airy_envelope(rc, k)
+                        } else {
+                            let mut s = 0.0;
+                            for (yi, wy) in glx.iter().zip(&glw) {
+                                let py = dy + 0.5 * yi;
+                                for (xi, wx) in glx.iter().zip(&glw) {
+                                    let pxx = dx + 0.5 * xi;
+                                    s += wx * wy * psf((pxx * pxx + py * py).sqrt());
+                                }
+                            }
+                            0.25 * s
+                        };
+                        *px += e * v;
+                    }
+                });
+            }
+        }
+    }
+    Ok(Image {
+        width: cam.width,
+        height: cam.height,
+        data,
+    })
+}

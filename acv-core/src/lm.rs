@@ -163,9 +163,31 @@ impl<const N: usize> Accumulator<N> {
         self.blocks += 1;
         self.residuals += M;
         if self.want_jacobian {
-            let jt = j.transpose();
-            self.jtj += (jt * j) * w;
-            self.jtr += (jt * r) * w;
+            // Upper triangle only (mirrored once per evaluation by `mirror`): half the work of
+            // the rank-M update, which dominates problems with many residuals.
+            for a in 0..N {
+                let mut g = 0.0;
+                for m in 0..M {
+                    g += j[(m, a)] * r[m];
+                }
+                self.jtr[a] += w * g;
+                for b in a..N {
+                    let mut h = 0.0;
+                    for m in 0..M {
+                        h += j[(m, a)] * j[(m, b)];
+                    }
+                    self.jtj[(a, b)] += w * h;
+                }
+            }
+        }
+    }
+
+    /// Copy the accumulated upper triangle of `JᵀJ` to the lower one.
+    fn mirror(&mut self) {
+        for a in 0..N {
+            for b in 0..a {
+                self.jtj[(a, b)] = self.jtj[(b, a)];
+            }
         }
     }
 
@@ -265,6 +287,7 @@ pub fn solve<P: Problem<N>, const N: usize>(problem: &P, start: P::State, opts: 
     if problem.evaluate(&state, &mut acc).is_err() || !finite_system(&acc) {
         return report(state, f64::INFINITY, evaluations, 0, Termination::NonFinite);
     }
+    acc.mirror();
     let mut lambda = opts.initial_lambda;
     let mut nu = 2.0;
     let mut iterations = 0u32;
@@ -381,6 +404,7 @@ pub fn solve<P: Problem<N>, const N: usize>(problem: &P, start: P::State, opts: 
         if problem.evaluate(&trial, &mut nacc).is_err() || !finite_system(&nacc) {
             return report(state, cost, evaluations, iterations, Termination::NonFinite);
         }
+        nacc.mirror();
         let size = problem.step_size(&state, &step);
         state = trial;
         acc = nacc;
@@ -401,6 +425,7 @@ pub fn normal_equations<P: Problem<N>, const N: usize>(
 ) -> Result<Accumulator<N>, InvalidState> {
     let mut acc = Accumulator::<N>::new(true, loss);
     problem.evaluate(state, &mut acc)?;
+    acc.mirror();
     if finite_system(&acc) {
         Ok(acc)
     } else {

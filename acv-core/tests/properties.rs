@@ -238,7 +238,7 @@ proptest! {
     #[test]
     fn six_dof_noise_free_round_trip(
         logd in (300.0f64).ln()..(20000.0f64).ln(), ox in -0.1..0.1f64, oy in -0.1..0.1f64,
-        ta in 0.0..6.3f64, tilt in 0.0..(60.0f64).to_radians(), roll in -3.14159..3.14159f64,
+        ta in 0.0..6.3f64, tilt in 0.0..(60.0f64).to_radians(), roll in -std::f64::consts::PI..std::f64::consts::PI,
         planar in any::<bool>(), k1 in -0.1..0.05f64,
     ) {
         let d = logd.exp();
@@ -257,7 +257,7 @@ proptest! {
     #[test]
     fn four_dof_and_soft_noise_free_round_trip(
         logd in (300.0f64).ln()..(20000.0f64).ln(), ox in -0.1..0.1f64, oy in -0.1..0.1f64,
-        ta in 0.0..6.3f64, tilt in 0.0..(10.0f64).to_radians(), roll in -3.14159..3.14159f64,
+        ta in 0.0..6.3f64, tilt in 0.0..(10.0f64).to_radians(), roll in -std::f64::consts::PI..std::f64::consts::PI,
         planar in any::<bool>(), mx in -0.1..0.1f64, my in -0.1..0.1f64,
     ) {
         let d = logd.exp();

@@ -91,7 +91,7 @@ fn typed_errors_for_named_bad_inputs() {
         normal_camera: Vec3::new(0.0, 0.0, -1.0),
         sigma_tilt_rad: 1e-5,
     };
-    let e = |r: Result<Resection, ResectError>| r.err().expect("must fail");
+    let e = |r: Result<Resection, ResectError>| r.expect_err("must fail");
     assert_eq!(
         e(resect_6dof(&cam, &Correspondences::new(&pts, &pxs[..3]), &opts)),
         ResectError::LengthMismatch { points: 4, pixels: 3 }

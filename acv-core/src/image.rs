@@ -180,7 +180,10 @@ impl<'a, P: Pixel> ImageView<'a, P> {
                 got: data.len(),
             })?;
         if data.len() < needed {
-            return Err(ImageError::BufferTooSmall { needed, got: data.len() });
+            return Err(ImageError::BufferTooSmall {
+                needed,
+                got: data.len(),
+            });
         }
         Ok(ImageView {
             data,
@@ -206,7 +209,7 @@ impl<'a, P: Pixel> ImageView<'a, P> {
         stride_bytes: usize,
     ) -> Result<Self, ImageError> {
         let pixel_bytes = (P::BITS / 8) as usize;
-        if stride_bytes % pixel_bytes != 0 {
+        if !stride_bytes.is_multiple_of(pixel_bytes) {
             return Err(ImageError::StrideNotAligned {
                 stride_bytes,
                 pixel_bytes,

@@ -20,6 +20,10 @@
 //! - [`camera`]: OpenCV-compatible pinhole + Brown–Conrady model with analytic Jacobians.
 //! - [`lm`]: a fixed-size Levenberg–Marquardt solver (const generic parameter count).
 //! - [`autocollimation`]: returned-spot pixel ⟷ mirror normal, exact and small-angle.
+//! - [`image`]: borrowed 8/16-bit mono frames with row stride and regions of interest.
+//! - [`spot`]: the autocollimation spot: detection, ML centre, its Cramér–Rao bound, tilts.
+//! - [`chessboard`]: chessboard corners: detection, labelling in the pinned board frame,
+//!   sub-pixel ML refinement and its Cramér–Rao bound.
 //! - [`resection`]: 6-DOF, 4-DOF (the paper's method) and soft-constrained space resection.
 //! - [`uncertainty`]: pose covariance in the two reporting frames, standard uncertainties,
 //!   correlation matrices.
@@ -29,12 +33,15 @@
 
 pub mod autocollimation;
 pub mod camera;
+pub mod chessboard;
 pub mod conventions;
+pub mod image;
 pub mod lm;
 pub mod math;
 pub mod pose;
 pub mod resection;
 pub mod rotation;
+pub mod spot;
 pub mod uncertainty;
 
 pub use nalgebra;

@@ -1,0 +1,343 @@
+//! Corner candidates: box-averaged working image, X-junction response, local maxima with the
+//! directions of their two grid lines.
+//!
+//! The response at a pixel reads 16 samples `I₀ … I₁₅` on a ring of radius [`RING_RADIUS`]:
+//!
+//! ```text
+//! sum  = Σₙ₌₀³ |(Iₙ + Iₙ₊₈) − (Iₙ₊₄ + Iₙ₊₁₂)|    large when opposite quadrants match and
+//!                                                  neighbouring quadrants differ (an X)
+//! diff = Σₙ₌₀⁷ |Iₙ − Iₙ₊₈|                         large across a straight edge
+//! mean = 16 · |ring mean − centre mean|            large on blobs and line ends
+//! R    = sum − diff − mean
+//! ```
+//!
+//! (ChESS, Bennett & Lasenby, 2014). Only positive local maxima in a 5×5 neighbourhood above a
+//! fraction of the strongest response survive; each gets a sub-pixel peak position and the
+//! angles of its two lines from the four sign changes of the mean-removed intensity on a ring.
+//! A candidate whose ring does not show exactly two lines through its centre is dropped.
+
+use crate::image::{ImageView, Pixel};
+use crate::math::{cos, sin};
+
+/// Ring radius of the response, working-image px.
+pub const RING_RADIUS: usize = 5;
+/// Capacity of the candidate list.
+pub const MAX_CANDIDATES: usize = 1024;
+/// `f32` fields per candidate: x, y (full-frame px), score, θ₁, θ₂ (rad, in `[0, π)`).
+pub const FIELDS: usize = 5;
+
+const RING: [(i32, i32); 16] = [
+    (5, 0),
+    (5, 2),
+    (4, 4),
+    (2, 5),
+    (0, 5),
+    (-2, 5),
+    (-4, 4),
+    (-5, 2),
+    (-5, 0),
+    (-5, -2),
+    (-4, -4),
+    (-2, -5),
+    (0, -5),
+    (2, -5),
+    (4, -4),
+    (5, -2),
+];
+
+/// The box-averaged working image.
+#[derive(Clone, Copy)]
+pub struct Small<'a> {
+    /// Row-major pixels (mean grey value of each `d × d` block).
+    pub data: &'a [f32],
+    /// Width, working px.
+    pub width: usize,
+    /// Height, working px.
+    pub height: usize,
+    /// Decimation factor.
+    pub d: usize,
+}
+
+impl Small<'_> {
+    /// Pixel, or 0 outside.
+    #[inline]
+    pub fn get(&self, x: i32, y: i32) -> f32 {
+        if x < 0 || y < 0 || x as usize >= self.width || y as usize >= self.height {
+            return 0.0;
+        }
+        self.data
+            .get(y as usize * self.width + x as usize)
+            .copied()
+            .unwrap_or(0.0)
+    }
+
+    /// Bilinear sample at working-image coordinates (pixel centres at integers).
+    pub fn bilinear(&self, x: f64, y: f64) -> f64 {
+        if !(x >= 0.0 && y >= 0.0 && x < (self.width - 1) as f64 && y < (self.height - 1) as f64) {
+            return f64::NAN;
+        }
+        let (x0, y0) = (x as i32, y as i32);
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let a = self.get(x0, y0) as f64;
+        let b = self.get(x0 + 1, y0) as f64;
+        let c = self.get(x0, y0 + 1) as f64;
+        let d = self.get(x0 + 1, y0 + 1) as f64;
+        (a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy
+    }
+
+    /// Full-frame coordinates of a working-image position.
+    pub fn to_full(&self, x: f64, y: f64) -> (f64, f64) {
+        let d = self.d as f64;
+        ((x + 0.5) * d - 0.5, (y + 0.5) * d - 0.5)
+    }
+
+    /// Working-image coordinates of a full-frame position.
+    pub fn to_small(&self, x: f64, y: f64) -> (f64, f64) {
+        let d = self.d as f64;
+        ((x + 0.5) / d - 0.5, (y + 0.5) / d - 0.5)
+    }
+}
+
+/// Box-average `img` by `d` into `out` (`(w/d) × (h/d)`, row-major).
+pub fn downsample<P: Pixel>(img: &ImageView<'_, P>, d: usize, out: &mut [f32]) {
+    let ws = img.width() / d;
+    let hs = img.height() / d;
+    let inv = 1.0 / (d * d) as f32;
+    for ys in 0..hs {
+        let orow = match out.get_mut(ys * ws..(ys + 1) * ws) {
+            Some(r) => r,
+            None => return,
+        };
+        orow.iter_mut().for_each(|v| *v = 0.0);
+        for k in 0..d {
+            let row = img.row(ys * d + k);
+            for (xs, o) in orow.iter_mut().enumerate() {
+                let mut acc = 0u32;
+                if let Some(block) = row.get(xs * d..xs * d + d) {
+                    for p in block {
+                        acc += p.to_u32();
+                    }
+                }
+                *o += acc as f32;
+            }
+        }
+        orow.iter_mut().for_each(|v| *v *= inv);
+    }
+}
+
+/// The X-junction response of every working pixel (zero within the ring radius of the border).
+pub fn response(s: &Small<'_>, out: &mut [f32]) {
+    let r = RING_RADIUS as i32;
+    let (w, h) = (s.width as i32, s.height as i32);
+    out.iter_mut().for_each(|v| *v = 0.0);
+    for y in r..h - r {
+        for x in r..w - r {
+            let mut ring = [0.0f32; 16];
+            for (k, (dx, dy)) in RING.iter().enumerate() {
+                ring[k] = s.get(x + dx, y + dy);
+            }
+            let mut sum = 0.0;
+            for n in 0..4 {
+                sum += ((ring[n] + ring[n + 8]) - (ring[n + 4] + ring[n + 12])).abs();
+            }
+            let mut diff = 0.0;
+            for n in 0..8 {
+                diff += (ring[n] - ring[n + 8]).abs();
+            }
+            let ring_mean: f32 = ring.iter().sum::<f32>() / 16.0;
+            let centre = (s.get(x, y) + s.get(x - 1, y) + s.get(x + 1, y) + s.get(x, y - 1) + s.get(x, y + 1)) / 5.0;
+            let v = sum - diff - 16.0 * (ring_mean - centre).abs();
+            if let Some(o) = out.get_mut((y * w + x) as usize) {
+                *o = v;
+            }
+        }
+    }
+}
+
+/// The candidate list, stored in the caller's scratch.
+#[derive(Clone, Copy)]
+pub struct Candidates<'a> {
+    buf: &'a [f32],
+    n: usize,
+}
+
+/// One candidate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Candidate {
+    /// Full-frame x, px.
+    pub x: f64,
+    /// Full-frame y, px.
+    pub y: f64,
+    /// Response.
+    pub score: f64,
+    /// Direction of the first line, rad in `[0, π)`.
+    pub theta1: f64,
+    /// Direction of the second line, rad in `[0, π)`.
+    pub theta2: f64,
+}
+
+impl Candidates<'_> {
+    /// Number of candidates.
+    pub fn len(&self) -> usize {
+        self.n
+    }
+    /// True when there are none.
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+    /// Candidate `k` (`k < len()`).
+    pub fn get(&self, k: usize) -> Candidate {
+        let f = |o: usize| self.buf.get(k * FIELDS + o).copied().unwrap_or(0.0) as f64;
+        Candidate {
+            x: f(0),
+            y: f(1),
+            score: f(2),
+            theta1: f(3),
+            theta2: f(4),
+        }
+    }
+}
+
+fn wrap_pi(a: f64) -> f64 {
+    let pi = core::f64::consts::PI;
+    let mut a = a % pi;
+    if a < 0.0 {
+        a += pi;
+    }
+    a
+}
+
+/// The two line directions through a working-image point, or `None` unless the ring shows
+/// exactly four sign changes in two antipodal pairs.
+pub fn line_directions(s: &Small<'_>, x: f64, y: f64, radius: f64) -> Option<(f64, f64)> {
+    const N: usize = 64;
+    let mut v = [0.0f64; N];
+    let mut mean = 0.0;
+    for (k, vk) in v.iter_mut().enumerate() {
+        let a = k as f64 * (2.0 * core::f64::consts::PI / N as f64);
+        let sample = s.bilinear(x + radius * cos(a), y + radius * sin(a));
+        if !sample.is_finite() {
+            return None;
+        }
+        *vk = sample;
+        mean += sample;
+    }
+    mean /= N as f64;
+    let mut crossings = [0.0f64; 4];
+    let mut nc = 0;
+    for k in 0..N {
+        let a = v[k] - mean;
+        let b = v[(k + 1) % N] - mean;
+        if (a < 0.0) != (b < 0.0) {
+            if nc == 4 {
+                return None;
+            }
+            let t = if a != b { a / (a - b) } else { 0.5 };
+            crossings[nc] = (k as f64 + t) * (2.0 * core::f64::consts::PI / N as f64);
+            nc += 1;
+        }
+    }
+    if nc != 4 {
+        return None;
+    }
+    let pi = core::f64::consts::PI;
+    let antipodal = |a: f64, b: f64| ((b - a) - pi).abs() < 0.6;
+    if !antipodal(crossings[0], crossings[2]) || !antipodal(crossings[1], crossings[3]) {
+        return None;
+    }
+    let t1 = wrap_pi(0.5 * (crossings[0] + crossings[2] - pi));
+    let t2 = wrap_pi(0.5 * (crossings[1] + crossings[3] - pi));
+    // Two distinct lines: at least 20° apart.
+    let sep = {
+        let d = (t1 - t2).abs();
+        if d > pi / 2.0 { pi - d } else { d }
+    };
+    if sep < 0.35 {
+        return None;
+    }
+    Some((t1, t2))
+}
+
+/// Local maxima of the response with their line directions, strongest kept when there are more
+/// than [`MAX_CANDIDATES`].
+pub fn find<'a>(s: &Small<'_>, resp: &[f32], buf: &'a mut [f32]) -> Candidates<'a> {
+    let (w, h) = (s.width, s.height);
+    let mut rmax = 0.0f32;
+    for &v in resp.iter() {
+        if v > rmax {
+            rmax = v;
+        }
+    }
+    let threshold = 0.04 * rmax;
+    let mut n = 0usize;
+    let r = RING_RADIUS + 2;
+    let at = |x: usize, y: usize| resp.get(y * w + x).copied().unwrap_or(0.0);
+    if rmax <= 0.0 || w <= 2 * r || h <= 2 * r {
+        return Candidates { buf, n: 0 };
+    }
+    for y in r..h - r {
+        for x in r..w - r {
+            let v = at(x, y);
+            if v <= threshold {
+                continue;
+            }
+            // 5×5 non-maximum suppression (ties broken towards the first in scan order).
+            let mut is_max = true;
+            'nms: for dy in 0..5 {
+                for dx in 0..5 {
+                    let (xx, yy) = (x + dx - 2, y + dy - 2);
+                    if (xx, yy) == (x, y) {
+                        continue;
+                    }
+                    let u = at(xx, yy);
+                    if u > v || (u == v && (yy < y || (yy == y && xx < x))) {
+                        is_max = false;
+                        break 'nms;
+                    }
+                }
+            }
+            if !is_max {
+                continue;
+            }
+            // Sub-pixel peak by a separable parabola.
+            let par = |a: f32, b: f32, c: f32| {
+                let den = a - 2.0 * b + c;
+                if den < 0.0 {
+                    (0.5 * (a - c) / den).clamp(-0.5, 0.5) as f64
+                } else {
+                    0.0
+                }
+            };
+            let ox = par(at(x - 1, y), v, at(x + 1, y));
+            let oy = par(at(x, y - 1), v, at(x, y + 1));
+            let (xs, ys) = (x as f64 + ox, y as f64 + oy);
+            // Rings of several radii: small squares need a small ring, blur and an off-centre
+            // peak a large one.
+            let Some((t1, t2)) = [5.0, 3.5, 7.0, 2.5].iter().find_map(|&r| line_directions(s, xs, ys, r)) else {
+                continue;
+            };
+            let (xf, yf) = s.to_full(xs, ys);
+            let rec = [xf as f32, yf as f32, v, t1 as f32, t2 as f32];
+            let slot = if n < MAX_CANDIDATES {
+                n += 1;
+                n - 1
+            } else {
+                // Replace the weakest if this one is stronger.
+                let mut weakest = 0;
+                for k in 1..MAX_CANDIDATES {
+                    if buf.get(k * FIELDS + 2) < buf.get(weakest * FIELDS + 2) {
+                        weakest = k;
+                    }
+                }
+                if buf.get(weakest * FIELDS + 2).copied().unwrap_or(0.0) >= v {
+                    continue;
+                }
+                weakest
+            };
+            if let Some(dst) = buf.get_mut(slot * FIELDS..slot * FIELDS + FIELDS) {
+                dst.copy_from_slice(&rec);
+            }
+        }
+    }
+    Candidates { buf, n }
+}

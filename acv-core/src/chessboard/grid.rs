@@ -1,0 +1,441 @@
+//! Growing the corner lattice from the candidates.
+//!
+//! A seed (tried in order of response) finds its neighbours along its own two line directions —
+//! on a chessboard the grid lines run from corner to corner. Its lattice vectors `a_u`, `a_v` are
+//! the displacements to those neighbours. Then breadth first: every lattice cell predicts its
+//! four neighbours at `p ± a_u`, `p ± a_v`; the nearest unused candidate within 30 % of the
+//! shorter lattice vector, whose own line directions agree with the lattice vectors within 17°,
+//! is taken, and it inherits the lattice vectors with the one along the step replaced by the step
+//! itself — so the prediction follows perspective and distortion gradually across the board.
+
+use super::candidates::{Candidates, Small};
+use super::{Board, ChessboardError, MAX_SIDE};
+
+/// Side of the lattice map: any board fits whatever corner the seed is.
+pub const GRID: usize = 2 * MAX_SIDE - 1;
+const CENTRE: i32 = (MAX_SIDE - 1) as i32;
+/// Per cell: candidate index (−1 empty, −2 predicted without a candidate), x, y, a_u, a_v.
+const CELL_FIELDS: usize = 7;
+const EMPTY: f32 = -1.0;
+const PREDICTED: f32 = -2.0;
+
+/// Scratch `f32`s the lattice needs.
+pub const fn scratch_len() -> usize {
+    GRID * GRID * CELL_FIELDS + 2 * GRID * GRID
+}
+
+/// The lattice found: a map from cells `(u, v)` to corner positions plus local lattice vectors.
+pub struct Lattice<'a> {
+    buf: &'a [f32],
+    /// Cell bounds (inclusive), in lattice coordinates.
+    pub umin: i32,
+    /// See `umin`.
+    pub umax: i32,
+    /// See `umin`.
+    pub vmin: i32,
+    /// See `umin`.
+    pub vmax: i32,
+    /// Number of filled cells.
+    pub filled: usize,
+}
+
+/// A filled lattice cell.
+#[derive(Clone, Copy, Debug)]
+pub struct Cell {
+    /// The candidate, or `None` for a corner predicted from its neighbours (no candidate was
+    /// detected there, e.g. under glare); the refinement decides whether a corner is really there.
+    pub cand: Option<usize>,
+    /// Position, full-frame px.
+    pub x: f64,
+    /// Position, full-frame px.
+    pub y: f64,
+    /// Lattice vector towards `u + 1`, full-frame px.
+    pub a_u: (f64, f64),
+    /// Lattice vector towards `v + 1`, full-frame px.
+    pub a_v: (f64, f64),
+}
+
+fn slot(u: i32, v: i32) -> Option<usize> {
+    let (x, y) = (u + CENTRE, v + CENTRE);
+    if x < 0 || y < 0 || x as usize >= GRID || y as usize >= GRID {
+        return None;
+    }
+    Some(y as usize * GRID + x as usize)
+}
+
+fn read(map: &[f32], u: i32, v: i32) -> Option<Cell> {
+    let s = slot(u, v)? * CELL_FIELDS;
+    let f = map.get(s..s + CELL_FIELDS)?;
+    if f[0] == EMPTY {
+        return None;
+    }
+    Some(Cell {
+        cand: if f[0] >= 0.0 { Some(f[0] as usize) } else { None },
+        x: f[1] as f64,
+        y: f[2] as f64,
+        a_u: (f[3] as f64, f[4] as f64),
+        a_v: (f[5] as f64, f[6] as f64),
+    })
+}
+
+fn write(map: &mut [f32], u: i32, v: i32, c: &Cell) {
+    if let Some(sl) = slot(u, v)
+        && let Some(f) = map.get_mut(sl * CELL_FIELDS..sl * CELL_FIELDS + CELL_FIELDS)
+    {
+        let k = match c.cand {
+            Some(k) => k as f32,
+            None => PREDICTED,
+        };
+        f.copy_from_slice(&[
+            k,
+            c.x as f32,
+            c.y as f32,
+            c.a_u.0 as f32,
+            c.a_u.1 as f32,
+            c.a_v.0 as f32,
+            c.a_v.1 as f32,
+        ]);
+    }
+}
+
+fn is_used(map: &[f32], k: usize) -> bool {
+    map.iter().step_by(CELL_FIELDS).any(|&x| x >= 0.0 && x as usize == k)
+}
+
+impl Lattice<'_> {
+    /// The cell at `(u, v)`, if filled.
+    pub fn cell(&self, u: i32, v: i32) -> Option<Cell> {
+        read(self.buf, u, v)
+    }
+    /// Extent along `u`.
+    pub fn nu(&self) -> usize {
+        (self.umax - self.umin + 1) as usize
+    }
+    /// Extent along `v`.
+    pub fn nv(&self) -> usize {
+        (self.vmax - self.vmin + 1) as usize
+    }
+}
+
+fn angle_diff_mod_pi(a: f64, b: f64) -> f64 {
+    let pi = core::f64::consts::PI;
+    let mut d = (a - b) % pi;
+    if d < 0.0 {
+        d += pi;
+    }
+    if d > pi / 2.0 { pi - d } else { d }
+}
+
+fn dir_of(v: (f64, f64)) -> f64 {
+    crate::math::atan2(v.1, v.0)
+}
+
+/// Do the candidate's two lines match the two lattice directions (in either pairing)?
+fn lines_match(c: &super::candidates::Candidate, au: (f64, f64), av: (f64, f64), tol: f64) -> bool {
+    let (du, dv) = (dir_of(au), dir_of(av));
+    let straight = angle_diff_mod_pi(c.theta1, du) < tol && angle_diff_mod_pi(c.theta2, dv) < tol;
+    let crossed = angle_diff_mod_pi(c.theta2, du) < tol && angle_diff_mod_pi(c.theta1, dv) < tol;
+    straight || crossed
+}
+
+const LINE_TOL: f64 = 0.3;
+
+/// Nearest unused candidate to `(px, py)` within `radius` whose lines match the lattice vectors.
+#[allow(clippy::too_many_arguments)]
+fn nearest(
+    cands: &Candidates<'_>,
+    map: &[f32],
+    px: f64,
+    py: f64,
+    radius: f64,
+    au: (f64, f64),
+    av: (f64, f64),
+    line_tol: f64,
+) -> Option<usize> {
+    let mut best = None;
+    let mut best_d2 = radius * radius;
+    for k in 0..cands.len() {
+        let c = cands.get(k);
+        let d2 = (c.x - px) * (c.x - px) + (c.y - py) * (c.y - py);
+        if d2 < best_d2 && lines_match(&c, au, av, line_tol) && !is_used(map, k) {
+            best_d2 = d2;
+            best = Some(k);
+        }
+    }
+    best
+}
+
+/// The seed's neighbour along direction `theta` (either sense `sign`).
+fn seed_neighbour(cands: &Candidates<'_>, seed: usize, theta: f64, sign: f64) -> Option<(f64, f64)> {
+    let s = cands.get(seed);
+    let (dx, dy) = (crate::math::cos(theta) * sign, crate::math::sin(theta) * sign);
+    let mut best: Option<(f64, (f64, f64))> = None;
+    for k in 0..cands.len() {
+        if k == seed {
+            continue;
+        }
+        let c = cands.get(k);
+        let (vx, vy) = (c.x - s.x, c.y - s.y);
+        let along = vx * dx + vy * dy;
+        let across = (vx * dy - vy * dx).abs();
+        // Within ~12° of the line, and with the same pair of line directions (±17°).
+        if along <= 2.0 || across > 0.2 * along {
+            continue;
+        }
+        let same = (angle_diff_mod_pi(c.theta1, s.theta1) < LINE_TOL
+            && angle_diff_mod_pi(c.theta2, s.theta2) < LINE_TOL)
+            || (angle_diff_mod_pi(c.theta1, s.theta2) < LINE_TOL && angle_diff_mod_pi(c.theta2, s.theta1) < LINE_TOL);
+        if !same {
+            continue;
+        }
+        if best.is_none_or(|(d, _)| along < d) {
+            best = Some((along, (vx, vy)));
+        }
+    }
+    best.map(|(_, v)| v)
+}
+
+fn clear(buf: &mut [f32]) {
+    for (k, v) in buf.iter_mut().enumerate() {
+        *v = if k % CELL_FIELDS == 0 { EMPTY } else { 0.0 };
+    }
+}
+
+fn norm(v: (f64, f64)) -> f64 {
+    crate::math::sqrt(v.0 * v.0 + v.1 * v.1)
+}
+
+/// Grow a lattice from one seed; returns the number of cells filled and the bounds.
+fn grow_from(
+    cands: &Candidates<'_>,
+    resp: &Small<'_>,
+    seed: usize,
+    map: &mut [f32],
+    queue: &mut [f32],
+) -> Option<(usize, [i32; 4])> {
+    let s = cands.get(seed);
+    let pick = |t: f64| {
+        let f = seed_neighbour(cands, seed, t, 1.0);
+        let b = seed_neighbour(cands, seed, t, -1.0);
+        match (f, b) {
+            (Some(f), _) => Some(f),
+            (None, Some(b)) => Some((-b.0, -b.1)),
+            _ => None,
+        }
+    };
+    let au = pick(s.theta1)?;
+    let av = pick(s.theta2)?;
+    clear(map);
+    write(
+        map,
+        0,
+        0,
+        &Cell {
+            cand: Some(seed),
+            x: s.x,
+            y: s.y,
+            a_u: au,
+            a_v: av,
+        },
+    );
+    let (mut head, mut tail) = (0usize, 0usize);
+    let push = |queue: &mut [f32], tail: &mut usize, u: i32, v: i32| {
+        if let Some(q) = queue.get_mut(*tail * 2..*tail * 2 + 2) {
+            q[0] = u as f32;
+            q[1] = v as f32;
+            *tail += 1;
+        }
+    };
+    push(queue, &mut tail, 0, 0);
+    let mut bounds = [0i32; 4];
+    let mut filled = 1usize;
+    while head < tail {
+        let (u, v) = match queue.get(head * 2..head * 2 + 2) {
+            Some(q) => (q[0] as i32, q[1] as i32),
+            None => break,
+        };
+        head += 1;
+        let Some(c) = read(map, u, v) else { continue };
+        for (du, dv) in [(1i32, 0i32), (-1, 0), (0, 1), (0, -1)] {
+            let (nu, nv) = (u + du, v + dv);
+            if slot(nu, nv).is_none() || read(map, nu, nv).is_some() {
+                continue;
+            }
+            // Keep the lattice within one board's size in each direction.
+            let (lo_u, hi_u) = (bounds[0].min(nu), bounds[1].max(nu));
+            let (lo_v, hi_v) = (bounds[2].min(nv), bounds[3].max(nv));
+            if (hi_u - lo_u) as usize >= MAX_SIDE || (hi_v - lo_v) as usize >= MAX_SIDE {
+                continue;
+            }
+            let px = c.x + du as f64 * c.a_u.0 + dv as f64 * c.a_v.0;
+            let py = c.y + du as f64 * c.a_u.1 + dv as f64 * c.a_v.1;
+            let radius = 0.3 * norm(c.a_u).min(norm(c.a_v));
+            let Some(k) = nearest(cands, map, px, py, radius, c.a_u, c.a_v, LINE_TOL) else {
+                continue;
+            };
+            let n = cands.get(k);
+            let sign = (du + dv) as f64;
+            let step = ((n.x - c.x) * sign, (n.y - c.y) * sign);
+            let (a_u, a_v) = if du != 0 { (step, c.a_v) } else { (c.a_u, step) };
+            write(
+                map,
+                nu,
+                nv,
+                &Cell {
+                    cand: Some(k),
+                    x: n.x,
+                    y: n.y,
+                    a_u,
+                    a_v,
+                },
+            );
+            bounds = [lo_u, hi_u, lo_v, hi_v];
+            filled += 1;
+            push(queue, &mut tail, nu, nv);
+        }
+    }
+    // Second pass over the holes inside the bounds: predict from both sides (or from the
+    // parallelogram of three neighbours at a lattice corner), match with relaxed tolerances —
+    // glare and blur weaken some corners' line estimates — and, if no candidate is there at all,
+    // keep the prediction itself: the sub-pixel fit then decides whether a corner is there.
+    loop {
+        let mut added = false;
+        for v in bounds[2]..=bounds[3] {
+            for u in bounds[0]..=bounds[1] {
+                if read(map, u, v).is_some() {
+                    continue;
+                }
+                let cell = |uu: i32, vv: i32| read(map, uu, vv);
+                let mut pred = None;
+                for (a, b) in [((u - 1, v), (u + 1, v)), ((u, v - 1), (u, v + 1))] {
+                    if let (Some(pa), Some(pb)) = (cell(a.0, a.1), cell(b.0, b.1)) {
+                        pred = Some(((pa.x + pb.x) / 2.0, (pa.y + pb.y) / 2.0, pa.a_u, pa.a_v));
+                        break;
+                    }
+                }
+                if pred.is_none() {
+                    'corners: for du in [-1, 1] {
+                        for dv in [-1, 1] {
+                            if let (Some(a), Some(b), Some(d)) =
+                                (cell(u + du, v), cell(u, v + dv), cell(u + du, v + dv))
+                            {
+                                pred = Some((a.x + b.x - d.x, a.y + b.y - d.y, a.a_u, a.a_v));
+                                break 'corners;
+                            }
+                        }
+                    }
+                }
+                let Some((px, py, au, av)) = pred else { continue };
+                let radius = 0.4 * norm(au).min(norm(av));
+                let found = nearest(cands, map, px, py, radius, au, av, 2.0 * LINE_TOL);
+                let (x, y) = match found {
+                    Some(k) => (cands.get(k).x, cands.get(k).y),
+                    None => response_peak(resp, px, py, radius).unwrap_or((px, py)),
+                };
+                write(
+                    map,
+                    u,
+                    v,
+                    &Cell {
+                        cand: found,
+                        x,
+                        y,
+                        a_u: au,
+                        a_v: av,
+                    },
+                );
+                filled += 1;
+                added = true;
+            }
+        }
+        if !added {
+            break;
+        }
+    }
+    Some((filled, bounds))
+}
+
+/// The strongest positive X-junction response within `radius` (full-frame px) of a point, as a
+/// full-frame position.
+fn response_peak(resp: &Small<'_>, px: f64, py: f64, radius: f64) -> Option<(f64, f64)> {
+    let (sx, sy) = resp.to_small(px, py);
+    let r = (radius / resp.d as f64) as i32 + 1;
+    let (cx, cy) = (libm::round(sx) as i32, libm::round(sy) as i32);
+    let mut best: Option<(f32, i32, i32)> = None;
+    for y in cy - r..=cy + r {
+        for x in cx - r..=cx + r {
+            let v = resp.get(x, y);
+            if v > 0.0 && best.is_none_or(|(b, _, _)| v > b) {
+                best = Some((v, x, y));
+            }
+        }
+    }
+    best.map(|(_, x, y)| resp.to_full(x as f64, y as f64))
+}
+
+/// Grow lattices from the strongest candidates and keep the largest; check it against the board.
+pub fn grow<'a>(
+    cands: &Candidates<'_>,
+    resp: &Small<'_>,
+    board: Board,
+    buf: &'a mut [f32],
+) -> Result<Lattice<'a>, ChessboardError> {
+    let (best_map, queue) = buf.split_at_mut(GRID * GRID * CELL_FIELDS);
+    // Seeds: the strongest candidates, in order (selection without sorting the scratch).
+    const SEEDS: usize = 12;
+    let mut tried = [usize::MAX; SEEDS];
+    let mut best: Option<(usize, [i32; 4], usize)> = None;
+    for t in 0..SEEDS {
+        let mut pick = None;
+        let mut pick_score = f64::NEG_INFINITY;
+        for k in 0..cands.len() {
+            let sc = cands.get(k).score;
+            if sc > pick_score && !tried[..t].contains(&k) {
+                pick_score = sc;
+                pick = Some(k);
+            }
+        }
+        let Some(seed) = pick else { break };
+        tried[t] = seed;
+        if let Some((filled, bounds)) = grow_from(cands, resp, seed, best_map, queue)
+            && best.is_none_or(|(f, _, _)| filled > f)
+        {
+            best = Some((filled, bounds, seed));
+            if filled == board.corners() {
+                break;
+            }
+        }
+    }
+    let Some((filled, bounds, seed)) = best else {
+        return Err(ChessboardError::NotFound);
+    };
+    // Re-grow the best (the map holds the last attempt).
+    let _ = grow_from(cands, resp, seed, best_map, queue);
+    let lattice = Lattice {
+        buf: best_map,
+        umin: bounds[0],
+        umax: bounds[1],
+        vmin: bounds[2],
+        vmax: bounds[3],
+        filled,
+    };
+    if filled < 4 {
+        return Err(ChessboardError::NotFound);
+    }
+    let (nu, nv) = (lattice.nu(), lattice.nv());
+    let fits = (nu == board.cols && nv == board.rows) || (nu == board.rows && nv == board.cols);
+    let within = (nu <= board.cols && nv <= board.rows) || (nu <= board.rows && nv <= board.cols);
+    if !within {
+        return Err(ChessboardError::WrongSize {
+            found_cols: nu,
+            found_rows: nv,
+        });
+    }
+    if !fits || filled < nu * nv {
+        return Err(ChessboardError::PartiallyVisible {
+            found: filled,
+            expected: board.corners(),
+        });
+    }
+    Ok(lattice)
+}

@@ -1,0 +1,179 @@
+//! Labelling the lattice: which lattice axis is the board's `i`, which sense is `+i`, `+j`.
+//!
+//! A `cols × rows` board admits eight labellings of a complete lattice (two axis assignments ×
+//! two senses each). Three rules cut them down:
+//!
+//! 1. **Size** — the `i` axis has `cols` corners (both assignments survive only on square boards).
+//! 2. **Handedness** — the board frame has `z = x × y` pointing away from the camera, so in the
+//!    image (x right, y down) the `i` and `j` directions turn like the image axes:
+//!    `cross(e_i, e_j) > 0`. This removes the mirror labellings.
+//! 3. **Colour** — square `(i, j)` (towards `-i, -j` from corner `(i, j)`) is black exactly when
+//!    `i + j` is even. The vote `S = Σ (-1)^(i+j) (I₋₋ + I₊₊ − I₊₋ − I₋₊)` over all corners, with
+//!    `I±±` sampled a quarter lattice step into each of the four squares around a corner, is
+//!    negative for a consistent labelling. A 180° turn multiplies `S` by `(-1)^(cols+rows)`, so it
+//!    separates the two remaining labellings exactly when `cols + rows` is odd.
+//!
+//! When more than one labelling survives, the one whose corner `(0, 0)` lies nearest the image's
+//! top-left is chosen (a consistent ordering) and the result is flagged ambiguous.
+
+use super::candidates::Small;
+use super::grid::Lattice;
+use super::{Board, ChessboardError, MAX_SIDE};
+
+/// A labelled corner before refinement.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Labelled {
+    /// Position before refinement, full-frame px.
+    pub x: f64,
+    /// Position before refinement, full-frame px.
+    pub y: f64,
+    /// Lattice vector towards `i + 1`, px.
+    pub a_i: (f64, f64),
+    /// Lattice vector towards `j + 1`, px.
+    pub a_j: (f64, f64),
+}
+
+/// The labelled board: corners by `(j, i)`, row-major.
+pub struct Labelling {
+    /// Corners, `j * cols + i`.
+    pub corners: [Labelled; MAX_SIDE * MAX_SIDE],
+    /// Whether the labelling is only unique up to a board symmetry.
+    pub ambiguous: bool,
+}
+
+#[derive(Clone, Copy)]
+struct Map {
+    swap: bool,
+    si: i32,
+    sj: i32,
+}
+
+impl Map {
+    /// Lattice cell of corner (i, j).
+    fn cell(&self, lat: &Lattice<'_>, board: Board, i: usize, j: usize) -> (i32, i32) {
+        let (i, j) = (i as i32, j as i32);
+        let (cols, rows) = (board.cols as i32, board.rows as i32);
+        let ii = if self.si > 0 { i } else { cols - 1 - i };
+        let jj = if self.sj > 0 { j } else { rows - 1 - j };
+        if self.swap {
+            (lat.umin + jj, lat.vmin + ii)
+        } else {
+            (lat.umin + ii, lat.vmin + jj)
+        }
+    }
+}
+
+fn quadrant_vote(s: &Small<'_>, x: f64, y: f64, ai: (f64, f64), aj: (f64, f64)) -> Option<(f64, f64)> {
+    let d = s.d as f64;
+    let sample = |fx: f64, fy: f64| {
+        let (xs, ys) = s.to_small(x + fx, y + fy);
+        s.bilinear(xs, ys)
+    };
+    let (px, py) = (0.25 * (ai.0 + aj.0), 0.25 * (ai.1 + aj.1));
+    let (qx, qy) = (0.25 * (ai.0 - aj.0), 0.25 * (ai.1 - aj.1));
+    let mm = sample(-px, -py);
+    let pp = sample(px, py);
+    let pm = sample(qx, qy);
+    let mp = sample(-qx, -qy);
+    let _ = d;
+    let v = mm + pp - pm - mp;
+    if v.is_finite() { Some((v, v.abs())) } else { None }
+}
+
+/// Assign `(i, j)` to every lattice cell.
+pub fn label(lat: &Lattice<'_>, board: Board, small: &Small<'_>) -> Result<Labelling, ChessboardError> {
+    let mut survivors: [Option<(Map, f64)>; 8] = [None; 8];
+    let mut n = 0;
+    for swap in [false, true] {
+        let (nu, nv) = if swap {
+            (board.rows, board.cols)
+        } else {
+            (board.cols, board.rows)
+        };
+        if lat.nu() != nu || lat.nv() != nv {
+            continue;
+        }
+        for si in [1, -1] {
+            for sj in [1, -1] {
+                let m = Map { swap, si, sj };
+                // Handedness from the lattice vectors at corner (0, 0) → (1, 0) and (0, 1).
+                let p = |i: usize, j: usize| {
+                    let (u, v) = m.cell(lat, board, i, j);
+                    lat.cell(u, v)
+                };
+                let (Some(c00), Some(c10), Some(c01)) = (p(0, 0), p(1, 0), p(0, 1)) else {
+                    return Err(ChessboardError::NotFound);
+                };
+                let ei = (c10.x - c00.x, c10.y - c00.y);
+                let ej = (c01.x - c00.x, c01.y - c00.y);
+                if ei.0 * ej.1 - ei.1 * ej.0 <= 0.0 {
+                    continue;
+                }
+                // Colour vote.
+                let (mut vote, mut total) = (0.0, 0.0);
+                for j in 0..board.rows {
+                    for i in 0..board.cols {
+                        let (u, v) = m.cell(lat, board, i, j);
+                        let Some(cell) = lat.cell(u, v) else { continue };
+                        let c = cell;
+                        let (ai, aj) = if swap {
+                            (cell.a_v, cell.a_u)
+                        } else {
+                            (cell.a_u, cell.a_v)
+                        };
+                        let ai = (ai.0 * si as f64, ai.1 * si as f64);
+                        let aj = (aj.0 * sj as f64, aj.1 * sj as f64);
+                        if let Some((vv, av)) = quadrant_vote(small, c.x, c.y, ai, aj) {
+                            let sign = if (i + j) % 2 == 0 { 1.0 } else { -1.0 };
+                            vote += sign * vv;
+                            total += av;
+                        }
+                    }
+                }
+                // Consistent colour: clearly negative vote (at least half the total agrees).
+                if total > 0.0 && vote < -0.5 * total {
+                    survivors[n] = Some((m, c00.x + c00.y));
+                    n += 1;
+                }
+            }
+        }
+    }
+    if n == 0 {
+        return Err(ChessboardError::NotFound);
+    }
+    let mut best = 0;
+    for k in 1..n {
+        if let (Some((_, a)), Some((_, b))) = (survivors[k], survivors[best])
+            && a < b
+        {
+            best = k;
+        }
+    }
+    let Some((m, _)) = survivors[best] else {
+        return Err(ChessboardError::NotFound);
+    };
+    let mut out = Labelling {
+        corners: [Labelled::default(); MAX_SIDE * MAX_SIDE],
+        ambiguous: n > 1,
+    };
+    for j in 0..board.rows {
+        for i in 0..board.cols {
+            let (u, v) = m.cell(lat, board, i, j);
+            let cell = lat.cell(u, v).ok_or(ChessboardError::NotFound)?;
+            let (ai, aj) = if m.swap {
+                (cell.a_v, cell.a_u)
+            } else {
+                (cell.a_u, cell.a_v)
+            };
+            if let Some(slot) = out.corners.get_mut(j * board.cols + i) {
+                *slot = Labelled {
+                    x: cell.x,
+                    y: cell.y,
+                    a_i: (ai.0 * m.si as f64, ai.1 * m.si as f64),
+                    a_j: (aj.0 * m.sj as f64, aj.1 * m.sj as f64),
+                };
+            }
+        }
+    }
+    Ok(out)
+}

@@ -1,0 +1,249 @@
+//! Chessboard detection: find the inner-corner grid of a `cols × rows` board, label every corner
+//! with its `(i, j)` in the pinned board frame of [`crate::conventions`], and refine each corner
+//! to sub-pixel accuracy by a maximum-likelihood model fit.
+//!
+//! The pipeline, each stage in its own module:
+//!
+//! 1. [`candidates`] — the frame is box-averaged by a factor `D` (chosen from the frame size so the
+//!    working image is about 800 px wide) and an X-junction response in the style of ChESS
+//!    (Bennett & Lasenby 2014) is computed on a 16-sample ring: it is large at chessboard corners
+//!    and negative on edges, blobs and texture. Local maxima become candidates, each with the
+//!    directions of its two grid lines from the sign changes around a finer ring.
+//! 2. [`grid`] — from the strongest candidates, a lattice is grown breadth-first: each known corner
+//!    predicts its four neighbours from its local lattice vectors, and a candidate is accepted only
+//!    near the prediction and with matching line directions. A result that is not a complete
+//!    `cols × rows` rectangle is reported as partly visible, never guessed.
+//! 3. [`identify`] — the lattice axes are assigned to `i` and `j` so that the board frame is
+//!    right-handed as seen from the camera, and the 180° ambiguity is resolved by the colour of the
+//!    squares at the corners (square `(0, 0)` is black). That is only possible when one side has an
+//!    odd and the other an even number of squares; otherwise the ordering is made consistent and
+//!    the result is flagged [`Detection::ambiguous`].
+//! 4. [`refine`] — every corner is refined on the full-resolution frame by Levenberg–Marquardt on
+//!    the intensity model of a blurred X-junction, `m + g·p + a · E(d₁/s) E(d₂/s)`, over a window
+//!    sized from the local square size. The model is point-symmetric about the corner like the
+//!    image it describes, which makes the fit free of the pixel-locking bias of gradient-based
+//!    refiners; the fit's covariance gives each corner's standard uncertainty, and the same
+//!    Fisher information evaluated at the truth is the Cramér–Rao bound ([`refine::corner_crb`]).
+//!
+//! No heap: the caller passes a scratch buffer of [`scratch_len`] `f32`s and an output slice of at
+//! least `cols · rows` [`Corner`]s.
+
+pub mod candidates;
+pub mod grid;
+pub mod identify;
+pub mod refine;
+
+use crate::image::{ImageView, Pixel};
+
+/// Largest number of inner corners per side the detector handles.
+pub const MAX_SIDE: usize = 32;
+
+/// A board to look for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Board {
+    /// Inner corners along `i` (the board's x axis).
+    pub cols: usize,
+    /// Inner corners along `j` (the board's y axis).
+    pub rows: usize,
+}
+
+impl Board {
+    /// A board with `cols × rows` inner corners.
+    pub const fn new(cols: usize, rows: usize) -> Self {
+        Board { cols, rows }
+    }
+
+    /// Number of inner corners.
+    pub const fn corners(&self) -> usize {
+        self.cols * self.rows
+    }
+
+    /// True when the labelling is unique over 360° of roll: one side has an odd and the other an
+    /// even number of squares (`cols + rows` odd).
+    pub const fn uniquely_identifiable(&self) -> bool {
+        (self.cols + self.rows) % 2 == 1
+    }
+
+    /// The artefact-frame position (mm) of corner `(i, j)` for squares of `square_mm`: the origin is
+    /// the centre of the inner-corner grid, `z = 0` on the printed face.
+    pub fn corner_mm(&self, i: usize, j: usize, square_mm: f64) -> [f64; 3] {
+        [
+            (i as f64 - (self.cols as f64 - 1.0) / 2.0) * square_mm,
+            (j as f64 - (self.rows as f64 - 1.0) / 2.0) * square_mm,
+            0.0,
+        ]
+    }
+}
+
+/// One labelled, refined corner.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Corner {
+    /// Index along the board's x axis (`0 .. cols`).
+    pub i: u16,
+    /// Index along the board's y axis (`0 .. rows`).
+    pub j: u16,
+    /// Sub-pixel position, px (OpenCV convention; full-frame coordinates).
+    pub x: f64,
+    /// Sub-pixel position, px.
+    pub y: f64,
+    /// Standard uncertainty of each coordinate from the fit (noise estimated from its
+    /// residuals), px.
+    pub sigma_px: f64,
+}
+
+/// What a successful detection reports besides the corners.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Detection {
+    /// Number of corners written (`cols · rows`), in row-major order of `(j, i)`.
+    pub count: usize,
+    /// True when the board's symmetry leaves the labelling undetermined up to a rotation (the
+    /// ordering is then consistent, not unique): `cols + rows` even, or a square board.
+    pub ambiguous: bool,
+    /// Median local square size, px.
+    pub square_px: f64,
+    /// RMS of the corners' standard uncertainties, px.
+    pub rms_sigma_px: f64,
+    /// Decimation factor used for the search.
+    pub decimation: usize,
+}
+
+/// Why no board was reported.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ChessboardError {
+    /// `cols` or `rows` is below 2 or above [`MAX_SIDE`].
+    InvalidBoard,
+    /// The scratch buffer is shorter than [`scratch_len`].
+    ScratchTooSmall {
+        /// Required length, `f32`s.
+        needed: usize,
+    },
+    /// The output slice holds fewer than `cols · rows` corners.
+    OutputTooSmall {
+        /// Required length.
+        needed: usize,
+    },
+    /// The frame is too small to hold a board the detector can see.
+    FrameTooSmall,
+    /// No chessboard-like lattice was found.
+    NotFound,
+    /// A lattice was found but it is not the whole board (occluded, cut by the frame edge, or too
+    /// oblique): `found` of `expected` corners.
+    PartiallyVisible {
+        /// Corners in the lattice found.
+        found: usize,
+        /// Corners of the board.
+        expected: usize,
+    },
+    /// The lattice found does not match the board (more corners along a side than the board has:
+    /// wrong board size or several boards).
+    WrongSize {
+        /// Lattice extent along its first axis.
+        found_cols: usize,
+        /// Lattice extent along its second axis.
+        found_rows: usize,
+    },
+    /// The sub-pixel fit of a corner failed (too little contrast, or an occluder in its window).
+    RefinementFailed {
+        /// `i` of the corner.
+        i: u16,
+        /// `j` of the corner.
+        j: u16,
+        /// What was wrong with the fit.
+        reason: refine::RefineFailure,
+    },
+}
+
+impl core::fmt::Display for ChessboardError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        use ChessboardError::*;
+        match self {
+            InvalidBoard => write!(f, "board size must be 2..={MAX_SIDE} inner corners per side"),
+            ScratchTooSmall { needed } => write!(f, "scratch buffer too small: {needed} f32 needed"),
+            OutputTooSmall { needed } => write!(f, "output slice too small: {needed} corners needed"),
+            FrameTooSmall => write!(f, "frame too small for chessboard detection"),
+            NotFound => write!(f, "no chessboard found"),
+            PartiallyVisible { found, expected } => {
+                write!(f, "chessboard only partly visible: {found} of {expected} corners")
+            }
+            WrongSize { found_cols, found_rows } => {
+                write!(
+                    f,
+                    "found a {found_cols}x{found_rows} corner lattice, which is not the board"
+                )
+            }
+            RefinementFailed { i, j, reason } => {
+                write!(f, "sub-pixel refinement failed at corner ({i}, {j}): {reason:?}")
+            }
+        }
+    }
+}
+
+/// Decimation factor for a frame: the search runs on an image about 800 px wide.
+pub fn decimation(width: usize, height: usize) -> usize {
+    let m = if width > height { width } else { height };
+    let d = m / 800;
+    if d < 1 { 1 } else { d }
+}
+
+/// Length in `f32`s of the scratch buffer [`detect`] needs for a `width × height` frame.
+pub fn scratch_len(width: usize, height: usize) -> usize {
+    let d = decimation(width, height);
+    let small = (width / d) * (height / d);
+    2 * small + candidates::MAX_CANDIDATES * candidates::FIELDS + grid::scratch_len()
+}
+
+/// Find, label and refine the board. Writes `board.corners()` corners into `out` ordered by
+/// `(j, i)` (row-major, `i` fastest).
+pub fn detect<P: Pixel>(
+    img: &ImageView<'_, P>,
+    board: Board,
+    scratch: &mut [f32],
+    out: &mut [Corner],
+) -> Result<Detection, ChessboardError> {
+    if board.cols < 2 || board.rows < 2 || board.cols > MAX_SIDE || board.rows > MAX_SIDE {
+        return Err(ChessboardError::InvalidBoard);
+    }
+    let needed = scratch_len(img.width(), img.height());
+    if scratch.len() < needed {
+        return Err(ChessboardError::ScratchTooSmall { needed });
+    }
+    if out.len() < board.corners() {
+        return Err(ChessboardError::OutputTooSmall {
+            needed: board.corners(),
+        });
+    }
+    let d = decimation(img.width(), img.height());
+    let (ws, hs) = (img.width() / d, img.height() / d);
+    if ws < 4 * candidates::RING_RADIUS || hs < 4 * candidates::RING_RADIUS {
+        return Err(ChessboardError::FrameTooSmall);
+    }
+    let (small, rest) = scratch.split_at_mut(ws * hs);
+    let (response, rest) = rest.split_at_mut(ws * hs);
+    let (cand_buf, grid_buf) = rest.split_at_mut(candidates::MAX_CANDIDATES * candidates::FIELDS);
+    candidates::downsample(img, d, small);
+    let small_view = candidates::Small {
+        data: small,
+        width: ws,
+        height: hs,
+        d,
+    };
+    candidates::response(&small_view, response);
+    let cands = candidates::find(&small_view, response, cand_buf);
+    if cands.len() < 4 {
+        return Err(ChessboardError::NotFound);
+    }
+    let resp_view = candidates::Small {
+        data: response,
+        width: ws,
+        height: hs,
+        d,
+    };
+    let lattice = grid::grow(&cands, &resp_view, board, grid_buf)?;
+    let labelled = identify::label(&lattice, board, &small_view)?;
+    let det = refine::refine_all(img, &labelled, board, out)?;
+    Ok(Detection { decimation: d, ..det })
+}

@@ -1,0 +1,506 @@
+//! Sub-pixel corner refinement by a maximum-likelihood fit of an X-junction model.
+//!
+//! Near an inner corner a printed chessboard seen through a lens is two straight edges crossing,
+//! blurred by the optics and the pixel area. The model of the grey value at pixel centre `p` is
+//!
+//! ```text
+//! μ(p) = m + g · (p − p₀) + a · E(d₁ / s) · E(d₂ / s),   E(z) = erf(z / √2),
+//! d_k = n_k · (p − c),  n_k = (−sin θ_k, cos θ_k)
+//! ```
+//!
+//! with nine parameters: the corner `c = (cx, cy)`, the line directions `θ₁, θ₂`, the edge blur
+//! `s` (Gaussian PSF and pixel area together), the mean level `m`, a linear illumination gradient
+//! `g` about the window centre `p₀`, and the half contrast `a`. It is exact for a Gaussian blur of
+//! perpendicular edges and a very good approximation otherwise; above all it is point-symmetric
+//! about `c` like the image it describes, so model errors do not move the fitted corner — the fit
+//! has none of the pixel-locking bias of gradient-orthogonality refiners (e.g. OpenCV's
+//! `cornerSubPix`). Least squares on this model is the maximum-likelihood estimate under Gaussian
+//! noise, which reaches the Cramér–Rao bound; the bound for a given model and noise is
+//! [`corner_crb`] (the inverse Fisher information of the same pixels).
+//!
+//! The window is a square of half-width `W = 0.45 ×` the shorter local lattice step (so it never
+//! reaches a neighbouring corner), limited to 3..=40 px; only pixels within a band of `4 s + 2` px
+//! (at least 4) of either edge take part: elsewhere the model is flat and carries no information
+//! about the corner. The fit runs twice, the second time with the window recentred on the first
+//! result.
+
+use nalgebra::{SMatrix, SVector};
+
+use super::identify::Labelling;
+use super::{Board, ChessboardError, Corner, Detection};
+use crate::image::{ImageView, Pixel};
+use crate::lm::{self, Accumulator, InvalidState, LmOptions, Problem};
+use crate::math::{cos, sin, sqrt};
+
+/// Parameters of the X-junction model.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CornerModel {
+    /// Corner x, px.
+    pub cx: f64,
+    /// Corner y, px.
+    pub cy: f64,
+    /// Direction of the first edge, rad.
+    pub theta1: f64,
+    /// Direction of the second edge, rad.
+    pub theta2: f64,
+    /// Edge blur (standard deviation of the equivalent Gaussian), px.
+    pub s: f64,
+    /// Mean grey level at the window centre.
+    pub m: f64,
+    /// Half contrast (sign: positive when the quadrant `d₁ > 0, d₂ > 0` is bright).
+    pub a: f64,
+    /// Illumination gradient along x, grey levels per px.
+    pub gx: f64,
+    /// Illumination gradient along y.
+    pub gy: f64,
+}
+
+const SQRT_2_OVER_PI: f64 = 0.797_884_560_802_865_4;
+
+#[inline]
+fn e(z: f64) -> f64 {
+    libm::erf(z * core::f64::consts::FRAC_1_SQRT_2)
+}
+
+#[inline]
+fn de(z: f64) -> f64 {
+    SQRT_2_OVER_PI * libm::exp(-0.5 * z * z)
+}
+
+impl CornerModel {
+    /// Model value and gradient with respect to the nine parameters at pixel `(x, y)`, for a
+    /// window centred at `(x0, y0)`.
+    #[inline]
+    pub fn eval(&self, x: f64, y: f64, x0: f64, y0: f64) -> (f64, SVector<f64, 9>) {
+        self.prepare().eval(x, y, x0, y0)
+    }
+
+    /// The model with its trigonometry evaluated once (for loops over pixels).
+    pub fn prepare(&self) -> Prepared {
+        Prepared {
+            m: *self,
+            s1: sin(self.theta1),
+            c1: cos(self.theta1),
+            s2: sin(self.theta2),
+            c2: cos(self.theta2),
+            inv_s: 1.0 / self.s,
+        }
+    }
+
+    fn to_vec(self) -> SVector<f64, 9> {
+        SVector::<f64, 9>::from_column_slice(&[
+            self.cx,
+            self.cy,
+            self.theta1,
+            self.theta2,
+            self.s,
+            self.m,
+            self.a,
+            self.gx,
+            self.gy,
+        ])
+    }
+
+    fn from_vec(v: &SVector<f64, 9>) -> Self {
+        CornerModel {
+            cx: v[0],
+            cy: v[1],
+            theta1: v[2],
+            theta2: v[3],
+            s: v[4],
+            m: v[5],
+            a: v[6],
+            gx: v[7],
+            gy: v[8],
+        }
+    }
+}
+
+/// A [`CornerModel`] with `sin`, `cos` and `1/s` computed once.
+#[derive(Clone, Copy, Debug)]
+pub struct Prepared {
+    m: CornerModel,
+    s1: f64,
+    c1: f64,
+    s2: f64,
+    c2: f64,
+    inv_s: f64,
+}
+
+impl Prepared {
+    /// Signed distances of a pixel to the two edges.
+    #[inline]
+    pub fn distances(&self, x: f64, y: f64) -> (f64, f64) {
+        let (px, py) = (x - self.m.cx, y - self.m.cy);
+        (-self.s1 * px + self.c1 * py, -self.s2 * px + self.c2 * py)
+    }
+
+    /// Model value only.
+    #[inline]
+    pub fn value(&self, x: f64, y: f64, x0: f64, y0: f64) -> f64 {
+        let (d1, d2) = self.distances(x, y);
+        let m = &self.m;
+        m.m + m.gx * (x - x0) + m.gy * (y - y0) + m.a * e(d1 * self.inv_s) * e(d2 * self.inv_s)
+    }
+
+    /// Model value and gradient (see [`CornerModel::eval`]).
+    #[inline]
+    pub fn eval(&self, x: f64, y: f64, x0: f64, y0: f64) -> (f64, SVector<f64, 9>) {
+        let (s1, c1, s2, c2, inv_s) = (self.s1, self.c1, self.s2, self.c2, self.inv_s);
+        let m = &self.m;
+        let (px, py) = (x - m.cx, y - m.cy);
+        let d1 = -s1 * px + c1 * py;
+        let d2 = -s2 * px + c2 * py;
+        let (z1, z2) = (d1 * inv_s, d2 * inv_s);
+        let (e1, e2) = (e(z1), e(z2));
+        let (g1, g2) = (de(z1), de(z2));
+        let v = m.m + m.gx * (x - x0) + m.gy * (y - y0) + m.a * e1 * e2;
+        let a1 = m.a * g1 * e2 * inv_s; // ∂μ/∂d₁
+        let a2 = m.a * e1 * g2 * inv_s; // ∂μ/∂d₂
+        let mut j = SVector::<f64, 9>::zeros();
+        // ∂d_k/∂c = -n_k = (s_k, -c_k)
+        j[0] = a1 * s1 + a2 * s2;
+        j[1] = -a1 * c1 - a2 * c2;
+        // ∂d_k/∂θ_k = -(c_k px + s_k py)
+        j[2] = -a1 * (c1 * px + s1 * py);
+        j[3] = -a2 * (c2 * px + s2 * py);
+        j[4] = -(a1 * z1 + a2 * z2);
+        j[5] = 1.0;
+        j[6] = e1 * e2;
+        j[7] = x - x0;
+        j[8] = y - y0;
+        (v, j)
+    }
+}
+
+/// The pixels a fit uses: a square window and the band around the edges of a reference model.
+#[derive(Clone, Copy, Debug)]
+pub struct Window {
+    /// Centre x (integer pixel).
+    pub x0: i64,
+    /// Centre y (integer pixel).
+    pub y0: i64,
+    /// Half-width, px.
+    pub half: i64,
+    /// Band half-width around each edge, px.
+    pub band: f64,
+    /// The model whose edges define the band.
+    pub reference: CornerModel,
+}
+
+impl Window {
+    fn contains(&self, r: &Prepared, x: i64, y: i64) -> bool {
+        let (d1, d2) = r.distances(x as f64, y as f64);
+        d1.abs() <= self.band || d2.abs() <= self.band
+    }
+}
+
+struct Fit<'a, P: Pixel> {
+    img: &'a ImageView<'a, P>,
+    win: Window,
+}
+
+impl<P: Pixel> Fit<'_, P> {
+    fn for_each(&self, mut f: impl FnMut(f64, f64, f64)) {
+        let w = &self.win;
+        let r = w.reference.prepare();
+        let (ox, oy) = self.img.origin();
+        for y in (w.y0 - w.half)..=(w.y0 + w.half) {
+            if y < 0 {
+                continue;
+            }
+            let row = self.img.row(y as usize);
+            for x in (w.x0 - w.half)..=(w.x0 + w.half) {
+                if x < 0 || !w.contains(&r, x, y) {
+                    continue;
+                }
+                if let Some(p) = row.get(x as usize) {
+                    f((x + ox as i64) as f64, (y + oy as i64) as f64, p.to_f64());
+                }
+            }
+        }
+    }
+}
+
+impl<P: Pixel> Problem<9> for Fit<'_, P> {
+    type State = SVector<f64, 9>;
+
+    fn evaluate(&self, v: &SVector<f64, 9>, acc: &mut Accumulator<9>) -> Result<(), InvalidState> {
+        let model = CornerModel::from_vec(v);
+        if !(model.s > 0.05) || !v.iter().all(|x| x.is_finite()) {
+            return Err(InvalidState);
+        }
+        let m = model.prepare();
+        let (ox, oy) = self.img.origin();
+        let (x0, y0) = ((self.win.x0 + ox as i64) as f64, (self.win.y0 + oy as i64) as f64);
+        let want = acc.want_jacobian();
+        self.for_each(|x, y, obs| {
+            if want {
+                let (mu, j) = m.eval(x, y, x0, y0);
+                acc.push(
+                    &SVector::<f64, 1>::new(mu - obs),
+                    &SMatrix::<f64, 1, 9>::from_row_slice(j.as_slice()),
+                );
+            } else {
+                acc.push_residual(&SVector::<f64, 1>::new(m.value(x, y, x0, y0) - obs));
+            }
+        });
+        Ok(())
+    }
+
+    fn retract(&self, v: &SVector<f64, 9>, d: &SVector<f64, 9>) -> SVector<f64, 9> {
+        v + d
+    }
+
+    /// Steps measured by how far they move the model's geometry, in px: the corner, the edge
+    /// ends at the window border (angle × half-width) and the blur. Levels and gradients do not
+    /// count: the fit is converged when the geometry has stopped moving.
+    fn step_size(&self, _v: &SVector<f64, 9>, d: &SVector<f64, 9>) -> f64 {
+        let w = self.win.half as f64;
+        let mut m = crate::math::abs(d[0]).max(crate::math::abs(d[1]));
+        m = m.max(crate::math::abs(d[2]) * w).max(crate::math::abs(d[3]) * w);
+        m.max(crate::math::abs(d[4]))
+    }
+}
+
+/// Why a corner fit was rejected.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum RefineFailure {
+    /// Fewer than 16 usable pixels in the window (corner at the frame edge).
+    TooFewPixels,
+    /// The least-squares fit did not converge (why the solver stopped).
+    NotConverged(crate::lm::Termination),
+    /// The information matrix is singular (no structure in the window).
+    Singular,
+    /// The fitted corner left its window: the start was not near a corner.
+    Moved,
+    /// The fitted blur is implausible for the window.
+    Blur,
+    /// The X-junction's contrast is not significant (below 10 of its standard uncertainties).
+    Contrast,
+}
+
+/// Fit result for one corner.
+#[derive(Clone, Copy, Debug)]
+pub struct CornerFit {
+    /// The fitted model.
+    pub model: CornerModel,
+    /// Standard uncertainties of `cx`, `cy` (noise from the residuals), px.
+    pub sigma_xy: [f64; 2],
+    /// Residual standard deviation, grey levels.
+    pub noise: f64,
+    /// Standard uncertainty of the contrast `a`, grey levels.
+    pub sigma_a: f64,
+    /// Pixels used.
+    pub pixels: usize,
+}
+
+/// Fit the model in the window once.
+fn fit_once<P: Pixel>(img: &ImageView<'_, P>, start: CornerModel, win: Window) -> Result<CornerFit, RefineFailure> {
+    let problem = Fit { img, win };
+    // Linear start for m and a (the other parameters fixed).
+    let mut start = start;
+    {
+        let (mut s11, mut s12, mut s22, mut b1, mut b2, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0, 0usize);
+        let (ox, oy) = img.origin();
+        let (x0, y0) = ((win.x0 + ox as i64) as f64, (win.y0 + oy as i64) as f64);
+        let base = CornerModel {
+            m: 0.0,
+            a: 1.0,
+            gx: 0.0,
+            gy: 0.0,
+            ..start
+        }
+        .prepare();
+        problem.for_each(|x, y, obs| {
+            let f = base.value(x, y, x0, y0);
+            s11 += 1.0;
+            s12 += f;
+            s22 += f * f;
+            b1 += obs;
+            b2 += f * obs;
+            n += 1;
+        });
+        let det = s11 * s22 - s12 * s12;
+        if n < 16 || !(det > 0.0) {
+            return Err(RefineFailure::TooFewPixels);
+        }
+        start.m = (s22 * b1 - s12 * b2) / det;
+        start.a = (s11 * b2 - s12 * b1) / det;
+    }
+    // Stop when the geometry moves by less than 1e-7 px (far below any achievable precision).
+    let opts = LmOptions {
+        max_iterations: 60,
+        step_tol: 1e-7,
+        ..LmOptions::default()
+    };
+    let rep = lm::solve(&problem, start.to_vec(), &opts);
+    if !rep.termination.converged() {
+        return Err(RefineFailure::NotConverged(rep.termination));
+    }
+    let acc = lm::normal_equations(&problem, &rep.state, opts.loss)
+        .map_err(|_| RefineFailure::NotConverged(crate::lm::Termination::NonFinite))?;
+    let n = acc.residual_count();
+    if n <= 9 {
+        return Err(RefineFailure::TooFewPixels);
+    }
+    let noise2 = 2.0 * acc.cost() / (n - 9) as f64;
+    let cov = acc.jtj().try_inverse().ok_or(RefineFailure::Singular)?;
+    let model = CornerModel::from_vec(&rep.state);
+    let vx = cov[(0, 0)] * noise2;
+    let vy = cov[(1, 1)] * noise2;
+    if !(vx >= 0.0 && vy >= 0.0) {
+        return Err(RefineFailure::Singular);
+    }
+    let va = (cov[(6, 6)] * noise2).max(0.0);
+    Ok(CornerFit {
+        model,
+        sigma_xy: [sqrt(vx), sqrt(vy)],
+        noise: sqrt(noise2),
+        sigma_a: sqrt(va),
+        pixels: n,
+    })
+}
+
+/// Window half-width for a local lattice step (shorter side) in px.
+pub fn window_half_width(step_px: f64) -> i64 {
+    let w = (0.45 * step_px) as i64;
+    w.clamp(3, 40)
+}
+
+/// Refine one corner from a start model: two passes (the second recentred). `step_px` is the
+/// shorter local lattice step.
+pub fn refine_corner<P: Pixel>(
+    img: &ImageView<'_, P>,
+    start: CornerModel,
+    step_px: f64,
+) -> Result<CornerFit, RefineFailure> {
+    let half = window_half_width(step_px);
+    let mut model = start;
+    let mut fit = None;
+    for pass in 0..2 {
+        let band_s = if pass == 0 { 1.5 } else { model.s };
+        let band = (4.0 * band_s + 2.0).max(4.0).min(half as f64);
+        let (ox, oy) = img.origin();
+        let win = Window {
+            x0: libm::round(model.cx) as i64 - ox as i64,
+            y0: libm::round(model.cy) as i64 - oy as i64,
+            half,
+            band,
+            reference: CornerModel {
+                cx: model.cx - ox as f64,
+                cy: model.cy - oy as f64,
+                ..model
+            },
+        };
+        let f = fit_once(img, model, win)?;
+        // The corner must stay inside its window and the blur be plausible.
+        let (dx, dy) = (f.model.cx - start.cx, f.model.cy - start.cy);
+        let moved = sqrt(dx * dx + dy * dy);
+        if moved > 0.5 * half as f64 {
+            return Err(RefineFailure::Moved);
+        }
+        if !(f.model.s < half as f64) {
+            return Err(RefineFailure::Blur);
+        }
+        // The X must be there: its contrast at least 10 of its own standard uncertainties (a
+        // featureless or edge-only window fails this; a real, imperfect print passes easily).
+        if !(f.model.a.abs() > 10.0 * f.sigma_a) {
+            return Err(RefineFailure::Contrast);
+        }
+        model = f.model;
+        fit = Some(f);
+    }
+    fit.ok_or(RefineFailure::NotConverged(crate::lm::Termination::IterationLimit))
+}
+
+/// Cramér–Rao bound of the corner position for the model `truth` observed with Gaussian noise
+/// of `noise_sigma` grey levels in `window`: the `(cx, cy)` standard deviations from the inverse
+/// Fisher information `σ² (JᵀJ)⁻¹` of the same pixels. Returns `None` if the information matrix is
+/// singular. (The pixel set is what the refiner uses, so the bound and the estimator are compared
+/// on equal terms.)
+pub fn corner_crb<P: Pixel>(
+    img: &ImageView<'_, P>,
+    truth: CornerModel,
+    window: Window,
+    noise_sigma: f64,
+) -> Option<[f64; 2]> {
+    let problem = Fit { img, win: window };
+    let acc = lm::normal_equations(&problem, &truth.to_vec(), crate::lm::Loss::Squared).ok()?;
+    let cov = acc.jtj().try_inverse()?;
+    let v = noise_sigma * noise_sigma;
+    let (vx, vy) = (cov[(0, 0)] * v, cov[(1, 1)] * v);
+    if vx >= 0.0 && vy >= 0.0 {
+        Some([sqrt(vx), sqrt(vy)])
+    } else {
+        None
+    }
+}
+
+fn norm2(v: (f64, f64)) -> f64 {
+    sqrt(v.0 * v.0 + v.1 * v.1)
+}
+
+/// Refine every labelled corner and write the output.
+pub fn refine_all<P: Pixel>(
+    img: &ImageView<'_, P>,
+    lab: &Labelling,
+    board: Board,
+    out: &mut [Corner],
+) -> Result<Detection, ChessboardError> {
+    let mut steps = [0.0f64; super::MAX_SIDE * super::MAX_SIDE];
+    let mut sum_var = 0.0;
+    let n = board.corners();
+    for j in 0..board.rows {
+        for i in 0..board.cols {
+            let k = j * board.cols + i;
+            let l = lab.corners.get(k).copied().unwrap_or_default();
+            let step = {
+                let (a, b) = (norm2(l.a_i), norm2(l.a_j));
+                if a < b { a } else { b }
+            };
+            let start = CornerModel {
+                cx: l.x,
+                cy: l.y,
+                theta1: crate::math::atan2(l.a_i.1, l.a_i.0),
+                theta2: crate::math::atan2(l.a_j.1, l.a_j.0),
+                s: 1.0,
+                m: 0.0,
+                a: 0.0,
+                gx: 0.0,
+                gy: 0.0,
+            };
+            let fit = refine_corner(img, start, step).map_err(|reason| ChessboardError::RefinementFailed {
+                i: i as u16,
+                j: j as u16,
+                reason,
+            })?;
+            let sigma = sqrt(0.5 * (fit.sigma_xy[0] * fit.sigma_xy[0] + fit.sigma_xy[1] * fit.sigma_xy[1]));
+            if let Some(o) = out.get_mut(k) {
+                *o = Corner {
+                    i: i as u16,
+                    j: j as u16,
+                    x: fit.model.cx,
+                    y: fit.model.cy,
+                    sigma_px: sigma,
+                };
+            }
+            if let Some(s) = steps.get_mut(k) {
+                *s = step;
+            }
+            sum_var += sigma * sigma;
+        }
+    }
+    // Median local step (in-place unstable sort: no allocation).
+    let used = &mut steps[..n];
+    used.sort_unstable_by(|a, b| a.total_cmp(b));
+    let square_px = used.get(n / 2).copied().unwrap_or(0.0);
+    Ok(Detection {
+        count: n,
+        ambiguous: lab.ambiguous,
+        square_px,
+        rms_sigma_px: sqrt(sum_var / n as f64),
+        decimation: 1,
+    })
+}

@@ -91,6 +91,8 @@ pub struct Corner {
     /// Standard uncertainty of each coordinate from the fit (noise estimated from its
     /// residuals), px.
     pub sigma_px: f64,
+    /// Half-width of the refinement window chosen from the local square size, px.
+    pub half_window_px: u16,
 }
 
 /// What a successful detection reports besides the corners.

@@ -294,6 +294,8 @@ pub struct CornerFit {
     pub sigma_a: f64,
     /// Pixels used.
     pub pixels: usize,
+    /// Half-width of the window, px.
+    pub half_window_px: u16,
 }
 
 /// Fit the model in the window once.
@@ -360,6 +362,7 @@ fn fit_once<P: Pixel>(img: &ImageView<'_, P>, start: CornerModel, win: Window) -
         noise: sqrt(noise2),
         sigma_a: sqrt(va),
         pixels: n,
+        half_window_px: win.half as u16,
     })
 }
 
@@ -367,6 +370,36 @@ fn fit_once<P: Pixel>(img: &ImageView<'_, P>, start: CornerModel, win: Window) -
 pub fn window_half_width(step_px: f64) -> i64 {
     let w = (0.45 * step_px) as i64;
     w.clamp(3, 40)
+}
+
+/// The fit window around `model` (full-frame coordinates in the model; the window is in the
+/// view's coordinates): half-width `half`, band `4 s + 2` px (at least 4, at most `half`).
+pub fn window_for<P: Pixel>(img: &ImageView<'_, P>, model: &CornerModel, half: i64, band_s: f64) -> Window {
+    let band = (4.0 * band_s + 2.0).max(4.0).min(half as f64);
+    let (ox, oy) = img.origin();
+    Window {
+        x0: libm::round(model.cx) as i64 - ox as i64,
+        y0: libm::round(model.cy) as i64 - oy as i64,
+        half,
+        band,
+        reference: CornerModel {
+            cx: model.cx - ox as f64,
+            cy: model.cy - oy as f64,
+            ..*model
+        },
+    }
+}
+
+/// The Cramér–Rao bound for the window the refiner's final pass uses around `model` (see
+/// [`corner_crb`]): `half_window_px` as reported in [`Corner`], `noise_sigma` the pixel noise.
+pub fn corner_crb_for_window<P: Pixel>(
+    img: &ImageView<'_, P>,
+    model: CornerModel,
+    half_window_px: u16,
+    noise_sigma: f64,
+) -> Option<[f64; 2]> {
+    let win = window_for(img, &model, half_window_px as i64, model.s);
+    corner_crb(img, model, win, noise_sigma)
 }
 
 /// Refine one corner from a start model: two passes (the second recentred). `step_px` is the
@@ -381,19 +414,7 @@ pub fn refine_corner<P: Pixel>(
     let mut fit = None;
     for pass in 0..2 {
         let band_s = if pass == 0 { 1.5 } else { model.s };
-        let band = (4.0 * band_s + 2.0).max(4.0).min(half as f64);
-        let (ox, oy) = img.origin();
-        let win = Window {
-            x0: libm::round(model.cx) as i64 - ox as i64,
-            y0: libm::round(model.cy) as i64 - oy as i64,
-            half,
-            band,
-            reference: CornerModel {
-                cx: model.cx - ox as f64,
-                cy: model.cy - oy as f64,
-                ..model
-            },
-        };
+        let win = window_for(img, &model, half, band_s);
         let f = fit_once(img, model, win)?;
         // The corner must stay inside its window and the blur be plausible.
         let (dx, dy) = (f.model.cx - start.cx, f.model.cy - start.cy);
@@ -484,6 +505,7 @@ pub fn refine_all<P: Pixel>(
                     x: fit.model.cx,
                     y: fit.model.cy,
                     sigma_px: sigma,
+                    half_window_px: fit.half_window_px,
                 };
             }
             if let Some(s) = steps.get_mut(k) {

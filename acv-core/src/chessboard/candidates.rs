@@ -127,14 +127,27 @@ pub fn downsample<P: Pixel>(img: &ImageView<'_, P>, d: usize, out: &mut [f32]) {
 
 /// The X-junction response of every working pixel (zero within the ring radius of the border).
 pub fn response(s: &Small<'_>, out: &mut [f32]) {
-    let r = RING_RADIUS as i32;
-    let (w, h) = (s.width as i32, s.height as i32);
+    let r = RING_RADIUS;
+    let (w, h) = (s.width, s.height);
     out.iter_mut().for_each(|v| *v = 0.0);
+    if w <= 2 * r || h <= 2 * r || s.data.len() < w * h || out.len() < w * h {
+        return;
+    }
+    // Ring offsets as linear indices; every access below stays inside the frame because x and y
+    // keep `r` pixels from the border.
+    let mut off = [0isize; 16];
+    for (k, (dx, dy)) in RING.iter().enumerate() {
+        off[k] = *dy as isize * w as isize + *dx as isize;
+    }
+    let d = s.data;
+    let at = |i: isize| d.get(i as usize).copied().unwrap_or(0.0);
     for y in r..h - r {
+        let row0 = (y * w) as isize;
         for x in r..w - r {
+            let c = row0 + x as isize;
             let mut ring = [0.0f32; 16];
-            for (k, (dx, dy)) in RING.iter().enumerate() {
-                ring[k] = s.get(x + dx, y + dy);
+            for k in 0..16 {
+                ring[k] = at(c + off[k]);
             }
             let mut sum = 0.0;
             for n in 0..4 {
@@ -145,10 +158,9 @@ pub fn response(s: &Small<'_>, out: &mut [f32]) {
                 diff += (ring[n] - ring[n + 8]).abs();
             }
             let ring_mean: f32 = ring.iter().sum::<f32>() / 16.0;
-            let centre = (s.get(x, y) + s.get(x - 1, y) + s.get(x + 1, y) + s.get(x, y - 1) + s.get(x, y + 1)) / 5.0;
-            let v = sum - diff - 16.0 * (ring_mean - centre).abs();
-            if let Some(o) = out.get_mut((y * w + x) as usize) {
-                *o = v;
+            let centre = (at(c) + at(c - 1) + at(c + 1) + at(c - w as isize) + at(c + w as isize)) / 5.0;
+            if let Some(o) = out.get_mut(c as usize) {
+                *o = sum - diff - 16.0 * (ring_mean - centre).abs();
             }
         }
     }

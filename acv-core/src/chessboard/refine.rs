@@ -57,14 +57,20 @@ pub struct CornerModel {
 
 const SQRT_2_OVER_PI: f64 = 0.797_884_560_802_865_4;
 
+/// `E(z) = erf(z/√2)` and its derivative `E'(z) = √(2/π) e^{-z²/2}`, both exact (`libm`): the
+/// Jacobian must be the derivative of the very function whose residuals are minimised, or the
+/// solver cannot settle on real images whose residuals are not small.
 #[inline]
-fn e(z: f64) -> f64 {
-    libm::erf(z * core::f64::consts::FRAC_1_SQRT_2)
+fn e_and_de(z: f64) -> (f64, f64) {
+    (
+        libm::erf(z * core::f64::consts::FRAC_1_SQRT_2),
+        SQRT_2_OVER_PI * libm::exp(-0.5 * z * z),
+    )
 }
 
 #[inline]
-fn de(z: f64) -> f64 {
-    SQRT_2_OVER_PI * libm::exp(-0.5 * z * z)
+fn e(z: f64) -> f64 {
+    libm::erf(z * core::f64::consts::FRAC_1_SQRT_2)
 }
 
 impl CornerModel {
@@ -152,8 +158,7 @@ impl Prepared {
         let d1 = -s1 * px + c1 * py;
         let d2 = -s2 * px + c2 * py;
         let (z1, z2) = (d1 * inv_s, d2 * inv_s);
-        let (e1, e2) = (e(z1), e(z2));
-        let (g1, g2) = (de(z1), de(z2));
+        let ((e1, g1), (e2, g2)) = (e_and_de(z1), e_and_de(z2));
         let v = m.m + m.gx * (x - x0) + m.gy * (y - y0) + m.a * e1 * e2;
         let a1 = m.a * g1 * e2 * inv_s; // ∂μ/∂d₁
         let a2 = m.a * e1 * g2 * inv_s; // ∂μ/∂d₂

@@ -18,7 +18,7 @@
 
 use super::candidates::Small;
 use super::grid::Lattice;
-use super::{Board, ChessboardError, MAX_SIDE};
+use super::{Board, ChessboardError};
 
 /// A labelled corner before refinement.
 #[derive(Clone, Copy, Debug, Default)]
@@ -33,12 +33,37 @@ pub struct Labelled {
     pub a_j: (f64, f64),
 }
 
-/// The labelled board: corners by `(j, i)`, row-major.
-pub struct Labelling {
-    /// Corners, `j * cols + i`.
-    pub corners: [Labelled; MAX_SIDE * MAX_SIDE],
+/// The labelled board: a view of the lattice through the chosen labelling (no copy, so no
+/// storage beyond the lattice's own).
+pub struct Labelling<'a> {
+    lat: &'a Lattice<'a>,
+    map: Map,
+    board: Board,
     /// Whether the labelling is only unique up to a board symmetry.
     pub ambiguous: bool,
+}
+
+impl Labelling<'_> {
+    /// Corner `(i, j)` before refinement, if it is on the board.
+    pub fn corner(&self, i: usize, j: usize) -> Option<Labelled> {
+        if i >= self.board.cols || j >= self.board.rows {
+            return None;
+        }
+        let m = self.map;
+        let (u, v) = m.cell(self.lat, self.board, i, j);
+        let cell = self.lat.cell(u, v)?;
+        let (ai, aj) = if m.swap {
+            (cell.a_v, cell.a_u)
+        } else {
+            (cell.a_u, cell.a_v)
+        };
+        Some(Labelled {
+            x: cell.x,
+            y: cell.y,
+            a_i: (ai.0 * m.si as f64, ai.1 * m.si as f64),
+            a_j: (aj.0 * m.sj as f64, aj.1 * m.sj as f64),
+        })
+    }
 }
 
 #[derive(Clone, Copy)]
@@ -81,7 +106,7 @@ fn quadrant_vote(s: &Small<'_>, x: f64, y: f64, ai: (f64, f64), aj: (f64, f64)) 
 }
 
 /// Assign `(i, j)` to every lattice cell.
-pub fn label(lat: &Lattice<'_>, board: Board, small: &Small<'_>) -> Result<Labelling, ChessboardError> {
+pub fn label<'a>(lat: &'a Lattice<'a>, board: Board, small: &Small<'_>) -> Result<Labelling<'a>, ChessboardError> {
     let mut survivors: [Option<(Map, f64)>; 8] = [None; 8];
     let mut n = 0;
     for swap in [false, true] {
@@ -152,27 +177,17 @@ pub fn label(lat: &Lattice<'_>, board: Board, small: &Small<'_>) -> Result<Label
     let Some((m, _)) = survivors[best] else {
         return Err(ChessboardError::NotFound);
     };
-    let mut out = Labelling {
-        corners: [Labelled::default(); MAX_SIDE * MAX_SIDE],
+    let out = Labelling {
+        lat,
+        map: m,
+        board,
         ambiguous: n > 1,
     };
+    // Every corner of the board must be a lattice cell (guaranteed by the size check; kept as a
+    // typed error rather than an assumption).
     for j in 0..board.rows {
         for i in 0..board.cols {
-            let (u, v) = m.cell(lat, board, i, j);
-            let cell = lat.cell(u, v).ok_or(ChessboardError::NotFound)?;
-            let (ai, aj) = if m.swap {
-                (cell.a_v, cell.a_u)
-            } else {
-                (cell.a_u, cell.a_v)
-            };
-            if let Some(slot) = out.corners.get_mut(j * board.cols + i) {
-                *slot = Labelled {
-                    x: cell.x,
-                    y: cell.y,
-                    a_i: (ai.0 * m.si as f64, ai.1 * m.si as f64),
-                    a_j: (aj.0 * m.sj as f64, aj.1 * m.sj as f64),
-                };
-            }
+            out.corner(i, j).ok_or(ChessboardError::NotFound)?;
         }
     }
     Ok(out)

@@ -471,17 +471,21 @@ fn norm2(v: (f64, f64)) -> f64 {
 /// Refine every labelled corner and write the output.
 pub fn refine_all<P: Pixel>(
     img: &ImageView<'_, P>,
-    lab: &Labelling,
+    lab: &Labelling<'_>,
     board: Board,
     out: &mut [Corner],
 ) -> Result<Detection, ChessboardError> {
-    let mut steps = [0.0f64; super::MAX_SIDE * super::MAX_SIDE];
+    // The square size figure is the median over up to 64 corners sampled evenly (a fixed
+    // stack array: no storage that grows with the board).
+    const SAMPLES: usize = 64;
+    let mut steps = [0.0f64; SAMPLES];
+    let mut ns = 0usize;
     let mut sum_var = 0.0;
     let n = board.corners();
     for j in 0..board.rows {
         for i in 0..board.cols {
             let k = j * board.cols + i;
-            let l = lab.corners.get(k).copied().unwrap_or_default();
+            let l = lab.corner(i, j).ok_or(ChessboardError::NotFound)?;
             let step = {
                 let (a, b) = (norm2(l.a_i), norm2(l.a_j));
                 if a < b { a } else { b }
@@ -513,16 +517,18 @@ pub fn refine_all<P: Pixel>(
                     half_window_px: fit.half_window_px,
                 };
             }
-            if let Some(s) = steps.get_mut(k) {
+            if k * SAMPLES / board.corners() >= ns
+                && let Some(s) = steps.get_mut(ns)
+            {
                 *s = step;
+                ns += 1;
             }
             sum_var += sigma * sigma;
         }
     }
-    // Median local step (in-place unstable sort: no allocation).
-    let used = &mut steps[..n];
+    let used = &mut steps[..ns];
     used.sort_unstable_by(|a, b| a.total_cmp(b));
-    let square_px = used.get(n / 2).copied().unwrap_or(0.0);
+    let square_px = used.get(ns / 2).copied().unwrap_or(0.0);
     Ok(Detection {
         count: n,
         ambiguous: lab.ambiguous,

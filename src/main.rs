@@ -5,6 +5,11 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod detect;
+mod frame_io;
+mod render;
+mod spot;
+
 #[derive(Parser)]
 #[command(
     name = "acv",
@@ -23,6 +28,33 @@ enum Command {
         /// The case file.
         case: PathBuf,
     },
+    /// Render an acv-sim scene ({"board": ...} or {"spot": ...}) to a PGM or PNG frame.
+    Render {
+        /// The scene file (JSON).
+        scene: PathBuf,
+        /// The frame to write; the format follows the extension (.pgm or .png).
+        out: PathBuf,
+        /// Also write the exact truth (JSON) here.
+        #[arg(long, value_name = "TRUTH.json")]
+        truth: Option<PathBuf>,
+    },
+    /// Find the autocollimation spot in a frame (PGM or PNG) and give the mirror normal and tilts.
+    Spot {
+        /// The frame.
+        image: PathBuf,
+        /// Autocollimator and finder settings (JSON); without it the instrument's defaults
+        /// (f = 50 mm / 3.45 µm, zero at the image centre, gain estimated).
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+    },
+    /// Find, label and refine the inner corners of a chessboard in a frame (PGM or PNG).
+    Detect {
+        /// The frame.
+        image: PathBuf,
+        /// Inner corners, COLSxROWS (for example 9x6).
+        #[arg(long, value_name = "COLSxROWS")]
+        board: String,
+    },
 }
 
 fn run(cli: Cli) -> Result<String, String> {
@@ -33,11 +65,33 @@ fn run(cli: Cli) -> Result<String, String> {
             let r = acvision::resect::solve(&c).map_err(|e| e.to_string())?;
             Ok(acvision::resect::result_json(&r).to_string())
         }
+        Command::Render { scene, out, truth } => render::run(&scene, &out, truth.as_deref())
+            .map(|v| v.to_string())
+            .map_err(|e| format!("render: {e}")),
+        Command::Spot { image, config } => spot::run(&image, config.as_deref())
+            .map(|v| v.to_string())
+            .map_err(|e| format!("spot: {e}")),
+        Command::Detect { image, board } => detect::run(&image, &board)
+            .map(|v| v.to_string())
+            .map_err(|e| format!("detect: {e}")),
     }
 }
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) if !e.use_stderr() => e.exit(), // --help, --version
+        Err(e) => {
+            // A usage error in one line too: clap's message up to its usage block, without
+            // its "error: " prefix.
+            let text = e.to_string();
+            let msg = text.split("\n\nUsage").next().unwrap_or_default();
+            let msg = msg.split_whitespace().collect::<Vec<_>>().join(" ");
+            eprintln!("acv: {} (try --help)", msg.trim_start_matches("error: "));
+            return ExitCode::from(2);
+        }
+    };
+    match run(cli) {
         Ok(out) => {
             println!("{out}");
             ExitCode::SUCCESS

@@ -19,7 +19,10 @@ fn main() {
         // 0.1 px steps of the image position (5 m / 14 492.75 px = 0.345 mm per px), a small
         // rotation so that rows and columns sample every phase.
         let shift_mm = 0.1 * k as f64 * 5000.0 / 14492.75;
-        sc.pose = PoseSpec { rotation_vector_rad: [0.02, -0.015, 0.05 + 0.01 * k as f64], translation_mm: [shift_mm, 0.7 * shift_mm, 5000.0] };
+        sc.pose = PoseSpec {
+            rotation_vector_rad: [0.02, -0.015, 0.05 + 0.01 * k as f64],
+            translation_mm: [shift_mm, 0.7 * shift_mm, 5000.0],
+        };
         sc.sensor = Sensor::typical(8);
         sc.exposure_e = 0.85 * sc.sensor.full_well_e / 0.9;
         sc.seed = 1000 + k;

@@ -107,6 +107,18 @@ impl Lattice<'_> {
     pub fn cell(&self, u: i32, v: i32) -> Option<Cell> {
         read(self.buf, u, v)
     }
+    /// Number of filled cells backed by a detected candidate (not predicted).
+    pub fn detected(&self) -> usize {
+        let mut n = 0;
+        for v in self.vmin..=self.vmax {
+            for u in self.umin..=self.umax {
+                if self.cell(u, v).is_some_and(|c| c.cand.is_some()) {
+                    n += 1;
+                }
+            }
+        }
+        n
+    }
     /// Extent along `u`.
     pub fn nu(&self) -> usize {
         (self.umax - self.umin + 1) as usize
@@ -419,10 +431,13 @@ pub fn grow<'a>(
         vmax: bounds[3],
         filled,
     };
-    if filled < 4 {
+    let (nu, nv) = (lattice.nu(), lattice.nv());
+    // Noise, texture and clutter grow small lattices too: only a lattice of at least 3 × 3 cells
+    // and 9 detected corners is evidence of a chessboard ("partly visible"); anything less is
+    // "not found".
+    if lattice.detected() < 9 || nu < 3 || nv < 3 {
         return Err(ChessboardError::NotFound);
     }
-    let (nu, nv) = (lattice.nu(), lattice.nv());
     let fits = (nu == board.cols && nv == board.rows) || (nu == board.rows && nv == board.cols);
     let within = (nu <= board.cols && nv <= board.rows) || (nu <= board.rows && nv <= board.cols);
     if !within {

@@ -31,6 +31,9 @@ pub struct Labelled {
     pub a_i: (f64, f64),
     /// Lattice vector towards `j + 1`, px.
     pub a_j: (f64, f64),
+    /// True when no candidate was detected here and the position was predicted from the
+    /// neighbours (a failed fit then means the corner is hidden, not that the fit is bad).
+    pub predicted: bool,
 }
 
 /// The labelled board: a view of the lattice through the chosen labelling (no copy, so no
@@ -62,7 +65,13 @@ impl Labelling<'_> {
             y: cell.y,
             a_i: (ai.0 * m.si as f64, ai.1 * m.si as f64),
             a_j: (aj.0 * m.sj as f64, aj.1 * m.sj as f64),
+            predicted: cell.cand.is_none(),
         })
+    }
+
+    /// Corners backed by a detected candidate.
+    pub fn detected(&self) -> usize {
+        self.lat.detected()
     }
 }
 

@@ -501,10 +501,21 @@ pub fn refine_all<P: Pixel>(
                 gx: 0.0,
                 gy: 0.0,
             };
-            let fit = refine_corner(img, start, step).map_err(|reason| ChessboardError::RefinementFailed {
-                i: i as u16,
-                j: j as u16,
-                reason,
+            // A corner that was only predicted (no candidate) and does not fit is hidden: the
+            // board is partly visible. A detected corner that does not fit is a failed fit.
+            let fit = refine_corner(img, start, step).map_err(|reason| {
+                if l.predicted {
+                    ChessboardError::PartiallyVisible {
+                        found: lab.detected(),
+                        expected: board.corners(),
+                    }
+                } else {
+                    ChessboardError::RefinementFailed {
+                        i: i as u16,
+                        j: j as u16,
+                        reason,
+                    }
+                }
             })?;
             let sigma = sqrt(0.5 * (fit.sigma_xy[0] * fit.sigma_xy[0] + fit.sigma_xy[1] * fit.sigma_xy[1]));
             if let Some(o) = out.get_mut(k) {

@@ -1,0 +1,39 @@
+//! Criterion benchmark of the chessboard detector on the instrument's full frame (2448 × 2048,
+//! 8 bit, 9×6 board of 30 mm squares at 5 m rendered by acv-sim), next to the floor: one plain
+//! pass over the same frame's memory.
+//!
+//! Run: `cargo bench -p acv-sim --bench chessboard`. Goal (issue 3): ≤ 10 ms on one core.
+#![allow(missing_docs)] // criterion_main! generates undocumented items
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use acv_core::chessboard::{Board as DBoard, Corner, detect, scratch_len};
+use acv_core::image::ImageView;
+use acv_sim::{BoardScene, Sensor, render_board};
+use criterion::{Criterion, criterion_group, criterion_main};
+
+fn bench(c: &mut Criterion) {
+    let mut sc = BoardScene::instrument_5m();
+    sc.pose.rotation_vector_rad = [0.05, -0.03, 0.2];
+    sc.sensor = Sensor::typical(8);
+    sc.exposure_e = 0.85 * sc.sensor.full_well_e / 0.9;
+    let f = render_board(&sc).expect("render");
+    let data = f.to_u8().expect("8-bit frame");
+    let (w, h) = (f.width as usize, f.height as usize);
+    let img = ImageView::packed(&data, w, h).expect("view");
+    let mut scratch = vec![0.0f32; scratch_len(w, h)];
+    let mut out = [Corner::default(); 54];
+    let mut g = c.benchmark_group("chessboard_2448x2048_u8");
+    g.warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(5))
+        .sample_size(20);
+    g.bench_function("floor/max_u8", |b| b.iter(|| black_box(data.iter().copied().max())));
+    g.bench_function("detect", |b| {
+        b.iter(|| detect(black_box(&img), DBoard::new(9, 6), &mut scratch, &mut out).expect("board found"))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

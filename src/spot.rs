@@ -1,0 +1,184 @@
+//! `acv spot IMAGE [--config FILE]`: find the autocollimation spot, measure its centre and turn
+//! it into the mirror normal and tilts (see the README for the formats).
+
+use std::path::Path;
+
+use acv_core::autocollimation::Autocollimator;
+use acv_core::conventions::ARCSEC_PER_RAD;
+use acv_core::image::{ImageView, Pixel};
+use acv_core::math::Vec3;
+use acv_core::nalgebra::{Matrix2, Vector2};
+use acv_core::rotation::exp_so3;
+use acv_core::spot::{Spot, SpotConfig, find_spot};
+use serde::Deserialize;
+use serde_json::{Value, json};
+
+use crate::frame_io::{FrameError, LoadedFrame};
+
+/// The default focal length of the autocollimation channel: the instrument's 50 mm lens over
+/// 3.45 µm pixels, px.
+pub const DEFAULT_FOCAL_PX: f64 = 50.0 / 3.45e-3;
+
+/// The `--config` file (JSON; unknown keys are rejected). `focal_px` and `zero_px` are
+/// required; everything else defaults to the core's [`SpotConfig::default`] and an
+/// uncharacterised channel (identity coupling, no boresight rotation).
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpotFileConfig {
+    /// Focal length of the infinity-focus channel, px.
+    pub focal_px: f64,
+    /// Spot position for a mirror square to the beam, px (full-frame, OpenCV convention).
+    pub zero_px: [f64; 2],
+    /// 2×2 coupling matrix, row-major.
+    #[serde(default)]
+    pub coupling: Option<[[f64; 2]; 2]>,
+    /// Boresight rotation (channel → camera) as a rotation vector, rad.
+    #[serde(default)]
+    pub boresight_rotation_vector_rad: Option<[f64; 3]>,
+    /// Conversion gain, DN per electron (omitted: estimated from the fit residuals).
+    #[serde(default)]
+    pub gain_dn_per_e: Option<f64>,
+    /// Saturation level, DN (omitted: `2^bits − 1` of the file).
+    #[serde(default)]
+    pub saturation_dn: Option<u32>,
+    /// Detection threshold in units of the measured background noise.
+    #[serde(default)]
+    pub threshold_sigmas: Option<f64>,
+    /// Minimum threshold above the background, DN.
+    #[serde(default)]
+    pub min_contrast_dn: Option<f64>,
+    /// Fraction of the spot's flux that makes a second region a rival.
+    #[serde(default)]
+    pub ambiguity_ratio: Option<f64>,
+    /// Minimum above-threshold pixels of a spot.
+    #[serde(default)]
+    pub min_pixels: Option<u32>,
+    /// Half-width of the fit window in spot widths.
+    #[serde(default)]
+    pub window_sigmas: Option<f64>,
+    /// Row step of the coarse search.
+    #[serde(default)]
+    pub row_step: Option<usize>,
+    /// Largest accepted reduced χ² of the fit (omitted: any).
+    #[serde(default)]
+    pub max_reduced_chi2: Option<f64>,
+}
+
+/// Why `acv spot` produced no reading. Each message starts with the typed error's name.
+#[derive(Debug, thiserror::Error)]
+pub enum SpotCommandError {
+    /// The frame could not be read.
+    #[error("{0}")]
+    Frame(#[from] FrameError),
+    /// The config file could not be read or parsed.
+    #[error("Config: {0}")]
+    Config(String),
+    /// The autocollimator parameters are invalid.
+    #[error("InvalidAutocollimator: {0:?}")]
+    Autocollimator(acv_core::autocollimation::AutocollimationError),
+    /// The spot finder refused the frame.
+    #[error("{0:?}: {0}")]
+    Spot(acv_core::spot::SpotError),
+    /// The spot was measured but gives no mirror normal.
+    #[error("Mirror{0:?}: the spot gives no mirror normal")]
+    Mirror(acv_core::autocollimation::AutocollimationError),
+}
+
+/// The channel and finder settings with where they came from.
+struct Settings {
+    ac: Autocollimator,
+    cfg: SpotConfig,
+    source: &'static str,
+}
+
+fn settings(config: Option<&Path>, width: usize, height: usize) -> Result<Settings, SpotCommandError> {
+    let Some(path) = config else {
+        return Ok(Settings {
+            ac: Autocollimator::new(
+                DEFAULT_FOCAL_PX,
+                Vector2::new((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0),
+            ),
+            cfg: SpotConfig::default(),
+            source: "default",
+        });
+    };
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| SpotCommandError::Config(format!("cannot read {}: {e}", path.display())))?;
+    let c: SpotFileConfig =
+        serde_json::from_str(&text).map_err(|e| SpotCommandError::Config(format!("{}: {e}", path.display())))?;
+    let mut ac = Autocollimator::new(c.focal_px, Vector2::new(c.zero_px[0], c.zero_px[1]));
+    if let Some(m) = c.coupling {
+        ac.coupling = Matrix2::new(m[0][0], m[0][1], m[1][0], m[1][1]);
+    }
+    if let Some(r) = c.boresight_rotation_vector_rad {
+        ac.boresight = exp_so3(&Vec3::from(r));
+    }
+    let d = SpotConfig::default();
+    let cfg = SpotConfig {
+        threshold_sigmas: c.threshold_sigmas.unwrap_or(d.threshold_sigmas),
+        min_contrast_dn: c.min_contrast_dn.unwrap_or(d.min_contrast_dn),
+        row_step: c.row_step.unwrap_or(d.row_step),
+        ambiguity_ratio: c.ambiguity_ratio.unwrap_or(d.ambiguity_ratio),
+        min_pixels: c.min_pixels.unwrap_or(d.min_pixels),
+        window_sigmas: c.window_sigmas.unwrap_or(d.window_sigmas),
+        saturation_dn: c.saturation_dn.or(d.saturation_dn),
+        gain_dn_per_e: c.gain_dn_per_e.or(d.gain_dn_per_e),
+        max_reduced_chi2: c.max_reduced_chi2.unwrap_or(d.max_reduced_chi2),
+    };
+    Ok(Settings {
+        ac,
+        cfg,
+        source: "config",
+    })
+}
+
+fn find<P: Pixel>(
+    img: &ImageView<'_, P>,
+    cfg: &SpotConfig,
+) -> Result<Result<Spot, acv_core::spot::SpotError>, FrameError> {
+    Ok(find_spot(img, cfg))
+}
+
+/// Run `acv spot` and return its JSON output.
+pub fn run(image: &Path, config: Option<&Path>) -> Result<Value, SpotCommandError> {
+    let frame = LoadedFrame::read(image)?;
+    let s = settings(config, frame.width, frame.height)?;
+    s.ac.validate().map_err(SpotCommandError::Autocollimator)?;
+    s.cfg
+        .validate()
+        .map_err(|_| SpotCommandError::Config("a finder setting is out of its documented range".into()))?;
+    let spot = frame
+        .with_view(|v| find(v, &s.cfg), |v| find(v, &s.cfg))?
+        .map_err(SpotCommandError::Spot)?;
+    let m = spot.mirror(&s.ac).map_err(SpotCommandError::Mirror)?;
+    let (ux, uy) = spot.uncertainty_px();
+    let k = ARCSEC_PER_RAD;
+    let n = m.normal_camera;
+    Ok(json!({
+        "x_px": spot.x_px,
+        "y_px": spot.y_px,
+        "sigma_px": (0.5 * (spot.var_x_px2 + spot.var_y_px2)).sqrt(),
+        "sigma_x_px": ux,
+        "sigma_y_px": uy,
+        "normal_camera": [n.x, n.y, n.z],
+        "theta_arcsec": m.theta_rad * k,
+        "psi_arcsec": m.psi_rad * k,
+        "sigma_theta_arcsec": m.sigma_theta_rad * k,
+        "sigma_psi_arcsec": m.sigma_psi_rad * k,
+        "snr": spot.snr,
+        "width_px": spot.width_px,
+        "flux_dn": spot.flux_dn,
+        "peak_dn": spot.peak_dn,
+        "background_dn": spot.background_dn,
+        "noise_dn": spot.noise_dn,
+        "gain_dn_per_e": spot.gain_dn_per_e,
+        "gain_estimated": spot.gain_estimated,
+        "reduced_chi2": spot.reduced_chi2,
+        "pixels_fitted": spot.pixels_fitted,
+        "autocollimator": {
+            "focal_px": s.ac.focal_px,
+            "zero_px": [s.ac.zero_px.x, s.ac.zero_px.y],
+            "source": s.source,
+        },
+    }))
+}

@@ -175,3 +175,36 @@ fn noisy_error_is_within_1_3_of_the_cramer_rao_bound() {
         "reported {reported} vs observed {rms}"
     );
 }
+
+/// A region of interest gives the same corners, in full-frame coordinates, as the whole frame
+/// (the lattice works in the view's coordinates, the fit in the frame's).
+#[test]
+fn roi_gives_full_frame_coordinates() {
+    let sc = scene(20.0, 1.0, 0.3);
+    let f = render_board(&sc).unwrap();
+    let full = detect_frame(&f);
+    let img = ImageView::packed(&f.data, 1024, 768)
+        .unwrap()
+        .with_bits(f.bits)
+        .unwrap();
+    // A region that still holds the whole board with its margin.
+    let (minx, miny) = full
+        .iter()
+        .fold((f64::MAX, f64::MAX), |(a, b), c| (a.min(c.x), b.min(c.y)));
+    let (maxx, maxy) = full
+        .iter()
+        .fold((f64::MIN, f64::MIN), |(a, b), c| (a.max(c.x), b.max(c.y)));
+    let x0 = (minx - 120.0).max(0.0) as usize;
+    let y0 = (miny - 120.0).max(0.0) as usize;
+    let x1 = ((maxx + 120.0) as usize).min(1023);
+    let y1 = ((maxy + 120.0) as usize).min(767);
+    assert!(x0 > 0 || y0 > 0, "the region must actually be offset");
+    let roi = img.roi(acv_core::image::Roi::new(x0, y0, x1 - x0, y1 - y0)).unwrap();
+    let mut scratch = vec![0.0f32; scratch_len(roi.width(), roi.height())];
+    let mut out = vec![Corner::default(); 54];
+    detect(&roi, DBoard::new(9, 6), &mut scratch, &mut out).expect("board in the region");
+    for (a, b) in full.iter().zip(&out) {
+        assert_eq!((a.i, a.j), (b.i, b.j));
+        assert!((a.x - b.x).abs() < 0.01 && (a.y - b.y).abs() < 0.01, "{a:?} vs {b:?}");
+    }
+}

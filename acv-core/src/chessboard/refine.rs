@@ -480,6 +480,7 @@ pub fn refine_all<P: Pixel>(
     const SAMPLES: usize = 64;
     let mut steps = [0.0f64; SAMPLES];
     let mut ns = 0usize;
+    let (ox, oy) = (img.origin().0 as f64, img.origin().1 as f64);
     let mut sum_var = 0.0;
     let n = board.corners();
     for j in 0..board.rows {
@@ -491,8 +492,9 @@ pub fn refine_all<P: Pixel>(
                 if a < b { a } else { b }
             };
             let start = CornerModel {
-                cx: l.x,
-                cy: l.y,
+                // The lattice lives in the view's coordinates; the fit in full-frame ones.
+                cx: l.x + ox,
+                cy: l.y + oy,
                 theta1: crate::math::atan2(l.a_i.1, l.a_i.0),
                 theta2: crate::math::atan2(l.a_j.1, l.a_j.0),
                 s: 1.0,
@@ -535,6 +537,32 @@ pub fn refine_all<P: Pixel>(
                 ns += 1;
             }
             sum_var += sigma * sigma;
+        }
+    }
+    // Two refined corners must not have converged onto the same junction: neighbours stay at
+    // least a quarter of the local step apart (else a fit slid to its neighbour's corner).
+    for j in 0..board.rows {
+        for i in 0..board.cols {
+            let k = j * board.cols + i;
+            let (Some(c), Some(l)) = (out.get(k).copied(), lab.corner(i, j)) else {
+                continue;
+            };
+            let min_step = norm2(l.a_i).min(norm2(l.a_j));
+            for (ni, nj) in [(i + 1, j), (i, j + 1)] {
+                if ni >= board.cols || nj >= board.rows {
+                    continue;
+                }
+                if let Some(n) = out.get(nj * board.cols + ni) {
+                    let d = sqrt((n.x - c.x) * (n.x - c.x) + (n.y - c.y) * (n.y - c.y));
+                    if !(d > 0.25 * min_step) {
+                        return Err(ChessboardError::RefinementFailed {
+                            i: ni as u16,
+                            j: nj as u16,
+                            reason: RefineFailure::Moved,
+                        });
+                    }
+                }
+            }
         }
     }
     let used = &mut steps[..ns];

@@ -976,9 +976,12 @@ impl<'i, 'a, P: Pixel> SpotFit<'i, 'a, P> {
     }
 
     fn valid(&self, s: &State) -> bool {
-        let lo_x = self.x0 as f64 - 1.0;
-        let lo_y = self.y0 as f64 - 1.0;
-        let hi = self.n as f64 + 1.0;
+        // The centre must lie on the window's pixels (which lie inside the view): a fit that
+        // wanders past the window's outer pixel edge is not a spot in this window (fuzz finding:
+        // a centre 0.5 px beyond the frame's last pixel).
+        let lo_x = self.x0 as f64 - 0.5;
+        let lo_y = self.y0 as f64 - 0.5;
+        let hi = self.n as f64;
         s.iter().all(|v| v.is_finite())
             && s[0] > lo_x
             && s[0] < lo_x + hi

@@ -162,6 +162,12 @@ pub fn decode_png(bytes: &[u8]) -> Result<Frame, SimError> {
         _ => container,
     };
     let (w, h) = (info.width, info.height);
+    // Refuse absurd headers before allocating (the buffer size comes from the header alone):
+    // the same side limit as the PGM reader and at most 2^28 pixels (fuzz finding: a 41-byte
+    // file asked for 30 GB).
+    if w == 0 || h == 0 || w > 65_536 || h > 65_536 || (w as u64) * (h as u64) > 1 << 28 {
+        return Err(SimError::Format("PNG dimensions out of range"));
+    }
     let mut buf = vec![0u8; rd.output_buffer_size().ok_or(SimError::Format("PNG too large"))?];
     let fi = rd.next_frame(&mut buf).map_err(bad)?;
     let buf = &buf[..fi.buffer_size()];

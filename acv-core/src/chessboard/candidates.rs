@@ -222,12 +222,39 @@ fn wrap_pi(a: f64) -> f64 {
 /// The two line directions through a working-image point, or `None` unless the ring shows
 /// exactly four sign changes in two antipodal pairs.
 pub fn line_directions(s: &Small<'_>, x: f64, y: f64, radius: f64) -> Option<(f64, f64)> {
-    const N: usize = 64;
+    line_directions_on(s, &Circle::new(), x, y, radius)
+}
+
+const N_RING: usize = 64;
+
+/// The unit circle sampled at `N_RING` angles (computed once per search, not per candidate).
+pub struct Circle([(f64, f64); N_RING]);
+
+impl Circle {
+    /// The table.
+    pub fn new() -> Self {
+        let mut t = [(0.0, 0.0); N_RING];
+        for (k, e) in t.iter_mut().enumerate() {
+            let a = k as f64 * (2.0 * core::f64::consts::PI / N_RING as f64);
+            *e = (cos(a), sin(a));
+        }
+        Circle(t)
+    }
+}
+
+impl Default for Circle {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+fn line_directions_on(s: &Small<'_>, circle: &Circle, x: f64, y: f64, radius: f64) -> Option<(f64, f64)> {
+    const N: usize = N_RING;
     let mut v = [0.0f64; N];
     let mut mean = 0.0;
     for (k, vk) in v.iter_mut().enumerate() {
-        let a = k as f64 * (2.0 * core::f64::consts::PI / N as f64);
-        let sample = s.bilinear(x + radius * cos(a), y + radius * sin(a));
+        let (c, sn) = circle.0[k];
+        let sample = s.bilinear(x + radius * c, y + radius * sn);
         if !sample.is_finite() {
             return None;
         }
@@ -270,8 +297,31 @@ pub fn line_directions(s: &Small<'_>, x: f64, y: f64, radius: f64) -> Option<(f6
     Some((t1, t2))
 }
 
-/// Local maxima of the response with their line directions, strongest kept when there are more
-/// than [`MAX_CANDIDATES`].
+/// Is `(x, y)` a strict 5×5 maximum of the response (ties broken towards the first in scan
+/// order)? The caller keeps `x, y` at least 2 px from the border.
+fn is_local_max(resp: &[f32], w: usize, x: usize, y: usize, v: f32) -> bool {
+    for dy in 0..5 {
+        let yy = y + dy - 2;
+        let Some(row) = resp.get(yy * w + x - 2..yy * w + x + 3) else {
+            return false;
+        };
+        for (dx, &u) in row.iter().enumerate() {
+            let xx = x + dx - 2;
+            if (xx, yy) == (x, y) {
+                continue;
+            }
+            if u > v || (u == v && (yy < y || (yy == y && xx < x))) {
+                return false;
+            }
+        }
+    }
+    true
+}
+
+/// Local maxima of the response with their line directions. When there are more maxima above the
+/// base threshold than [`MAX_CANDIDATES`], a first pass over a 256-bin histogram of their
+/// strengths raises the threshold so that only the strongest are examined (bounded work, no
+/// per-candidate replacement scans).
 pub fn find<'a>(s: &Small<'_>, resp: &[f32], buf: &'a mut [f32]) -> Candidates<'a> {
     let (w, h) = (s.width, s.height);
     let mut rmax = 0.0f32;
@@ -280,36 +330,44 @@ pub fn find<'a>(s: &Small<'_>, resp: &[f32], buf: &'a mut [f32]) -> Candidates<'
             rmax = v;
         }
     }
-    let threshold = 0.04 * rmax;
-    let mut n = 0usize;
     let r = RING_RADIUS + 2;
-    let at = |x: usize, y: usize| resp.get(y * w + x).copied().unwrap_or(0.0);
-    if rmax <= 0.0 || w <= 2 * r || h <= 2 * r {
+    if !(rmax > 0.0) || w <= 2 * r || h <= 2 * r || resp.len() < w * h {
         return Candidates { buf, n: 0 };
     }
+    let base = 0.04 * rmax;
+    let at = |x: usize, y: usize| resp.get(y * w + x).copied().unwrap_or(0.0);
+    // Pass 1: how many maxima at each strength.
+    const BINS: usize = 256;
+    let mut hist = [0u32; BINS];
+    let bin = |v: f32| ((((v - base) / (rmax - base)) * BINS as f32) as usize).min(BINS - 1);
     for y in r..h - r {
         for x in r..w - r {
             let v = at(x, y);
-            if v <= threshold {
+            if v > base && is_local_max(resp, w, x, y, v) {
+                hist[bin(v)] += 1;
+            }
+        }
+    }
+    let mut threshold = base;
+    let mut above = 0u32;
+    for k in (0..BINS).rev() {
+        if above + hist[k] > MAX_CANDIDATES as u32 {
+            threshold = base + (rmax - base) * (k + 1) as f32 / BINS as f32;
+            break;
+        }
+        above += hist[k];
+    }
+    // Pass 2: collect, with line directions.
+    let circle = Circle::new();
+    let mut n = 0usize;
+    for y in r..h - r {
+        for x in r..w - r {
+            let v = at(x, y);
+            if !(v > base && v >= threshold) || !is_local_max(resp, w, x, y, v) {
                 continue;
             }
-            // 5×5 non-maximum suppression (ties broken towards the first in scan order).
-            let mut is_max = true;
-            'nms: for dy in 0..5 {
-                for dx in 0..5 {
-                    let (xx, yy) = (x + dx - 2, y + dy - 2);
-                    if (xx, yy) == (x, y) {
-                        continue;
-                    }
-                    let u = at(xx, yy);
-                    if u > v || (u == v && (yy < y || (yy == y && xx < x))) {
-                        is_max = false;
-                        break 'nms;
-                    }
-                }
-            }
-            if !is_max {
-                continue;
+            if n >= MAX_CANDIDATES {
+                break;
             }
             // Sub-pixel peak by a separable parabola.
             let par = |a: f32, b: f32, c: f32| {
@@ -325,29 +383,16 @@ pub fn find<'a>(s: &Small<'_>, resp: &[f32], buf: &'a mut [f32]) -> Candidates<'
             let (xs, ys) = (x as f64 + ox, y as f64 + oy);
             // Rings of several radii: small squares need a small ring, blur and an off-centre
             // peak a large one.
-            let Some((t1, t2)) = [5.0, 3.5, 7.0, 2.5].iter().find_map(|&r| line_directions(s, xs, ys, r)) else {
+            let Some((t1, t2)) = [5.0, 3.5, 7.0, 2.5]
+                .iter()
+                .find_map(|&rr| line_directions_on(s, &circle, xs, ys, rr))
+            else {
                 continue;
             };
             let (xf, yf) = s.to_full(xs, ys);
-            let rec = [xf as f32, yf as f32, v, t1 as f32, t2 as f32];
-            let slot = if n < MAX_CANDIDATES {
+            if let Some(dst) = buf.get_mut(n * FIELDS..n * FIELDS + FIELDS) {
+                dst.copy_from_slice(&[xf as f32, yf as f32, v, t1 as f32, t2 as f32]);
                 n += 1;
-                n - 1
-            } else {
-                // Replace the weakest if this one is stronger.
-                let mut weakest = 0;
-                for k in 1..MAX_CANDIDATES {
-                    if buf.get(k * FIELDS + 2) < buf.get(weakest * FIELDS + 2) {
-                        weakest = k;
-                    }
-                }
-                if buf.get(weakest * FIELDS + 2).copied().unwrap_or(0.0) >= v {
-                    continue;
-                }
-                weakest
-            };
-            if let Some(dst) = buf.get_mut(slot * FIELDS..slot * FIELDS + FIELDS) {
-                dst.copy_from_slice(&rec);
             }
         }
     }

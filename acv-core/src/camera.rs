@@ -15,9 +15,11 @@
 //! iteration, and calibration (intrinsics Jacobian) needs them too; the property tests check them
 //! against central differences.
 
+use core::ops::{Add, Div, Mul, Neg, Sub};
+
 use nalgebra::{Matrix2, Matrix2x3, SMatrix, Vector2};
 
-use crate::math::{Vec3, abs, all_finite};
+use crate::math::{Mat3, Vec3, abs, all_finite};
 use crate::pose::Pose;
 
 /// Number of intrinsic parameters, in the order `fx, fy, cx, cy, k1, k2, p1, p2, k3`.
@@ -75,6 +77,92 @@ pub struct Projection {
     pub d_point: Matrix2x3<f64>,
 }
 
+/// Arithmetic on one value (`f64`) or several side by side ([`F2`]): the projection is written
+/// once for both, so the solvers can project points in pairs (2-wide SIMD where the target has
+/// it) and an odd last point alone, with the same arithmetic for every point.
+pub(crate) trait Lanes:
+    Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self> + Neg<Output = Self>
+{
+    /// Every lane `x`.
+    fn splat(x: f64) -> Self;
+    /// True when every lane is `> 0` (false for NaN).
+    fn all_positive(self) -> bool;
+    /// `f` applied to every lane.
+    fn map2(self, f: impl Fn(f64) -> (f64, f64)) -> (Self, Self);
+}
+
+impl Lanes for f64 {
+    #[inline(always)]
+    fn splat(x: f64) -> Self {
+        x
+    }
+    #[inline(always)]
+    fn all_positive(self) -> bool {
+        self > 0.0
+    }
+    #[inline(always)]
+    fn map2(self, f: impl Fn(f64) -> (f64, f64)) -> (Self, Self) {
+        f(self)
+    }
+}
+
+/// Two independent values side by side (two points).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct F2(pub [f64; 2]);
+
+macro_rules! f2_op {
+    ($tr:ident, $f:ident, $op:tt) => {
+        impl $tr for F2 {
+            type Output = F2;
+            #[inline(always)]
+            fn $f(self, o: F2) -> F2 {
+                F2([self.0[0] $op o.0[0], self.0[1] $op o.0[1]])
+            }
+        }
+    };
+}
+f2_op!(Add, add, +);
+f2_op!(Sub, sub, -);
+f2_op!(Mul, mul, *);
+f2_op!(Div, div, /);
+
+impl Neg for F2 {
+    type Output = F2;
+    #[inline(always)]
+    fn neg(self) -> F2 {
+        F2([-self.0[0], -self.0[1]])
+    }
+}
+
+impl Lanes for F2 {
+    #[inline(always)]
+    fn splat(x: f64) -> Self {
+        F2([x, x])
+    }
+    #[inline(always)]
+    fn all_positive(self) -> bool {
+        self.0[0] > 0.0 && self.0[1] > 0.0
+    }
+    #[inline(always)]
+    fn map2(self, f: impl Fn(f64) -> (f64, f64)) -> (Self, Self) {
+        let (a0, b0) = f(self.0[0]);
+        let (a1, b1) = f(self.0[1]);
+        (F2([a0, a1]), F2([b0, b1]))
+    }
+}
+
+/// What [`Intrinsics::project_lanes`] returns, per lane.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct ProjectedLanes<L> {
+    /// Pixel `[u, v]`.
+    pub uv: [L; 2],
+    /// `∂(u, v)/∂X_c` by columns (`∂/∂x`, `∂/∂y`, `∂/∂z`), each `[u, v]`.
+    pub g: [[L; 2]; 3],
+    /// `R X_a`: the derivative of the pixel along a camera-frame rotation `exp([ω]×)` is
+    /// `g · (ω × R X_a)`.
+    pub w: [L; 3],
+}
+
 impl Intrinsics {
     /// An ideal pinhole with square pixels and no distortion.
     pub fn pinhole(f_px: f64, cx: f64, cy: f64) -> Self {
@@ -127,21 +215,34 @@ impl Intrinsics {
     /// Distort ideal normalised coordinates `(a, b)`; also returns `∂(x_d, y_d)/∂(a, b)`.
     #[inline]
     pub fn distort(&self, a: f64, b: f64) -> (Vector2<f64>, Matrix2<f64>) {
+        let (d, [ja, jb]) = self.distort_lanes(a, b);
+        (Vector2::new(d[0], d[1]), Matrix2::new(ja[0], jb[0], ja[1], jb[1]))
+    }
+
+    /// [`distort`](Self::distort) for one point or several side by side: `(x_d, y_d)` and the
+    /// columns `∂/∂a`, `∂/∂b` of its Jacobian, each as `[x, y]`.
+    #[inline(always)]
+    pub(crate) fn distort_lanes<L: Lanes>(&self, a: L, b: L) -> ([L; 2], [[L; 2]; 2]) {
+        let s = L::splat;
         let (k1, k2, k3, p1, p2) = (self.k1, self.k2, self.k3, self.p1, self.p2);
         let r2 = a * a + b * b;
-        let rho = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        let rho = s(1.0) + r2 * (s(k1) + r2 * (s(k2) + r2 * s(k3)));
         // dρ/d(r²)
-        let drho = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2);
-        let xd = a * rho + 2.0 * p1 * a * b + p2 * (r2 + 2.0 * a * a);
-        let yd = b * rho + p1 * (r2 + 2.0 * b * b) + 2.0 * p2 * a * b;
-        let cross = 2.0 * a * b * drho + 2.0 * p1 * a + 2.0 * p2 * b;
-        let j = Matrix2::new(
-            rho + 2.0 * a * a * drho + 2.0 * p1 * b + 6.0 * p2 * a,
-            cross,
-            cross,
-            rho + 2.0 * b * b * drho + 6.0 * p1 * b + 2.0 * p2 * a,
-        );
-        (Vector2::new(xd, yd), j)
+        let drho = s(k1) + r2 * (s(2.0 * k2) + s(3.0 * k3) * r2);
+        if p1 == 0.0 && p2 == 0.0 {
+            // Radial only (the common calibration): the tangential terms below are exact zeros,
+            // so this gives the same numbers (up to the sign of a zero) with half the arithmetic.
+            let cross = s(2.0) * a * b * drho;
+            let ja = [rho + s(2.0) * a * a * drho, cross];
+            let jb = [cross, rho + s(2.0) * b * b * drho];
+            return ([a * rho, b * rho], [ja, jb]);
+        }
+        let xd = a * rho + s(2.0 * p1) * a * b + s(p2) * (r2 + s(2.0) * a * a);
+        let yd = b * rho + s(p1) * (r2 + s(2.0) * b * b) + s(2.0 * p2) * a * b;
+        let cross = s(2.0) * a * b * drho + s(2.0 * p1) * a + s(2.0 * p2) * b;
+        let ja = [rho + s(2.0) * a * a * drho + s(2.0 * p1) * b + s(6.0 * p2) * a, cross];
+        let jb = [cross, rho + s(2.0) * b * b * drho + s(6.0 * p1) * b + s(2.0 * p2) * a];
+        ([xd, yd], [ja, jb])
     }
 
     /// Pixel of a camera-frame point.
@@ -191,6 +292,62 @@ impl Intrinsics {
             d_pose,
             d_point: j * pose.r,
         })
+    }
+
+    /// Project an artefact point through a pose, the solvers' hot path: the pixel (the same
+    /// bits as `project(&pose.transform(x_a))`) and `∂(u, v)/∂(dt, δ)`, the pose Jacobian of
+    /// [`project_point`](Self::project_point) (the same values up to rounding), without the
+    /// point Jacobian.
+    #[inline]
+    pub fn project_pose_jacobian(
+        &self,
+        pose: &Pose,
+        x_a: &Vec3,
+    ) -> Result<(Vector2<f64>, SMatrix<f64, 2, 6>), CameraError> {
+        let p = self
+            .project_lanes(&pose.r, &pose.t_mm, [x_a.x, x_a.y, x_a.z])
+            .ok_or(CameraError::BehindCamera)?;
+        let [g0, g1, g2] = p.g;
+        let w = p.w;
+        let mut j = SMatrix::<f64, 2, 6>::zeros();
+        for k in 0..2 {
+            j[(k, 0)] = g0[k];
+            j[(k, 1)] = g1[k];
+            j[(k, 2)] = g2[k];
+            // ∂X_c/∂δ = -[R X_a]×: each rotation row is (R X_a) × (its ∂/∂X_c row).
+            j[(k, 3)] = w[1] * g2[k] - w[2] * g1[k];
+            j[(k, 4)] = w[2] * g0[k] - w[0] * g2[k];
+            j[(k, 5)] = w[0] * g1[k] - w[1] * g0[k];
+        }
+        Ok((Vector2::new(p.uv[0], p.uv[1]), j))
+    }
+
+    /// The projection of artefact points `x_a` (one, or several side by side in lanes) through
+    /// `X_c = r X_a + t`, with what the pose Jacobian is made of; `None` when a point is not in
+    /// front of the camera. The pixel has the same bits as [`project`](Self::project).
+    #[inline(always)]
+    pub(crate) fn project_lanes<L: Lanes>(&self, r: &Mat3, t: &Vec3, x: [L; 3]) -> Option<ProjectedLanes<L>> {
+        let s = L::splat;
+        // R X_a in the order of nalgebra's matrix-vector product (columns accumulated).
+        let mut w = [s(0.0); 3];
+        for (i, wi) in w.iter_mut().enumerate() {
+            *wi = s(r[(i, 0)]) * x[0] + s(r[(i, 1)]) * x[1] + s(r[(i, 2)]) * x[2];
+        }
+        let zc = w[2] + s(t.z);
+        if !zc.all_positive() {
+            return None;
+        }
+        let iz = s(1.0) / zc;
+        let a = (w[0] + s(t.x)) * iz;
+        let b = (w[1] + s(t.y)) * iz;
+        let (d, [ja, jb]) = self.distort_lanes(a, b);
+        let uv = [s(self.fx) * d[0] + s(self.cx), s(self.fy) * d[1] + s(self.cy)];
+        // diag(fx, fy) · ∂(x_d, y_d)/∂(a, b) · [1/z, 0, -a/z; 0, 1/z, -b/z], by columns.
+        let fz = [s(self.fx) * iz, s(self.fy) * iz];
+        let g0 = [fz[0] * ja[0], fz[1] * ja[1]];
+        let g1 = [fz[0] * jb[0], fz[1] * jb[1]];
+        let g2 = [-(g0[0] * a + g1[0] * b), -(g0[1] * a + g1[1] * b)];
+        Some(ProjectedLanes { uv, g: [g0, g1, g2], w })
     }
 
     /// `∂(u, v)/∂(fx, fy, cx, cy, k1, k2, p1, p2, k3)` at a camera-frame point (for calibration).
@@ -255,5 +412,114 @@ impl Intrinsics {
             }
         }
         Err(CameraError::UndistortFailed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rotation::exp_so3;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn cameras() -> [Intrinsics; 3] {
+        let radial = Intrinsics {
+            k1: -0.08,
+            k2: 0.3,
+            k3: -0.5,
+            ..Intrinsics::pinhole(14492.75, 1223.5, 1023.5)
+        };
+        let full = Intrinsics {
+            fx: 2400.0,
+            fy: 2390.0,
+            p1: 1e-3,
+            p2: -2e-3,
+            ..radial
+        };
+        [Intrinsics::pinhole(1000.0, 640.0, 480.0), radial, full]
+    }
+
+    fn random_case(rng: &mut ChaCha8Rng) -> (Pose, [Vec3; 2]) {
+        let mut v = |s: f64| {
+            Vec3::new(
+                rng.random_range(-s..s),
+                rng.random_range(-s..s),
+                rng.random_range(-s..s),
+            )
+        };
+        let r = exp_so3(&v(1.0));
+        let t = v(200.0) + Vec3::new(0.0, 0.0, 3000.0);
+        (Pose { r, t_mm: t }, [v(300.0), v(300.0)])
+    }
+
+    /// The hot-path projection gives `project`'s pixel bit for bit, the same numbers in pairs
+    /// of lanes as one by one, and `project_point`'s pose Jacobian.
+    #[test]
+    fn lanes_match_the_reference_projection() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for cam in cameras() {
+            for _ in 0..200 {
+                let (pose, [x0, x1]) = random_case(&mut rng);
+                let lane = |x: &Vec3| cam.project_lanes(&pose.r, &pose.t_mm, [x.x, x.y, x.z]).unwrap();
+                let pair = cam
+                    .project_lanes(
+                        &pose.r,
+                        &pose.t_mm,
+                        [F2([x0.x, x1.x]), F2([x0.y, x1.y]), F2([x0.z, x1.z])],
+                    )
+                    .unwrap();
+                for (k, x) in [x0, x1].iter().enumerate() {
+                    let one = lane(x);
+                    let uv = cam.project(&pose.transform(x)).unwrap();
+                    assert_eq!(
+                        [one.uv[0].to_bits(), one.uv[1].to_bits()],
+                        [uv.x.to_bits(), uv.y.to_bits()]
+                    );
+                    for i in 0..2 {
+                        assert_eq!(pair.uv[i].0[k].to_bits(), one.uv[i].to_bits());
+                        for c in 0..3 {
+                            assert_eq!(pair.g[c][i].0[k].to_bits(), one.g[c][i].to_bits());
+                        }
+                    }
+                    for c in 0..3 {
+                        assert_eq!(pair.w[c].0[k].to_bits(), one.w[c].to_bits());
+                    }
+                    let (uv2, j) = cam.project_pose_jacobian(&pose, x).unwrap();
+                    assert_eq!(uv2, uv);
+                    let reference = cam.project_point(&pose, x).unwrap().d_pose;
+                    assert!((j - reference).amax() <= 1e-12 * reference.amax(), "{j} vs {reference}");
+                }
+            }
+        }
+    }
+
+    /// The radial-only branch of the distortion equals the general formulas with `p1 = p2 = 0`.
+    #[test]
+    fn radial_branch_matches_the_general_model() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let cam = cameras()[1];
+        for _ in 0..500 {
+            let (a, b) = (rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5));
+            let (d, j) = cam.distort(a, b);
+            // Tiny tangential terms take the general branch; in the limit they vanish.
+            let general = Intrinsics {
+                p1: f64::MIN_POSITIVE,
+                ..cam
+            };
+            let (dg, jg) = general.distort(a, b);
+            assert_eq!(d, dg);
+            assert_eq!(j, jg);
+        }
+    }
+
+    #[test]
+    fn lanes_refuse_points_behind_the_camera() {
+        let cam = cameras()[0];
+        let pose = Pose::identity();
+        assert!(cam.project_lanes(&pose.r, &pose.t_mm, [0.0, 0.0, -1.0]).is_none());
+        assert!(cam.project_lanes(&pose.r, &pose.t_mm, [0.0, 0.0, f64::NAN]).is_none());
+        let pair = [F2([0.0, 0.0]), F2([0.0, 0.0]), F2([1.0, 0.0])];
+        assert!(cam.project_lanes(&pose.r, &pose.t_mm, pair).is_none());
+        assert!(cam.project_pose_jacobian(&pose, &Vec3::new(0.0, 0.0, 0.0)).is_err());
     }
 }

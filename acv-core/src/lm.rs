@@ -32,6 +32,25 @@ pub enum Loss {
     },
 }
 
+impl Loss {
+    /// `(ρ(s), w)` for a block with `s² = ‖r‖²`: the loss and the IRLS weight `ρ'(s) / (2 s)`
+    /// (1 in the quadratic part) that multiplies the block's `JᵀJ` and `Jᵀr`.
+    #[inline]
+    pub fn rho_weight(self, s2: f64) -> (f64, f64) {
+        match self {
+            Loss::Squared => (s2, 1.0),
+            Loss::Huber { delta } => {
+                if s2 <= delta * delta {
+                    (s2, 1.0)
+                } else {
+                    let s = sqrt(s2);
+                    (2.0 * delta * s - delta * delta, delta / s)
+                }
+            }
+        }
+    }
+}
+
 /// Why the solver stopped.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -112,11 +131,12 @@ impl Default for LmOptions {
 pub struct InvalidState;
 
 /// Streams residual blocks into the normal equations.
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug)]
 pub struct Accumulator<const N: usize> {
     jtj: SMatrix<f64, N, N>,
     jtr: SVector<f64, N>,
     cost: f64,
+    sum_squares: f64,
     blocks: usize,
     residuals: usize,
     want_jacobian: bool,
@@ -130,6 +150,7 @@ impl<const N: usize> Accumulator<N> {
             jtj: SMatrix::zeros(),
             jtr: SVector::zeros(),
             cost: 0.0,
+            sum_squares: 0.0,
             blocks: 0,
             residuals: 0,
             want_jacobian,
@@ -148,18 +169,9 @@ impl<const N: usize> Accumulator<N> {
     #[inline]
     pub fn push<const M: usize>(&mut self, r: &SVector<f64, M>, j: &SMatrix<f64, M, N>) {
         let s2 = r.norm_squared();
-        let (rho, w) = match self.loss {
-            Loss::Squared => (s2, 1.0),
-            Loss::Huber { delta } => {
-                if s2 <= delta * delta {
-                    (s2, 1.0)
-                } else {
-                    let s = sqrt(s2);
-                    (2.0 * delta * s - delta * delta, delta / s)
-                }
-            }
-        };
+        let (rho, w) = self.loss.rho_weight(s2);
         self.cost += 0.5 * rho;
+        self.sum_squares += s2;
         self.blocks += 1;
         self.residuals += M;
         if self.want_jacobian {
@@ -207,13 +219,53 @@ impl<const N: usize> Accumulator<N> {
             }
         };
         self.cost += 0.5 * rho;
+        self.sum_squares += s2;
         self.blocks += 1;
         self.residuals += M;
+    }
+
+    /// Add the sums of blocks that a problem accumulated itself (a hand-fused loop): `jtj_upper`
+    /// is the upper triangle of their `JᵀWJ` (the strict lower triangle is ignored), `jtr` their
+    /// `JᵀWr`, `cost` their `0.5 Σ ρ`, `sum_squares` their `Σ ‖r‖²`; `blocks` blocks of `m`
+    /// residuals each. Use [`Loss::rho_weight`] for `ρ` and the weights. The Jacobian sums are
+    /// ignored when the Jacobian is not wanted.
+    #[inline]
+    pub fn add_sums(
+        &mut self,
+        jtj_upper: &SMatrix<f64, N, N>,
+        jtr: &SVector<f64, N>,
+        cost: f64,
+        sum_squares: f64,
+        blocks: usize,
+        m: usize,
+    ) {
+        self.cost += cost;
+        self.sum_squares += sum_squares;
+        self.blocks += blocks;
+        self.residuals += blocks * m;
+        if self.want_jacobian {
+            for a in 0..N {
+                self.jtr[a] += jtr[a];
+                for b in a..N {
+                    self.jtj[(a, b)] += jtj_upper[(a, b)];
+                }
+            }
+        }
+    }
+
+    /// The loss the blocks are weighted with.
+    #[inline]
+    pub fn loss(&self) -> Loss {
+        self.loss
     }
 
     /// `0.5 · Σ ρ(‖r_b‖)`.
     pub fn cost(&self) -> f64 {
         self.cost
+    }
+    /// `Σ ‖r_b‖²` without the robust loss (the plain `χ²` of whitened residuals).
+    pub fn sum_squares(&self) -> f64 {
+        self.sum_squares
     }
     /// `JᵀWJ` (Gauss–Newton approximation of the Hessian of the cost).
     pub fn jtj(&self) -> &SMatrix<f64, N, N> {
@@ -251,6 +303,14 @@ pub trait Problem<const N: usize> {
         let _ = state;
         delta.amax()
     }
+
+    /// Whether the solver evaluates trial steps with the Jacobian. If the Jacobian costs little
+    /// more than the residuals, `true` saves a pass per iteration: an accepted trial's normal
+    /// equations are used as they are instead of being evaluated again. Default `false` (trials
+    /// are evaluated cost-only, the Jacobian only at accepted states).
+    fn jacobian_in_trials(&self) -> bool {
+        false
+    }
 }
 
 /// What the solver returns.
@@ -266,6 +326,9 @@ pub struct Report<S, const N: usize> {
     pub evaluations: u32,
     /// Why it stopped.
     pub termination: Termination,
+    /// The normal equations at `state`, exactly as [`normal_equations`] would return them
+    /// (`JᵀJ` complete and symmetric); `None` when the start could not be evaluated.
+    pub normal: Option<Accumulator<N>>,
 }
 
 fn finite_system<const N: usize>(acc: &Accumulator<N>) -> bool {
@@ -277,31 +340,40 @@ pub fn solve<P: Problem<N>, const N: usize>(problem: &P, start: P::State, opts: 
     let mut state = start;
     let mut evaluations = 1u32;
     let mut acc = Accumulator::<N>::new(true, opts.loss);
-    let report = |state, cost, evaluations, iterations, termination| Report {
+    let report = |state, acc: &Accumulator<N>, evaluations, iterations, termination| Report {
         state,
-        cost,
+        cost: acc.cost,
         iterations,
         evaluations,
         termination,
+        normal: Some(*acc),
     };
     if problem.evaluate(&state, &mut acc).is_err() || !finite_system(&acc) {
-        return report(state, f64::INFINITY, evaluations, 0, Termination::NonFinite);
+        return Report {
+            state,
+            cost: f64::INFINITY,
+            iterations: 0,
+            evaluations,
+            termination: Termination::NonFinite,
+            normal: None,
+        };
     }
     acc.mirror();
+    let trial_jacobian = problem.jacobian_in_trials();
     let mut lambda = opts.initial_lambda;
     let mut nu = 2.0;
     let mut iterations = 0u32;
     loop {
         let cost = acc.cost;
         if cost <= opts.cost_abs_tol {
-            return report(state, cost, evaluations, iterations, Termination::Cost);
+            return report(state, &acc, evaluations, iterations, Termination::Cost);
         }
         let g = acc.jtr;
         if g.amax() <= opts.gradient_tol {
-            return report(state, cost, evaluations, iterations, Termination::Gradient);
+            return report(state, &acc, evaluations, iterations, Termination::Gradient);
         }
         if iterations >= opts.max_iterations {
-            return report(state, cost, evaluations, iterations, Termination::IterationLimit);
+            return report(state, &acc, evaluations, iterations, Termination::IterationLimit);
         }
         // Best decrease the quadratic model promises (Gauss–Newton step, negligible damping):
         // when even that is below rounding of the cost, we are at the minimum.
@@ -318,7 +390,7 @@ pub fn solve<P: Problem<N>, const N: usize>(problem: &P, start: P::State, opts: 
                 let gn = ch.solve(&g);
                 let promised = 0.5 * g.dot(&gn);
                 if promised.is_finite() && promised <= opts.cost_rel_tol * cost {
-                    return report(state, cost, evaluations, iterations, Termination::Cost);
+                    return report(state, &acc, evaluations, iterations, Termination::Cost);
                 }
             }
         }
@@ -337,7 +409,6 @@ pub fn solve<P: Problem<N>, const N: usize>(problem: &P, start: P::State, opts: 
             diag[i] = if d > floor { d } else { floor };
         }
         let mut rejections = 0u32;
-        let mut smallest_step = f64::INFINITY;
         let accepted = loop {
             if lambda > opts.max_lambda || rejections > opts.max_rejections {
                 break None;
@@ -361,11 +432,15 @@ pub fn solve<P: Problem<N>, const N: usize>(problem: &P, start: P::State, opts: 
                 rejections += 1;
                 continue;
             }
-            smallest_step = smallest_step.min(problem.step_size(&state, &step));
             let trial = problem.retract(&state, &step);
-            let mut tacc = Accumulator::<N>::new(false, opts.loss);
+            let mut tacc = Accumulator::<N>::new(trial_jacobian, opts.loss);
             evaluations += 1;
-            let ok = problem.evaluate(&trial, &mut tacc).is_ok() && tacc.cost.is_finite();
+            let ok = problem.evaluate(&trial, &mut tacc).is_ok()
+                && if trial_jacobian {
+                    finite_system(&tacc)
+                } else {
+                    tacc.cost.is_finite()
+                };
             // Predicted decrease of the quadratic model: -gᵀδ - ½ δᵀ JᵀJ δ.
             let predicted = -(g.dot(&step)) - 0.5 * step.dot(&(acc.jtj * step));
             let actual = cost - tacc.cost;
@@ -377,17 +452,17 @@ pub fn solve<P: Problem<N>, const N: usize>(problem: &P, start: P::State, opts: 
                     lambda = 1e-12;
                 }
                 nu = 2.0;
-                break Some((trial, step, tacc.cost));
+                break Some((trial, step, tacc));
             }
             if ok && actual == 0.0 && problem.step_size(&state, &step) <= opts.step_tol {
                 // No representable progress left.
-                break Some((trial, step, tacc.cost));
+                break Some((trial, step, tacc));
             }
             lambda *= nu;
             nu *= 2.0;
             rejections += 1;
         };
-        let Some((trial, step, new_cost)) = accepted else {
+        let Some((trial, step, tacc)) = accepted else {
             // No damped step reduces the cost. At a minimum whose cost is limited only by
             // rounding this is convergence, otherwise the system is singular.
             let small_gradient = g.amax() <= opts.gradient_tol * 1e4 || cost <= opts.cost_abs_tol * 1e4;
@@ -396,23 +471,31 @@ pub fn solve<P: Problem<N>, const N: usize>(problem: &P, start: P::State, opts: 
             } else {
                 Termination::Singular
             };
-            return report(state, cost, evaluations, iterations, t);
+            return report(state, &acc, evaluations, iterations, t);
         };
         iterations += 1;
-        let mut nacc = Accumulator::<N>::new(true, opts.loss);
-        evaluations += 1;
-        if problem.evaluate(&trial, &mut nacc).is_err() || !finite_system(&nacc) {
-            return report(state, cost, evaluations, iterations, Termination::NonFinite);
-        }
-        nacc.mirror();
+        let new_cost = tacc.cost;
+        let nacc = if trial_jacobian {
+            let mut nacc = tacc;
+            nacc.mirror();
+            nacc
+        } else {
+            let mut nacc = Accumulator::<N>::new(true, opts.loss);
+            evaluations += 1;
+            if problem.evaluate(&trial, &mut nacc).is_err() || !finite_system(&nacc) {
+                return report(state, &acc, evaluations, iterations, Termination::NonFinite);
+            }
+            nacc.mirror();
+            nacc
+        };
         let size = problem.step_size(&state, &step);
         state = trial;
         acc = nacc;
         if size <= opts.step_tol {
-            return report(state, acc.cost, evaluations, iterations, Termination::Step);
+            return report(state, &acc, evaluations, iterations, Termination::Step);
         }
         if abs(cost - new_cost) <= opts.cost_rel_tol * cost {
-            return report(state, acc.cost, evaluations, iterations, Termination::Cost);
+            return report(state, &acc, evaluations, iterations, Termination::Cost);
         }
     }
 }
@@ -430,5 +513,97 @@ pub fn normal_equations<P: Problem<N>, const N: usize>(
         Ok(acc)
     } else {
         Err(InvalidState)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Exponential fit `y = a exp(b x) + c`: a small nonlinear problem.
+    struct Exp {
+        trial_jacobian: bool,
+    }
+
+    const XS: [f64; 12] = [0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0, 2.2];
+
+    impl Problem<3> for Exp {
+        type State = SVector<f64, 3>;
+
+        fn evaluate(&self, p: &SVector<f64, 3>, acc: &mut Accumulator<3>) -> Result<(), InvalidState> {
+            for (i, &x) in XS.iter().enumerate() {
+                let noise = if i % 2 == 0 { 0.01 } else { -0.01 };
+                let outlier = if i == 5 { 0.5 } else { 0.0 };
+                let y = 2.0 * libm::exp(-0.7 * x) + 0.3 + noise + outlier;
+                let e = libm::exp(p[1] * x);
+                let r = SVector::<f64, 1>::new(p[0] * e + p[2] - y);
+                if acc.want_jacobian() {
+                    acc.push(&r, &SMatrix::<f64, 1, 3>::new(e, p[0] * x * e, 1.0));
+                } else {
+                    acc.push_residual(&r);
+                }
+            }
+            Ok(())
+        }
+
+        fn retract(&self, p: &SVector<f64, 3>, d: &SVector<f64, 3>) -> SVector<f64, 3> {
+            p + d
+        }
+
+        fn jacobian_in_trials(&self) -> bool {
+            self.trial_jacobian
+        }
+    }
+
+    /// Both trial modes reach the same optimum, and the report's normal equations are exactly
+    /// those at the final state.
+    #[test]
+    fn report_carries_the_final_normal_equations() {
+        let start = SVector::<f64, 3>::new(1.0, -0.2, 0.0);
+        let mut states = [SVector::<f64, 3>::zeros(); 2];
+        for (k, trial_jacobian) in [false, true].into_iter().enumerate() {
+            for loss in [Loss::Squared, Loss::Huber { delta: 0.05 }] {
+                let p = Exp { trial_jacobian };
+                let rep = solve(
+                    &p,
+                    start,
+                    &LmOptions {
+                        loss,
+                        ..LmOptions::default()
+                    },
+                );
+                assert!(rep.termination.converged(), "{loss:?}: {:?}", rep.termination);
+                let normal = rep.normal.expect("normal equations");
+                let direct = normal_equations(&p, &rep.state, loss).unwrap();
+                assert_eq!(normal.jtj(), direct.jtj());
+                assert_eq!(normal.jtr(), direct.jtr());
+                assert_eq!(normal.cost().to_bits(), direct.cost().to_bits());
+                assert_eq!(normal.cost().to_bits(), rep.cost.to_bits());
+                assert_eq!(normal.sum_squares().to_bits(), direct.sum_squares().to_bits());
+                if loss == Loss::Squared {
+                    assert_eq!(normal.sum_squares(), 2.0 * normal.cost());
+                    states[k] = rep.state;
+                }
+            }
+        }
+        assert!((states[0] - states[1]).amax() < 1e-9, "{} vs {}", states[0], states[1]);
+    }
+
+    /// An unusable start gives no normal equations.
+    #[test]
+    fn no_normal_equations_without_a_start() {
+        struct Bad;
+        impl Problem<1> for Bad {
+            type State = f64;
+            fn evaluate(&self, _: &f64, _: &mut Accumulator<1>) -> Result<(), InvalidState> {
+                Err(InvalidState)
+            }
+            fn retract(&self, s: &f64, d: &SVector<f64, 1>) -> f64 {
+                s + d[0]
+            }
+        }
+        let rep = solve(&Bad, 0.0, &LmOptions::default());
+        assert_eq!(rep.termination, Termination::NonFinite);
+        assert!(rep.normal.is_none());
     }
 }

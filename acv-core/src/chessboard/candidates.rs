@@ -363,7 +363,7 @@ pub fn find<'a>(s: &Small<'_>, resp: &[f32], buf: &'a mut [f32]) -> Candidates<'
     for y in r..h - r {
         for x in r..w - r {
             let v = at(x, y);
-            if !(v > base && v >= threshold) || !is_local_max(resp, w, x, y, v) {
+            if !(v > base && v >= threshold && is_local_max(resp, w, x, y, v)) {
                 continue;
             }
             if n >= MAX_CANDIDATES {

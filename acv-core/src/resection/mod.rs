@@ -25,15 +25,17 @@
 //! [`ResectOptions::max_rms_px`].
 
 mod init;
+mod sums;
 
 use nalgebra::{SMatrix, SVector, Vector2};
 
-use crate::camera::Intrinsics;
+use crate::camera::{Intrinsics, Lanes};
 use crate::lm::{self, Accumulator, InvalidState, LmOptions, Loss, Problem, Termination};
 use crate::math::{Mat3, Vec3, all_finite, norm3, sqrt, tangent_basis};
 use crate::pose::Pose;
 use crate::rotation::{angle_between, axis_angle, exp_so3, rotation_between};
 use crate::uncertainty::{Cov6, PoseCovariance};
+use sums::{Blocks, Columns, SplitBlocks};
 
 /// Point correspondences: calibrated artefact points (mm) and their observed pixels, in the same
 /// order.
@@ -217,16 +219,6 @@ impl core::fmt::Display for ResectError {
     }
 }
 
-fn pt(c: &Correspondences<'_>, i: usize) -> Vec3 {
-    let p = c.points_mm[i];
-    Vec3::new(p[0], p[1], p[2])
-}
-
-fn px(c: &Correspondences<'_>, i: usize) -> Vector2<f64> {
-    let p = c.pixels[i];
-    Vector2::new(p[0], p[1])
-}
-
 /// The prior of the soft estimator: `r = (b1·(R m_a), b2·(R m_a)) / σ`.
 #[derive(Clone, Copy, Debug)]
 struct Prior {
@@ -250,14 +242,19 @@ impl Problem<6> for SixDof<'_> {
 
     fn evaluate(&self, pose: &Pose, acc: &mut Accumulator<6>) -> Result<(), InvalidState> {
         let w = self.inv_sigma;
-        for i in 0..self.c.len() {
-            let xa = pt(&self.c, i);
-            if acc.want_jacobian() {
-                let p = self.cam.project_point(pose, &xa).map_err(|_| InvalidState)?;
-                acc.push(&((p.uv - px(&self.c, i)) * w), &(p.d_pose * w));
-            } else {
-                let uv = self.cam.project(&pose.transform(&xa)).map_err(|_| InvalidState)?;
-                acc.push_residual(&((uv - px(&self.c, i)) * w));
+        let (points, pixels) = (self.c.points_mm, self.c.pixels);
+        let n = points.len().min(pixels.len());
+        if acc.want_jacobian() {
+            with_camera_model(self.cam, |cam| {
+                pixel_sums(&SixDofBlocks { cam, pose, w }, &self.c, acc, w)
+            })?;
+        } else {
+            for (p, q) in points[..n].iter().zip(&pixels[..n]) {
+                let uv = self
+                    .cam
+                    .project(&pose.transform(&Vec3::new(p[0], p[1], p[2])))
+                    .map_err(|_| InvalidState)?;
+                acc.push_residual(&(Vector2::new(uv.x - q[0], uv.y - q[1]) * w));
             }
         }
         if let Some(pr) = &self.prior {
@@ -286,6 +283,74 @@ impl Problem<6> for SixDof<'_> {
     fn step_size(&self, pose: &Pose, d: &SVector<f64, 6>) -> f64 {
         relative_step(&pose.t_mm, d.fixed_rows::<3>(0).amax(), d.fixed_rows::<3>(3).amax())
     }
+
+    fn jacobian_in_trials(&self) -> bool {
+        true
+    }
+}
+
+/// Call `f` with the camera, or (where [`sums::SPECIALISE`]) with a copy in which the compiler
+/// sees that there is no tangential distortion (the same numbers), so that the loops in `f` are
+/// compiled without the per-point test of the distortion model.
+#[inline(always)]
+fn with_camera_model<T>(cam: &Intrinsics, mut f: impl FnMut(&Intrinsics) -> T) -> T {
+    if sums::SPECIALISE && cam.p1 == 0.0 && cam.p2 == 0.0 {
+        f(&Intrinsics {
+            p1: 0.0,
+            p2: 0.0,
+            ..*cam
+        })
+    } else {
+        f(cam)
+    }
+}
+
+/// Add the normal equations of all pixel blocks to `acc` (Jacobian whitened by `blocks`' `w`).
+#[inline(always)]
+fn pixel_sums<B: Blocks<N>, const N: usize>(
+    blocks: &B,
+    c: &Correspondences<'_>,
+    acc: &mut Accumulator<N>,
+    w: f64,
+) -> Result<(), InvalidState> {
+    let loss = acc.loss();
+    match loss {
+        Loss::Squared => sums::sum_blocks::<B, N, false>(blocks, c.points_mm, c.pixels, loss)
+            .ok_or(InvalidState)?
+            .add_to(acc, w, false),
+        _ => sums::sum_blocks::<B, N, true>(blocks, c.points_mm, c.pixels, loss)
+            .ok_or(InvalidState)?
+            .add_to(acc, w, true),
+    }
+    Ok(())
+}
+
+/// The pixel blocks of the 6-DOF problem at one pose.
+struct SixDofBlocks<'a> {
+    cam: &'a Intrinsics,
+    pose: &'a Pose,
+    w: f64,
+}
+
+impl Blocks<6> for SixDofBlocks<'_> {
+    #[inline(always)]
+    fn block<L: Lanes>(&self, x: [L; 3], q: [L; 2]) -> Option<([L; 2], Columns<L, 6>)> {
+        let p = self.cam.project_lanes(&self.pose.r, &self.pose.t_mm, x)?;
+        let w = L::splat(self.w);
+        let [g0, g1, g2] = p.g;
+        let [x0, x1, x2] = p.w;
+        // ∂X_c/∂δ = -[R X_a]×: the rotation part of each row is (R X_a) × (its g row).
+        let rot = |k: usize| {
+            [
+                x1 * g2[k] - x2 * g1[k],
+                x2 * g0[k] - x0 * g2[k],
+                x0 * g1[k] - x1 * g0[k],
+            ]
+        };
+        let (ru, rv) = (rot(0), rot(1));
+        let j = [g0, g1, g2, [ru[0], rv[0]], [ru[1], rv[1]], [ru[2], rv[2]]];
+        Some(([(p.uv[0] - q[0]) * w, (p.uv[1] - q[1]) * w], j))
+    }
 }
 
 /// 4-DOF problem: state `(φ, t)`, `R = R0 · Rot(m_a, φ)`; parameter order `tx, ty, tz, φ`.
@@ -307,30 +372,98 @@ impl FourDof<'_> {
     }
 }
 
+/// The pixel blocks of the 4-DOF problem at one pose (`n_c`: the roll axis in the camera
+/// frame).
+struct FourDofBlocks<'a> {
+    cam: &'a Intrinsics,
+    pose: &'a Pose,
+    n_c: Vec3,
+    w: f64,
+}
+
+/// `a × w` for a constant `a` and lanes `w`.
+#[inline(always)]
+fn cross_lanes<L: Lanes>(a: &Vec3, w: &[L; 3]) -> [L; 3] {
+    let s = L::splat;
+    [
+        s(a.y) * w[2] - s(a.z) * w[1],
+        s(a.z) * w[0] - s(a.x) * w[2],
+        s(a.x) * w[1] - s(a.y) * w[0],
+    ]
+}
+
+/// `g · c` for the columns `g` of `∂(u, v)/∂X_c`: the derivative of `[u, v]` along `c`.
+#[inline(always)]
+fn along<L: Lanes>(g: &[[L; 2]; 3], c: &[L; 3]) -> [L; 2] {
+    [
+        g[0][0] * c[0] + g[1][0] * c[1] + g[2][0] * c[2],
+        g[0][1] * c[0] + g[1][1] * c[1] + g[2][1] * c[2],
+    ]
+}
+
+impl Blocks<4> for FourDofBlocks<'_> {
+    #[inline(always)]
+    fn block<L: Lanes>(&self, x: [L; 3], q: [L; 2]) -> Option<([L; 2], Columns<L, 4>)> {
+        let p = self.cam.project_lanes(&self.pose.r, &self.pose.t_mm, x)?;
+        let w = L::splat(self.w);
+        // ∂/∂φ: a rotation about n_c in the camera frame moves X_c by n_c × R X_a.
+        let jphi = along(&p.g, &cross_lanes(&self.n_c, &p.w));
+        let j = [p.g[0], p.g[1], p.g[2], jphi];
+        Some(([(p.uv[0] - q[0]) * w, (p.uv[1] - q[1]) * w], j))
+    }
+}
+
+/// The 4-DOF Jacobian and the derivatives along the two tilt directions (rotations about `b1`,
+/// `b2`), for the covariance.
+struct TiltBlocks<'a> {
+    cam: &'a Intrinsics,
+    pose: &'a Pose,
+    axes: [Vec3; 3],
+}
+
+impl SplitBlocks<4, 2> for TiltBlocks<'_> {
+    #[inline(always)]
+    fn columns<L: Lanes>(&self, x: [L; 3]) -> Option<(Columns<L, 4>, Columns<L, 2>)> {
+        let p = self.cam.project_lanes(&self.pose.r, &self.pose.t_mm, x)?;
+        let [n, b1, b2] = &self.axes;
+        let j = [p.g[0], p.g[1], p.g[2], along(&p.g, &cross_lanes(n, &p.w))];
+        let je = [along(&p.g, &cross_lanes(b1, &p.w)), along(&p.g, &cross_lanes(b2, &p.w))];
+        Some((j, je))
+    }
+}
+
 impl Problem<4> for FourDof<'_> {
     type State = (f64, Vec3);
 
     fn evaluate(&self, s: &(f64, Vec3), acc: &mut Accumulator<4>) -> Result<(), InvalidState> {
         let pose = self.pose(s);
         let w = self.inv_sigma;
-        for i in 0..self.c.len() {
-            let xa = pt(&self.c, i);
-            if acc.want_jacobian() {
-                let p = self.cam.project_point(&pose, &xa).map_err(|_| InvalidState)?;
-                let mut j = SMatrix::<f64, 2, 4>::zeros();
-                j.fixed_view_mut::<2, 3>(0, 0)
-                    .copy_from(&p.d_pose.fixed_view::<2, 3>(0, 0));
-                // ∂/∂φ: a rotation about n_c in the camera frame.
-                let jr = p.d_pose.fixed_view::<2, 3>(0, 3) * self.n_c;
-                j[(0, 3)] = jr[0];
-                j[(1, 3)] = jr[1];
-                acc.push(&((p.uv - px(&self.c, i)) * w), &(j * w));
-            } else {
-                let uv = self.cam.project(&pose.transform(&xa)).map_err(|_| InvalidState)?;
-                acc.push_residual(&((uv - px(&self.c, i)) * w));
+        let (points, pixels) = (self.c.points_mm, self.c.pixels);
+        let len = points.len().min(pixels.len());
+        if acc.want_jacobian() {
+            with_camera_model(self.cam, |cam| {
+                let blocks = FourDofBlocks {
+                    cam,
+                    pose: &pose,
+                    n_c: self.n_c,
+                    w,
+                };
+                pixel_sums(&blocks, &self.c, acc, w)
+            })?;
+        } else {
+            for (p, q) in points[..len].iter().zip(&pixels[..len]) {
+                let uv = self
+                    .cam
+                    .project(&pose.transform(&Vec3::new(p[0], p[1], p[2])))
+                    .map_err(|_| InvalidState)?;
+                acc.push_residual(&(Vector2::new(uv.x - q[0], uv.y - q[1]) * w));
             }
         }
         Ok(())
+    }
+
+    fn jacobian_in_trials(&self) -> bool {
+        true
     }
 
     fn retract(&self, s: &(f64, Vec3), d: &SVector<f64, 4>) -> (f64, Vec3) {
@@ -370,15 +503,10 @@ fn validate_common(cam: &Intrinsics, c: &Correspondences<'_>, opts: &ResectOptio
     if cam.validate().is_err() {
         return Err(ResectError::InvalidIntrinsics);
     }
-    for p in c.points_mm {
-        if !all_finite(p) {
-            return Err(ResectError::NonFinite);
-        }
-    }
-    for p in c.pixels {
-        if !all_finite(p) {
-            return Err(ResectError::NonFinite);
-        }
+    // Branch-free over all coordinates (vectorisable), unlike a short-circuiting search.
+    let finite = |xs: &[f64]| xs.iter().fold(true, |ok, x| ok & x.is_finite());
+    if !(finite(c.points_mm.as_flattened()) && finite(c.pixels.as_flattened())) {
+        return Err(ResectError::NonFinite);
     }
     let pos = |x: f64| x.is_finite() && x > 0.0;
     if !pos(opts.sigma_px) || !pos(opts.max_rms_px) {
@@ -434,35 +562,40 @@ fn prepare_constraint(k: &MirrorConstraint) -> Result<Constraint, ResectError> {
     })
 }
 
-fn check_fit(
-    cam: &Intrinsics,
-    c: &Correspondences<'_>,
+/// Accept or reject a finished solve. The fit statistics come from the solver's normal
+/// equations at the final state (every point was in front of the camera there, or the
+/// evaluation would have failed): `chi2` is their plain sum of squared whitened residuals,
+/// including `prior_chi2`, the prior's share, which the RMS leaves out.
+fn check_fit<S, const N: usize>(
+    rep: &lm::Report<S, N>,
     pose: &Pose,
+    n_points: usize,
+    prior_chi2: f64,
     opts: &ResectOptions,
-    termination: Termination,
-) -> Result<(f64, f64), ResectError> {
+) -> Result<(f64, f64, Accumulator<N>), ResectError> {
+    let termination = rep.termination;
     if !termination.converged() {
         return Err(ResectError::NotConverged { termination });
     }
-    if !pose.is_finite() {
-        return Err(ResectError::NotConverged {
-            termination: Termination::NonFinite,
-        });
-    }
-    let mut ss = 0.0;
-    for i in 0..c.len() {
-        let xc = pose.transform(&pt(c, i));
-        let uv = cam.project(&xc).map_err(|_| ResectError::PointBehindCamera)?;
-        ss += (uv - px(c, i)).norm_squared();
-    }
-    let rms = sqrt(ss / (2 * c.len()) as f64);
+    let normal = match rep.normal {
+        Some(n) if pose.is_finite() => n,
+        _ => {
+            return Err(ResectError::NotConverged {
+                termination: Termination::NonFinite,
+            });
+        }
+    };
+    let chi2 = normal.sum_squares();
+    let pixels_chi2 = chi2 - prior_chi2;
+    let pixels_chi2 = if pixels_chi2 > 0.0 { pixels_chi2 } else { 0.0 };
+    let rms = sqrt(pixels_chi2 / (2 * n_points) as f64) * opts.sigma_px;
     if !(rms <= opts.max_rms_px) {
         return Err(ResectError::BadFit {
             rms_px: rms,
             max_rms_px: opts.max_rms_px,
         });
     }
-    Ok((rms, ss / (opts.sigma_px * opts.sigma_px)))
+    Ok((rms, chi2, normal))
 }
 
 fn invert_spd<const N: usize>(m: &SMatrix<f64, N, N>) -> Result<SMatrix<f64, N, N>, ResectError> {
@@ -509,16 +642,17 @@ fn finish_6dof(
     };
     let lmo = lm_options(opts);
     let rep = lm::solve(&problem, start, &lmo);
-    let (rms, mut chi2) = check_fit(cam, &c, &rep.state, opts, rep.termination)?;
-    let acc = lm::normal_equations(&problem, &rep.state, lmo.loss).map_err(|_| ResectError::PointBehindCamera)?;
-    let cov = invert_spd(acc.jtj())?;
     let mut dof = 2 * c.len() - 6;
+    let mut prior_chi2 = 0.0;
     if let Some(pr) = &prior {
         let v = rep.state.r * pr.m_a;
-        chi2 += (pr.b1.dot(&v) * pr.inv_sigma) * (pr.b1.dot(&v) * pr.inv_sigma)
-            + (pr.b2.dot(&v) * pr.inv_sigma) * (pr.b2.dot(&v) * pr.inv_sigma);
+        let r = Vector2::new(pr.b1.dot(&v), pr.b2.dot(&v)) * pr.inv_sigma;
+        prior_chi2 = r.norm_squared();
         dof += 2;
     }
+    let (rms, chi2, normal) = check_fit(&rep, &rep.state, c.len(), prior_chi2, opts)?;
+    // The solver's normal equations are those at the final state.
+    let cov = invert_spd(normal.jtj())?;
     Ok(Resection {
         pose: rep.state,
         mode: if prior.is_some() { Mode::Soft } else { Mode::SixDof },
@@ -619,29 +753,24 @@ fn finish_4dof(
     let lmo = lm_options(opts);
     let rep = lm::solve(&problem, start, &lmo);
     let pose = problem.pose(&rep.state);
-    let (rms, chi2) = check_fit(cam, &c, &pose, opts, rep.termination)?;
+    let (rms, chi2, normal) = check_fit(&rep, &pose, c.len(), 0.0, opts)?;
     // Normal equations of the 4-DOF fit and the cross term with the two tilt directions
-    // (δ = b1 ε1 + b2 ε2), both whitened, in one pass.
+    // (δ = b1 ε1 + b2 ε2), both whitened and least squares, in one pass.
     let w = 1.0 / opts.sigma_px;
-    let mut n4 = SMatrix::<f64, 4, 4>::zeros();
-    let mut cross = SMatrix::<f64, 4, 2>::zeros();
-    let bb = nalgebra::Matrix3x2::from_columns(&[k.b1, k.b2]);
-    for i in 0..c.len() {
-        let p = cam
-            .project_point(&pose, &pt(&c, i))
-            .map_err(|_| ResectError::PointBehindCamera)?;
-        let mut j = SMatrix::<f64, 2, 4>::zeros();
-        j.fixed_view_mut::<2, 3>(0, 0)
-            .copy_from(&p.d_pose.fixed_view::<2, 3>(0, 0));
-        let jrot = p.d_pose.fixed_view::<2, 3>(0, 3);
-        let jr = jrot * k.n_c;
-        j[(0, 3)] = jr[0];
-        j[(1, 3)] = jr[1];
-        let j = j * w;
-        let je = (jrot * bb) * w;
-        n4 += j.transpose() * j;
-        cross += j.transpose() * je;
-    }
+    // Least squares: the solver's JᵀJ at the final pose is the one. A robust fit's is weighted;
+    // the covariance uses the unweighted one.
+    let least_squares = lmo.loss == Loss::Squared;
+    let tilt = TiltBlocks {
+        cam,
+        pose: &pose,
+        axes: [k.n_c, k.b1, k.b2],
+    };
+    let sums = if least_squares {
+        sums::sum_split::<_, 4, 2, false>(&tilt, c.points_mm, w).map(|(x, _)| (x, *normal.jtj()))
+    } else {
+        sums::sum_split::<_, 4, 2, true>(&tilt, c.points_mm, w)
+    };
+    let (cross, n4) = sums.ok_or(ResectError::PointBehindCamera)?;
     let s4 = invert_spd(&n4)?;
     // Implicit function theorem: d(t, φ)/dε = -N⁻¹ Jᵀ J_ε.
     let dx = -(s4 * cross);
@@ -788,4 +917,144 @@ pub fn refine_soft(
 pub fn constrained_rotation(m_a: &Vec3, n_c: &Vec3, phi_rad: f64) -> Option<Mat3> {
     let r0 = rotation_between(m_a, n_c)?;
     Some(r0 * exp_so3(&(m_a / norm3(m_a) * phi_rad)))
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+
+    use super::*;
+    use crate::rotation::from_euler_xyz;
+    use std::vec::Vec;
+
+    fn setup(n: usize) -> (Intrinsics, Vec<[f64; 3]>, Vec<[f64; 2]>, Pose) {
+        let cam = Intrinsics {
+            k1: -0.08,
+            k2: 0.02,
+            ..Intrinsics::pinhole(14492.75, 1223.5, 1023.5)
+        };
+        let pose = Pose {
+            r: from_euler_xyz(0.01, -0.02, 0.4),
+            t_mm: Vec3::new(3.0, -4.0, 5000.0),
+        };
+        let points: Vec<[f64; 3]> = (0..n)
+            .map(|i| {
+                [
+                    (i % 9) as f64 * 30.0 - 120.0,
+                    (i / 9) as f64 * 30.0 - 90.0,
+                    (i % 4) as f64,
+                ]
+            })
+            .collect();
+        let pixels = points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let uv = cam.project(&pose.transform(&Vec3::new(p[0], p[1], p[2]))).unwrap();
+                // A few outliers for the robust loss.
+                let e = if i % 7 == 3 { 2.0 } else { 0.03 * ((i % 5) as f64 - 2.0) };
+                [uv.x + e, uv.y - 0.5 * e]
+            })
+            .collect();
+        (cam, points, pixels, pose)
+    }
+
+    /// The reference: every block pushed one by one through `project_point`.
+    fn reference<const N: usize>(
+        cam: &Intrinsics,
+        points: &[[f64; 3]],
+        pixels: &[[f64; 2]],
+        pose: &Pose,
+        w: f64,
+        loss: Loss,
+        jac: impl Fn(&SMatrix<f64, 2, 6>) -> SMatrix<f64, 2, N>,
+    ) -> Accumulator<N> {
+        let mut acc = Accumulator::<N>::new(true, loss);
+        for (p, q) in points.iter().zip(pixels) {
+            let pr = cam.project_point(pose, &Vec3::new(p[0], p[1], p[2])).unwrap();
+            let r = (pr.uv - Vector2::new(q[0], q[1])) * w;
+            acc.push(&r, &(jac(&pr.d_pose) * w));
+        }
+        acc
+    }
+
+    fn assert_close<const N: usize>(a: &Accumulator<N>, b: &Accumulator<N>) {
+        let upper = |m: &SMatrix<f64, N, N>| SMatrix::<f64, N, N>::from_fn(|i, j| m[(i.min(j), i.max(j))]);
+        let (ha, hb) = (upper(a.jtj()), upper(b.jtj()));
+        assert!((ha - hb).amax() <= 1e-12 * hb.amax(), "{ha} vs {hb}");
+        assert!((a.jtr() - b.jtr()).amax() <= 1e-10 * b.jtr().amax().max(1e-300));
+        assert!((a.cost() - b.cost()).abs() <= 1e-12 * b.cost());
+        assert!((a.sum_squares() - b.sum_squares()).abs() <= 1e-12 * b.sum_squares());
+        assert_eq!(a.residual_count(), b.residual_count());
+        assert_eq!(a.block_count(), b.block_count());
+    }
+
+    /// The paired, chunked sums equal block-by-block accumulation for every point count (odd
+    /// and even, partial chunks), with and without the robust loss and tangential distortion.
+    #[test]
+    fn fused_sums_match_block_by_block_accumulation() {
+        for n in 1..40 {
+            let (cam0, points, pixels, pose) = setup(n);
+            let cam_t = Intrinsics {
+                p1: 2e-4,
+                p2: -1e-4,
+                ..cam0
+            };
+            for cam in [cam0, cam_t] {
+                let c = Correspondences::new(&points, &pixels);
+                let w = 1.0 / 0.05;
+                for loss in [Loss::Squared, Loss::Huber { delta: 3.0 }] {
+                    let six = SixDof {
+                        cam: &cam,
+                        c,
+                        inv_sigma: w,
+                        prior: None,
+                    };
+                    let mut acc = Accumulator::<6>::new(true, loss);
+                    six.evaluate(&pose, &mut acc).unwrap();
+                    assert_close(&acc, &reference(&cam, &points, &pixels, &pose, w, loss, |d| *d));
+
+                    let n_c = Vec3::new(0.1, -0.2, -1.0).normalize();
+                    let m_a = Vec3::new(0.0, 0.0, -1.0);
+                    let r0 = rotation_between(&m_a, &n_c).unwrap();
+                    let four = FourDof {
+                        cam: &cam,
+                        c,
+                        inv_sigma: w,
+                        r0,
+                        m_a,
+                        n_c,
+                    };
+                    let s = (0.3, pose.t_mm);
+                    let mut acc = Accumulator::<4>::new(true, loss);
+                    four.evaluate(&s, &mut acc).unwrap();
+                    let jac4 = |d: &SMatrix<f64, 2, 6>| {
+                        let rot = d.fixed_view::<2, 3>(0, 3) * n_c;
+                        SMatrix::<f64, 2, 4>::from_fn(|r, k| if k < 3 { d[(r, k)] } else { rot[r] })
+                    };
+                    assert_close(&acc, &reference(&cam, &points, &pixels, &four.pose(&s), w, loss, jac4));
+                }
+            }
+        }
+    }
+
+    /// A point behind the camera anywhere in the set (paired or the odd one) refuses the state.
+    #[test]
+    fn fused_sums_refuse_points_behind_the_camera() {
+        for n in [1, 2, 5, 8, 9, 17] {
+            for bad in 0..n {
+                let (cam, mut points, pixels, pose) = setup(n);
+                points[bad][2] = -1e5;
+                let c = Correspondences::new(&points, &pixels);
+                let six = SixDof {
+                    cam: &cam,
+                    c,
+                    inv_sigma: 1.0,
+                    prior: None,
+                };
+                let mut acc = Accumulator::<6>::new(true, Loss::Squared);
+                assert_eq!(six.evaluate(&pose, &mut acc), Err(InvalidState));
+            }
+        }
+    }
 }

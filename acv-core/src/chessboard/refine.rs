@@ -21,8 +21,10 @@
 //! The window is a square of half-width `W = 0.45 ×` the shorter local lattice step (so it never
 //! reaches a neighbouring corner), limited to 3..=40 px; only pixels within a band of `4 s + 2` px
 //! (at least 4) of either edge take part: elsewhere the model is flat and carries no information
-//! about the corner. The fit runs twice, the second time with the window recentred on the first
-//! result.
+//! about the corner. The fit runs twice: first with the band of a 1 px blur around the start (it
+//! only has to come close), then with the window recentred on that result and the band of the
+//! fitted blur. Trial steps are evaluated with their gradient and the solver returns the final
+//! normal equations, so each iteration is one pass over the pixels.
 
 use nalgebra::{SMatrix, SVector};
 
@@ -257,6 +259,13 @@ impl<P: Pixel> Problem<9> for Fit<'_, P> {
         v + d
     }
 
+    /// The model's value needs the error functions anyway; its gradient adds one exponential
+    /// and the rank-one update, so trial steps are evaluated with it and an accepted trial costs
+    /// no second pass.
+    fn jacobian_in_trials(&self) -> bool {
+        true
+    }
+
     /// Steps measured by how far they move the model's geometry, in px: the corner, the edge
     /// ends at the window border (angle × half-width) and the blur. Levels and gradients do not
     /// count: the fit is converged when the geometry has stopped moving.
@@ -346,8 +355,10 @@ fn fit_once<P: Pixel>(img: &ImageView<'_, P>, start: CornerModel, win: Window) -
     if !rep.termination.converged() {
         return Err(RefineFailure::NotConverged(rep.termination));
     }
-    let acc = lm::normal_equations(&problem, &rep.state, opts.loss)
-        .map_err(|_| RefineFailure::NotConverged(crate::lm::Termination::NonFinite))?;
+    // The solver hands back the normal equations of its final state: no extra pass.
+    let acc = rep
+        .normal
+        .ok_or(RefineFailure::NotConverged(crate::lm::Termination::NonFinite))?;
     let n = acc.residual_count();
     if n <= 9 {
         return Err(RefineFailure::TooFewPixels);
@@ -418,7 +429,7 @@ pub fn refine_corner<P: Pixel>(
     let mut model = start;
     let mut fit = None;
     for pass in 0..2 {
-        let band_s = if pass == 0 { 1.5 } else { model.s };
+        let band_s = if pass == 0 { 1.0 } else { model.s };
         let win = window_for(img, &model, half, band_s);
         let f = fit_once(img, model, win)?;
         // The corner must stay inside its window and the blur be plausible.

@@ -126,6 +126,10 @@ pub fn downsample<P: Pixel>(img: &ImageView<'_, P>, d: usize, out: &mut [f32]) {
 }
 
 /// The X-junction response of every working pixel (zero within the ring radius of the border).
+///
+/// Row by row: each of the 16 ring samples (and the 5 centre samples) is a slice of one input row,
+/// shifted by the sample's offset and cut to the same length, so the inner loop runs over equal
+/// slices without per-sample index arithmetic (and vectorises).
 pub fn response(s: &Small<'_>, out: &mut [f32]) {
     let r = RING_RADIUS;
     let (w, h) = (s.width, s.height);
@@ -133,35 +137,45 @@ pub fn response(s: &Small<'_>, out: &mut [f32]) {
     if w <= 2 * r || h <= 2 * r || s.data.len() < w * h || out.len() < w * h {
         return;
     }
-    // Ring offsets as linear indices; every access below stays inside the frame because x and y
-    // keep `r` pixels from the border.
-    let mut off = [0isize; 16];
-    for (k, (dx, dy)) in RING.iter().enumerate() {
-        off[k] = *dy as isize * w as isize + *dx as isize;
-    }
+    let len = w - 2 * r;
     let d = s.data;
-    let at = |i: isize| d.get(i as usize).copied().unwrap_or(0.0);
+    // The slice of row `y + dy` that holds the sample at `(x + dx, y + dy)` for x = r .. w - r.
+    let shifted = |y: usize, dx: i32, dy: i32| -> &[f32] {
+        let yy = (y as i32 + dy) as usize;
+        let start = yy * w + (r as i32 + dx) as usize;
+        d.get(start..start + len).unwrap_or(&[])
+    };
     for y in r..h - r {
-        let row0 = (y * w) as isize;
-        for x in r..w - r {
-            let c = row0 + x as isize;
-            let mut ring = [0.0f32; 16];
+        let ring: [&[f32]; 16] = core::array::from_fn(|k| shifted(y, RING[k].0, RING[k].1));
+        let centre: [&[f32]; 5] = [
+            shifted(y, 0, 0),
+            shifted(y, -1, 0),
+            shifted(y, 1, 0),
+            shifted(y, 0, -1),
+            shifted(y, 0, 1),
+        ];
+        if ring.iter().chain(centre.iter()).any(|sl| sl.len() != len) {
+            return;
+        }
+        let Some(orow) = out.get_mut(y * w + r..y * w + r + len) else {
+            return;
+        };
+        for (x, o) in orow.iter_mut().enumerate() {
+            let mut v = [0.0f32; 16];
             for k in 0..16 {
-                ring[k] = at(c + off[k]);
+                v[k] = ring[k][x];
             }
             let mut sum = 0.0;
             for n in 0..4 {
-                sum += ((ring[n] + ring[n + 8]) - (ring[n + 4] + ring[n + 12])).abs();
+                sum += ((v[n] + v[n + 8]) - (v[n + 4] + v[n + 12])).abs();
             }
             let mut diff = 0.0;
             for n in 0..8 {
-                diff += (ring[n] - ring[n + 8]).abs();
+                diff += (v[n] - v[n + 8]).abs();
             }
-            let ring_mean: f32 = ring.iter().sum::<f32>() / 16.0;
-            let centre = (at(c) + at(c - 1) + at(c + 1) + at(c - w as isize) + at(c + w as isize)) / 5.0;
-            if let Some(o) = out.get_mut(c as usize) {
-                *o = sum - diff - 16.0 * (ring_mean - centre).abs();
-            }
+            let ring_mean: f32 = v.iter().sum::<f32>() / 16.0;
+            let c = (centre[0][x] + centre[1][x] + centre[2][x] + centre[3][x] + centre[4][x]) / 5.0;
+            *o = sum - diff - 16.0 * (ring_mean - c).abs();
         }
     }
 }

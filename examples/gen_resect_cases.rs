@@ -19,17 +19,11 @@ fn paper_camera() -> Intrinsics {
 }
 
 fn board_points(cols: usize, rows: usize, s: f64) -> Vec<[f64; 3]> {
-    let mut v = Vec::new();
-    for j in 0..rows {
-        for i in 0..cols {
-            v.push([
-                (i as f64 - (cols - 1) as f64 / 2.0) * s,
-                (j as f64 - (rows - 1) as f64 / 2.0) * s,
-                0.0,
-            ]);
-        }
-    }
-    v
+    // The pinned board frame, from the one place that defines it.
+    let b = acv_core::chessboard::Board::new(cols, rows);
+    (0..rows)
+        .flat_map(|j| (0..cols).map(move |i| b.corner_mm(i, j, s)))
+        .collect()
 }
 
 fn case(

@@ -5,3 +5,6 @@
 //! the edge (the core works in mm and rad; reports use µm and arc-seconds).
 
 pub mod resect;
+pub mod camera_files;
+pub mod compare;
+pub mod config;

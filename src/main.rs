@@ -55,6 +55,54 @@ enum Command {
         #[arg(long, value_name = "COLSxROWS")]
         board: String,
     },
+    /// Import or export the [camera] section of system.toml as OpenCV or ROS camera YAML.
+    Camera {
+        #[command(subcommand)]
+        action: CameraAction,
+    },
+    /// Compare relative motions between artefact positions (first = reference) with a reference
+    /// (laser tracker): differences and E_n per DOF, CSV (or --json).
+    Compare {
+        /// ACVISION side: relative CSV, or poses JSON (.json) of every position.
+        #[arg(long, value_name = "FILE")]
+        acv: PathBuf,
+        /// Reference relative transforms (CSV with U at k = 2).
+        #[arg(long = "ref", value_name = "FILE", conflicts_with = "ref_nests", required_unless_present = "ref_nests")]
+        reference: Option<PathBuf>,
+        /// Reference as tracker nest readings per position (CSV); needs --config for the nests.
+        #[arg(long, value_name = "FILE", requires = "config")]
+        ref_nests: Option<PathBuf>,
+        /// system.toml with the artefact's [[artefact.nests]].
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// JSON instead of CSV.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum CameraAction {
+    /// Read an OpenCV or ROS camera YAML file and print the [camera] section (TOML).
+    Import {
+        /// The camera file.
+        file: PathBuf,
+        /// Its format (detected from the keys when omitted).
+        #[arg(long, value_enum)]
+        format: Option<acvision::camera_files::CameraFormat>,
+    },
+    /// Print the camera of a system.toml as OpenCV or ROS camera YAML.
+    Export {
+        /// The system configuration.
+        #[arg(long, value_name = "FILE")]
+        config: PathBuf,
+        /// Output format.
+        #[arg(long, value_enum)]
+        format: acvision::camera_files::CameraFormat,
+        /// camera_name for ROS files.
+        #[arg(long, default_value = "acvision")]
+        name: String,
+    },
 }
 
 fn run(cli: Cli) -> Result<String, String> {
@@ -74,7 +122,64 @@ fn run(cli: Cli) -> Result<String, String> {
         Command::Detect { image, board } => detect::run(&image, &board)
             .map(|v| v.to_string())
             .map_err(|e| format!("detect: {e}")),
+        Command::Camera { action } => camera(action),
+        Command::Compare {
+            acv,
+            reference,
+            ref_nests,
+            config,
+            json,
+        } => compare(&acv, reference.as_deref(), ref_nests.as_deref(), config.as_deref(), json)
+            .map_err(|e| format!("compare: {e}")),
     }
+}
+
+fn camera(action: CameraAction) -> Result<String, String> {
+    use acvision::camera_files as cf;
+    match action {
+        CameraAction::Import { file, format } => cf::read_camera_file(&file, format)
+            .map(|c| cf::camera_section_toml(&c).trim_end().to_string())
+            .map_err(|e| format!("camera import: {e}")),
+        CameraAction::Export { config, format, name } => acvision::config::SystemConfig::load(&config)
+            .map(|s| cf::write_camera(&s.camera, format, &name).trim_end().to_string())
+            .map_err(|e| format!("camera export: {e}")),
+    }
+}
+
+fn compare(
+    acv: &std::path::Path,
+    reference: Option<&std::path::Path>,
+    ref_nests: Option<&std::path::Path>,
+    config: Option<&std::path::Path>,
+    json: bool,
+) -> Result<String, String> {
+    use acvision::compare as cmp;
+    let read = |p: &std::path::Path| std::fs::read_to_string(p).map_err(|e| format!("Io: {}: {e}", p.display()));
+    let text = read(acv)?;
+    let acv_rows = if acv.extension().is_some_and(|e| e == "json") {
+        cmp::relatives_from_poses(&cmp::read_poses_json(&text).map_err(|e| e.to_string())?)
+    } else {
+        cmp::read_relative_csv(&text, "acv")
+    }
+    .map_err(|e| e.to_string())?;
+    let ref_rows = match (reference, ref_nests, config) {
+        (Some(r), _, _) => cmp::read_relative_csv(&read(r)?, "ref").map_err(|e| e.to_string())?,
+        (None, Some(n), Some(c)) => {
+            let cfg = acvision::config::SystemConfig::load(c).map_err(|e| e.to_string())?;
+            if cfg.nests.is_empty() {
+                return Err(format!("Nests: {} has no [[artefact.nests]]", c.display()));
+            }
+            let readings = cmp::read_nests_csv(&read(n)?).map_err(|e| e.to_string())?;
+            cmp::reference_from_nests(&cfg.nests, &readings).map_err(|e| e.to_string())?
+        }
+        _ => return Err("give --ref, or --ref-nests with --config".into()),
+    };
+    let rows = cmp::compare(&acv_rows, &ref_rows).map_err(|e| e.to_string())?;
+    Ok(if json {
+        cmp::comparison_json(&rows).to_string()
+    } else {
+        cmp::comparison_csv(&rows).trim_end().to_string()
+    })
 }
 
 fn main() -> ExitCode {

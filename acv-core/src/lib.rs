@@ -39,6 +39,7 @@ pub mod image;
 pub mod lm;
 pub mod math;
 pub mod pose;
+pub mod relative;
 pub mod resection;
 pub mod rotation;
 pub mod spot;

@@ -1,0 +1,292 @@
+//! Camera files in the two formats calibrations usually come in, read into and written from the
+//! `[camera]` section of `system.toml`:
+//!
+//! - **OpenCV FileStorage YAML** (`cv::FileStorage`, what `calibrateCamera` tools save):
+//!   `image_width`, `image_height`, `camera_matrix` and `distortion_coefficients` as
+//!   `!!opencv-matrix` mappings `{rows, cols, dt, data}`. The header line is `%YAML:1.0` (OpenCV
+//!   up to 4.x — not valid YAML 1.1/1.2, so it is dropped before parsing) or `%YAML 1.2`
+//!   (OpenCV 5). The tag on the matrices is not needed to read them.
+//! - **ROS `camera_info` YAML** (`camera_calibration_parsers`): `image_width`, `image_height`,
+//!   `camera_name`, `camera_matrix {rows, cols, data}`, `distortion_model` (`plumb_bob`, or
+//!   `rational_polynomial` with its extra terms zero), `distortion_coefficients`,
+//!   `rectification_matrix`, `projection_matrix`. The camera matrix and distortion describe the raw
+//!   image, which is what ACVISION measures; the rectification and projection matrices only
+//!   concern rectified (stereo) images and are not used on import. Export writes identity
+//!   rectification and `P = [K | 0]`, as a monocular calibration does.
+//!
+//! The core's model has no skew: a camera matrix with `K[0][1] ≠ 0` or a last row other than
+//! `(0, 0, 1)` is refused rather than approximated.
+//!
+//! The YAML parser is `yaml-rust2` (maintained, pure Rust); `serde_yaml` is deprecated.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use yaml_rust2::{Yaml, YamlLoader};
+
+use crate::config::{Camera, ConfigError, camera_from_parts, distortion_from_opencv};
+
+/// Which camera file format.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum CameraFormat {
+    /// OpenCV FileStorage YAML.
+    Opencv,
+    /// ROS camera_info YAML.
+    Ros,
+}
+
+/// Why a camera file could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum CameraFileError {
+    /// The file could not be read.
+    #[error("Io: {path}: {message}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        message: String,
+    },
+    /// Not YAML.
+    #[error("Yaml: {0}")]
+    Yaml(String),
+    /// A required key is missing.
+    #[error("Missing: key {0:?} not found")]
+    Missing(&'static str),
+    /// A key has a value of the wrong kind or shape.
+    #[error("Invalid: {0}")]
+    Invalid(String),
+    /// The values are not a valid camera.
+    #[error("Camera: {0}")]
+    Camera(Box<ConfigError>),
+    /// The format could not be told from the keys.
+    #[error("UnknownFormat: neither OpenCV (camera_matrix with dt) nor ROS (camera_name, distortion_model) keys")]
+    UnknownFormat,
+}
+
+fn invalid(s: impl Into<String>) -> CameraFileError {
+    CameraFileError::Invalid(s.into())
+}
+
+fn load_yaml(text: &str) -> Result<Yaml, CameraFileError> {
+    // OpenCV's `%YAML:1.0` header is not a valid directive; drop any `%YAML` line.
+    let body: String = text
+        .lines()
+        .map(|l| if l.trim_start().starts_with("%YAML") { "" } else { l })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let mut docs = YamlLoader::load_from_str(&body).map_err(|e| CameraFileError::Yaml(e.to_string()))?;
+    if docs.is_empty() {
+        return Err(CameraFileError::Yaml("empty document".into()));
+    }
+    let doc = docs.swap_remove(0);
+    if doc.as_hash().is_none() {
+        return Err(CameraFileError::Yaml("the top level is not a mapping".into()));
+    }
+    Ok(doc)
+}
+
+fn number(y: &Yaml, what: &str) -> Result<f64, CameraFileError> {
+    match y {
+        Yaml::Integer(i) => Ok(*i as f64),
+        Yaml::Real(_) => y.as_f64().ok_or_else(|| invalid(format!("{what}: not a number"))),
+        _ => Err(invalid(format!("{what}: not a number"))),
+    }
+}
+
+fn size(doc: &Yaml, key: &'static str) -> Result<u32, CameraFileError> {
+    match &doc[key] {
+        Yaml::BadValue => Err(CameraFileError::Missing(key)),
+        Yaml::Integer(i) if *i > 0 && *i <= u32::MAX as i64 => Ok(*i as u32),
+        _ => Err(invalid(format!("{key} must be a positive integer"))),
+    }
+}
+
+/// A `{rows, cols, data}` matrix (with `dt` for OpenCV), row-major.
+fn matrix(doc: &Yaml, key: &'static str, opencv: bool) -> Result<(usize, usize, Vec<f64>), CameraFileError> {
+    let m = &doc[key];
+    if matches!(m, Yaml::BadValue) {
+        return Err(CameraFileError::Missing(key));
+    }
+    if m.as_hash().is_none() {
+        return Err(invalid(format!("{key} must be a mapping {{rows, cols, data}}")));
+    }
+    let dim = |k: &str| match &m[k] {
+        Yaml::Integer(i) if *i > 0 && *i <= 64 => Ok(*i as usize),
+        _ => Err(invalid(format!("{key}.{k} must be an integer 1..=64"))),
+    };
+    let (rows, cols) = (dim("rows")?, dim("cols")?);
+    if opencv {
+        match m["dt"].as_str() {
+            Some("d") | Some("f") => {}
+            Some(other) => return Err(invalid(format!("{key}.dt = {other:?}; expected d or f"))),
+            None => return Err(invalid(format!("{key}.dt missing"))),
+        }
+    }
+    let data = m["data"]
+        .as_vec()
+        .ok_or_else(|| invalid(format!("{key}.data must be a list")))?
+        .iter()
+        .enumerate()
+        .map(|(k, v)| number(v, &format!("{key}.data[{k}]")))
+        .collect::<Result<Vec<_>, _>>()?;
+    if data.len() != rows * cols {
+        return Err(invalid(format!(
+            "{key}: {} values for {rows}x{cols}",
+            data.len()
+        )));
+    }
+    Ok((rows, cols, data))
+}
+
+fn camera_from(width: u32, height: u32, k: &[f64], d: &[f64]) -> Result<Camera, CameraFileError> {
+    if k.len() != 9 {
+        return Err(invalid("camera_matrix must be 3x3"));
+    }
+    if k[1] != 0.0 || k[3] != 0.0 || k[6] != 0.0 || k[7] != 0.0 || k[8] != 1.0 {
+        return Err(invalid(
+            "camera_matrix must be [fx 0 cx; 0 fy cy; 0 0 1] (the model has no skew)",
+        ));
+    }
+    let d = distortion_from_opencv(d).map_err(|e| CameraFileError::Camera(Box::new(e)))?;
+    camera_from_parts(width, height, [k[0], k[4], k[2], k[5]], d).map_err(|e| CameraFileError::Camera(Box::new(e)))
+}
+
+/// Read an OpenCV FileStorage camera file's text.
+pub fn parse_opencv(text: &str) -> Result<Camera, CameraFileError> {
+    let doc = load_yaml(text)?;
+    let (w, h) = (size(&doc, "image_width")?, size(&doc, "image_height")?);
+    let (kr, kc, k) = matrix(&doc, "camera_matrix", true)?;
+    if (kr, kc) != (3, 3) {
+        return Err(invalid("camera_matrix must be 3x3"));
+    }
+    let (dr, dc, d) = matrix(&doc, "distortion_coefficients", true)?;
+    if dr != 1 && dc != 1 {
+        return Err(invalid("distortion_coefficients must be a row or column vector"));
+    }
+    camera_from(w, h, &k, &d)
+}
+
+/// Read a ROS camera_info file's text.
+pub fn parse_ros(text: &str) -> Result<Camera, CameraFileError> {
+    let doc = load_yaml(text)?;
+    let (w, h) = (size(&doc, "image_width")?, size(&doc, "image_height")?);
+    let (kr, kc, k) = matrix(&doc, "camera_matrix", false)?;
+    if (kr, kc) != (3, 3) {
+        return Err(invalid("camera_matrix must be 3x3"));
+    }
+    let model = match &doc["distortion_model"] {
+        Yaml::BadValue => return Err(CameraFileError::Missing("distortion_model")),
+        y => y
+            .as_str()
+            .ok_or_else(|| invalid("distortion_model must be a string"))?
+            .to_string(),
+    };
+    let (dr, dc, d) = matrix(&doc, "distortion_coefficients", false)?;
+    if dr != 1 && dc != 1 {
+        return Err(invalid("distortion_coefficients must be a row or column vector"));
+    }
+    match (model.as_str(), d.len()) {
+        ("plumb_bob", 5) | ("rational_polynomial", 8) => {}
+        ("plumb_bob" | "rational_polynomial", n) => {
+            return Err(invalid(format!("{model} with {n} distortion coefficients")));
+        }
+        _ => {
+            return Err(invalid(format!(
+                "distortion_model {model:?}; only plumb_bob (and rational_polynomial with zero k4..k6) match the camera model"
+            )));
+        }
+    }
+    camera_from(w, h, &k, &d)
+}
+
+/// Tell the format from the keys: ROS files have `distortion_model` / `camera_name`, OpenCV
+/// matrices have `dt`.
+pub fn detect_format(text: &str) -> Result<CameraFormat, CameraFileError> {
+    let doc = load_yaml(text)?;
+    if !matches!(doc["distortion_model"], Yaml::BadValue) || !matches!(doc["camera_name"], Yaml::BadValue) {
+        Ok(CameraFormat::Ros)
+    } else if !matches!(doc["camera_matrix"]["dt"], Yaml::BadValue) {
+        Ok(CameraFormat::Opencv)
+    } else {
+        Err(CameraFileError::UnknownFormat)
+    }
+}
+
+/// Parse text in the given format, or the detected one.
+pub fn parse_camera(text: &str, format: Option<CameraFormat>) -> Result<Camera, CameraFileError> {
+    match format.map_or_else(|| detect_format(text), Ok)? {
+        CameraFormat::Opencv => parse_opencv(text),
+        CameraFormat::Ros => parse_ros(text),
+    }
+}
+
+/// Read a camera file.
+pub fn read_camera_file(path: &Path, format: Option<CameraFormat>) -> Result<Camera, CameraFileError> {
+    let text = std::fs::read_to_string(path).map_err(|e| CameraFileError::Io {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    parse_camera(&text, format)
+}
+
+fn list(v: &[f64]) -> String {
+    v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(", ")
+}
+
+/// The camera as OpenCV FileStorage YAML (`%YAML:1.0`, as OpenCV 4 writes and reads it; floats
+/// written so that they read back exactly).
+pub fn write_opencv(c: &Camera) -> String {
+    let k = &c.intrinsics;
+    format!(
+        "%YAML:1.0\n---\nimage_width: {}\nimage_height: {}\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {} ]\ndistortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n   data: [ {} ]\n",
+        c.width,
+        c.height,
+        list(&[k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0]),
+        list(&[k.k1, k.k2, k.p1, k.p2, k.k3]),
+    )
+}
+
+/// The camera as ROS camera_info YAML (identity rectification, `P = [K | 0]`).
+pub fn write_ros(c: &Camera, camera_name: &str) -> String {
+    let k = &c.intrinsics;
+    // A name is a plain YAML scalar only if it is simple; quote everything else.
+    let plain = !camera_name.is_empty()
+        && camera_name
+            .chars()
+            .all(|ch| ch.is_ascii_alphanumeric() || ch == '_' || ch == '-' || ch == '.');
+    let name = if plain {
+        camera_name.to_string()
+    } else {
+        format!("{camera_name:?}")
+    };
+    format!(
+        "image_width: {}\nimage_height: {}\ncamera_name: {}\ncamera_matrix:\n  rows: 3\n  cols: 3\n  data: [{}]\ndistortion_model: plumb_bob\ndistortion_coefficients:\n  rows: 1\n  cols: 5\n  data: [{}]\nrectification_matrix:\n  rows: 3\n  cols: 3\n  data: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]\nprojection_matrix:\n  rows: 3\n  cols: 4\n  data: [{}]\n",
+        c.width,
+        c.height,
+        name,
+        list(&[k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0]),
+        list(&[k.k1, k.k2, k.p1, k.p2, k.k3]),
+        list(&[k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0]),
+    )
+}
+
+/// Write in the given format.
+pub fn write_camera(c: &Camera, format: CameraFormat, camera_name: &str) -> String {
+    match format {
+        CameraFormat::Opencv => write_opencv(c),
+        CameraFormat::Ros => write_ros(c, camera_name),
+    }
+}
+
+/// The `[camera]` section of `system.toml` for a camera, as TOML text.
+pub fn camera_section_toml(c: &Camera) -> String {
+    #[derive(Serialize)]
+    struct Wrap {
+        camera: crate::config::CameraSection,
+    }
+    toml::to_string(&Wrap {
+        camera: crate::config::CameraSection::from_camera(c),
+    })
+    .expect("a camera section always serialises")
+}

@@ -1,0 +1,635 @@
+//! `acv compare`: relative 6-DOF motion between artefact positions, measured by ACVISION and by a
+//! reference (a laser tracker), and their differences with the normalised error
+//!
+//! ```text
+//! E_n = |ACV − ref| / √(U_acv² + U_ref²)        (U expanded, k = 2)
+//! ```
+//!
+//! per degree of freedom, in the paper's units (Tx, Ty, Tz in mm with U in µm; Rx, Ry, Rz in
+//! arcsec). The first position is the reference position; each further position `k` gives the
+//! transform `D = P0⁻¹ ∘ Pk` (the artefact at k in the artefact frame at 0, see
+//! [`acv_core::relative`]), reported as `t_D` and the Euler angles of `R_D`
+//! (`R = Rz Ry Rx`, [`acv_core::rotation::euler_xyz`]).
+//!
+//! ## Formats
+//! **Relative CSV** (both sides; `#` comments allowed), one row per position after the first:
+//!
+//! ```text
+//! position,tx_mm,ty_mm,tz_mm,rx_arcsec,ry_arcsec,rz_arcsec,u_tx_um,u_ty_um,u_tz_um,u_rx_arcsec,u_ry_arcsec,u_rz_arcsec
+//! ```
+//!
+//! with `u_*` the expanded uncertainties (k = 2).
+//!
+//! **Poses JSON** (the ACVISION side as measured): an array with one object per position, first
+//! the reference position, each `{"position", "R" (3×3), "t_mm", "cov_a" (6×6, mm² / rad²)}` or,
+//! instead of `cov_a`, `acv resect`'s `"std_a"` (µm / arcsec) and `"correlation_a"` (nulls, for a
+//! zero variance, read as 0). The covariance is frame A (see the README's conventions).
+//!
+//! **Nests CSV** (the tracker side as measured):
+//!
+//! ```text
+//! position,nest,x_mm,y_mm,z_mm,u_um
+//! ```
+//!
+//! every nest's centre in the tracker frame with its expanded uncertainty (k = 2) per coordinate.
+//! Positions appear in order, the first is the reference; nests are matched by name to the
+//! `[[artefact.nests]]` of `system.toml`, at least 3 per position. Each position's artefact pose
+//! in the tracker frame comes from [`acv_core::relative::fit_rigid`] (weights `1/σ²`), and the
+//! relative transforms and their U from [`acv_core::relative::relative_pose`].
+//!
+//! **Output**: CSV, one row per position, columns `position`, then for each of
+//! `tx_mm, ty_mm, tz_mm, rx_arcsec, ry_arcsec, rz_arcsec` the groups `acv_*`, `ref_*`, `diff_*`
+//! (ACV − ref), then `u_acv_*` and `u_ref_*` (`*_um` for translations), then `en_tx … en_rz`
+//! (empty when both U are 0). `--json` gives the same as
+//! `{"rows": [{"position", "acv": {..}, "ref": {..}, "diff": {..}, "u_acv": {..}, "u_ref": {..}, "en": {..}}]}`.
+
+use acv_core::conventions::{ARCSEC_PER_RAD, UM_PER_MM};
+use acv_core::math::{Mat3, Vec3};
+use acv_core::pose::Pose;
+use acv_core::relative::{RelativeError, RelativeReport, RigidFit, fit_rigid, relative_pose};
+use acv_core::uncertainty::Cov6;
+use serde_json::{Value, json};
+
+use crate::config::Nest;
+
+/// The degrees of freedom in report order with their value unit and their U unit.
+pub const DOFS: [(&str, &str, &str); 6] = [
+    ("tx", "mm", "um"),
+    ("ty", "mm", "um"),
+    ("tz", "mm", "um"),
+    ("rx", "arcsec", "arcsec"),
+    ("ry", "arcsec", "arcsec"),
+    ("rz", "arcsec", "arcsec"),
+];
+
+/// Why a comparison could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum CompareError {
+    /// A file is malformed (the message says where).
+    #[error("Format: {0}")]
+    Format(String),
+    /// The two sides do not list the same positions.
+    #[error("Positions: {0}")]
+    Positions(String),
+    /// A nest is missing, unknown or duplicated.
+    #[error("Nests: {0}")]
+    Nests(String),
+    /// The core refused a transform or fit.
+    #[error("Relative: {position}: {error:?}")]
+    Relative {
+        /// The position.
+        position: String,
+        /// The core's error.
+        error: RelativeError,
+    },
+}
+
+/// One relative transform in report units with its expanded uncertainty (k = 2).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RelativeRow {
+    /// Position label.
+    pub position: String,
+    /// `tx, ty, tz` (mm), `rx, ry, rz` (arcsec).
+    pub value: [f64; 6],
+    /// U (k = 2): `tx, ty, tz` (µm), `rx, ry, rz` (arcsec).
+    pub u_k2: [f64; 6],
+}
+
+impl RelativeRow {
+    /// From the core's report form: U = 2 √(diagonal).
+    pub fn from_report(position: &str, r: &RelativeReport) -> Self {
+        let mut value = [0.0; 6];
+        let mut u = [0.0; 6];
+        for k in 0..3 {
+            value[k] = r.t_mm[k];
+            value[k + 3] = r.euler_rad[k] * ARCSEC_PER_RAD;
+            u[k] = 2.0 * r.cov[(k, k)].max(0.0).sqrt() * UM_PER_MM;
+            u[k + 3] = 2.0 * r.cov[(k + 3, k + 3)].max(0.0).sqrt() * ARCSEC_PER_RAD;
+        }
+        RelativeRow {
+            position: position.to_string(),
+            value,
+            u_k2: u,
+        }
+    }
+}
+
+fn csv_reader(text: &str) -> csv::Reader<&[u8]> {
+    csv::ReaderBuilder::new()
+        .comment(Some(b'#'))
+        .trim(csv::Trim::All)
+        .from_reader(text.as_bytes())
+}
+
+/// Read a table: check the header, give each row's fields (line numbers in messages).
+fn read_table(text: &str, what: &str, expected: &[&str]) -> Result<Vec<(usize, Vec<String>)>, CompareError> {
+    let mut rdr = csv_reader(text);
+    let header: Vec<String> = rdr
+        .headers()
+        .map_err(|e| CompareError::Format(format!("{what}: {e}")))?
+        .iter()
+        .map(str::to_string)
+        .collect();
+    if header != expected {
+        return Err(CompareError::Format(format!(
+            "{what}: header {header:?}, expected {}",
+            expected.join(",")
+        )));
+    }
+    let mut out = Vec::new();
+    for rec in rdr.records() {
+        let rec = rec.map_err(|e| CompareError::Format(format!("{what}: {e}")))?;
+        let line = rec.position().map_or(0, |p| p.line() as usize);
+        if rec.len() != expected.len() {
+            return Err(CompareError::Format(format!(
+                "{what}: line {line}: {} fields, expected {}",
+                rec.len(),
+                expected.len()
+            )));
+        }
+        out.push((line, rec.iter().map(str::to_string).collect()));
+    }
+    Ok(out)
+}
+
+fn num(what: &str, line: usize, s: &str) -> Result<f64, CompareError> {
+    let v: f64 = s
+        .parse()
+        .map_err(|_| CompareError::Format(format!("{what}: line {line}: {s:?} is not a number")))?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(CompareError::Format(format!("{what}: line {line}: {s} is not finite")))
+    }
+}
+
+fn nonneg(what: &str, line: usize, s: &str) -> Result<f64, CompareError> {
+    let v = num(what, line, s)?;
+    if v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(CompareError::Format(format!("{what}: line {line}: uncertainty {v} < 0")))
+    }
+}
+
+/// The relative CSV header.
+pub const RELATIVE_HEADER: [&str; 13] = [
+    "position",
+    "tx_mm",
+    "ty_mm",
+    "tz_mm",
+    "rx_arcsec",
+    "ry_arcsec",
+    "rz_arcsec",
+    "u_tx_um",
+    "u_ty_um",
+    "u_tz_um",
+    "u_rx_arcsec",
+    "u_ry_arcsec",
+    "u_rz_arcsec",
+];
+
+fn unique_positions(rows: &[RelativeRow], what: &str) -> Result<(), CompareError> {
+    for (k, r) in rows.iter().enumerate() {
+        if r.position.is_empty() {
+            return Err(CompareError::Format(format!("{what}: empty position label")));
+        }
+        if rows[..k].iter().any(|o| o.position == r.position) {
+            return Err(CompareError::Format(format!("{what}: position {:?} twice", r.position)));
+        }
+    }
+    Ok(())
+}
+
+/// Read a relative CSV.
+pub fn read_relative_csv(text: &str, what: &str) -> Result<Vec<RelativeRow>, CompareError> {
+    let mut rows = Vec::new();
+    for (line, f) in read_table(text, what, &RELATIVE_HEADER)? {
+        let mut value = [0.0; 6];
+        let mut u = [0.0; 6];
+        for k in 0..6 {
+            value[k] = num(what, line, &f[1 + k])?;
+            u[k] = nonneg(what, line, &f[7 + k])?;
+        }
+        rows.push(RelativeRow {
+            position: f[0].clone(),
+            value,
+            u_k2: u,
+        });
+    }
+    if rows.is_empty() {
+        return Err(CompareError::Format(format!("{what}: no rows")));
+    }
+    unique_positions(&rows, what)?;
+    Ok(rows)
+}
+
+/// Write a relative CSV (floats round-trip exactly).
+pub fn write_relative_csv(rows: &[RelativeRow]) -> String {
+    let mut s = RELATIVE_HEADER.join(",") + "\n";
+    for r in rows {
+        let vals: Vec<String> = r.value.iter().chain(&r.u_k2).map(|v| format!("{v:?}")).collect();
+        s += &format!("{},{}\n", r.position, vals.join(","));
+    }
+    s
+}
+
+/// The paper's Tables 1 and 2 as stored in `fixtures/compare/paper-table{1,2}.csv`
+/// (`position,tx_mm,u_tx_um,ty_mm,u_ty_um,tz_mm,u_tz_um` and
+/// `position,rx_deg,u_rx_arcsec,ry_deg,u_ry_arcsec,rz_deg,u_rz_arcsec`, the paper's columns and
+/// units) as relative rows (degrees converted to arcsec).
+pub fn read_paper_tables(table1: &str, table2: &str) -> Result<Vec<RelativeRow>, CompareError> {
+    let t = read_table(
+        table1,
+        "table 1",
+        &["position", "tx_mm", "u_tx_um", "ty_mm", "u_ty_um", "tz_mm", "u_tz_um"],
+    )?;
+    let r = read_table(
+        table2,
+        "table 2",
+        &["position", "rx_deg", "u_rx_arcsec", "ry_deg", "u_ry_arcsec", "rz_deg", "u_rz_arcsec"],
+    )?;
+    if t.len() != r.len() || t.iter().zip(&r).any(|(a, b)| a.1[0] != b.1[0]) {
+        return Err(CompareError::Positions("tables 1 and 2 list different positions".into()));
+    }
+    let mut rows = Vec::new();
+    for ((lt, ft), (lr, fr)) in t.iter().zip(&r) {
+        let mut value = [0.0; 6];
+        let mut u = [0.0; 6];
+        for k in 0..3 {
+            value[k] = num("table 1", *lt, &ft[1 + 2 * k])?;
+            u[k] = nonneg("table 1", *lt, &ft[2 + 2 * k])?;
+            value[k + 3] = num("table 2", *lr, &fr[1 + 2 * k])? * 3600.0;
+            u[k + 3] = nonneg("table 2", *lr, &fr[2 + 2 * k])?;
+        }
+        rows.push(RelativeRow {
+            position: ft[0].clone(),
+            value,
+            u_k2: u,
+        });
+    }
+    unique_positions(&rows, "tables 1 and 2")?;
+    Ok(rows)
+}
+
+/// One measured pose with its frame-A covariance.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PoseEntry {
+    /// Position label.
+    pub position: String,
+    /// The pose (artefact → observer).
+    pub pose: Pose,
+    /// Frame-A covariance, mm² / rad².
+    pub cov_a: Cov6,
+}
+
+fn json_f64(v: &Value, what: &str) -> Result<f64, CompareError> {
+    v.as_f64()
+        .filter(|x| x.is_finite())
+        .ok_or_else(|| CompareError::Format(format!("{what}: not a finite number")))
+}
+
+fn json_matrix<const R: usize, const C: usize>(v: &Value, what: &str) -> Result<[[f64; C]; R], CompareError> {
+    let rows = v
+        .as_array()
+        .filter(|a| a.len() == R)
+        .ok_or_else(|| CompareError::Format(format!("{what}: expected {R} rows")))?;
+    let mut m = [[0.0; C]; R];
+    for (i, row) in rows.iter().enumerate() {
+        let cols = row
+            .as_array()
+            .filter(|a| a.len() == C)
+            .ok_or_else(|| CompareError::Format(format!("{what}: row {i}: expected {C} values")))?;
+        for (j, x) in cols.iter().enumerate() {
+            m[i][j] = json_f64(x, &format!("{what}[{i}][{j}]"))?;
+        }
+    }
+    Ok(m)
+}
+
+/// Read a poses JSON file (see the module docs).
+pub fn read_poses_json(text: &str) -> Result<Vec<PoseEntry>, CompareError> {
+    let v: Value = serde_json::from_str(text).map_err(|e| CompareError::Format(format!("poses: {e}")))?;
+    let arr = v
+        .as_array()
+        .ok_or_else(|| CompareError::Format("poses: expected an array of positions".into()))?;
+    let mut out: Vec<PoseEntry> = Vec::new();
+    for (k, e) in arr.iter().enumerate() {
+        let what = format!("poses[{k}]");
+        let obj = e
+            .as_object()
+            .ok_or_else(|| CompareError::Format(format!("{what}: not an object")))?;
+        let position = obj
+            .get("position")
+            .and_then(Value::as_str)
+            .filter(|s| !s.is_empty())
+            .ok_or_else(|| CompareError::Format(format!("{what}: \"position\" (a non-empty string) missing")))?
+            .to_string();
+        if out.iter().any(|o| o.position == position) {
+            return Err(CompareError::Format(format!("{what}: position {position:?} twice")));
+        }
+        let r = json_matrix::<3, 3>(obj.get("R").unwrap_or(&Value::Null), &format!("{what}.R"))?;
+        let r = Mat3::from_fn(|i, j| r[i][j]);
+        if (r.transpose() * r - Mat3::identity()).amax() > 1e-9 || r.determinant() <= 0.0 {
+            return Err(CompareError::Format(format!("{what}.R is not a rotation")));
+        }
+        let t = json_matrix::<1, 3>(
+            &Value::Array(vec![obj.get("t_mm").cloned().unwrap_or(Value::Null)]),
+            &format!("{what}.t_mm"),
+        )?[0];
+        let cov_a = match (obj.get("cov_a"), obj.get("std_a"), obj.get("correlation_a")) {
+            (Some(c), None, None) => {
+                let c = json_matrix::<6, 6>(c, &format!("{what}.cov_a"))?;
+                Cov6::from_fn(|i, j| c[i][j])
+            }
+            (None, Some(s), Some(c)) => cov_from_std_corr(s, c, &what)?,
+            _ => {
+                return Err(CompareError::Format(format!(
+                    "{what}: give either cov_a or std_a with correlation_a"
+                )));
+            }
+        };
+        if (cov_a - cov_a.transpose()).amax() > 1e-9 * cov_a.amax() || (0..6).any(|i| cov_a[(i, i)] < 0.0) {
+            return Err(CompareError::Format(format!("{what}: covariance not symmetric or negative variance")));
+        }
+        out.push(PoseEntry {
+            position,
+            pose: Pose {
+                r,
+                t_mm: Vec3::from(t),
+            },
+            cov_a,
+        });
+    }
+    if out.len() < 2 {
+        return Err(CompareError::Format("poses: need the reference position and at least one more".into()));
+    }
+    Ok(out)
+}
+
+fn cov_from_std_corr(s: &Value, c: &Value, what: &str) -> Result<Cov6, CompareError> {
+    let keys = ["tx_um", "ty_um", "tz_um", "rx_arcsec", "ry_arcsec", "rz_arcsec"];
+    let mut sd = [0.0; 6];
+    for (k, key) in keys.iter().enumerate() {
+        let v = json_f64(s.get(key).unwrap_or(&Value::Null), &format!("{what}.std_a.{key}"))?;
+        sd[k] = if k < 3 { v / UM_PER_MM } else { v / ARCSEC_PER_RAD };
+    }
+    let rows = c
+        .as_array()
+        .filter(|a| a.len() == 6)
+        .ok_or_else(|| CompareError::Format(format!("{what}.correlation_a: expected 6 rows")))?;
+    let mut cov = Cov6::zeros();
+    for (i, row) in rows.iter().enumerate() {
+        let row = row
+            .as_array()
+            .filter(|a| a.len() == 6)
+            .ok_or_else(|| CompareError::Format(format!("{what}.correlation_a[{i}]: expected 6 values")))?;
+        for (j, x) in row.iter().enumerate() {
+            let rho = if x.is_null() { 0.0 } else { json_f64(x, &format!("{what}.correlation_a[{i}][{j}]"))? };
+            cov[(i, j)] = rho * sd[i] * sd[j];
+        }
+    }
+    for i in 0..6 {
+        cov[(i, i)] = sd[i] * sd[i];
+    }
+    Ok(cov)
+}
+
+fn relative_rows(entries: &[(String, Pose, Cov6)]) -> Result<Vec<RelativeRow>, CompareError> {
+    let (_, p0, c0) = &entries[0];
+    entries[1..]
+        .iter()
+        .map(|(name, pk, ck)| {
+            let err = |error| CompareError::Relative {
+                position: name.clone(),
+                error,
+            };
+            let rel = relative_pose(p0, c0, pk, ck).map_err(err)?;
+            let rep = rel.report().map_err(err)?;
+            Ok(RelativeRow::from_report(name, &rep))
+        })
+        .collect()
+}
+
+/// Relative transforms (first position as reference) from measured poses.
+pub fn relatives_from_poses(poses: &[PoseEntry]) -> Result<Vec<RelativeRow>, CompareError> {
+    if poses.len() < 2 {
+        return Err(CompareError::Positions("need at least two positions".into()));
+    }
+    let e: Vec<_> = poses
+        .iter()
+        .map(|p| (p.position.clone(), p.pose, p.cov_a))
+        .collect();
+    relative_rows(&e)
+}
+
+/// One tracker reading of one nest.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NestReading {
+    /// Position label.
+    pub position: String,
+    /// Nest name (as in `system.toml`).
+    pub nest: String,
+    /// Centre in the tracker frame, mm.
+    pub xyz_mm: [f64; 3],
+    /// Expanded uncertainty (k = 2) per coordinate, µm.
+    pub u_um: f64,
+}
+
+/// The nests CSV header.
+pub const NESTS_HEADER: [&str; 6] = ["position", "nest", "x_mm", "y_mm", "z_mm", "u_um"];
+
+/// Read a nests CSV.
+pub fn read_nests_csv(text: &str) -> Result<Vec<NestReading>, CompareError> {
+    let what = "nests";
+    let mut out: Vec<NestReading> = Vec::new();
+    for (line, f) in read_table(text, what, &NESTS_HEADER)? {
+        let u = num(what, line, &f[5])?;
+        if !(u > 0.0) {
+            return Err(CompareError::Format(format!("{what}: line {line}: u_um must be > 0")));
+        }
+        let r = NestReading {
+            position: f[0].clone(),
+            nest: f[1].clone(),
+            xyz_mm: [num(what, line, &f[2])?, num(what, line, &f[3])?, num(what, line, &f[4])?],
+            u_um: u,
+        };
+        if out.iter().any(|o| o.position == r.position && o.nest == r.nest) {
+            return Err(CompareError::Nests(format!("nest {:?} twice at position {:?}", r.nest, r.position)));
+        }
+        out.push(r);
+    }
+    Ok(out)
+}
+
+/// Write a nests CSV (floats round-trip exactly).
+pub fn write_nests_csv(readings: &[NestReading]) -> String {
+    let mut s = NESTS_HEADER.join(",") + "\n";
+    for r in readings {
+        s += &format!(
+            "{},{},{:?},{:?},{:?},{:?}\n",
+            r.position, r.nest, r.xyz_mm[0], r.xyz_mm[1], r.xyz_mm[2], r.u_um
+        );
+    }
+    s
+}
+
+/// Each position's artefact pose in the tracker frame from the nests (positions in order of
+/// first appearance).
+pub fn fit_positions(nests: &[Nest], readings: &[NestReading]) -> Result<Vec<(String, RigidFit)>, CompareError> {
+    let mut positions: Vec<String> = Vec::new();
+    for r in readings {
+        if !positions.contains(&r.position) {
+            positions.push(r.position.clone());
+        }
+    }
+    let mut out = Vec::new();
+    for p in positions {
+        let (mut x, mut y, mut s) = (Vec::new(), Vec::new(), Vec::new());
+        for r in readings.iter().filter(|r| r.position == p) {
+            let n = nests
+                .iter()
+                .find(|n| n.name == r.nest)
+                .ok_or_else(|| CompareError::Nests(format!("position {p:?}: nest {:?} is not in the config", r.nest)))?;
+            x.push(n.xyz_mm);
+            y.push(r.xyz_mm);
+            s.push(0.5 * r.u_um / UM_PER_MM);
+        }
+        if x.len() < 3 {
+            return Err(CompareError::Nests(format!("position {p:?}: {} nests, need at least 3", x.len())));
+        }
+        let fit = fit_rigid(&x, &y, &s).map_err(|error| CompareError::Relative {
+            position: p.clone(),
+            error,
+        })?;
+        out.push((p, fit));
+    }
+    Ok(out)
+}
+
+/// Reference relative transforms from tracker nest readings.
+pub fn reference_from_nests(nests: &[Nest], readings: &[NestReading]) -> Result<Vec<RelativeRow>, CompareError> {
+    let fits = fit_positions(nests, readings)?;
+    if fits.len() < 2 {
+        return Err(CompareError::Positions("the nests file needs at least two positions".into()));
+    }
+    let e: Vec<_> = fits.into_iter().map(|(p, f)| (p, f.pose, f.cov)).collect();
+    relative_rows(&e)
+}
+
+/// One position of the comparison.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ComparisonRow {
+    /// Position label.
+    pub position: String,
+    /// ACVISION's values (mm, arcsec).
+    pub acv: [f64; 6],
+    /// The reference's values.
+    pub reference: [f64; 6],
+    /// ACV − reference.
+    pub diff: [f64; 6],
+    /// ACVISION's U (k = 2): µm, arcsec.
+    pub u_acv: [f64; 6],
+    /// The reference's U (k = 2).
+    pub u_ref: [f64; 6],
+    /// `E_n` (NaN when both U are 0).
+    pub e_n: [f64; 6],
+}
+
+/// Compare two lists of relative transforms position by position (same labels, same order).
+pub fn compare(acv: &[RelativeRow], reference: &[RelativeRow]) -> Result<Vec<ComparisonRow>, CompareError> {
+    let names = |r: &[RelativeRow]| r.iter().map(|x| x.position.clone()).collect::<Vec<_>>();
+    if names(acv) != names(reference) {
+        return Err(CompareError::Positions(format!(
+            "ACVISION lists {:?}, the reference {:?}",
+            names(acv),
+            names(reference)
+        )));
+    }
+    Ok(acv
+        .iter()
+        .zip(reference)
+        .map(|(a, r)| {
+            let mut row = ComparisonRow {
+                position: a.position.clone(),
+                acv: a.value,
+                reference: r.value,
+                diff: [0.0; 6],
+                u_acv: a.u_k2,
+                u_ref: r.u_k2,
+                e_n: [0.0; 6],
+            };
+            for k in 0..6 {
+                row.diff[k] = a.value[k] - r.value[k];
+                // U in µm for translations, values in mm.
+                let scale = if k < 3 { 1.0 / UM_PER_MM } else { 1.0 };
+                let u = (a.u_k2[k].powi(2) + r.u_k2[k].powi(2)).sqrt() * scale;
+                row.e_n[k] = if u > 0.0 { row.diff[k].abs() / u } else { f64::NAN };
+            }
+            row
+        })
+        .collect())
+}
+
+/// The comparison CSV header (see the module docs).
+pub fn comparison_header() -> Vec<String> {
+    let mut h = vec!["position".to_string()];
+    for g in ["acv", "ref", "diff"] {
+        for (d, unit, _) in DOFS {
+            h.push(format!("{g}_{d}_{unit}"));
+        }
+    }
+    for g in ["u_acv", "u_ref"] {
+        for (d, _, unit) in DOFS {
+            h.push(format!("{g}_{d}_{unit}"));
+        }
+    }
+    for (d, _, _) in DOFS {
+        h.push(format!("en_{d}"));
+    }
+    h
+}
+
+/// The comparison as CSV.
+pub fn comparison_csv(rows: &[ComparisonRow]) -> String {
+    let mut s = comparison_header().join(",") + "\n";
+    for r in rows {
+        let mut f = vec![r.position.clone()];
+        for g in [&r.acv, &r.reference, &r.diff, &r.u_acv, &r.u_ref] {
+            f.extend(g.iter().map(|v| format!("{v:?}")));
+        }
+        f.extend(r.e_n.iter().map(|v| if v.is_finite() { format!("{v:?}") } else { String::new() }));
+        s += &(f.join(",") + "\n");
+    }
+    s
+}
+
+/// The comparison as JSON.
+pub fn comparison_json(rows: &[ComparisonRow]) -> Value {
+    let group = |v: &[f64; 6], u: bool| {
+        let mut m = serde_json::Map::new();
+        for (k, (d, vu, uu)) in DOFS.iter().enumerate() {
+            let x = if v[k].is_finite() { json!(v[k]) } else { Value::Null };
+            m.insert(format!("{d}_{}", if u { uu } else { vu }), x);
+        }
+        Value::Object(m)
+    };
+    let en = |v: &[f64; 6]| {
+        let mut m = serde_json::Map::new();
+        for (k, (d, _, _)) in DOFS.iter().enumerate() {
+            m.insert(d.to_string(), if v[k].is_finite() { json!(v[k]) } else { Value::Null });
+        }
+        Value::Object(m)
+    };
+    json!({
+        "rows": rows.iter().map(|r| json!({
+            "position": r.position,
+            "acv": group(&r.acv, false),
+            "ref": group(&r.reference, false),
+            "diff": group(&r.diff, false),
+            "u_acv": group(&r.u_acv, true),
+            "u_ref": group(&r.u_ref, true),
+            "en": en(&r.e_n),
+        })).collect::<Vec<_>>()
+    })
+}

@@ -1,0 +1,695 @@
+//! The instrument's system configuration, `system.toml`: camera, autocollimation channel,
+//! artefact and noise, validated on load and converted into the core's types.
+//!
+//! ```toml
+//! [camera]                       # the photogrammetry (working-focus) camera, OpenCV model
+//! width = 2448
+//! height = 2048
+//! fx = 14492.75
+//! fy = 14492.75
+//! cx = 1223.5
+//! cy = 1023.5
+//! dist = [-0.08, 0.0, 0.0, 0.0, 0.0]   # k1, k2, p1, p2[, k3]
+//! # or instead of the six values and dist: file = "cam.yaml" (OpenCV or ROS YAML, path
+//! # relative to this file), with optional format = "opencv" | "ros" (default: detected)
+//!
+//! [autocollimator]               # the infinity-focus channel
+//! focal_px = 14492.75
+//! zero_px = [1223.5, 1023.5]
+//! coupling = [[1.0, 0.0], [0.0, 1.0]]          # optional, row-major
+//! boresight_rotation_vector_rad = [0.0, 0.0, 0.0]   # optional, channel -> camera
+//! sigma_arcsec = 7.5             # standard uncertainty of each tilt
+//!
+//! [artefact]
+//! cols = 9                       # inner corners along the board's x (i)
+//! rows = 6                       # inner corners along y (j)
+//! square_mm = 30.0               # nominal board, or: points_file = "points.csv"
+//! mirror_normal = [0.0, 0.0, -1.0]
+//! [[artefact.nests]]             # optional laser-tracker nests (artefact frame)
+//! name = "N1"
+//! xyz_mm = [-170.0, -120.0, -12.7]
+//!
+//! [noise]
+//! sigma_px = 0.05                # or "estimate" (from the resection residuals)
+//! ```
+//!
+//! Every key is checked: unknown keys are refused (a typo must not silently change a
+//! measurement), and every value is validated with a typed [`ConfigError`]:
+//! - numbers must be finite; focal lengths, sizes, `square_mm`, `sigma_arcsec`, `sigma_px` > 0;
+//! - `dist` has 4 or 5 entries (`k3 = 0` for 4); OpenCV's longer vectors (8, 12, 14) are accepted
+//!   only when every coefficient past `k3` is exactly 0 (the core has no rational or thin-prism
+//!   model, and dropping a non-zero term would silently change every pixel);
+//! - the coupling matrix must be invertible, which [`Autocollimator::validate`] decides;
+//! - the mirror normal may be off unit length by at most [`NORMAL_TOLERANCE`] (rounded decimals of
+//!   a calibrated normal) and is then normalised; anything further from unit is refused, since a
+//!   vector like `[0, 0, -2]` or `[0.1, 0, -1]` is more likely a typing error than a normal. It must
+//!   point out of the printed face (`z < 0`): the camera sees the board and the mirror at once;
+//! - `cols`, `rows` between 2 and [`acv_core::chessboard::MAX_SIDE`];
+//! - exactly one of `square_mm` and `points_file`, and either inline camera values or `file`
+//!   (two definitions of the same thing are an error, never a silent choice);
+//! - nests: unique names, at least 3, not collinear (a best fit needs three).
+//!
+//! ## The points file (`points_file`)
+//! CSV with a header, `#` comments allowed, one calibrated corner per row in the pinned board
+//! frame (mm), keyed either by `i,j,x_mm,y_mm,z_mm` or by `index,x_mm,y_mm,z_mm` with
+//! `index = j · cols + i` (the detector's row-major order). Every corner must appear exactly once.
+
+use std::path::{Path, PathBuf};
+
+use acv_core::autocollimation::{AutocollimationError, Autocollimator};
+use acv_core::camera::Intrinsics;
+use acv_core::chessboard::{Board, MAX_SIDE};
+use acv_core::conventions::ARCSEC_PER_RAD;
+use acv_core::math::Vec3;
+use acv_core::nalgebra::{Matrix2, Vector2};
+use acv_core::rotation::exp_so3;
+use serde::{Deserialize, Serialize};
+
+use crate::camera_files::{self, CameraFileError, CameraFormat};
+
+/// Largest accepted deviation of `|mirror_normal|` from 1 before it is normalised.
+pub const NORMAL_TOLERANCE: f64 = 1e-3;
+
+/// Why a system configuration was refused. The message names the key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("Io: {path}: {message}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        message: String,
+    },
+    /// Not valid TOML, an unknown or duplicate key, a missing key or a wrong type.
+    #[error("Syntax: {0}")]
+    Syntax(String),
+    /// A number is NaN or infinite.
+    #[error("NonFinite: {key} is NaN or infinite")]
+    NonFinite {
+        /// The key.
+        key: &'static str,
+    },
+    /// A value that must be strictly positive is not.
+    #[error("NotPositive: {key} must be > 0 (got {value})")]
+    NotPositive {
+        /// The key.
+        key: &'static str,
+        /// The value.
+        value: f64,
+    },
+    /// The distortion vector has an unsupported length or non-zero terms the core cannot model.
+    #[error("Distortion: {0}")]
+    Distortion(String),
+    /// The autocollimation channel is invalid (singular coupling, ...).
+    #[error("Autocollimator: {0:?}")]
+    Autocollimator(AutocollimationError),
+    /// The mirror normal is zero, far from unit length or faces away from the camera.
+    #[error("MirrorNormal: {0}")]
+    MirrorNormal(String),
+    /// Board dimensions out of range.
+    #[error("Board: {0}")]
+    Board(String),
+    /// The same quantity is given twice, or neither way.
+    #[error("Definition: {0}")]
+    Definition(String),
+    /// The points file is missing or malformed.
+    #[error("PointsFile: {path}: {message}")]
+    PointsFile {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The nests are not usable for a best fit.
+    #[error("Nests: {0}")]
+    Nests(String),
+    /// The camera file could not be imported.
+    #[error("CameraFile: {0}")]
+    CameraFile(#[from] CameraFileError),
+}
+
+/// The `[camera]` section as written.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSection {
+    /// Image width, px.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub width: Option<u32>,
+    /// Image height, px.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub height: Option<u32>,
+    /// Focal length along u, px.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fx: Option<f64>,
+    /// Focal length along v, px.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fy: Option<f64>,
+    /// Principal point u, px.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cx: Option<f64>,
+    /// Principal point v, px.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cy: Option<f64>,
+    /// `[k1, k2, p1, p2]` or `[k1, k2, p1, p2, k3]` (longer OpenCV vectors with zero tails).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dist: Option<Vec<f64>>,
+    /// A camera file (OpenCV FileStorage YAML or ROS camera_info), relative to the config file.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub file: Option<PathBuf>,
+    /// The camera file's format (detected from its keys when omitted).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub format: Option<CameraFormat>,
+}
+
+/// The `[autocollimator]` section as written.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AutocollimatorSection {
+    /// Focal length of the infinity-focus channel, px.
+    pub focal_px: f64,
+    /// Spot position for a mirror square to the beam, px.
+    pub zero_px: [f64; 2],
+    /// 2×2 coupling / scale matrix, row-major (identity when omitted).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coupling: Option<[[f64; 2]; 2]>,
+    /// Boresight rotation channel → camera as a rotation vector, rad (none when omitted).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub boresight_rotation_vector_rad: Option<[f64; 3]>,
+    /// Standard uncertainty of each tilt, arcsec.
+    pub sigma_arcsec: f64,
+}
+
+/// One laser-tracker nest as written.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NestSection {
+    /// Name, unique.
+    pub name: String,
+    /// Calibrated centre in the artefact frame, mm.
+    pub xyz_mm: [f64; 3],
+}
+
+/// The `[artefact]` section as written.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArtefactSection {
+    /// Inner corners along i (x).
+    pub cols: u32,
+    /// Inner corners along j (y).
+    pub rows: u32,
+    /// Nominal square size, mm (exclusive with `points_file`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub square_mm: Option<f64>,
+    /// Calibrated corner coordinates (CSV), relative to the config file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub points_file: Option<PathBuf>,
+    /// Outward mirror normal in the artefact frame (unit within [`NORMAL_TOLERANCE`]).
+    pub mirror_normal: [f64; 3],
+    /// Reference nests for a laser tracker.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub nests: Vec<NestSection>,
+}
+
+/// `sigma_px` as written: a number or `"estimate"`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum SigmaPxSection {
+    /// A fixed standard uncertainty, px.
+    Value(f64),
+    /// The word `"estimate"`.
+    Word(String),
+}
+
+/// The `[noise]` section as written.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseSection {
+    /// Corner standard uncertainty, px, or `"estimate"`.
+    pub sigma_px: SigmaPxSection,
+}
+
+/// The whole file as written (what [`SystemFile::to_toml`] writes back).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SystemFile {
+    /// The photogrammetry camera.
+    pub camera: CameraSection,
+    /// The autocollimation channel.
+    pub autocollimator: AutocollimatorSection,
+    /// The artefact.
+    pub artefact: ArtefactSection,
+    /// Corner noise.
+    pub noise: NoiseSection,
+}
+
+/// How the corner noise is known.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum CornerNoise {
+    /// A fixed standard uncertainty per pixel coordinate, px.
+    SigmaPx(f64),
+    /// Estimate it from the resection residuals (`rms_px` with the fit's degrees of freedom).
+    Estimate,
+}
+
+/// The photogrammetry camera in the core's terms.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Camera {
+    /// Image width, px.
+    pub width: u32,
+    /// Image height, px.
+    pub height: u32,
+    /// The core's intrinsics.
+    pub intrinsics: Intrinsics,
+}
+
+/// A reference nest in the artefact frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Nest {
+    /// Its name (the key in a tracker's nest file).
+    pub name: String,
+    /// Centre, artefact frame, mm.
+    pub xyz_mm: [f64; 3],
+}
+
+/// A validated system configuration in the core's types.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SystemConfig {
+    /// The photogrammetry camera.
+    pub camera: Camera,
+    /// The autocollimation channel (coupling and boresight applied as configured).
+    pub autocollimator: Autocollimator,
+    /// Standard uncertainty of each tilt, rad.
+    pub sigma_tilt_rad: f64,
+    /// The board the detector looks for.
+    pub board: Board,
+    /// The artefact-frame points of the corners, mm, in the detector's row-major `(j, i)` order.
+    pub points_mm: Vec<[f64; 3]>,
+    /// Unit outward mirror normal, artefact frame.
+    pub mirror_normal_artefact: Vec3,
+    /// Reference nests (empty when none).
+    pub nests: Vec<Nest>,
+    /// Corner noise.
+    pub noise: CornerNoise,
+}
+
+fn finite(key: &'static str, v: f64) -> Result<f64, ConfigError> {
+    if v.is_finite() { Ok(v) } else { Err(ConfigError::NonFinite { key }) }
+}
+
+fn positive(key: &'static str, v: f64) -> Result<f64, ConfigError> {
+    finite(key, v)?;
+    if v > 0.0 { Ok(v) } else { Err(ConfigError::NotPositive { key, value: v }) }
+}
+
+/// `[k1, k2, p1, p2, k3]` from an OpenCV distortion vector (see the module docs for the rules).
+pub fn distortion_from_opencv(d: &[f64]) -> Result<[f64; 5], ConfigError> {
+    if let Some(k) = d.iter().position(|v| !v.is_finite()) {
+        return Err(ConfigError::Distortion(format!("coefficient {k} is NaN or infinite")));
+    }
+    match d.len() {
+        4 => Ok([d[0], d[1], d[2], d[3], 0.0]),
+        5 => Ok([d[0], d[1], d[2], d[3], d[4]]),
+        8 | 12 | 14 => {
+            if let Some(k) = d[5..].iter().position(|v| *v != 0.0) {
+                Err(ConfigError::Distortion(format!(
+                    "coefficient {} is {} but only k1, k2, p1, p2, k3 are modelled",
+                    k + 5,
+                    d[k + 5]
+                )))
+            } else {
+                Ok([d[0], d[1], d[2], d[3], d[4]])
+            }
+        }
+        n => Err(ConfigError::Distortion(format!(
+            "{n} coefficients; expected 4 or 5 (k1, k2, p1, p2[, k3])"
+        ))),
+    }
+}
+
+impl CameraSection {
+    /// The section of a camera (`dist` with all five coefficients).
+    pub fn from_camera(c: &Camera) -> Self {
+        let k = &c.intrinsics;
+        CameraSection {
+            width: Some(c.width),
+            height: Some(c.height),
+            fx: Some(k.fx),
+            fy: Some(k.fy),
+            cx: Some(k.cx),
+            cy: Some(k.cy),
+            dist: Some(vec![k.k1, k.k2, k.p1, k.p2, k.k3]),
+            file: None,
+            format: None,
+        }
+    }
+
+    /// Validate inline values into a [`Camera`] (no `file`).
+    pub fn inline_camera(&self) -> Result<Camera, ConfigError> {
+        let need = |v: Option<f64>, key: &'static str| {
+            v.ok_or_else(|| ConfigError::Definition(format!("camera.{key} is missing (or give camera.file)")))
+        };
+        let width = self
+            .width
+            .ok_or_else(|| ConfigError::Definition("camera.width is missing (or give camera.file)".into()))?;
+        let height = self
+            .height
+            .ok_or_else(|| ConfigError::Definition("camera.height is missing (or give camera.file)".into()))?;
+        let fx = positive("camera.fx", need(self.fx, "fx")?)?;
+        let fy = positive("camera.fy", need(self.fy, "fy")?)?;
+        let cx = finite("camera.cx", need(self.cx, "cx")?)?;
+        let cy = finite("camera.cy", need(self.cy, "cy")?)?;
+        let d = distortion_from_opencv(
+            self.dist
+                .as_deref()
+                .ok_or_else(|| ConfigError::Definition("camera.dist is missing (or give camera.file)".into()))?,
+        )?;
+        camera_from_parts(width, height, [fx, fy, cx, cy], d)
+    }
+
+    fn resolve(&self, base: &Path) -> Result<Camera, ConfigError> {
+        match &self.file {
+            None => {
+                if self.format.is_some() {
+                    return Err(ConfigError::Definition("camera.format without camera.file".into()));
+                }
+                self.inline_camera()
+            }
+            Some(f) => {
+                let inline = self.width.is_some()
+                    || self.height.is_some()
+                    || self.fx.is_some()
+                    || self.fy.is_some()
+                    || self.cx.is_some()
+                    || self.cy.is_some()
+                    || self.dist.is_some();
+                if inline {
+                    return Err(ConfigError::Definition(
+                        "camera.file and inline camera values both given: use one".into(),
+                    ));
+                }
+                let path = base.join(f);
+                Ok(camera_files::read_camera_file(&path, self.format)?)
+            }
+        }
+    }
+}
+
+/// A validated [`Camera`] from sizes, `[fx, fy, cx, cy]` and `[k1, k2, p1, p2, k3]`.
+pub fn camera_from_parts(width: u32, height: u32, k: [f64; 4], d: [f64; 5]) -> Result<Camera, ConfigError> {
+    if width == 0 {
+        return Err(ConfigError::NotPositive {
+            key: "camera.width",
+            value: 0.0,
+        });
+    }
+    if height == 0 {
+        return Err(ConfigError::NotPositive {
+            key: "camera.height",
+            value: 0.0,
+        });
+    }
+    positive("camera.fx", k[0])?;
+    positive("camera.fy", k[1])?;
+    finite("camera.cx", k[2])?;
+    finite("camera.cy", k[3])?;
+    distortion_from_opencv(&d)?;
+    Ok(Camera {
+        width,
+        height,
+        intrinsics: Intrinsics {
+            fx: k[0],
+            fy: k[1],
+            cx: k[2],
+            cy: k[3],
+            k1: d[0],
+            k2: d[1],
+            p1: d[2],
+            p2: d[3],
+            k3: d[4],
+        },
+    })
+}
+
+/// Read a points file for a `cols × rows` board (see the module docs for the format).
+pub fn read_points_file(path: &Path, board: Board) -> Result<Vec<[f64; 3]>, ConfigError> {
+    let err = |message: String| ConfigError::PointsFile {
+        path: path.to_path_buf(),
+        message,
+    };
+    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+    let mut rdr = csv::ReaderBuilder::new()
+        .comment(Some(b'#'))
+        .trim(csv::Trim::All)
+        .from_reader(text.as_bytes());
+    let header: Vec<String> = rdr
+        .headers()
+        .map_err(|e| err(e.to_string()))?
+        .iter()
+        .map(str::to_string)
+        .collect();
+    let by_ij = match header.iter().map(String::as_str).collect::<Vec<_>>().as_slice() {
+        ["i", "j", "x_mm", "y_mm", "z_mm"] => true,
+        ["index", "x_mm", "y_mm", "z_mm"] => false,
+        _ => {
+            return Err(err(format!(
+                "header {header:?}; expected i,j,x_mm,y_mm,z_mm or index,x_mm,y_mm,z_mm"
+            )));
+        }
+    };
+    let n = board.corners();
+    let mut pts: Vec<Option<[f64; 3]>> = vec![None; n];
+    for (row, rec) in rdr.records().enumerate() {
+        let line = row + 2;
+        let rec = rec.map_err(|e| err(format!("line {line}: {e}")))?;
+        if rec.len() != header.len() {
+            return Err(err(format!("line {line}: {} fields, expected {}", rec.len(), header.len())));
+        }
+        let int = |k: usize| {
+            rec[k]
+                .parse::<usize>()
+                .map_err(|_| err(format!("line {line}: {:?} is not a non-negative integer", &rec[k])))
+        };
+        let num = |k: usize| {
+            let v = rec[k]
+                .parse::<f64>()
+                .map_err(|_| err(format!("line {line}: {:?} is not a number", &rec[k])))?;
+            if v.is_finite() { Ok(v) } else { Err(err(format!("line {line}: {v} is not finite"))) }
+        };
+        let (idx, first) = if by_ij {
+            let (i, j) = (int(0)?, int(1)?);
+            if i >= board.cols || j >= board.rows {
+                return Err(err(format!(
+                    "line {line}: corner ({i}, {j}) outside the {}x{} board",
+                    board.cols, board.rows
+                )));
+            }
+            (j * board.cols + i, 2)
+        } else {
+            let k = int(0)?;
+            if k >= n {
+                return Err(err(format!("line {line}: index {k} outside 0..{n}")));
+            }
+            (k, 1)
+        };
+        if pts[idx].is_some() {
+            return Err(err(format!(
+                "line {line}: corner ({}, {}) given twice",
+                idx % board.cols,
+                idx / board.cols
+            )));
+        }
+        pts[idx] = Some([num(first)?, num(first + 1)?, num(first + 2)?]);
+    }
+    let missing: Vec<String> = pts
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| p.is_none())
+        .take(5)
+        .map(|(k, _)| format!("({}, {})", k % board.cols, k / board.cols))
+        .collect();
+    if !missing.is_empty() {
+        return Err(err(format!("corners missing, e.g. {}", missing.join(", "))));
+    }
+    Ok(pts.into_iter().flatten().collect())
+}
+
+/// Write points in the `i,j,x_mm,y_mm,z_mm` form (floats round-trip exactly).
+pub fn points_csv(board: Board, points_mm: &[[f64; 3]]) -> String {
+    let mut s = String::from("i,j,x_mm,y_mm,z_mm\n");
+    for (k, p) in points_mm.iter().enumerate() {
+        s += &format!("{},{},{:?},{:?},{:?}\n", k % board.cols, k / board.cols, p[0], p[1], p[2]);
+    }
+    s
+}
+
+fn unit_normal(m: [f64; 3]) -> Result<Vec3, ConfigError> {
+    if !m.iter().all(|v| v.is_finite()) {
+        return Err(ConfigError::NonFinite {
+            key: "artefact.mirror_normal",
+        });
+    }
+    let v = Vec3::from(m);
+    let n = v.norm();
+    if n == 0.0 {
+        return Err(ConfigError::MirrorNormal("the normal is zero".into()));
+    }
+    if (n - 1.0).abs() > NORMAL_TOLERANCE {
+        return Err(ConfigError::MirrorNormal(format!(
+            "length {n:.6} differs from 1 by more than {NORMAL_TOLERANCE}: give a unit vector"
+        )));
+    }
+    let u = v / n;
+    if !(u.z < 0.0) {
+        return Err(ConfigError::MirrorNormal(
+            "z must be < 0: the normal points out of the mirror towards the camera, which sees the printed face"
+                .into(),
+        ));
+    }
+    Ok(u)
+}
+
+fn nests(ns: &[NestSection]) -> Result<Vec<Nest>, ConfigError> {
+    if ns.is_empty() {
+        return Ok(Vec::new());
+    }
+    if ns.len() < 3 {
+        return Err(ConfigError::Nests(format!("{} nests; a best fit needs at least 3", ns.len())));
+    }
+    let mut out: Vec<Nest> = Vec::with_capacity(ns.len());
+    for n in ns {
+        if !n.xyz_mm.iter().all(|v| v.is_finite()) {
+            return Err(ConfigError::NonFinite {
+                key: "artefact.nests.xyz_mm",
+            });
+        }
+        if out.iter().any(|o| o.name == n.name) {
+            return Err(ConfigError::Nests(format!("nest {:?} defined twice", n.name)));
+        }
+        out.push(Nest {
+            name: n.name.clone(),
+            xyz_mm: n.xyz_mm,
+        });
+    }
+    let pts: Vec<[f64; 3]> = out.iter().map(|n| n.xyz_mm).collect();
+    if acv_core::relative::spread_rank(&pts) < 2 {
+        return Err(ConfigError::Nests("the nests are (nearly) collinear or coincide".into()));
+    }
+    Ok(out)
+}
+
+impl SystemFile {
+    /// Parse TOML text (unknown keys refused).
+    pub fn parse(text: &str) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Syntax(e.to_string().trim().replace('\n', " ")))
+    }
+
+    /// TOML text of this file.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a SystemFile always serialises")
+    }
+
+    /// Validate and convert; relative paths (camera file, points file) are taken from `base`.
+    pub fn resolve(&self, base: &Path) -> Result<SystemConfig, ConfigError> {
+        let camera = self.camera.resolve(base)?;
+
+        let a = &self.autocollimator;
+        let mut ac = Autocollimator::new(
+            positive("autocollimator.focal_px", a.focal_px)?,
+            Vector2::new(
+                finite("autocollimator.zero_px", a.zero_px[0])?,
+                finite("autocollimator.zero_px", a.zero_px[1])?,
+            ),
+        );
+        if let Some(m) = a.coupling {
+            for v in m.iter().flatten() {
+                finite("autocollimator.coupling", *v)?;
+            }
+            ac.coupling = Matrix2::new(m[0][0], m[0][1], m[1][0], m[1][1]);
+        }
+        if let Some(r) = a.boresight_rotation_vector_rad {
+            for v in r {
+                finite("autocollimator.boresight_rotation_vector_rad", v)?;
+            }
+            ac.boresight = exp_so3(&Vec3::from(r));
+        }
+        ac.validate().map_err(ConfigError::Autocollimator)?;
+        let sigma_tilt_rad = positive("autocollimator.sigma_arcsec", a.sigma_arcsec)? / ARCSEC_PER_RAD;
+
+        let art = &self.artefact;
+        for (key, v) in [("artefact.cols", art.cols), ("artefact.rows", art.rows)] {
+            if !(2..=MAX_SIDE as u32).contains(&v) {
+                return Err(ConfigError::Board(format!("{key} = {v}; must be 2..={MAX_SIDE} inner corners")));
+            }
+        }
+        let board = Board::new(art.cols as usize, art.rows as usize);
+        let points_mm = match (&art.square_mm, &art.points_file) {
+            (Some(_), Some(_)) => {
+                return Err(ConfigError::Definition(
+                    "artefact.square_mm and artefact.points_file both given: use one".into(),
+                ));
+            }
+            (None, None) => {
+                return Err(ConfigError::Definition(
+                    "artefact needs square_mm (nominal board) or points_file (calibrated points)".into(),
+                ));
+            }
+            (Some(s), None) => {
+                let s = positive("artefact.square_mm", *s)?;
+                (0..board.rows)
+                    .flat_map(|j| (0..board.cols).map(move |i| board.corner_mm(i, j, s)))
+                    .collect()
+            }
+            (None, Some(f)) => read_points_file(&base.join(f), board)?,
+        };
+        let mirror_normal_artefact = unit_normal(art.mirror_normal)?;
+        let nests = nests(&art.nests)?;
+
+        let noise = match &self.noise.sigma_px {
+            SigmaPxSection::Value(v) => CornerNoise::SigmaPx(positive("noise.sigma_px", *v)?),
+            SigmaPxSection::Word(w) if w == "estimate" => CornerNoise::Estimate,
+            SigmaPxSection::Word(w) => {
+                return Err(ConfigError::Syntax(format!(
+                    "noise.sigma_px = {w:?}; expected a number or \"estimate\""
+                )));
+            }
+        };
+        Ok(SystemConfig {
+            camera,
+            autocollimator: ac,
+            sigma_tilt_rad,
+            board,
+            points_mm,
+            mirror_normal_artefact,
+            nests,
+            noise,
+        })
+    }
+}
+
+impl SystemConfig {
+    /// Read, parse and validate a `system.toml`.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        SystemFile::parse(&text)?.resolve(base)
+    }
+
+    /// Parse and validate TOML text; relative paths are taken from `base`.
+    pub fn from_toml(text: &str, base: &Path) -> Result<Self, ConfigError> {
+        SystemFile::parse(text)?.resolve(base)
+    }
+
+    /// The tilt standard uncertainty in arcsec.
+    pub fn sigma_tilt_arcsec(&self) -> f64 {
+        self.sigma_tilt_rad * ARCSEC_PER_RAD
+    }
+
+    /// The nests' artefact-frame coordinates, in file order.
+    pub fn nest_points_mm(&self) -> Vec<[f64; 3]> {
+        self.nests.iter().map(|n| n.xyz_mm).collect()
+    }
+}

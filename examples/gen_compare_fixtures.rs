@@ -132,7 +132,9 @@ pub fn paper_rows() -> (Vec<RelativeRow>, Vec<RelativeRow>) {
 /// Table 3 of the paper as stored in `paper-table3.csv`: position, differences (mm, arcsec).
 pub fn paper_table3() -> Vec<(String, [f64; 6])> {
     let text = read(&fixture_root().join("compare/paper-table3.csv"));
-    let mut rdr = csv::ReaderBuilder::new().comment(Some(b'#')).from_reader(text.as_bytes());
+    let mut rdr = csv::ReaderBuilder::new()
+        .comment(Some(b'#'))
+        .from_reader(text.as_bytes());
     rdr.records()
         .map(|r| {
             let r = r.expect("table 3 parses");
@@ -174,12 +176,22 @@ pub struct Position {
 /// The demo pair's scenes (those of `fixtures/frames/board-5m-full` and `spot-5m-full`).
 pub fn demo_scenes() -> (BoardScene, SpotScene) {
     let cases = frames::cases();
-    let get = |n: &str| cases.into_iter().find(|c| c.name == n).expect("the instrument case").scene;
+    let get = |n: &str| {
+        cases
+            .into_iter()
+            .find(|c| c.name == n)
+            .expect("the instrument case")
+            .scene
+    };
     let board = match get("board-5m-full") {
         frames::Scene::Board(b) => b,
         _ => unreachable!("board-5m-full is a board"),
     };
-    let spot = match frames::cases().into_iter().find(|c| c.name == "spot-5m-full").map(|c| c.scene) {
+    let spot = match frames::cases()
+        .into_iter()
+        .find(|c| c.name == "spot-5m-full")
+        .map(|c| c.scene)
+    {
         Some(frames::Scene::Spot(s)) => s,
         _ => unreachable!("spot-5m-full is a spot"),
     };
@@ -338,10 +350,7 @@ pub fn pretty<T: Serialize>(v: &T) -> String {
 pub fn text_files() -> Vec<(String, String)> {
     let mut out = Vec::new();
     let (reference, implied) = paper_rows();
-    out.push((
-        "compare/paper-reference.csv".into(),
-        write_relative_csv(&reference),
-    ));
+    out.push(("compare/paper-reference.csv".into(), write_relative_csv(&reference)));
     out.push((
         "compare/paper-acvision-implied.csv".into(),
         write_relative_csv(&implied),
@@ -349,8 +358,14 @@ pub fn text_files() -> Vec<(String, String)> {
     let pos = positions();
     for p in &pos {
         let n = p.name.to_lowercase();
-        out.push((format!("compare/sequence/{n}-pg.scene.json"), pretty(&Scene::Board(p.board.clone()))));
-        out.push((format!("compare/sequence/{n}-ac.scene.json"), pretty(&Scene::Spot(p.spot.clone()))));
+        out.push((
+            format!("compare/sequence/{n}-pg.scene.json"),
+            pretty(&Scene::Board(p.board.clone())),
+        ));
+        out.push((
+            format!("compare/sequence/{n}-ac.scene.json"),
+            pretty(&Scene::Spot(p.spot.clone())),
+        ));
         out.push((
             format!("compare/sequence/{n}-pg.truth.json"),
             pretty(&acv_sim::board_truth(&p.board).expect("valid scene")),
@@ -360,8 +375,14 @@ pub fn text_files() -> Vec<(String, String)> {
             pretty(&acv_sim::spot_truth(&p.spot).expect("valid scene")),
         ));
     }
-    out.push(("compare/sequence/nests.csv".into(), write_nests_csv(&nest_readings(&pos))));
-    out.push(("compare/sequence/truth-relative.csv".into(), write_relative_csv(&truth_relative(&pos))));
+    out.push((
+        "compare/sequence/nests.csv".into(),
+        write_nests_csv(&nest_readings(&pos)),
+    ));
+    out.push((
+        "compare/sequence/truth-relative.csv".into(),
+        write_relative_csv(&truth_relative(&pos)),
+    ));
     let tc = tracker_from_camera();
     let w = log_so3(&tc.r);
     out.push((

@@ -131,10 +131,7 @@ fn matrix(doc: &Yaml, key: &'static str, opencv: bool) -> Result<(usize, usize, 
         .map(|(k, v)| number(v, &format!("{key}.data[{k}]")))
         .collect::<Result<Vec<_>, _>>()?;
     if data.len() != rows * cols {
-        return Err(invalid(format!(
-            "{key}: {} values for {rows}x{cols}",
-            data.len()
-        )));
+        return Err(invalid(format!("{key}: {} values for {rows}x{cols}", data.len())));
     }
     Ok((rows, cols, data))
 }

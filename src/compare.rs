@@ -168,7 +168,9 @@ fn nonneg(what: &str, line: usize, s: &str) -> Result<f64, CompareError> {
     if v >= 0.0 {
         Ok(v)
     } else {
-        Err(CompareError::Format(format!("{what}: line {line}: uncertainty {v} < 0")))
+        Err(CompareError::Format(format!(
+            "{what}: line {line}: uncertainty {v} < 0"
+        )))
     }
 }
 
@@ -247,10 +249,20 @@ pub fn read_paper_tables(table1: &str, table2: &str) -> Result<Vec<RelativeRow>,
     let r = read_table(
         table2,
         "table 2",
-        &["position", "rx_deg", "u_rx_arcsec", "ry_deg", "u_ry_arcsec", "rz_deg", "u_rz_arcsec"],
+        &[
+            "position",
+            "rx_deg",
+            "u_rx_arcsec",
+            "ry_deg",
+            "u_ry_arcsec",
+            "rz_deg",
+            "u_rz_arcsec",
+        ],
     )?;
     if t.len() != r.len() || t.iter().zip(&r).any(|(a, b)| a.1[0] != b.1[0]) {
-        return Err(CompareError::Positions("tables 1 and 2 list different positions".into()));
+        return Err(CompareError::Positions(
+            "tables 1 and 2 list different positions".into(),
+        ));
     }
     let mut rows = Vec::new();
     for ((lt, ft), (lr, fr)) in t.iter().zip(&r) {
@@ -350,19 +362,20 @@ pub fn read_poses_json(text: &str) -> Result<Vec<PoseEntry>, CompareError> {
             }
         };
         if (cov_a - cov_a.transpose()).amax() > 1e-9 * cov_a.amax() || (0..6).any(|i| cov_a[(i, i)] < 0.0) {
-            return Err(CompareError::Format(format!("{what}: covariance not symmetric or negative variance")));
+            return Err(CompareError::Format(format!(
+                "{what}: covariance not symmetric or negative variance"
+            )));
         }
         out.push(PoseEntry {
             position,
-            pose: Pose {
-                r,
-                t_mm: Vec3::from(t),
-            },
+            pose: Pose { r, t_mm: Vec3::from(t) },
             cov_a,
         });
     }
     if out.len() < 2 {
-        return Err(CompareError::Format("poses: need the reference position and at least one more".into()));
+        return Err(CompareError::Format(
+            "poses: need the reference position and at least one more".into(),
+        ));
     }
     Ok(out)
 }
@@ -385,7 +398,11 @@ fn cov_from_std_corr(s: &Value, c: &Value, what: &str) -> Result<Cov6, CompareEr
             .filter(|a| a.len() == 6)
             .ok_or_else(|| CompareError::Format(format!("{what}.correlation_a[{i}]: expected 6 values")))?;
         for (j, x) in row.iter().enumerate() {
-            let rho = if x.is_null() { 0.0 } else { json_f64(x, &format!("{what}.correlation_a[{i}][{j}]"))? };
+            let rho = if x.is_null() {
+                0.0
+            } else {
+                json_f64(x, &format!("{what}.correlation_a[{i}][{j}]"))?
+            };
             cov[(i, j)] = rho * sd[i] * sd[j];
         }
     }
@@ -416,10 +433,7 @@ pub fn relatives_from_poses(poses: &[PoseEntry]) -> Result<Vec<RelativeRow>, Com
     if poses.len() < 2 {
         return Err(CompareError::Positions("need at least two positions".into()));
     }
-    let e: Vec<_> = poses
-        .iter()
-        .map(|p| (p.position.clone(), p.pose, p.cov_a))
-        .collect();
+    let e: Vec<_> = poses.iter().map(|p| (p.position.clone(), p.pose, p.cov_a)).collect();
     relative_rows(&e)
 }
 
@@ -451,11 +465,18 @@ pub fn read_nests_csv(text: &str) -> Result<Vec<NestReading>, CompareError> {
         let r = NestReading {
             position: f[0].clone(),
             nest: f[1].clone(),
-            xyz_mm: [num(what, line, &f[2])?, num(what, line, &f[3])?, num(what, line, &f[4])?],
+            xyz_mm: [
+                num(what, line, &f[2])?,
+                num(what, line, &f[3])?,
+                num(what, line, &f[4])?,
+            ],
             u_um: u,
         };
         if out.iter().any(|o| o.position == r.position && o.nest == r.nest) {
-            return Err(CompareError::Nests(format!("nest {:?} twice at position {:?}", r.nest, r.position)));
+            return Err(CompareError::Nests(format!(
+                "nest {:?} twice at position {:?}",
+                r.nest, r.position
+            )));
         }
         out.push(r);
     }
@@ -487,16 +508,18 @@ pub fn fit_positions(nests: &[Nest], readings: &[NestReading]) -> Result<Vec<(St
     for p in positions {
         let (mut x, mut y, mut s) = (Vec::new(), Vec::new(), Vec::new());
         for r in readings.iter().filter(|r| r.position == p) {
-            let n = nests
-                .iter()
-                .find(|n| n.name == r.nest)
-                .ok_or_else(|| CompareError::Nests(format!("position {p:?}: nest {:?} is not in the config", r.nest)))?;
+            let n = nests.iter().find(|n| n.name == r.nest).ok_or_else(|| {
+                CompareError::Nests(format!("position {p:?}: nest {:?} is not in the config", r.nest))
+            })?;
             x.push(n.xyz_mm);
             y.push(r.xyz_mm);
             s.push(0.5 * r.u_um / UM_PER_MM);
         }
         if x.len() < 3 {
-            return Err(CompareError::Nests(format!("position {p:?}: {} nests, need at least 3", x.len())));
+            return Err(CompareError::Nests(format!(
+                "position {p:?}: {} nests, need at least 3",
+                x.len()
+            )));
         }
         let fit = fit_rigid(&x, &y, &s).map_err(|error| CompareError::Relative {
             position: p.clone(),
@@ -511,7 +534,9 @@ pub fn fit_positions(nests: &[Nest], readings: &[NestReading]) -> Result<Vec<(St
 pub fn reference_from_nests(nests: &[Nest], readings: &[NestReading]) -> Result<Vec<RelativeRow>, CompareError> {
     let fits = fit_positions(nests, readings)?;
     if fits.len() < 2 {
-        return Err(CompareError::Positions("the nests file needs at least two positions".into()));
+        return Err(CompareError::Positions(
+            "the nests file needs at least two positions".into(),
+        ));
     }
     let e: Vec<_> = fits.into_iter().map(|(p, f)| (p, f.pose, f.cov)).collect();
     relative_rows(&e)
@@ -598,7 +623,11 @@ pub fn comparison_csv(rows: &[ComparisonRow]) -> String {
         for g in [&r.acv, &r.reference, &r.diff, &r.u_acv, &r.u_ref] {
             f.extend(g.iter().map(|v| format!("{v:?}")));
         }
-        f.extend(r.e_n.iter().map(|v| if v.is_finite() { format!("{v:?}") } else { String::new() }));
+        f.extend(
+            r.e_n
+                .iter()
+                .map(|v| if v.is_finite() { format!("{v:?}") } else { String::new() }),
+        );
         s += &(f.join(",") + "\n");
     }
     s

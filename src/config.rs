@@ -294,12 +294,20 @@ pub struct SystemConfig {
 }
 
 fn finite(key: &'static str, v: f64) -> Result<f64, ConfigError> {
-    if v.is_finite() { Ok(v) } else { Err(ConfigError::NonFinite { key }) }
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(ConfigError::NonFinite { key })
+    }
 }
 
 fn positive(key: &'static str, v: f64) -> Result<f64, ConfigError> {
     finite(key, v)?;
-    if v > 0.0 { Ok(v) } else { Err(ConfigError::NotPositive { key, value: v }) }
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        Err(ConfigError::NotPositive { key, value: v })
+    }
 }
 
 /// `[k1, k2, p1, p2, k3]` from an OpenCV distortion vector (see the module docs for the rules).
@@ -463,7 +471,11 @@ pub fn read_points_file(path: &Path, board: Board) -> Result<Vec<[f64; 3]>, Conf
         let line = row + 2;
         let rec = rec.map_err(|e| err(format!("line {line}: {e}")))?;
         if rec.len() != header.len() {
-            return Err(err(format!("line {line}: {} fields, expected {}", rec.len(), header.len())));
+            return Err(err(format!(
+                "line {line}: {} fields, expected {}",
+                rec.len(),
+                header.len()
+            )));
         }
         let int = |k: usize| {
             rec[k]
@@ -474,7 +486,11 @@ pub fn read_points_file(path: &Path, board: Board) -> Result<Vec<[f64; 3]>, Conf
             let v = rec[k]
                 .parse::<f64>()
                 .map_err(|_| err(format!("line {line}: {:?} is not a number", &rec[k])))?;
-            if v.is_finite() { Ok(v) } else { Err(err(format!("line {line}: {v} is not finite"))) }
+            if v.is_finite() {
+                Ok(v)
+            } else {
+                Err(err(format!("line {line}: {v} is not finite")))
+            }
         };
         let (idx, first) = if by_ij {
             let (i, j) = (int(0)?, int(1)?);
@@ -518,7 +534,14 @@ pub fn read_points_file(path: &Path, board: Board) -> Result<Vec<[f64; 3]>, Conf
 pub fn points_csv(board: Board, points_mm: &[[f64; 3]]) -> String {
     let mut s = String::from("i,j,x_mm,y_mm,z_mm\n");
     for (k, p) in points_mm.iter().enumerate() {
-        s += &format!("{},{},{:?},{:?},{:?}\n", k % board.cols, k / board.cols, p[0], p[1], p[2]);
+        s += &format!(
+            "{},{},{:?},{:?},{:?}\n",
+            k % board.cols,
+            k / board.cols,
+            p[0],
+            p[1],
+            p[2]
+        );
     }
     s
 }
@@ -542,8 +565,7 @@ fn unit_normal(m: [f64; 3]) -> Result<Vec3, ConfigError> {
     let u = v / n;
     if !(u.z < 0.0) {
         return Err(ConfigError::MirrorNormal(
-            "z must be < 0: the normal points out of the mirror towards the camera, which sees the printed face"
-                .into(),
+            "z must be < 0: the normal points out of the mirror towards the camera, which sees the printed face".into(),
         ));
     }
     Ok(u)
@@ -554,7 +576,10 @@ fn nests(ns: &[NestSection]) -> Result<Vec<Nest>, ConfigError> {
         return Ok(Vec::new());
     }
     if ns.len() < 3 {
-        return Err(ConfigError::Nests(format!("{} nests; a best fit needs at least 3", ns.len())));
+        return Err(ConfigError::Nests(format!(
+            "{} nests; a best fit needs at least 3",
+            ns.len()
+        )));
     }
     let mut out: Vec<Nest> = Vec::with_capacity(ns.len());
     for n in ns {
@@ -573,7 +598,9 @@ fn nests(ns: &[NestSection]) -> Result<Vec<Nest>, ConfigError> {
     }
     let pts: Vec<[f64; 3]> = out.iter().map(|n| n.xyz_mm).collect();
     if acv_core::relative::spread_rank(&pts) < 2 {
-        return Err(ConfigError::Nests("the nests are (nearly) collinear or coincide".into()));
+        return Err(ConfigError::Nests(
+            "the nests are (nearly) collinear or coincide".into(),
+        ));
     }
     Ok(out)
 }
@@ -619,7 +646,9 @@ impl SystemFile {
         let art = &self.artefact;
         for (key, v) in [("artefact.cols", art.cols), ("artefact.rows", art.rows)] {
             if !(2..=MAX_SIDE as u32).contains(&v) {
-                return Err(ConfigError::Board(format!("{key} = {v}; must be 2..={MAX_SIDE} inner corners")));
+                return Err(ConfigError::Board(format!(
+                    "{key} = {v}; must be 2..={MAX_SIDE} inner corners"
+                )));
             }
         }
         let board = Board::new(art.cols as usize, art.rows as usize);

@@ -4,7 +4,7 @@
 //! layer over `acv-core`: it reads and writes the documented JSON formats and converts units at
 //! the edge (the core works in mm and rad; reports use µm and arc-seconds).
 
-pub mod resect;
 pub mod camera_files;
 pub mod compare;
 pub mod config;
+pub mod resect;

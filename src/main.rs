@@ -67,7 +67,12 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         acv: PathBuf,
         /// Reference relative transforms (CSV with U at k = 2).
-        #[arg(long = "ref", value_name = "FILE", conflicts_with = "ref_nests", required_unless_present = "ref_nests")]
+        #[arg(
+            long = "ref",
+            value_name = "FILE",
+            conflicts_with = "ref_nests",
+            required_unless_present = "ref_nests"
+        )]
         reference: Option<PathBuf>,
         /// Reference as tracker nest readings per position (CSV); needs --config for the nests.
         #[arg(long, value_name = "FILE", requires = "config")]
@@ -129,8 +134,14 @@ fn run(cli: Cli) -> Result<String, String> {
             ref_nests,
             config,
             json,
-        } => compare(&acv, reference.as_deref(), ref_nests.as_deref(), config.as_deref(), json)
-            .map_err(|e| format!("compare: {e}")),
+        } => compare(
+            &acv,
+            reference.as_deref(),
+            ref_nests.as_deref(),
+            config.as_deref(),
+            json,
+        )
+        .map_err(|e| format!("compare: {e}")),
     }
 }
 

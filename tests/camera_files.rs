@@ -11,7 +11,9 @@ use acvision::camera_files::{
 use acvision::config::Camera;
 
 fn data(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/camera").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/camera")
+        .join(name)
 }
 
 /// The camera of every file in tests/data/camera (see its README).
@@ -34,7 +36,11 @@ fn files_written_by_opencv_read_exactly() {
         assert_eq!(parse_opencv(&text).unwrap(), expected(), "{f}");
         assert_eq!(read_camera_file(&data(f), None).unwrap(), expected(), "{f}");
     }
-    assert!(std::fs::read_to_string(data("opencv4.yaml")).unwrap().starts_with("%YAML:1.0\n"));
+    assert!(
+        std::fs::read_to_string(data("opencv4.yaml"))
+            .unwrap()
+            .starts_with("%YAML:1.0\n")
+    );
 }
 
 #[test]
@@ -69,16 +75,47 @@ fn refusals_are_typed() {
         ("- 1\n- 2\n".into(), "Yaml: the top level"),
         ("image_width: [\n".into(), "Yaml"),
         (good.replace("image_width: 2448\n", ""), "Missing: key \"image_width\""),
-        (good.replace("image_width: 2448", "image_width: -4"), "Invalid: image_width"),
-        (good.replace("image_height: 2048", "image_height: 0"), "Invalid: image_height"),
-        (good.replace("   dt: d\n   data: [ 14492.75", "   dt: u\n   data: [ 14492.75"), "Invalid: camera_matrix.dt"),
-        (good.replace("14492.75, 0.0, 1223.5", "14492.75, 3.0, 1223.5"), "Invalid: camera_matrix must be [fx 0 cx"),
-        (good.replace("0.0, 0.0, 1.0 ]", "0.0, 0.0, 2.0 ]"), "Invalid: camera_matrix must be [fx 0 cx"),
-        (good.replace("14492.75, 0.0, 1223.5", "-14492.75, 0.0, 1223.5"), "Camera: NotPositive: camera.fx"),
-        (good.replace("14492.75, 0.0, 1223.5", "abc, 0.0, 1223.5"), "Invalid: camera_matrix.data[0]"),
-        (good.replace("   rows: 3\n   cols: 3", "   rows: 3\n   cols: 4"), "Invalid: camera_matrix: 9 values for 3x4"),
-        (good.replace("   rows: 1\n   cols: 5", "   rows: 1\n   cols: 3").replace("[ -0.08, 0.125, 0.00015, -0.00025, 0.0375 ]", "[ 0.0, 0.0, 0.0 ]"), "Camera: Distortion: 3 coefficients"),
-        (good.replace("distortion_coefficients", "dist_coeffs"), "Missing: key \"distortion_coefficients\""),
+        (
+            good.replace("image_width: 2448", "image_width: -4"),
+            "Invalid: image_width",
+        ),
+        (
+            good.replace("image_height: 2048", "image_height: 0"),
+            "Invalid: image_height",
+        ),
+        (
+            good.replace("   dt: d\n   data: [ 14492.75", "   dt: u\n   data: [ 14492.75"),
+            "Invalid: camera_matrix.dt",
+        ),
+        (
+            good.replace("14492.75, 0.0, 1223.5", "14492.75, 3.0, 1223.5"),
+            "Invalid: camera_matrix must be [fx 0 cx",
+        ),
+        (
+            good.replace("0.0, 0.0, 1.0 ]", "0.0, 0.0, 2.0 ]"),
+            "Invalid: camera_matrix must be [fx 0 cx",
+        ),
+        (
+            good.replace("14492.75, 0.0, 1223.5", "-14492.75, 0.0, 1223.5"),
+            "Camera: NotPositive: camera.fx",
+        ),
+        (
+            good.replace("14492.75, 0.0, 1223.5", "abc, 0.0, 1223.5"),
+            "Invalid: camera_matrix.data[0]",
+        ),
+        (
+            good.replace("   rows: 3\n   cols: 3", "   rows: 3\n   cols: 4"),
+            "Invalid: camera_matrix: 9 values for 3x4",
+        ),
+        (
+            good.replace("   rows: 1\n   cols: 5", "   rows: 1\n   cols: 3")
+                .replace("[ -0.08, 0.125, 0.00015, -0.00025, 0.0375 ]", "[ 0.0, 0.0, 0.0 ]"),
+            "Camera: Distortion: 3 coefficients",
+        ),
+        (
+            good.replace("distortion_coefficients", "dist_coeffs"),
+            "Missing: key \"distortion_coefficients\"",
+        ),
     ];
     for (text, want) in &cases {
         let e = parse_opencv(text).unwrap_err().to_string();
@@ -86,19 +123,34 @@ fn refusals_are_typed() {
     }
     let ros = write_ros(&expected(), "x");
     for (text, want) in [
-        (ros.replace("plumb_bob", "equidistant"), "Invalid: distortion_model \"equidistant\""),
-        (ros.replace("distortion_model: plumb_bob\n", ""), "Missing: key \"distortion_model\""),
         (
-            ros.replace("  rows: 1\n  cols: 5", "  rows: 1\n  cols: 4")
-                .replace("[-0.08, 0.125, 0.00015, -0.00025, 0.0375]", "[-0.08, 0.125, 0.00015, -0.00025]"),
+            ros.replace("plumb_bob", "equidistant"),
+            "Invalid: distortion_model \"equidistant\"",
+        ),
+        (
+            ros.replace("distortion_model: plumb_bob\n", ""),
+            "Missing: key \"distortion_model\"",
+        ),
+        (
+            ros.replace("  rows: 1\n  cols: 5", "  rows: 1\n  cols: 4").replace(
+                "[-0.08, 0.125, 0.00015, -0.00025, 0.0375]",
+                "[-0.08, 0.125, 0.00015, -0.00025]",
+            ),
             "Invalid: plumb_bob with 4",
         ),
     ] {
         let e = parse_ros(&text).unwrap_err().to_string();
         assert!(e.starts_with(want), "want {want:?}, got {e:?}");
     }
-    assert!(detect_format("image_width: 3\n").unwrap_err().to_string().starts_with("UnknownFormat"));
-    let e = read_camera_file(Path::new("/nonexistent.yaml"), None).unwrap_err().to_string();
+    assert!(
+        detect_format("image_width: 3\n")
+            .unwrap_err()
+            .to_string()
+            .starts_with("UnknownFormat")
+    );
+    let e = read_camera_file(Path::new("/nonexistent.yaml"), None)
+        .unwrap_err()
+        .to_string();
     assert!(e.starts_with("Io: /nonexistent.yaml"), "{e}");
 }
 
@@ -117,7 +169,13 @@ fn cli_import_and_export() {
     assert!(ok, "{err}");
     assert!(out.starts_with("[camera]\nwidth = 2448\n"), "{out}");
     assert_eq!(out.trim_end(), camera_section_toml(&expected()).trim_end());
-    let (ok, out2, _) = acv(&["camera", "import", "--format", "ros", data("ros_camera_info.yaml").to_str().unwrap()]);
+    let (ok, out2, _) = acv(&[
+        "camera",
+        "import",
+        "--format",
+        "ros",
+        data("ros_camera_info.yaml").to_str().unwrap(),
+    ]);
     assert!(ok);
     assert_eq!(out, out2);
 
@@ -134,7 +192,10 @@ fn cli_import_and_export() {
     )
     .unwrap();
     for (fmt, parse) in [
-        ("opencv", parse_opencv as fn(&str) -> Result<Camera, acvision::camera_files::CameraFileError>),
+        (
+            "opencv",
+            parse_opencv as fn(&str) -> Result<Camera, acvision::camera_files::CameraFileError>,
+        ),
         ("ros", parse_ros),
     ] {
         let (ok, y, err) = acv(&["camera", "export", "--config", cfg.to_str().unwrap(), "--format", fmt]);
@@ -143,5 +204,8 @@ fn cli_import_and_export() {
     }
     let (ok, out, err) = acv(&["camera", "import", "/nonexistent.yaml"]);
     assert!(!ok && out.is_empty());
-    assert!(err.starts_with("acv: camera import: Io: /nonexistent.yaml") && err.lines().count() == 1, "{err}");
+    assert!(
+        err.starts_with("acv: camera import: Io: /nonexistent.yaml") && err.lines().count() == 1,
+        "{err}"
+    );
 }

@@ -78,7 +78,11 @@ fn sequence_frames_reproduce_bit_for_bit() {
             (format!("{n}-ac.png"), acv_sim::render_spot(&p.spot).unwrap()),
         ] {
             let f = acv_sim::read_png(root().join("compare/sequence").join(&file)).unwrap();
-            assert_eq!((f.width, f.height, f.bits), (frame.width, frame.height, frame.bits), "{file}");
+            assert_eq!(
+                (f.width, f.height, f.bits),
+                (frame.width, frame.height, frame.bits),
+                "{file}"
+            );
             assert!(f.data == frame.data, "{file}: pixels differ from the renderer's");
         }
     }
@@ -108,15 +112,30 @@ fn paper_table3_is_reproduced_from_tables_1_and_2() {
     for (r, (name, d)) in rows.iter().zip(&t3) {
         assert_eq!(&r.position, name);
         for k in 0..6 {
-            assert!((r.diff[k] - d[k]).abs() < 1e-9, "{name}[{k}]: {} vs {}", r.diff[k], d[k]);
+            assert!(
+                (r.diff[k] - d[k]).abs() < 1e-9,
+                "{name}[{k}]: {} vs {}",
+                r.diff[k],
+                d[k]
+            );
             // With U_acv = 0, E_n = |diff| / U_ref (U in µm for translations).
             let u = if k < 3 { r.u_ref[k] / 1000.0 } else { r.u_ref[k] };
             assert!((r.e_n[k] - d[k].abs() / u).abs() < 1e-9);
         }
         println!(
             "{name}  {:8.3} {:8.3} {:8.3} {:9.3} {:9.3} {:9.3}   {:6.2} {:6.2} {:6.2} {:6.2} {:6.2} {:6.2}",
-            r.diff[0], r.diff[1], r.diff[2], r.diff[3], r.diff[4], r.diff[5],
-            r.e_n[0], r.e_n[1], r.e_n[2], r.e_n[3], r.e_n[4], r.e_n[5]
+            r.diff[0],
+            r.diff[1],
+            r.diff[2],
+            r.diff[3],
+            r.diff[4],
+            r.diff[5],
+            r.e_n[0],
+            r.e_n[1],
+            r.e_n[2],
+            r.e_n[3],
+            r.e_n[4],
+            r.e_n[5]
         );
     }
     // The same through the command line, CSV and JSON.
@@ -166,7 +185,14 @@ fn normalised_error_by_hand() {
     assert_eq!(c[0].e_n[5], 0.0);
     let csv = comparison_csv(&c);
     let line = csv.lines().nth(1).unwrap();
-    let en: Vec<&str> = line.split(',').rev().take(6).collect::<Vec<_>>().into_iter().rev().collect();
+    let en: Vec<&str> = line
+        .split(',')
+        .rev()
+        .take(6)
+        .collect::<Vec<_>>()
+        .into_iter()
+        .rev()
+        .collect();
     assert!((en[0].parse::<f64>().unwrap() - 2.0).abs() < 1e-12, "{line}");
     assert_eq!(&en[1..], ["", "", "0.8", "", "0.0"], "{line}");
 }
@@ -179,7 +205,10 @@ fn malformed_inputs_are_typed_errors() {
         ("a,b\n1,2\n".to_string(), "Format: x: header"),
         (format!("{h}\n"), "Format: x: no rows"),
         (format!("{h}\nP2,1,2,3,4,5,6,1,1,1,1,1\n"), "Format: x"),
-        (format!("{h}\nP2,1,2,abc,4,5,6,1,1,1,1,1,1\n"), "Format: x: line 2: \"abc\" is not a number"),
+        (
+            format!("{h}\nP2,1,2,abc,4,5,6,1,1,1,1,1,1\n"),
+            "Format: x: line 2: \"abc\" is not a number",
+        ),
         (format!("{h}\nP2,1,2,3,4,5,6,1,1,-1,1,1,1\n"), "uncertainty -1 < 0"),
         (format!("{h}\nP2,1,2,3,4,5,nan,1,1,1,1,1,1\n"), "not finite"),
         (format!("{h}\n{row}\n{row}\n"), "position \"P2\" twice"),
@@ -191,11 +220,17 @@ fn malformed_inputs_are_typed_errors() {
     let other = read_relative_csv(&format!("{h}\n{}\n", row.replace("P2", "P3")), "x").unwrap();
     assert!(compare(&one, &other).unwrap_err().to_string().starts_with("Positions"));
 
-    let nests = SystemConfig::load(&root().join("compare/sequence/system.toml")).unwrap().nests;
+    let nests = SystemConfig::load(&root().join("compare/sequence/system.toml"))
+        .unwrap()
+        .nests;
     let nh = NESTS_HEADER.join(",");
-    let e = read_nests_csv(&format!("{nh}\nP1,N1,1,2,3,0\n")).unwrap_err().to_string();
+    let e = read_nests_csv(&format!("{nh}\nP1,N1,1,2,3,0\n"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("u_um must be > 0"), "{e}");
-    let e = read_nests_csv(&format!("{nh}\nP1,N1,1,2,3,30\nP1,N1,1,2,3,30\n")).unwrap_err().to_string();
+    let e = read_nests_csv(&format!("{nh}\nP1,N1,1,2,3,30\nP1,N1,1,2,3,30\n"))
+        .unwrap_err()
+        .to_string();
     assert!(e.starts_with("Nests: nest \"N1\" twice"), "{e}");
     let r = read_nests_csv(&format!("{nh}\nP1,N1,1,2,3,30\nP1,N9,1,2,3,30\n")).unwrap();
     let e = reference_from_nests(&nests, &r).unwrap_err().to_string();
@@ -206,26 +241,53 @@ fn malformed_inputs_are_typed_errors() {
     // One position only: nothing to compare.
     let all = read_nests_csv(&read("compare/sequence/nests.csv")).unwrap();
     let p1: Vec<_> = all.iter().filter(|r| r.position == "P1").cloned().collect();
-    assert!(reference_from_nests(&nests, &p1).unwrap_err().to_string().starts_with("Positions"));
+    assert!(
+        reference_from_nests(&nests, &p1)
+            .unwrap_err()
+            .to_string()
+            .starts_with("Positions")
+    );
 
     let id = json!([[1, 0, 0], [0, 1, 0], [0, 0, 1]]);
-    let cov: Vec<Vec<f64>> = (0..6).map(|i| (0..6).map(|j| if i == j { 1e-6 } else { 0.0 }).collect()).collect();
+    let cov: Vec<Vec<f64>> = (0..6)
+        .map(|i| (0..6).map(|j| if i == j { 1e-6 } else { 0.0 }).collect())
+        .collect();
     let good = |p: &str| json!({"position": p, "R": id, "t_mm": [0, 0, 5000], "cov_a": cov});
-    assert_eq!(read_poses_json(&json!([good("A"), good("B")]).to_string()).unwrap().len(), 2);
+    assert_eq!(
+        read_poses_json(&json!([good("A"), good("B")]).to_string())
+            .unwrap()
+            .len(),
+        2
+    );
     for (v, want) in [
         (json!({"a": 1}), "expected an array"),
         (json!([good("A")]), "at least one more"),
         (json!([good("A"), good("A")]), "position \"A\" twice"),
-        (json!([good("A"), {"position": "B", "R": [[2, 0, 0], [0, 1, 0], [0, 0, 1]], "t_mm": [0, 0, 1], "cov_a": cov}]), "not a rotation"),
-        (json!([good("A"), {"position": "B", "R": id, "t_mm": [0, 0], "cov_a": cov}]), "t_mm"),
-        (json!([good("A"), {"position": "B", "R": id, "t_mm": [0, 0, 1]}]), "either cov_a or std_a"),
-        (json!([good("A"), {"R": id, "t_mm": [0, 0, 1], "cov_a": cov}]), "\"position\""),
+        (
+            json!([good("A"), {"position": "B", "R": [[2, 0, 0], [0, 1, 0], [0, 0, 1]], "t_mm": [0, 0, 1], "cov_a": cov}]),
+            "not a rotation",
+        ),
+        (
+            json!([good("A"), {"position": "B", "R": id, "t_mm": [0, 0], "cov_a": cov}]),
+            "t_mm",
+        ),
+        (
+            json!([good("A"), {"position": "B", "R": id, "t_mm": [0, 0, 1]}]),
+            "either cov_a or std_a",
+        ),
+        (
+            json!([good("A"), {"R": id, "t_mm": [0, 0, 1], "cov_a": cov}]),
+            "\"position\"",
+        ),
     ] {
         let e = read_poses_json(&v.to_string()).unwrap_err().to_string();
         assert!(e.contains(want), "{v}: {e}");
     }
     let (ok, out, err) = acv(&["compare", "--acv", "/nonexistent.csv", "--ref", "/nonexistent.csv"]);
-    assert!(!ok && out.is_empty() && err.starts_with("acv: compare: Io: /nonexistent.csv"), "{err}");
+    assert!(
+        !ok && out.is_empty() && err.starts_with("acv: compare: Io: /nonexistent.csv"),
+        "{err}"
+    );
     let (ok, _, err) = acv(&["compare", "--acv", "x.csv"]);
     assert!(!ok && err.lines().count() == 1, "{err}");
 }
@@ -239,10 +301,16 @@ fn measure(cfg: &SystemConfig, ac: &Path, pg: &Path) -> (Pose, Cov6, f64) {
     let (w, h) = (spot_frame.width as usize, spot_frame.height as usize);
     let spot = if spot_frame.bits <= 8 {
         let px = to8(&spot_frame);
-        let img = ImageView::packed(&px, w, h).unwrap().with_bits(spot_frame.bits).unwrap();
+        let img = ImageView::packed(&px, w, h)
+            .unwrap()
+            .with_bits(spot_frame.bits)
+            .unwrap();
         find_spot(&img, &SpotConfig::default()).unwrap()
     } else {
-        let img = ImageView::packed(&spot_frame.data, w, h).unwrap().with_bits(spot_frame.bits).unwrap();
+        let img = ImageView::packed(&spot_frame.data, w, h)
+            .unwrap()
+            .with_bits(spot_frame.bits)
+            .unwrap();
         find_spot(&img, &SpotConfig::default()).unwrap()
     };
     let mirror = spot.mirror(&cfg.autocollimator).unwrap();
@@ -251,10 +319,16 @@ fn measure(cfg: &SystemConfig, ac: &Path, pg: &Path) -> (Pose, Cov6, f64) {
     let mut corners = vec![Corner::default(); cfg.board.corners()];
     let det = if board_frame.bits <= 8 {
         let px = to8(&board_frame);
-        let img = ImageView::packed(&px, w, h).unwrap().with_bits(board_frame.bits).unwrap();
+        let img = ImageView::packed(&px, w, h)
+            .unwrap()
+            .with_bits(board_frame.bits)
+            .unwrap();
         chessboard::detect(&img, cfg.board, &mut scratch, &mut corners).unwrap()
     } else {
-        let img = ImageView::packed(&board_frame.data, w, h).unwrap().with_bits(board_frame.bits).unwrap();
+        let img = ImageView::packed(&board_frame.data, w, h)
+            .unwrap()
+            .with_bits(board_frame.bits)
+            .unwrap();
         chessboard::detect(&img, cfg.board, &mut scratch, &mut corners).unwrap()
     };
     assert!(!det.ambiguous && det.count == 54);
@@ -301,8 +375,14 @@ fn sequence_measures_and_compares_with_the_tracker() {
         let n = p.name.to_lowercase();
         let (pose, cov, rms_sigma) = measure(&cfg, &dir.join(format!("{n}-ac.png")), &dir.join(format!("{n}-pg.png")));
         // The configured corner noise is the detector's own within a factor 2 on these frames.
-        let CornerNoise::SigmaPx(s) = cfg.noise else { unreachable!() };
-        assert!(rms_sigma > 0.5 * s && rms_sigma < 2.0 * s, "{}: corner sigma {rms_sigma}", p.name);
+        let CornerNoise::SigmaPx(s) = cfg.noise else {
+            unreachable!()
+        };
+        assert!(
+            rms_sigma > 0.5 * s && rms_sigma < 2.0 * s,
+            "{}: corner sigma {rms_sigma}",
+            p.name
+        );
         let truth = p.board.pose.pose();
         let e = pose_error(&truth, &pose);
         println!(
@@ -318,7 +398,8 @@ fn sequence_measures_and_compares_with_the_tracker() {
         within(&p.name, e, &cov);
         let rows: Vec<Vec<f64>> = (0..3).map(|i| (0..3).map(|j| pose.r[(i, j)]).collect()).collect();
         let c: Vec<Vec<f64>> = (0..6).map(|i| (0..6).map(|j| cov[(i, j)]).collect()).collect();
-        entries.push(json!({"position": p.name, "R": rows, "t_mm": [pose.t_mm.x, pose.t_mm.y, pose.t_mm.z], "cov_a": c}));
+        entries
+            .push(json!({"position": p.name, "R": rows, "t_mm": [pose.t_mm.x, pose.t_mm.y, pose.t_mm.z], "cov_a": c}));
         poses.push((pose, cov));
     }
 
@@ -327,7 +408,11 @@ fn sequence_measures_and_compares_with_the_tracker() {
     for (k, p) in positions.iter().enumerate().skip(1) {
         let rel = relative_pose(&poses[0].0, &poses[0].1, &poses[k].0, &poses[k].1).unwrap();
         let true_rel = truth0.inverse().compose(&p.board.pose.pose());
-        within(&format!("{} relative", p.name), pose_error(&true_rel, &rel.pose), &rel.cov);
+        within(
+            &format!("{} relative", p.name),
+            pose_error(&true_rel, &rel.pose),
+            &rel.cov,
+        );
     }
 
     // The tracker: a best fit per position, then its relative transforms against the truth.
@@ -338,12 +423,20 @@ fn sequence_measures_and_compares_with_the_tracker() {
     for ((name, f), p) in fits.iter().zip(&positions) {
         assert_eq!(name, &p.name);
         assert!(f.chi2 < 27.9, "{name}: chi2 {}", f.chi2);
-        within(&format!("{name} tracker pose"), pose_error(&tc.compose(&p.board.pose.pose()), &f.pose), &f.cov);
+        within(
+            &format!("{name} tracker pose"),
+            pose_error(&tc.compose(&p.board.pose.pose()), &f.pose),
+            &f.cov,
+        );
     }
     for k in 1..4 {
         let rel = relative_pose(&fits[0].1.pose, &fits[0].1.cov, &fits[k].1.pose, &fits[k].1.cov).unwrap();
         let true_rel = truth0.inverse().compose(&positions[k].board.pose.pose());
-        within(&format!("{} tracker relative", fits[k].0), pose_error(&true_rel, &rel.pose), &rel.cov);
+        within(
+            &format!("{} tracker relative", fits[k].0),
+            pose_error(&true_rel, &rel.pose),
+            &rel.cov,
+        );
     }
 
     // The whole comparison through the command line: poses JSON against the nests.
@@ -367,7 +460,7 @@ fn sequence_measures_and_compares_with_the_tracker() {
     println!("position  diff ACV - tracker (mm, arcsec) | E_n");
     for (r, t) in rows.iter().zip(&truth_rows) {
         assert_eq!(r["position"], t.position.as_str());
-        let mut line = format!("{}", t.position);
+        let mut line = t.position.to_string();
         for (k, (d, unit, _)) in DOFS.iter().enumerate() {
             let a = r["acv"][format!("{d}_{unit}")].as_f64().unwrap();
             let diff = r["diff"][format!("{d}_{unit}")].as_f64().unwrap();
@@ -375,7 +468,12 @@ fn sequence_measures_and_compares_with_the_tracker() {
             // The reported values are the true motions up to the instrument's error (mm, arcsec).
             let u = r["u_acv"][format!("{d}_{}", DOFS[k].2)].as_f64().unwrap();
             let u_mm = if k < 3 { u / 1000.0 } else { u };
-            assert!((a - t.value[k]).abs() <= 2.5 * u_mm, "{} {d}: {a} vs {}", t.position, t.value[k]);
+            assert!(
+                (a - t.value[k]).abs() <= 2.5 * u_mm,
+                "{} {d}: {a} vs {}",
+                t.position,
+                t.value[k]
+            );
             line += &format!(" {diff:+.4}");
             line += &format!("/{en:.2}");
         }

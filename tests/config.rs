@@ -72,7 +72,10 @@ fn good_config_converts_to_the_core_types() {
     assert_eq!((c.camera.width, c.camera.height), (2448, 2048));
     let k = c.camera.intrinsics;
     assert_eq!([k.fx, k.fy, k.cx, k.cy], [14492.75, 14480.25, 1223.5, 1021.75]);
-    assert_eq!([k.k1, k.k2, k.p1, k.p2, k.k3], [-0.08, 0.125, 0.00015, -0.00025, 0.0375]);
+    assert_eq!(
+        [k.k1, k.k2, k.p1, k.p2, k.k3],
+        [-0.08, 0.125, 0.00015, -0.00025, 0.0375]
+    );
     let a = c.autocollimator;
     assert_eq!(a.focal_px, 14500.0);
     assert_eq!([a.zero_px.x, a.zero_px.y], [1220.25, 1025.5]);
@@ -104,10 +107,7 @@ fn round_trip_through_toml_is_exact() {
     let text = f.to_toml();
     let g = SystemFile::parse(&text).unwrap();
     assert_eq!(f, g);
-    assert_eq!(
-        f.resolve(Path::new(".")).unwrap(),
-        g.resolve(Path::new(".")).unwrap()
-    );
+    assert_eq!(f.resolve(Path::new(".")).unwrap(), g.resolve(Path::new(".")).unwrap());
     // Optional parts left out stay out, and defaults are the documented ones.
     let minimal = with("coupling = [[1.001, 0.002], [-0.001, 0.999]]\n", "")
         .replace("boresight_rotation_vector_rad = [0.0001, -0.0002, 0.0003]\n", "");
@@ -139,7 +139,11 @@ fn estimate_noise_and_four_distortion_terms() {
 
 #[test]
 fn mirror_normal_is_normalised_within_tolerance_only() {
-    let c = load(&with("mirror_normal = [0.0, 0.0, -1.0]", "mirror_normal = [0.0017, 0.0, -0.9995]")).unwrap();
+    let c = load(&with(
+        "mirror_normal = [0.0, 0.0, -1.0]",
+        "mirror_normal = [0.0017, 0.0, -0.9995]",
+    ))
+    .unwrap();
     let n = c.mirror_normal_artefact;
     assert!((n.norm() - 1.0).abs() < 1e-15);
     assert!((n.x / n.z - 0.0017 / -0.9995).abs() < 1e-15);
@@ -164,34 +168,62 @@ fn every_invalid_value_is_a_typed_error() {
         ("cx = 1223.5", "cx = inf", "NonFinite: camera.cx"),
         ("width = 2448", "width = 0", "NotPositive: camera.width"),
         ("height = 2048", "height = -3", "Syntax"),
-        ("dist = [-0.08, 0.125, 0.00015, -0.00025, 0.0375]", "dist = [-0.08, 0.125, 0.0]", "Distortion: 3 coefficients"),
+        (
+            "dist = [-0.08, 0.125, 0.00015, -0.00025, 0.0375]",
+            "dist = [-0.08, 0.125, 0.0]",
+            "Distortion: 3 coefficients",
+        ),
         (
             "dist = [-0.08, 0.125, 0.00015, -0.00025, 0.0375]",
             "dist = [-0.08, 0.125, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0]",
             "Distortion: coefficient 5",
         ),
-        ("dist = [-0.08, 0.125, 0.00015, -0.00025, 0.0375]", "dist = [nan, 0.0, 0.0, 0.0]", "Distortion"),
-        ("focal_px = 14500.0", "focal_px = 0.0", "NotPositive: autocollimator.focal_px"),
-        ("zero_px = [1220.25, 1025.5]", "zero_px = [1220.25, nan]", "NonFinite: autocollimator.zero_px"),
+        (
+            "dist = [-0.08, 0.125, 0.00015, -0.00025, 0.0375]",
+            "dist = [nan, 0.0, 0.0, 0.0]",
+            "Distortion",
+        ),
+        (
+            "focal_px = 14500.0",
+            "focal_px = 0.0",
+            "NotPositive: autocollimator.focal_px",
+        ),
+        (
+            "zero_px = [1220.25, 1025.5]",
+            "zero_px = [1220.25, nan]",
+            "NonFinite: autocollimator.zero_px",
+        ),
         (
             "coupling = [[1.001, 0.002], [-0.001, 0.999]]",
             "coupling = [[1.0, 2.0], [0.5, 1.0]]",
             "Autocollimator: SingularCoupling",
         ),
-        ("coupling = [[1.001, 0.002], [-0.001, 0.999]]", "coupling = [[1.0, 0.0]]", "Syntax"),
+        (
+            "coupling = [[1.001, 0.002], [-0.001, 0.999]]",
+            "coupling = [[1.0, 0.0]]",
+            "Syntax",
+        ),
         (
             "boresight_rotation_vector_rad = [0.0001, -0.0002, 0.0003]",
             "boresight_rotation_vector_rad = [0.0, inf, 0.0]",
             "NonFinite: autocollimator.boresight",
         ),
-        ("sigma_arcsec = 7.5", "sigma_arcsec = 0.0", "NotPositive: autocollimator.sigma_arcsec"),
+        (
+            "sigma_arcsec = 7.5",
+            "sigma_arcsec = 0.0",
+            "NotPositive: autocollimator.sigma_arcsec",
+        ),
         ("sigma_arcsec = 7.5", "sigma_arcsec = -1.0", "NotPositive"),
         ("cols = 9", "cols = 1", "Board: artefact.cols = 1"),
         ("rows = 6", "rows = 0", "Board: artefact.rows = 0"),
         ("rows = 6", "rows = 33", "Board: artefact.rows = 33"),
         ("square_mm = 30.0", "square_mm = 0.0", "NotPositive: artefact.square_mm"),
         ("square_mm = 30.0", "", "Definition: artefact needs square_mm"),
-        ("square_mm = 30.0", "square_mm = 30.0\npoints_file = \"p.csv\"", "Definition: artefact.square_mm and artefact.points_file"),
+        (
+            "square_mm = 30.0",
+            "square_mm = 30.0\npoints_file = \"p.csv\"",
+            "Definition: artefact.square_mm and artefact.points_file",
+        ),
         ("sigma_px = 0.05", "sigma_px = 0.0", "NotPositive: noise.sigma_px"),
         ("sigma_px = 0.05", "sigma_px = -0.1", "NotPositive: noise.sigma_px"),
         ("sigma_px = 0.05", "sigma_px = nan", "NonFinite: noise.sigma_px"),
@@ -199,31 +231,58 @@ fn every_invalid_value_is_a_typed_error() {
         ("sigma_arcsec = 7.5", "sigma_arcsec = 7.5\nsigma_arsec = 1.0", "Syntax"),
         ("fx = 14492.75", "fx = 14492.75\nfx = 14000.0", "Syntax"),
         ("fx = 14492.75", "", "Definition: camera.fx is missing"),
-        ("dist = [-0.08, 0.125, 0.00015, -0.00025, 0.0375]", "", "Definition: camera.dist is missing"),
-        ("fx = 14492.75", "fx = 14492.75\nfile = \"cam.yaml\"", "Definition: camera.file and inline"),
+        (
+            "dist = [-0.08, 0.125, 0.00015, -0.00025, 0.0375]",
+            "",
+            "Definition: camera.dist is missing",
+        ),
+        (
+            "fx = 14492.75",
+            "fx = 14492.75\nfile = \"cam.yaml\"",
+            "Definition: camera.file and inline",
+        ),
         ("name = \"N2\"", "name = \"N1\"", "Nests: nest \"N1\" defined twice"),
-        ("xyz_mm = [0.0, 130.0, -12.7]", "xyz_mm = [0.0, -120.0, -12.7]", "Nests: the nests are (nearly) collinear"),
-        ("xyz_mm = [0.0, 130.0, -12.7]", "xyz_mm = [0.0, nan, -12.7]", "NonFinite: artefact.nests"),
+        (
+            "xyz_mm = [0.0, 130.0, -12.7]",
+            "xyz_mm = [0.0, -120.0, -12.7]",
+            "Nests: the nests are (nearly) collinear",
+        ),
+        (
+            "xyz_mm = [0.0, 130.0, -12.7]",
+            "xyz_mm = [0.0, nan, -12.7]",
+            "NonFinite: artefact.nests",
+        ),
     ];
     for (from, to, want) in cases {
         let e = err(&with(from, to));
-        assert!(e.starts_with(want) || e.contains(want), "{from} -> {to}: got {e:?}, want {want:?}");
+        assert!(
+            e.starts_with(want) || e.contains(want),
+            "{from} -> {to}: got {e:?}, want {want:?}"
+        );
     }
     // Two nests are not enough for a best fit.
-    let two = GOOD.replacen("[[artefact.nests]]\nname = \"N3\"\nxyz_mm = [0.0, 130.0, -12.7]\n", "", 1);
+    let two = GOOD.replacen(
+        "[[artefact.nests]]\nname = \"N3\"\nxyz_mm = [0.0, 130.0, -12.7]\n",
+        "",
+        1,
+    );
     assert!(err(&two).starts_with("Nests: 2 nests"), "{}", err(&two));
     // A section missing altogether.
     let no_noise = GOOD.replace("[noise]\nsigma_px = 0.05\n", "");
     assert!(err(&no_noise).starts_with("Syntax"));
     assert!(err("not toml at all").starts_with("Syntax"));
-    let e = SystemConfig::load(Path::new("/nonexistent/system.toml")).unwrap_err().to_string();
+    let e = SystemConfig::load(Path::new("/nonexistent/system.toml"))
+        .unwrap_err()
+        .to_string();
     assert!(e.starts_with("Io: /nonexistent/system.toml"), "{e}");
 }
 
 #[test]
 fn points_file_in_both_key_forms_and_its_errors() {
     let board = Board::new(3, 2);
-    let pts: Vec<[f64; 3]> = (0..6).map(|k| [k as f64 * 10.1, -(k as f64) * 0.3, 0.001 * k as f64]).collect();
+    let pts: Vec<[f64; 3]> = (0..6)
+        .map(|k| [k as f64 * 10.1, -(k as f64) * 0.3, 0.001 * k as f64])
+        .collect();
     let p = tmp("points-ij.csv");
     std::fs::write(&p, format!("# calibrated by CMM\n{}", points_csv(board, &pts))).unwrap();
     assert_eq!(read_points_file(&p, board).unwrap(), pts);
@@ -248,15 +307,23 @@ fn points_file_in_both_key_forms_and_its_errors() {
             .collect::<String>()
     };
     bad(&format!("i,j,x,y,z\n{}", rows(6)), "header");
-    bad(&format!("i,j,x_mm,y_mm,z_mm\n{}", rows(5)), "corners missing, e.g. (2, 1)");
+    bad(
+        &format!("i,j,x_mm,y_mm,z_mm\n{}", rows(5)),
+        "corners missing, e.g. (2, 1)",
+    );
     bad(&format!("i,j,x_mm,y_mm,z_mm\n{}0,0,1,2,3\n", rows(6)), "given twice");
-    bad(&format!("i,j,x_mm,y_mm,z_mm\n{}3,0,1,2,3\n", rows(5)), "outside the 3x2 board");
+    bad(
+        &format!("i,j,x_mm,y_mm,z_mm\n{}3,0,1,2,3\n", rows(5)),
+        "outside the 3x2 board",
+    );
     bad("index,x_mm,y_mm,z_mm\n6,1,2,3\n", "index 6 outside 0..6");
     bad("i,j,x_mm,y_mm,z_mm\n0,0,1,2\n", "line 2");
     bad("i,j,x_mm,y_mm,z_mm\n0,0,1,abc,3\n", "\"abc\" is not a number");
     bad("i,j,x_mm,y_mm,z_mm\n-1,0,1,2,3\n", "not a non-negative integer");
     bad("i,j,x_mm,y_mm,z_mm\n0,0,1,inf,3\n", "not finite");
-    let e = read_points_file(Path::new("/nonexistent/p.csv"), board).unwrap_err().to_string();
+    let e = read_points_file(Path::new("/nonexistent/p.csv"), board)
+        .unwrap_err()
+        .to_string();
     assert!(e.starts_with("PointsFile: /nonexistent/p.csv"), "{e}");
 
     // From a config, relative to the config's folder.
@@ -289,6 +356,8 @@ fn camera_file_instead_of_inline_values() {
     }
     let e = err(&with("fx = 14492.75", "fx = 14492.75\nformat = \"ros\""));
     assert!(e.starts_with("Definition: camera.format without camera.file"), "{e}");
-    let e = err("[camera]\nfile = \"/nonexistent/cam.yaml\"\n[autocollimator]\nfocal_px = 1.0\nzero_px = [0.0, 0.0]\nsigma_arcsec = 1.0\n[artefact]\ncols = 9\nrows = 6\nsquare_mm = 30.0\nmirror_normal = [0.0, 0.0, -1.0]\n[noise]\nsigma_px = 0.05\n");
+    let e = err(
+        "[camera]\nfile = \"/nonexistent/cam.yaml\"\n[autocollimator]\nfocal_px = 1.0\nzero_px = [0.0, 0.0]\nsigma_arcsec = 1.0\n[artefact]\ncols = 9\nrows = 6\nsquare_mm = 30.0\nmirror_normal = [0.0, 0.0, -1.0]\n[noise]\nsigma_px = 0.05\n",
+    );
     assert!(e.starts_with("CameraFile: Io: /nonexistent/cam.yaml"), "{e}");
 }

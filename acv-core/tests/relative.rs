@@ -195,7 +195,9 @@ fn relative_covariance_matches_monte_carlo() {
         let d = rel(&a, &b);
         s_pert.push(delta(&r.pose, &d));
         let (rx, ry, rz) = euler_xyz(&d.r);
-        s_rep.push(SVector::<f64, 6>::from_column_slice(&[d.t_mm.x, d.t_mm.y, d.t_mm.z, rx, ry, rz]));
+        s_rep.push(SVector::<f64, 6>::from_column_slice(&[
+            d.t_mm.x, d.t_mm.y, d.t_mm.z, rx, ry, rz,
+        ]));
     }
     check_variances("relative (dt, δ)", &s_pert, &r.cov);
     check_variances("relative (t, euler)", &s_rep, &rep.cov);
@@ -259,8 +261,14 @@ fn typed_errors() {
     let s = [0.01; 4];
     assert_eq!(fit_rigid(&x[..2], &x[..2], &s[..2]), Err(RelativeError::TooFewPoints));
     assert_eq!(fit_rigid(&x, &x[..3], &s), Err(RelativeError::LengthMismatch));
-    assert_eq!(fit_rigid(&x, &x, &[0.01, 0.0, 0.01, 0.01]), Err(RelativeError::InvalidSigma));
-    assert_eq!(fit_rigid(&x, &x, &[0.01, f64::NAN, 0.01, 0.01]), Err(RelativeError::InvalidSigma));
+    assert_eq!(
+        fit_rigid(&x, &x, &[0.01, 0.0, 0.01, 0.01]),
+        Err(RelativeError::InvalidSigma)
+    );
+    assert_eq!(
+        fit_rigid(&x, &x, &[0.01, f64::NAN, 0.01, 0.01]),
+        Err(RelativeError::InvalidSigma)
+    );
     let mut bad = x.clone();
     bad[1][2] = f64::INFINITY;
     assert_eq!(fit_rigid(&bad, &x, &s), Err(RelativeError::NonFinite));

@@ -227,8 +227,30 @@ pub fn read_camera_file(path: &Path, format: Option<CameraFormat>) -> Result<Cam
     parse_camera(&text, format)
 }
 
+/// A float that reads back exactly and that YAML 1.1 parsers (PyYAML, used by ROS tools) also
+/// take for a float: a `.` in the mantissa and a signed exponent (`1.0e-5`, not `1e-5`).
+pub fn yaml_float(x: f64) -> String {
+    let s = format!("{x:?}");
+    match s.split_once('e') {
+        None => s,
+        Some((m, e)) => {
+            let m = if m.contains('.') {
+                m.to_string()
+            } else {
+                format!("{m}.0")
+            };
+            let e = if e.starts_with('-') {
+                e.to_string()
+            } else {
+                format!("+{e}")
+            };
+            format!("{m}e{e}")
+        }
+    }
+}
+
 fn list(v: &[f64]) -> String {
-    v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(", ")
+    v.iter().map(|x| yaml_float(*x)).collect::<Vec<_>>().join(", ")
 }
 
 /// The camera as OpenCV FileStorage YAML (`%YAML:1.0`, as OpenCV 4 writes and reads it; floats

@@ -608,7 +608,19 @@ fn nests(ns: &[NestSection]) -> Result<Vec<Nest>, ConfigError> {
 impl SystemFile {
     /// Parse TOML text (unknown keys refused).
     pub fn parse(text: &str) -> Result<Self, ConfigError> {
-        toml::from_str(text).map_err(|e| ConfigError::Syntax(e.to_string().trim().replace('\n', " ")))
+        toml::from_str(text).map_err(|e: toml::de::Error| {
+            let at = e.span().map(|sp| {
+                let before = &text[..sp.start.min(text.len())];
+                let line = before.matches('\n').count() + 1;
+                let col = before.len() - before.rfind('\n').map_or(0, |k| k + 1) + 1;
+                format!("line {line}, column {col}: ")
+            });
+            ConfigError::Syntax(format!(
+                "{}{}",
+                at.unwrap_or_default(),
+                e.message().trim().replace('\n', " ")
+            ))
+        })
     }
 
     /// TOML text of this file.
@@ -715,6 +727,34 @@ impl SystemConfig {
     /// The tilt standard uncertainty in arcsec.
     pub fn sigma_tilt_arcsec(&self) -> f64 {
         self.sigma_tilt_rad * ARCSEC_PER_RAD
+    }
+
+    /// A JSON summary of the validated configuration in the core's terms (what `acv config`
+    /// prints): every value as the instrument will use it.
+    pub fn summary_json(&self) -> serde_json::Value {
+        let k = &self.camera.intrinsics;
+        let a = &self.autocollimator;
+        let b = acv_core::rotation::log_so3(&a.boresight);
+        let m = &self.mirror_normal_artefact;
+        serde_json::json!({
+            "camera": {"width": self.camera.width, "height": self.camera.height,
+                       "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy,
+                       "k1": k.k1, "k2": k.k2, "p1": k.p1, "p2": k.p2, "k3": k.k3},
+            "autocollimator": {"focal_px": a.focal_px, "zero_px": [a.zero_px.x, a.zero_px.y],
+                               "coupling": [[a.coupling[(0, 0)], a.coupling[(0, 1)]],
+                                            [a.coupling[(1, 0)], a.coupling[(1, 1)]]],
+                               "boresight_rotation_vector_rad": [b.x, b.y, b.z],
+                               "sigma_arcsec": self.sigma_tilt_arcsec()},
+            "board": {"cols": self.board.cols, "rows": self.board.rows,
+                      "uniquely_identifiable": self.board.uniquely_identifiable()},
+            "points_mm": self.points_mm,
+            "mirror_normal_artefact": [m.x, m.y, m.z],
+            "nests": self.nests.iter().map(|n| serde_json::json!({"name": n.name, "xyz_mm": n.xyz_mm})).collect::<Vec<_>>(),
+            "noise": match self.noise {
+                CornerNoise::SigmaPx(s) => serde_json::json!({"sigma_px": s}),
+                CornerNoise::Estimate => serde_json::json!({"sigma_px": "estimate"}),
+            },
+        })
     }
 
     /// The nests' artefact-frame coordinates, in file order.

@@ -55,6 +55,11 @@ enum Command {
         #[arg(long, value_name = "COLSxROWS")]
         board: String,
     },
+    /// Validate a system.toml and print it as the instrument will use it (JSON).
+    Config {
+        /// The system configuration.
+        file: PathBuf,
+    },
     /// Import or export the [camera] section of system.toml as OpenCV or ROS camera YAML.
     Camera {
         #[command(subcommand)]
@@ -127,6 +132,9 @@ fn run(cli: Cli) -> Result<String, String> {
         Command::Detect { image, board } => detect::run(&image, &board)
             .map(|v| v.to_string())
             .map_err(|e| format!("detect: {e}")),
+        Command::Config { file } => acvision::config::SystemConfig::load(&file)
+            .map(|c| c.summary_json().to_string())
+            .map_err(|e| format!("config: {e}")),
         Command::Camera { action } => camera(action),
         Command::Compare {
             acv,

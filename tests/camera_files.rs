@@ -68,6 +68,28 @@ fn writers_round_trip_exactly() {
 }
 
 #[test]
+fn floats_are_yaml_1_1_floats_and_exact() {
+    use acvision::camera_files::yaml_float;
+    for (x, want) in [
+        (1e-5, "1.0e-5"),
+        (1.5e16, "1.5e+16"),
+        (-2.5e-7, "-2.5e-7"),
+        (0.0, "0.0"),
+        (14492.753623188406, "14492.753623188406"),
+    ] {
+        assert_eq!(yaml_float(x), want);
+        assert_eq!(yaml_float(x).parse::<f64>().unwrap(), x);
+    }
+    let mut c = expected();
+    c.intrinsics.p1 = 1e-5;
+    c.intrinsics.k3 = -3e-17;
+    let y = write_ros(&c, "x");
+    assert!(y.contains("1.0e-5") && y.contains("-3.0e-17"), "{y}");
+    assert_eq!(parse_ros(&y).unwrap(), c);
+    assert_eq!(parse_opencv(&write_opencv(&c)).unwrap(), c);
+}
+
+#[test]
 fn refusals_are_typed() {
     let good = write_opencv(&expected());
     let cases: Vec<(String, &str)> = vec![

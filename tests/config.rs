@@ -361,3 +361,49 @@ fn camera_file_instead_of_inline_values() {
     );
     assert!(e.starts_with("CameraFile: Io: /nonexistent/cam.yaml"), "{e}");
 }
+
+#[test]
+fn cli_prints_the_validated_config_or_one_line() {
+    let run = |p: &Path| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_acv"))
+            .args(["config", p.to_str().unwrap()])
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            String::from_utf8(out.stdout).unwrap(),
+            String::from_utf8(out.stderr).unwrap(),
+        )
+    };
+    let good = tmp("cli-good.toml");
+    std::fs::write(&good, GOOD).unwrap();
+    let (ok, out, err) = run(&good);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["camera"]["fy"], 14480.25);
+    assert_eq!(v["autocollimator"]["coupling"][1][0], -0.001);
+    assert_eq!(v["board"]["uniquely_identifiable"], true);
+    assert_eq!(v["points_mm"].as_array().unwrap().len(), 54);
+    assert_eq!(v["noise"]["sigma_px"], 0.05);
+    assert_eq!(v["nests"][1]["name"], "N2");
+    let bad = tmp("cli-bad.toml");
+    std::fs::write(
+        &bad,
+        with("sigma_arcsec = 7.5", "sigma_arcsec = 7.5\nsigma_arsec = 1.0"),
+    )
+    .unwrap();
+    let (ok, out, err) = run(&bad);
+    assert!(!ok && out.is_empty());
+    assert!(
+        err.starts_with("acv: config: Syntax:") && err.contains("sigma_arsec") && err.lines().count() == 1,
+        "{err}"
+    );
+    // The fixtures' configurations are valid.
+    for f in [
+        "fixtures/compare/sequence/system.toml",
+        "fixtures/measure/demo/system.toml",
+    ] {
+        let (ok, _, err) = run(&Path::new(env!("CARGO_MANIFEST_DIR")).join(f));
+        assert!(ok, "{f}: {err}");
+    }
+}

@@ -290,6 +290,23 @@ fn malformed_inputs_are_typed_errors() {
     );
     let (ok, _, err) = acv(&["compare", "--acv", "x.csv"]);
     assert!(!ok && err.lines().count() == 1, "{err}");
+    // Nests need the config that holds their artefact-frame coordinates.
+    let (ok, _, err) = acv(&["compare", "--acv", "x.csv", "--ref-nests", "n.csv"]);
+    assert!(!ok && err.contains("--config") && err.lines().count() == 1, "{err}");
+    // A config without nests cannot align the tracker.
+    let (ok, _, err) = acv(&[
+        "compare",
+        "--acv",
+        &fx("compare/paper-acvision-implied.csv"),
+        "--ref-nests",
+        &fx("compare/sequence/nests.csv"),
+        "--config",
+        &fx("measure/demo/system.toml"),
+    ]);
+    assert!(
+        !ok && err.starts_with("acv: compare: Nests:") && err.contains("no [[artefact.nests]]"),
+        "{err}"
+    );
 }
 
 /// One position measured by the core directly (what `acv measure` will wire): spot → mirror
@@ -314,6 +331,18 @@ fn measure(cfg: &SystemConfig, ac: &Path, pg: &Path) -> (Pose, Cov6, f64) {
         find_spot(&img, &SpotConfig::default()).unwrap()
     };
     let mirror = spot.mirror(&cfg.autocollimator).unwrap();
+    // The measured tilts against the rendered truth, within 5 of the spot's own standard
+    // uncertainties (its Cramér–Rao bound at the estimate, far below the configured 7.5″).
+    let st: acv_sim::SpotTruth =
+        serde_json::from_str(&std::fs::read_to_string(ac.with_extension("truth.json")).unwrap()).unwrap();
+    let (et, ep) = (mirror.theta_rad - st.tilts_rad[0], mirror.psi_rad - st.tilts_rad[1]);
+    assert!(
+        et.abs() <= 5.0 * mirror.sigma_theta_rad && ep.abs() <= 5.0 * mirror.sigma_psi_rad,
+        "{}: tilt errors {et:e} {ep:e} rad, sigma {:e} {:e}",
+        ac.display(),
+        mirror.sigma_theta_rad,
+        mirror.sigma_psi_rad
+    );
     let (w, h) = (board_frame.width as usize, board_frame.height as usize);
     let mut scratch = vec![0.0f32; chessboard::scratch_len(w, h)];
     let mut corners = vec![Corner::default(); cfg.board.corners()];

@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 mod detect;
 mod frame_io;
 mod render;
+mod simulate;
 mod spot;
 
 #[derive(Parser)]
@@ -55,6 +56,8 @@ enum Command {
         #[arg(long, value_name = "COLSxROWS")]
         board: String,
     },
+    /// Monte Carlo uncertainty study (JCGM 101) of 6-DOF, 4-DOF and soft resection for a config.
+    Simulate(simulate::Args),
 }
 
 fn run(cli: Cli) -> Result<String, String> {
@@ -74,6 +77,7 @@ fn run(cli: Cli) -> Result<String, String> {
         Command::Detect { image, board } => detect::run(&image, &board)
             .map(|v| v.to_string())
             .map_err(|e| format!("detect: {e}")),
+        Command::Simulate(args) => simulate::run(&args).map_err(|e| format!("simulate: {e}")),
     }
 }
 

@@ -130,6 +130,7 @@
 pub mod board;
 pub mod io;
 pub mod kernel;
+pub mod mc;
 pub mod scene;
 pub mod sensor;
 pub mod spot;

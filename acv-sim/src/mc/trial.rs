@@ -1,0 +1,214 @@
+//! One trial: the three estimators of acv-core on the same inputs, and their errors against the
+//! truth in both reporting frames.
+//!
+//! The errors are the outputs `y` of the Monte Carlo study, in report units: frame A
+//! `(t_est − t, log(R_est Rᵀ))` — the artefact origin in the camera frame and small rotations
+//! about the camera axes — and frame B `(C_est − C, log(R_estᵀ R))` — the camera centre in the
+//! artefact frame and small rotations of the camera about the artefact axes (the definitions of
+//! `acv_core::conventions`). Translations in µm, rotations in arcsec, order
+//! `tx, ty, tz, rx, ry, rz`.
+
+use acv_core::conventions::{ARCSEC_PER_RAD, UM_PER_MM};
+use acv_core::pose::Pose;
+use acv_core::resection::{
+    Correspondences, MirrorConstraint, ResectError, ResectOptions, Resection, refine_4dof, refine_6dof, refine_soft,
+    resect_4dof, resect_6dof, resect_soft,
+};
+use acv_core::rotation::log_so3;
+
+use super::config::Start;
+use super::inputs::{Model, Perturbation};
+
+/// The three estimators, in report order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Solver {
+    /// Plain 6-DOF resection.
+    SixDof,
+    /// The paper's 4-DOF resection (tilt fixed by the autocollimator).
+    FourDof,
+    /// 6-DOF with the autocollimator as a weighted prior.
+    Soft,
+}
+
+impl Solver {
+    /// All three in report order.
+    pub const ALL: [Solver; 3] = [Solver::SixDof, Solver::FourDof, Solver::Soft];
+
+    /// Key in reports.
+    pub fn key(self) -> &'static str {
+        match self {
+            Solver::SixDof => "6dof",
+            Solver::FourDof => "4dof",
+            Solver::Soft => "soft",
+        }
+    }
+}
+
+/// Number of outputs per solver (frames A and B, six DOF each).
+pub const OUTPUTS_PER_SOLVER: usize = 12;
+/// Number of outputs of a trial (three solvers).
+pub const OUTPUTS: usize = 3 * OUTPUTS_PER_SOLVER;
+
+/// Report keys of the six DOF.
+pub const DOF_KEYS: [&str; 6] = ["tx_um", "ty_um", "tz_um", "rx_arcsec", "ry_arcsec", "rz_arcsec"];
+
+/// Flat output index of `(solver, frame, dof)`; frame 0 is A, 1 is B.
+pub fn output_index(solver: usize, frame: usize, dof: usize) -> usize {
+    solver * OUTPUTS_PER_SOLVER + frame * 6 + dof
+}
+
+/// What one trial gives.
+#[derive(Clone, Copy, Debug)]
+pub struct TrialOutput {
+    /// Per solver: `None` when it converged, else its error.
+    pub failure: [Option<ResectError>; 3],
+    /// Outputs, see [`output_index`] (NaN for a failed solver).
+    pub y: [f64; OUTPUTS],
+}
+
+impl TrialOutput {
+    /// True when all three solvers converged.
+    pub fn all_converged(&self) -> bool {
+        self.failure.iter().all(|f| f.is_none())
+    }
+}
+
+/// The errors of `est` against `truth` in frames A and B, report units.
+pub fn pose_errors(est: &Pose, truth: &Pose) -> [f64; OUTPUTS_PER_SOLVER] {
+    let da = log_so3(&(est.r * truth.r.transpose()));
+    let dt = est.t_mm - truth.t_mm;
+    let db = log_so3(&(est.r.transpose() * truth.r));
+    let dc = est.camera_centre_mm() - truth.camera_centre_mm();
+    let (m, a) = (UM_PER_MM, ARCSEC_PER_RAD);
+    [
+        dt.x * m,
+        dt.y * m,
+        dt.z * m,
+        da.x * a,
+        da.y * a,
+        da.z * a,
+        dc.x * m,
+        dc.y * m,
+        dc.z * m,
+        db.x * a,
+        db.y * a,
+        db.z * a,
+    ]
+}
+
+/// Reusable buffers of one worker.
+#[derive(Clone, Debug)]
+pub struct Scratch {
+    /// Measured pixels.
+    pub pixels: Vec<[f64; 2]>,
+    /// Believed points.
+    pub points: Vec<[f64; 3]>,
+    /// The draw.
+    pub draw: Perturbation,
+}
+
+impl Scratch {
+    /// Buffers for `model`.
+    pub fn new(model: &Model) -> Self {
+        let n = model.n_points();
+        Scratch {
+            pixels: vec![[0.0; 2]; n],
+            points: vec![[0.0; 3]; n],
+            draw: Perturbation::zero(n),
+        }
+    }
+}
+
+/// Run the three estimators on the inputs of `p`. `measured_px` replaces the point-level pixels
+/// (ideal + `p.pixel_px`) with detected ones (the image level); `sigma_px` overrides the pixel
+/// weight (the detector's own estimate at the image level).
+pub fn solve(
+    model: &Model,
+    p: &Perturbation,
+    start: Start,
+    measured_px: Option<&[[f64; 2]]>,
+    sigma_px: Option<f64>,
+    pixels: &mut Vec<[f64; 2]>,
+    points: &mut Vec<[f64; 3]>,
+) -> TrialOutput {
+    pixels.clear();
+    match measured_px {
+        Some(m) => pixels.extend_from_slice(m),
+        None => pixels.extend(
+            model
+                .ideal_px
+                .iter()
+                .zip(&p.pixel_px)
+                .map(|(q, e)| [q[0] + e[0], q[1] + e[1]]),
+        ),
+    }
+    points.clear();
+    points.extend(
+        model
+            .points_mm
+            .iter()
+            .zip(&p.point_mm)
+            .map(|(q, e)| [q[0] + e[0], q[1] + e[1], q[2] + e[2]]),
+    );
+    let results = run_solvers(model, p, start, sigma_px, pixels, points);
+    let mut out = TrialOutput {
+        failure: [None; 3],
+        y: [f64::NAN; OUTPUTS],
+    };
+    for (s, r) in results.iter().enumerate() {
+        match r {
+            Ok(r) => {
+                let e = pose_errors(&r.pose, &model.pose);
+                out.y[s * OUTPUTS_PER_SOLVER..(s + 1) * OUTPUTS_PER_SOLVER].copy_from_slice(&e);
+            }
+            Err(e) => out.failure[s] = Some(*e),
+        }
+    }
+    out
+}
+
+/// The three estimators on the believed camera, points and mirror normal of `p`, the measured
+/// normal of `p`, and the given pixels and believed points (already filled in).
+pub fn run_solvers(
+    model: &Model,
+    p: &Perturbation,
+    start: Start,
+    sigma_px: Option<f64>,
+    pixels: &[[f64; 2]],
+    points: &[[f64; 3]],
+) -> [Result<Resection, ResectError>; 3] {
+    let cam = model.believed_camera(p);
+    let c = Correspondences::new(points, pixels);
+    let opts = ResectOptions::with_sigma(sigma_px.unwrap_or(model.solver_sigma_px));
+    let k = MirrorConstraint {
+        normal_artefact: model.believed_mirror(p),
+        normal_camera: model.measured_normal(p),
+        sigma_tilt_rad: model.solver_sigma_tilt_rad,
+    };
+    let start_pose = &model.pose;
+    match start {
+        Start::Nominal => [
+            refine_6dof(&cam, &c, start_pose, &opts),
+            refine_4dof(&cam, &c, &k, start_pose, &opts),
+            refine_soft(&cam, &c, &k, start_pose, &opts),
+        ],
+        Start::Scratch => [
+            resect_6dof(&cam, &c, &opts),
+            resect_4dof(&cam, &c, &k, &opts),
+            resect_soft(&cam, &c, &k, &opts),
+        ],
+    }
+}
+
+/// The point-level trial `trial`: draw the inputs of the `active` groups and solve.
+pub fn point_trial(
+    model: &Model,
+    seed: u64,
+    trial: u64,
+    active: &[super::inputs::Group],
+    start: Start,
+    s: &mut Scratch,
+) -> TrialOutput {
+    s.draw.resample(model, seed, trial, active);
+    solve(model, &s.draw, start, None, None, &mut s.pixels, &mut s.points)
+}

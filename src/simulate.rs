@@ -1,0 +1,110 @@
+//! `acv simulate`: the Monte Carlo digital twin (acv-sim's `mc` module) on a TOML config.
+//! The table (or with `--json` the JSON document) goes to stdout, the progress bar to stderr
+//! (only when stderr is a terminal), figures to `--plots DIR`.
+
+use std::path::PathBuf;
+
+use acv_sim::mc::config::{Level, SimConfig, SweepParameter};
+use acv_sim::mc::{McError, plots, report, sweep};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Arguments of `acv simulate`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The simulation config (TOML; see the README and fixtures/sim/).
+    #[arg(long, value_name = "FILE")]
+    config: PathBuf,
+    /// A fixed number of trials instead of the adaptive JCGM 101 procedure.
+    #[arg(long, value_name = "N")]
+    trials: Option<usize>,
+    /// Print the JSON document instead of the table.
+    #[arg(long)]
+    json: bool,
+    /// Write the figures (SVG and PNG) into this folder.
+    #[arg(long, value_name = "DIR")]
+    plots: Option<PathBuf>,
+    /// Seed of all random streams (overrides mc.seed).
+    #[arg(long, value_name = "S")]
+    seed: Option<u64>,
+    /// Sampling level (overrides mc.level).
+    #[arg(long, value_enum)]
+    level: Option<LevelArg>,
+    /// Run a sweep of this parameter instead (values and trials from the config's [sweep]
+    /// table when it names the same parameter, else the defaults).
+    #[arg(long, value_enum)]
+    sweep: Option<SweepArg>,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum LevelArg {
+    Point,
+    Image,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum SweepArg {
+    Distance,
+    Focal,
+    Board,
+    Ac,
+}
+
+fn bar(total: Option<u64>) -> ProgressBar {
+    let pb = match total {
+        Some(n) => ProgressBar::new(n),
+        None => ProgressBar::no_length(),
+    };
+    let style = if total.is_some() {
+        "{elapsed_precise} [{bar:40}] {pos}/{len} trials ({per_sec})"
+    } else {
+        "{elapsed_precise} {pos} trials ({per_sec}), adaptive"
+    };
+    if let Ok(s) = ProgressStyle::with_template(style) {
+        pb.set_style(s.progress_chars("=> "));
+    }
+    pb
+}
+
+/// Run the command; the text for stdout.
+pub fn run(a: &Args) -> Result<String, McError> {
+    let cfg = SimConfig::load(&a.config)?;
+    let cfg = report::apply(
+        &cfg,
+        &report::Overrides {
+            trials: a.trials,
+            seed: a.seed,
+            level: a.level.map(|l| match l {
+                LevelArg::Point => Level::Point,
+                LevelArg::Image => Level::Image,
+            }),
+        },
+    );
+    cfg.validate()?;
+    if let Some(s) = a.sweep {
+        let p = match s {
+            SweepArg::Distance => SweepParameter::Distance,
+            SweepArg::Focal => SweepParameter::Focal,
+            SweepArg::Board => SweepParameter::Board,
+            SweepArg::Ac => SweepParameter::Ac,
+        };
+        let table = cfg.sweep.as_ref().filter(|t| t.parameter == p);
+        let values = table
+            .and_then(|t| t.values.clone())
+            .unwrap_or_else(|| p.default_values());
+        let trials = a.trials.or(table.map(|t| t.trials)).unwrap_or(20_000);
+        let pb = bar(Some((values.len() * trials) as u64));
+        let sw = sweep::sweep(&cfg, p, &values, trials, &|n| pb.inc(n))?;
+        pb.finish_and_clear();
+        if let Some(dir) = &a.plots {
+            plots::plot_sweep(&sw, dir)?;
+        }
+        return Ok(if a.json { sw.to_json().to_string() } else { sw.table() });
+    }
+    let pb = bar(cfg.mc.trials.map(|n| n as u64));
+    let rep = report::simulate(&cfg, &|n| pb.inc(n))?;
+    pb.finish_and_clear();
+    if let Some(dir) = &a.plots {
+        plots::plot_report(&rep, dir)?;
+    }
+    Ok(if a.json { rep.to_json().to_string() } else { rep.table() })
+}

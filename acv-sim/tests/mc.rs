@@ -278,3 +278,76 @@ fn config_errors_are_typed_and_name_the_key() {
         Err(McError::Io(_))
     ));
 }
+
+/// The image level on a small camera (800×600, f = 1600 px, the 9×7 board at 1.2 m, 40 px
+/// squares): the detected corners lie on the ideal ones within 3× their own reported
+/// uncertainty (RMS), every trial converges, and the 4-DOF pose errors stay within 5 standard
+/// uncertainties of the core's covariance for the detector's noise (a miss would mean the
+/// labelling or the pixel order is wrong, which moves the pose by whole squares).
+#[test]
+fn image_level_renders_detects_and_solves() {
+    let text = r#"
+[camera]
+width_px = 800
+height_px = 600
+fx = 1600.0
+fy = 1600.0
+cx = 399.5
+cy = 299.5
+k1 = -0.05
+[artefact]
+cols = 9
+rows = 7
+square_mm = 30.0
+[pose]
+t_mm = [10.0, -5.0, 1200.0]
+euler_xyz_arcsec = [1800.0, -1200.0, 7200.0]
+[uncertainty]
+autocollimation_U_k2_arcsec = 15.0
+[mc]
+level = "image"
+trials = 3
+budget_trials = 0
+"#;
+    let cfg = SimConfig::from_toml(text).unwrap();
+    let model = Model::new(&cfg).unwrap();
+    for t in 0..2 {
+        let (px, sigma) = acv_sim::mc::image::detect_corners(&model, &cfg.image, 1, t).expect("board found");
+        let rms = (px
+            .iter()
+            .zip(&model.ideal_px)
+            .map(|(a, b)| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2))
+            .sum::<f64>()
+            / (2 * px.len()) as f64)
+            .sqrt();
+        println!("trial {t}: corner RMS error {rms:.5} px, reported sigma {sigma:.5} px");
+        assert!(sigma > 0.0 && rms <= 3.0 * sigma, "rms {rms} sigma {sigma}");
+    }
+    let mc = run(&cfg, &Group::ALL, 3);
+    assert_eq!((mc.converged, mc.failures), (3, [0, 0, 0]));
+    let (px, sigma) = acv_sim::mc::image::detect_corners(&model, &cfg.image, 1, 0).unwrap();
+    let cam = model.cam;
+    let c = acv_core::resection::Correspondences::new(&model.points_mm, &px);
+    let r = acv_core::resection::refine_6dof(
+        &cam,
+        &c,
+        &model.pose,
+        &acv_core::resection::ResectOptions::with_sigma(sigma),
+    )
+    .unwrap();
+    let cov = acv_sim::mc::gum::to_report_units(&r.covariance.frame_a);
+    let e = acv_sim::mc::trial::pose_errors(&r.pose, &model.pose);
+    for d in 0..6 {
+        assert!(
+            e[d].abs() < 5.0 * cov[d][d].sqrt(),
+            "dof {d}: error {} u {}",
+            e[d],
+            cov[d][d].sqrt()
+        );
+        // The Monte Carlo's own 6-DOF outputs of the three trials, against the same bound.
+        for t in 0..3 {
+            let y = mc.outcome.values[output_index(0, 0, d)][t] as f64;
+            assert!(y.abs() < 5.0 * cov[d][d].sqrt(), "trial {t} dof {d}: error {y}");
+        }
+    }
+}

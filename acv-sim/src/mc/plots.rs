@@ -208,18 +208,17 @@ fn draw_corr<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, rep: &Report) ->
             .margin(15)
             .x_label_area_size(35)
             .y_label_area_size(45)
-            .build_cartesian_2d(0f64..6f64, 6f64..0f64)
+            .build_cartesian_2d(-1f64..6f64, 6f64..-1f64)
             .map_err(perr)?;
-        chart
-            .configure_mesh()
-            .disable_mesh()
-            .x_labels(12)
-            .y_labels(12)
-            .x_label_formatter(&|x| label_mid(*x))
-            .y_label_formatter(&|y| label_mid(*y))
-            .label_style(("sans-serif", 16))
-            .draw()
-            .map_err(perr)?;
+        // Row and column labels in the extra row and column at -1 (no axes: the cells are the
+        // whole picture).
+        let labels = (0..6).flat_map(|i| {
+            [
+                Text::new(DOF_LABELS[i], (i as f64 + 0.35, -0.55), ("sans-serif", 17).into_font()),
+                Text::new(DOF_LABELS[i], (-0.75, i as f64 + 0.4), ("sans-serif", 17).into_font()),
+            ]
+        });
+        chart.draw_series(labels).map_err(perr)?;
         let cells = (0..6).flat_map(|i| (0..6).map(move |j| (i, j)));
         chart
             .draw_series(cells.clone().map(|(i, j)| {
@@ -239,21 +238,14 @@ fn draw_corr<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, rep: &Report) ->
                 Text::new(
                     txt,
                     (j as f64 + 0.22, i as f64 + 0.4),
-                    ("sans-serif", 16).into_font().color(&BLACK),
+                    ("sans-serif", 16)
+                        .into_font()
+                        .color(if c[i][j].abs() > 0.7 { &WHITE } else { &BLACK }),
                 )
             }))
             .map_err(perr)?;
     }
     Ok(())
-}
-
-fn label_mid(x: f64) -> String {
-    let i = (x - 0.5).round();
-    if (x - 0.5 - i).abs() < 1e-6 && (0.0..6.0).contains(&i) {
-        DOF_LABELS[i as usize].to_string()
-    } else {
-        String::new()
-    }
 }
 
 fn draw_hist<DB: DrawingBackend>(
@@ -373,17 +365,26 @@ fn draw_sweep<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, sw: &Sweep) -> 
             .axis_desc_style(("sans-serif", 16))
             .draw()
             .map_err(perr)?;
+        // Translations wide with triangles, rotations narrow with dots on top: in frame B the
+        // Tx and Ry (Ty and Rx) curves coincide and both stay visible.
         for d in 0..6 {
             let c = DOF_COLOURS[d];
+            let (w, r) = if d < 3 { (5, 8) } else { (2, 4) };
             let line: Vec<(f64, f64)> = pts.iter().map(|(v, r)| (*v, r[f][d])).collect();
             chart
-                .draw_series(LineSeries::new(line.clone(), c.stroke_width(2)))
+                .draw_series(LineSeries::new(line.clone(), c.stroke_width(w)))
                 .map_err(perr)?
                 .label(DOF_LABELS[d])
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
-            chart
-                .draw_series(line.into_iter().map(|p| Circle::new(p, 4, c.filled())))
-                .map_err(perr)?;
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(w)));
+            if d < 3 {
+                chart
+                    .draw_series(line.into_iter().map(|p| TriangleMarker::new(p, r, c.filled())))
+                    .map_err(perr)?;
+            } else {
+                chart
+                    .draw_series(line.into_iter().map(|p| Circle::new(p, r, c.filled())))
+                    .map_err(perr)?;
+            }
         }
         chart
             .configure_series_labels()

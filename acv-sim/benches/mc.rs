@@ -2,6 +2,7 @@
 //! all three estimators (6-DOF, 4-DOF, soft) on them. The goal of issue 4 is 10^6 trials in
 //! 60 s on the 2-core development machine, i.e. at most 120 µs of CPU per trial.
 //! `cargo bench -p acv-sim --bench mc`.
+#![allow(missing_docs)] // criterion_main! generates undocumented items
 
 use acv_sim::mc::config::{SimConfig, Start};
 use acv_sim::mc::inputs::{Group, Model};

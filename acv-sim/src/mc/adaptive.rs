@@ -31,7 +31,8 @@ pub fn symmetric_interval(sorted: &[f64], p: f64) -> (f64, f64) {
         (pm + 0.5).floor() as usize
     };
     let q = q.min(m - 1);
-    let r = if (m - q) % 2 == 0 { (m - q) / 2 } else { (m - q + 1) / 2 };
+    // (M − q)/2 when even, else the integer part of (M − q + 1)/2: both are ⌈(M − q)/2⌉.
+    let r = (m - q).div_ceil(2);
     let r = r.max(1);
     let hi = (r + q).min(m);
     (sorted[r - 1], sorted[hi - 1])

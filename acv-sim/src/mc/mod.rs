@@ -187,7 +187,7 @@ pub fn monte_carlo(model: &Model, opts: &RunOptions<'_>, progress: &(dyn Fn(u64)
                 )
                 .collect(),
         };
-        let mut cols = vec![Vec::with_capacity(len); OUTPUTS];
+        let mut cols: Vec<Vec<f64>> = (0..OUTPUTS).map(|_| Vec::with_capacity(len)).collect();
         for o in &outs {
             for (s, f) in o.failure.iter().enumerate() {
                 if let Some(e) = f {

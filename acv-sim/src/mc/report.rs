@@ -66,7 +66,20 @@ pub fn simulate(cfg: &SimConfig, progress: &(dyn Fn(u64) + Sync)) -> Result<Repo
         active: &all,
         image: &cfg.image,
     };
-    let g = gum(&model, cfg.mc.start, &all)?;
+    // At the image level the corners' noise is the detector's, not the config's: the GUM
+    // result uses the detector's own RMS uncertainty of the first trial's frame.
+    let gum_model = match cfg.mc.level {
+        Level::Point => model.clone(),
+        Level::Image => {
+            let (_, sigma) = super::image::detect_corners(&model, &cfg.image, cfg.mc.seed, 0)
+                .ok_or_else(|| McError::Nominal("the board is not detected in the first rendered frame".into()))?;
+            let mut m = model.clone();
+            m.sigmas.corner_px = sigma;
+            m.solver_sigma_px = sigma;
+            m
+        }
+    };
+    let g = gum(&gum_model, cfg.mc.start, &all)?;
     let mc = monte_carlo(&model, &opts, progress)?;
     let validation = validate(&g, &mc, cfg.mc.n_dig);
     let mc_budget = if cfg.mc.budget_trials >= 2 && cfg.mc.level == Level::Point {

@@ -275,7 +275,7 @@ mod tests {
         assert!((numerical_tolerance(398.0, 2) - 5.0).abs() < 1e-12);
         assert!((numerical_tolerance(398.0, 1) - 50.0).abs() < 1e-12);
         assert!((numerical_tolerance(99.96, 2) - 5.0).abs() < 1e-12); // 1.0 × 10^2
-        assert!((numerical_tolerance(1000.0, 2) - 5.0).abs() < 1e-12);
+        assert!((numerical_tolerance(1000.0, 2) - 50.0).abs() < 1e-12); // 10 × 10^2
         assert_eq!(numerical_tolerance(0.0, 2), 0.0);
     }
 }

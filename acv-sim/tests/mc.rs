@@ -351,3 +351,33 @@ budget_trials = 0
         }
     }
 }
+
+/// The mirror-normal calibration and the artefact points (CMM, the paper's U = 3 µm): a mirror
+/// normal known to 10 arcsec per tilt adds in quadrature to the autocollimator's 7.5 arcsec in
+/// the 4-DOF tilts, `u = √(7.5² + 10²) = 12.5` arcsec (the constraint fixes `R m_a` to the
+/// measured normal, so an error in `m_a` is an error in `R`); the GUM result says so too, and
+/// the Monte Carlo agrees within 4σ (4000 trials). The point calibration shows up in the budget.
+#[test]
+fn mirror_and_artefact_calibration_propagate() {
+    let mut cfg = fixture("paper-5m.toml");
+    cfg.uncertainty.mirror_normal_sigma_arcsec = 10.0;
+    cfg.uncertainty.point_u_k2_um = 3.0;
+    let model = Model::new(&cfg).unwrap();
+    let g = gum(&model, Start::Nominal, &Group::ALL).unwrap();
+    let mc = run(&cfg, &Group::ALL, 4000);
+    let tol = 4.0 / (8000f64).sqrt();
+    let gi = |grp: Group| Group::ALL.iter().position(|x| *x == grp).unwrap();
+    for s in 1..3 {
+        for d in 3..5 {
+            let ug = g.u(s, 0, d);
+            assert!((ug / 12.5 - 1.0).abs() < 0.01, "solver {s} dof {d}: GUM {ug}");
+            let um = mc.stats[s][0].u[d];
+            assert!((um / 12.5 - 1.0).abs() < tol, "solver {s} dof {d}: MC {um}");
+            assert!((g.budget[gi(Group::Mirror)][output_index(s, 0, d)] / 10.0 - 1.0).abs() < 0.01);
+        }
+    }
+    // 1.5 µm per coordinate on 63 points moves the 5 m depth by a scale error of about
+    // 1.5 µm / 104 mm (RMS radius) / √63 · 5000 mm ≈ 9 µm: present, well below the corners' 111 µm.
+    let art = g.budget[gi(Group::Artefact)][output_index(1, 0, 2)];
+    assert!(art > 3.0 && art < 20.0, "artefact part of 4-DOF tz: {art} um");
+}

@@ -296,7 +296,7 @@ impl SweepParameter {
     /// The default values (the ranges of issue 4).
     pub fn default_values(self) -> Vec<f64> {
         match self {
-            SweepParameter::Distance => vec![1500.0, 2000.0, 3000.0, 4000.0, 5000.0, 6000.0, 8000.0, 10000.0],
+            SweepParameter::Distance => vec![1000.0, 1500.0, 2000.0, 3000.0, 4000.0, 5000.0, 6000.0, 8000.0, 10000.0],
             SweepParameter::Focal => vec![25.0, 35.0, 50.0, 75.0, 100.0],
             SweepParameter::Board => vec![10.0, 15.0, 20.0, 30.0, 40.0, 50.0],
             SweepParameter::Ac => vec![1.0, 2.0, 5.0, 10.0, 15.0, 20.0, 30.0, 45.0, 60.0],

@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 mod detect;
 mod frame_io;
 mod render;
+mod simulate;
 mod spot;
 
 #[derive(Parser)]
@@ -89,6 +90,8 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Monte Carlo uncertainty study (JCGM 101) of 6-DOF, 4-DOF and soft resection for a config.
+    Simulate(simulate::Args),
 }
 
 #[derive(Subcommand)]
@@ -150,6 +153,7 @@ fn run(cli: Cli) -> Result<String, String> {
             json,
         )
         .map_err(|e| format!("compare: {e}")),
+        Command::Simulate(args) => simulate::run(&args).map_err(|e| format!("simulate: {e}")),
     }
 }
 

@@ -41,6 +41,7 @@ pub mod math;
 pub mod pose;
 pub mod resection;
 pub mod rotation;
+pub mod sequence;
 pub mod spot;
 pub mod uncertainty;
 

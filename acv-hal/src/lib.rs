@@ -1,15 +1,47 @@
 //! # acv-hal — the hardware seam of ACVISION
 //!
-//! The instrument's hardware (image sensor, in-line LED, focus actuator) is reached only through
-//! traits defined here, on top of `embedded-hal` 1.0, so that the same measurement sequence in
-//! `acv-core` runs on a Linux host (V4L2 + GPIO character device, in `acv-linux`) and on smart
-//! camera firmware.
+//! The instrument's hardware is reached only through the traits defined here, on top of
+//! `embedded-hal` 1.0, so that the measurement sequence of `acv-core`
+//! ([`acv_core::sequence`]) runs unchanged on a Linux host (V4L2 + GPIO character device, in
+//! `acv-linux`) and on smart-camera firmware:
+//!
+//! - [`sensor::ImageSensor`]: configure the frame format and the exposure, capture into a
+//!   caller-owned buffer with a timeout, frame timestamps on the instrument's clock;
+//! - the LED: a plain `embedded_hal::digital::OutputPin` (re-exported as [`Led`]);
+//! - [`focus::FocusActuator`]: move to the infinity or working position, report settled;
+//! - [`clock::Monotonic`]: the monotonic clock the sequence's [`Instant`]s come from (waits use
+//!   `embedded_hal::delay::DelayNs`).
+//!
+//! Each trait family follows embedded-hal 1.0's pattern: an `ErrorType` with an associated
+//! `Error` whose `kind()` maps the implementation's error onto a small `#[non_exhaustive]`
+//! `ErrorKind`, and blanket implementations for `&mut T`.
+//!
+//! [`Instrument`] is the blocking driver: a thin loop that asks the sequence for its next
+//! action, performs it on the hardware and feeds the answer back.
+//!
+//! With the `std` feature the crate ships test doubles ([`doubles`]): a simulated clock, a
+//! replay sensor and a fault injector; with `sim` also the simulated instrument that renders
+//! frames with `acv-sim`. Without features the crate is `no_std` and builds for
+//! `thumbv7em-none-eabihf`; `defmt` derives `defmt::Format` for the error kinds.
 //!
 //! This crate sits directly above `acv-core` and below `acv-linux`; it never imports anything
-//! above it. The sensor and focus traits and the blocking `Instrument` driver arrive with the
-//! instrument issue; until then the crate re-exports the one trait the LED already uses.
-#![no_std]
+//! above it.
+#![cfg_attr(not(feature = "std"), no_std)]
 #![forbid(unsafe_code)]
 
-/// The LED is a plain digital output: `embedded_hal::digital::OutputPin`.
+pub mod clock;
+pub mod focus;
+pub mod instrument;
+pub mod sensor;
+
+#[cfg(feature = "std")]
+pub mod doubles;
+
+pub use acv_core::sequence::Instant;
+pub use clock::Monotonic;
+pub use focus::FocusActuator;
+pub use instrument::Instrument;
+pub use sensor::ImageSensor;
+
+/// The LED is a plain digital output: `embedded_hal::digital::OutputPin` (high = lit).
 pub use embedded_hal::digital::OutputPin as Led;

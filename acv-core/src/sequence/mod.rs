@@ -1,0 +1,1147 @@
+//! The measurement sequence of the instrument (the paper's section 2.4) as a Sans-IO state
+//! machine.
+//!
+//! One measurement is an **autocollimation frame** (LED on, focus at infinity: the returned spot
+//! gives the mirror's two tilts) followed by a **photogrammetry frame** (LED off, focus at the
+//! working distance: the chessboard corners), fused by the space resection in the configured
+//! [`Mode`]. In **continuous** mode the two frames alternate, `AC PG AC PG AC …`, and every
+//! photogrammetry frame is fused with the tilt linearly interpolated in time between the two
+//! autocollimation frames that bracket it, so that a moving artefact is measured at one instant.
+//!
+//! The machine does no I/O, reads no clock and never allocates (the style of `quinn-proto` and
+//! the unbuffered `rustls` API). The caller owns the hardware and time:
+//!
+//! 1. [`Sequence::poll_action`] hands out the next [`Action`] (switch the LED, move the focus,
+//!    capture a frame, wait until an instant). At most one action is outstanding at a time.
+//! 2. The caller performs it and reports back with exactly one of the `handle_*` methods named
+//!    in the action's documentation, passing the current monotonic time ([`Instant`]).
+//!    Deadlines are the machine's: [`Sequence::poll_timeout`] says when to call
+//!    [`Sequence::handle_timeout`] if nothing else happened first.
+//! 3. After every `handle_*` call (and after [`Sequence::stop`]) the caller drains
+//!    [`Sequence::poll_event`]: [`Event::Measurement`]s and finally one [`Event::Finished`].
+//!
+//! Guarantees: every capture has a deadline (exposure plus `capture_timeout_us`) and every
+//! focus move a settle deadline (`settle_timeout_us`); a frame that arrives late, or whose
+//! exposure started before the capture was requested, is refused. **Every ending, failed or
+//! not, is preceded by an `Led { on: false }` action**, and [`Event::Finished`] is only reported
+//! once the caller has acknowledged it (if switching the LED off itself fails the ending still
+//! comes, as [`SequenceError::LedFault`] unless an earlier failure is being reported).
+//!
+//! Storage is the caller's ([`Buffers`], smoltcp style): the chessboard detector's scratch, the
+//! corner buffer and the pixel buffer; [`CornerStore`] holds the two small ones with their
+//! capacity as a const generic. The artefact's calibrated points are borrowed too
+//! ([`Artefact::points_mm`], in the detector's row-major `(j, i)` order).
+//!
+//! A typical blocking loop (the `Instrument` driver of `acv-hal` is this loop over hardware
+//! traits):
+//!
+//! ```text
+//! loop {
+//!     while let Some(ev) = seq.poll_event() { … Event::Finished(_) => return … }
+//!     match seq.poll_action() {
+//!         Some(Action::Led { on }) => seq.handle_led(now(), set_led(on)),
+//!         Some(Action::Focus { target, settle_by }) => { move; poll is_settled until settle_by;
+//!             seq.handle_focus_settled(now()) or seq.handle_timeout(now()) }
+//!         Some(Action::Capture { exposure_us, deadline, .. }) => match capture() {
+//!             Ok((stamp, view)) => seq.handle_frame(now(), stamp, &view),
+//!             Err(e) => seq.handle_capture_error(now(), e) },
+//!         Some(Action::WaitUntil(t)) => { sleep_until(t); seq.handle_timeout(now()) }
+//!         None => sleep_until(seq.poll_timeout()) then seq.handle_timeout(now()),
+//!     }
+//! }
+//! ```
+
+use nalgebra::Matrix2;
+
+use crate::autocollimation::{AutocollimationError, Autocollimator, normal_from_tilts};
+use crate::camera::Intrinsics;
+use crate::chessboard::{self, Board, ChessboardError, Corner, Detection};
+use crate::image::{ImageView, Pixel};
+use crate::math::{Vec3, all_finite, norm3, sqrt};
+use crate::pose::Pose;
+use crate::resection::{
+    Correspondences, MirrorConstraint, Mode, ResectError, ResectOptions, Resection, resect_4dof, resect_6dof,
+    resect_soft,
+};
+use crate::spot::{Spot, SpotConfig, SpotError, find_spot};
+use crate::uncertainty::PoseCovariance;
+
+/// A point on the caller's monotonic clock, microseconds since an arbitrary origin. The machine
+/// only compares and adds instants; it never reads a clock. Frame timestamps must come from the
+/// same clock.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Instant(u64);
+
+impl Instant {
+    /// The instant `us` microseconds after the clock's origin.
+    pub const fn from_micros(us: u64) -> Self {
+        Instant(us)
+    }
+
+    /// Microseconds since the clock's origin.
+    pub const fn as_micros(self) -> u64 {
+        self.0
+    }
+
+    /// `self + us` (saturating: a deadline far in the future stays in the future).
+    pub const fn add_micros(self, us: u64) -> Self {
+        Instant(self.0.saturating_add(us))
+    }
+
+    /// Microseconds from `earlier` to `self`, zero if `earlier` is later.
+    pub const fn micros_since(self, earlier: Instant) -> u64 {
+        self.0.saturating_sub(earlier.0)
+    }
+}
+
+/// The two optical channels of the instrument (one camera, two focus and LED states).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Channel {
+    /// LED on, focus at infinity: the returned spot.
+    Autocollimation,
+    /// LED off, focus at the working distance: the artefact's reference points.
+    Photogrammetry,
+}
+
+impl Channel {
+    /// The LED state this channel needs.
+    pub const fn led_on(self) -> bool {
+        matches!(self, Channel::Autocollimation)
+    }
+
+    /// The focus this channel needs.
+    pub const fn focus(self) -> FocusTarget {
+        match self {
+            Channel::Autocollimation => FocusTarget::Infinity,
+            Channel::Photogrammetry => FocusTarget::Working,
+        }
+    }
+}
+
+/// Where the focus actuator must go. The positions themselves (steps, dioptres) belong to the
+/// actuator's calibration, not to the sequence.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum FocusTarget {
+    /// Focus at infinity: the autocollimation channel.
+    Infinity,
+    /// Focus on the artefact at its working distance: the photogrammetry channel.
+    Working,
+}
+
+/// The next thing the caller must do. Each variant names the `handle_*` call that completes it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Action {
+    /// Switch the LED. Complete with [`Sequence::handle_led`] (`Ok` once the output is set,
+    /// `Err` if the driver reports a fault).
+    Led {
+        /// True: on.
+        on: bool,
+    },
+    /// Start moving the focus to `target`, then wait until it has settled. Complete with
+    /// [`Sequence::handle_focus_settled`] once the actuator reports settled, with
+    /// [`Sequence::handle_focus_error`] if it reports a fault, or with
+    /// [`Sequence::handle_timeout`] once `settle_by` has passed.
+    Focus {
+        /// The position.
+        target: FocusTarget,
+        /// The focus must have settled by then.
+        settle_by: Instant,
+    },
+    /// Capture one frame of `channel` with the given exposure. Complete with
+    /// [`Sequence::handle_frame`] (the frame and its exposure timestamp), with
+    /// [`Sequence::handle_capture_error`] if the sensor reports a failure, or with
+    /// [`Sequence::handle_timeout`] once `deadline` has passed.
+    Capture {
+        /// Which channel the frame is for (LED and focus are already set).
+        channel: Channel,
+        /// Exposure time, µs.
+        exposure_us: u32,
+        /// The frame must have been handed over by then.
+        deadline: Instant,
+    },
+    /// Do nothing until the instant (LED settling, frame pacing). Complete with
+    /// [`Sequence::handle_timeout`] at or after it.
+    WaitUntil(Instant),
+}
+
+/// Why a capture failed, as the caller's sensor reports it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum CaptureFailure {
+    /// The sensor gave up waiting for the frame.
+    Timeout,
+    /// The frame was lost (buffer overrun, transfer error); another capture may succeed.
+    Dropped,
+    /// The sensor or its driver failed.
+    Fault,
+}
+
+/// Single measurement or continuous alternation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum RunMode {
+    /// One autocollimation frame, one photogrammetry frame, one [`Measurement`], then the end.
+    Single,
+    /// `AC PG AC PG …` until [`Sequence::stop`] or a failure; every photogrammetry frame gives a
+    /// measurement with the tilt interpolated to its timestamp from the two bracketing
+    /// autocollimation frames.
+    Continuous,
+}
+
+/// The artefact: the board to detect, its calibrated points and mirror normal.
+#[derive(Clone, Copy, Debug)]
+pub struct Artefact<'a> {
+    /// The chessboard (inner corners).
+    pub board: Board,
+    /// Calibrated artefact-frame coordinates of the corners, mm, in the detector's row-major
+    /// `(j, i)` order (`board.corners()` of them). For an ideal board, [`board_points_mm`].
+    pub points_mm: &'a [[f64; 3]],
+    /// Calibrated unit mirror normal in the artefact frame (out of the mirror, towards the
+    /// camera; `(0, 0, -1)` for a mirror parallel to the board).
+    pub normal_artefact: Vec3,
+}
+
+/// Fill `out` with the ideal corner coordinates of `board` with squares of `square_mm`, in the
+/// detector's order (the pinned board frame of [`crate::conventions`]). Returns the number
+/// written, or `None` when `out` is shorter than `board.corners()`.
+pub fn board_points_mm(board: Board, square_mm: f64, out: &mut [[f64; 3]]) -> Option<usize> {
+    let n = board.corners();
+    if out.len() < n {
+        return None;
+    }
+    for j in 0..board.rows {
+        for i in 0..board.cols {
+            out[j * board.cols + i] = board.corner_mm(i, j, square_mm);
+        }
+    }
+    Some(n)
+}
+
+/// Everything the sequence needs to know about the instrument and the run.
+#[derive(Clone, Copy, Debug)]
+pub struct SequenceConfig {
+    /// Estimator of the fusion: [`Mode::FourDof`] (the paper's), [`Mode::SixDof`] (tilts
+    /// measured and reported but not used) or [`Mode::Soft`].
+    pub mode: Mode,
+    /// Single measurement or continuous.
+    pub run: RunMode,
+    /// The photogrammetry (working-focus) camera.
+    pub camera: Intrinsics,
+    /// The autocollimation channel.
+    pub autocollimator: Autocollimator,
+    /// Standard uncertainty of each tilt from the channel's characterisation, rad (combined in
+    /// quadrature with the spot's statistical uncertainty for the constraint).
+    pub sigma_tilt_rad: f64,
+    /// Corner noise, px; `None`: the RMS of the detector's per-corner uncertainties.
+    pub sigma_px: Option<f64>,
+    /// Spot finder settings.
+    pub spot: SpotConfig,
+    /// Exposure of the autocollimation frame, µs.
+    pub exposure_ac_us: u32,
+    /// Exposure of the photogrammetry frame, µs.
+    pub exposure_pg_us: u32,
+    /// Time allowed for a frame beyond its exposure, µs (readout, transfer).
+    pub capture_timeout_us: u64,
+    /// Time allowed for a focus move to settle, µs.
+    pub settle_timeout_us: u64,
+    /// Wait after switching the LED before the next step, µs (rise and decay; 0: none).
+    pub led_settle_us: u64,
+    /// Dropped frames tolerated per capture before the sequence fails.
+    pub max_dropped_frames: u8,
+    /// Continuous mode: least time between the starts of two autocollimation frames, µs
+    /// (0: as fast as the hardware goes).
+    pub period_us: u64,
+    /// Continuous mode: the bracketing autocollimation frames may be at most this far apart,
+    /// µs (linear interpolation over a longer gap is not trusted).
+    pub max_interpolation_gap_us: u64,
+}
+
+impl SequenceConfig {
+    /// A configuration with the instrument's usual timing: 4-DOF, single measurement, the
+    /// spot finder's defaults, 1 ms / 5 ms exposures, 100 ms capture and 200 ms settle
+    /// timeouts, 1 ms LED settling, 2 dropped frames tolerated, 200 ms interpolation gap.
+    pub fn new(camera: Intrinsics, autocollimator: Autocollimator, sigma_tilt_rad: f64) -> Self {
+        SequenceConfig {
+            mode: Mode::FourDof,
+            run: RunMode::Single,
+            camera,
+            autocollimator,
+            sigma_tilt_rad,
+            sigma_px: None,
+            spot: SpotConfig::default(),
+            exposure_ac_us: 1_000,
+            exposure_pg_us: 5_000,
+            capture_timeout_us: 100_000,
+            settle_timeout_us: 200_000,
+            led_settle_us: 1_000,
+            max_dropped_frames: 2,
+            period_us: 0,
+            max_interpolation_gap_us: 200_000,
+        }
+    }
+}
+
+/// Why a configuration or the storage was refused by [`Sequence::new`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ConfigError {
+    /// The camera intrinsics are not finite or a focal length is not positive.
+    Camera,
+    /// The autocollimator is invalid.
+    Autocollimator(AutocollimationError),
+    /// The spot finder configuration is invalid.
+    Spot,
+    /// The board has fewer than 2 or more than [`chessboard::MAX_SIDE`] corners per side.
+    Board,
+    /// `points_mm` does not hold exactly one point per corner, or a point is not finite.
+    Points {
+        /// Corners of the board.
+        expected: usize,
+        /// Points given.
+        got: usize,
+    },
+    /// The mirror normal is zero or not finite.
+    MirrorNormal,
+    /// `sigma_tilt_rad` or `sigma_px` is negative, zero (`sigma_px`) or not finite.
+    Sigma,
+    /// A timeout or an exposure is zero.
+    Timing,
+    /// The corner or pixel buffer holds fewer than `board.corners()` entries.
+    BufferTooSmall {
+        /// Entries needed.
+        needed: usize,
+    },
+}
+
+/// Why a sequence ended without (further) measurements. Every one of them is reported only
+/// after the LED has been commanded off.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum SequenceError {
+    /// No spot in the autocollimation frame (mirror out of range or not in the beam, or the LED
+    /// is not lit).
+    NoSpot,
+    /// Continuous mode: the spot of earlier frames is gone.
+    SpotLost,
+    /// Several comparable spots (ghosts, a second mirror).
+    SeveralSpots {
+        /// Comparable regions.
+        count: u32,
+    },
+    /// The spot is saturated (exposure too long for the return).
+    SpotSaturated {
+        /// Saturated pixels.
+        pixels: u32,
+    },
+    /// The spot finder failed otherwise (touches the border, too large, fit failed).
+    Spot(SpotError),
+    /// The spot position does not correspond to a mirror normal.
+    Autocollimation(AutocollimationError),
+    /// No chessboard in the photogrammetry frame.
+    BoardNotFound,
+    /// The board was found but its labelling is not unique (symmetric board): the roll would be
+    /// ambiguous.
+    BoardAmbiguous,
+    /// Only part of the board is visible.
+    BoardPartiallyVisible {
+        /// Corners found.
+        found: usize,
+        /// Corners of the board.
+        expected: usize,
+    },
+    /// The detector failed otherwise (wrong size, refinement failed, frame too small).
+    Board(ChessboardError),
+    /// The space resection failed.
+    Resection(ResectError),
+    /// The focus did not report settled by its deadline.
+    FocusNotSettled {
+        /// Where it was going.
+        target: FocusTarget,
+    },
+    /// The focus actuator reported a fault.
+    FocusFault {
+        /// Where it was going.
+        target: FocusTarget,
+    },
+    /// No frame by the capture deadline.
+    FrameTimeout {
+        /// The channel.
+        channel: Channel,
+    },
+    /// More than `max_dropped_frames` consecutive frames were lost.
+    FrameDropped {
+        /// The channel.
+        channel: Channel,
+    },
+    /// The sensor reported a fault.
+    CaptureFault {
+        /// The channel.
+        channel: Channel,
+    },
+    /// The frame's exposure started before the capture was requested (a stale buffered frame,
+    /// taken with the wrong LED or focus state).
+    StaleFrame {
+        /// The channel.
+        channel: Channel,
+    },
+    /// The LED driver reported a fault.
+    LedFault {
+        /// The state that was commanded.
+        on: bool,
+    },
+    /// Continuous mode: the photogrammetry timestamp is not between the bracketing
+    /// autocollimation timestamps, or these are more than `max_interpolation_gap_us` apart.
+    Interpolation,
+    /// The chessboard scratch buffer is too small for the frame.
+    ScratchTooSmall {
+        /// `f32`s needed.
+        needed: usize,
+    },
+    /// The sequence was stopped before it produced a measurement.
+    Stopped,
+}
+
+impl core::fmt::Display for SequenceError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        use SequenceError::*;
+        match self {
+            NoSpot => write!(f, "no autocollimation spot (mirror out of range, or the LED is not lit)"),
+            SpotLost => write!(f, "the autocollimation spot was lost"),
+            SeveralSpots { count } => write!(f, "{count} comparable autocollimation spots"),
+            SpotSaturated { pixels } => write!(f, "the autocollimation spot is saturated ({pixels} px)"),
+            Spot(e) => write!(f, "spot: {e}"),
+            Autocollimation(e) => write!(f, "autocollimation: {e:?}"),
+            BoardNotFound => write!(f, "no chessboard in the photogrammetry frame"),
+            BoardAmbiguous => write!(f, "the chessboard labelling is ambiguous (symmetric board)"),
+            BoardPartiallyVisible { found, expected } => {
+                write!(f, "chessboard only partly visible: {found} of {expected} corners")
+            }
+            Board(e) => write!(f, "chessboard: {e}"),
+            Resection(e) => write!(f, "resection: {e}"),
+            FocusNotSettled { target } => write!(f, "focus ({target:?}) did not settle in time"),
+            FocusFault { target } => write!(f, "focus actuator fault while moving to {target:?}"),
+            FrameTimeout { channel } => write!(f, "{channel:?} frame timed out"),
+            FrameDropped { channel } => write!(f, "{channel:?} frames dropped"),
+            CaptureFault { channel } => write!(f, "image sensor fault ({channel:?} frame)"),
+            StaleFrame { channel } => write!(f, "stale {channel:?} frame (exposed before it was requested)"),
+            LedFault { on } => write!(f, "LED fault (switching {})", if *on { "on" } else { "off" }),
+            Interpolation => write!(f, "tilt interpolation impossible (timestamps out of order or too far apart)"),
+            ScratchTooSmall { needed } => write!(f, "chessboard scratch too small: {needed} f32 needed"),
+            Stopped => write!(f, "stopped before a measurement"),
+        }
+    }
+}
+
+impl core::error::Error for SequenceError {}
+
+/// A `handle_*` call that does not answer the outstanding action (API misuse; the machine's
+/// state is unchanged).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct UnexpectedInput;
+
+/// The LED driver reported that it could not switch the LED (answer to [`Action::Led`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct LedFailure;
+
+/// The tilts used for a measurement.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Tilts {
+    /// Exact tilt about the channel's `+y`, rad (see [`crate::conventions`]).
+    pub theta_rad: f64,
+    /// Exact tilt about the channel's `-x`, rad.
+    pub psi_rad: f64,
+    /// Statistical standard uncertainty of `theta` from the spot centre(s), rad.
+    pub sigma_theta_rad: f64,
+    /// Statistical standard uncertainty of `psi`, rad.
+    pub sigma_psi_rad: f64,
+    /// Standard uncertainty per tilt given to the resection: the characterisation's
+    /// `sigma_tilt_rad` and the larger statistical one in quadrature, rad.
+    pub sigma_used_rad: f64,
+    /// Unit mirror normal in the camera frame (boresight applied).
+    pub normal_camera: Vec3,
+    /// The instant the tilts refer to (the photogrammetry frame's in continuous mode).
+    pub time: Instant,
+    /// True when interpolated between two autocollimation frames.
+    pub interpolated: bool,
+}
+
+/// One 6-DOF measurement.
+#[derive(Clone, Copy, Debug)]
+pub struct Measurement {
+    /// Running number within the sequence (0 for the first).
+    pub index: u32,
+    /// The resection: pose, its covariance in frames A and B, RMS, χ², iterations.
+    pub resection: Resection,
+    /// The tilts fed to (or, in 6-DOF mode, reported beside) the resection.
+    pub tilts: Tilts,
+    /// The autocollimation spot of the latest autocollimation frame (quality: SNR, width,
+    /// reduced χ²).
+    pub spot: Spot,
+    /// The chessboard detection (corner count, RMS corner uncertainty, square size).
+    pub board: Detection,
+    /// Corner noise used by the resection, px.
+    pub sigma_px: f64,
+    /// Timestamps of the autocollimation frame(s): equal in single mode, the bracketing pair in
+    /// continuous mode.
+    pub ac_times: [Instant; 2],
+    /// Timestamp of the photogrammetry frame: the instant of the pose.
+    pub pg_time: Instant,
+}
+
+impl Measurement {
+    /// The estimator used.
+    pub fn mode(&self) -> Mode {
+        self.resection.mode
+    }
+
+    /// The pose (artefact → camera).
+    pub fn pose(&self) -> &Pose {
+        &self.resection.pose
+    }
+
+    /// The pose covariance in both reporting frames.
+    pub fn covariance(&self) -> &PoseCovariance {
+        &self.resection.covariance
+    }
+}
+
+/// How a sequence ended.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Ending {
+    /// Single mode: the measurement was reported.
+    Completed,
+    /// [`Sequence::stop`] was called.
+    Stopped,
+    /// A failure.
+    Failed(SequenceError),
+}
+
+/// What [`Sequence::poll_event`] reports.
+#[derive(Clone, Copy, Debug)]
+#[allow(clippy::large_enum_variant)] // returned by value once per measurement, never stored in bulk
+pub enum Event {
+    /// A measurement.
+    Measurement(Measurement),
+    /// The sequence is over (the LED has been commanded off); nothing follows.
+    Finished(Ending),
+}
+
+/// The caller's storage for one sequence.
+#[derive(Debug)]
+pub struct Buffers<'s> {
+    /// The chessboard detector's scratch, at least [`chessboard::scratch_len`] of the frame.
+    pub scratch: &'s mut [f32],
+    /// Detected corners, at least `board.corners()`.
+    pub corners: &'s mut [Corner],
+    /// Corner pixels for the resection, at least `board.corners()`.
+    pub pixels: &'s mut [[f64; 2]],
+}
+
+/// Corner and pixel buffers for up to `N` corners (a 9×6 board needs 54).
+#[derive(Clone, Debug)]
+pub struct CornerStore<const N: usize> {
+    corners: [Corner; N],
+    pixels: [[f64; 2]; N],
+}
+
+impl<const N: usize> Default for CornerStore<N> {
+    fn default() -> Self {
+        CornerStore {
+            corners: [Corner::default(); N],
+            pixels: [[0.0; 2]; N],
+        }
+    }
+}
+
+impl<const N: usize> CornerStore<N> {
+    /// [`Buffers`] from these and a scratch buffer.
+    pub fn buffers<'s>(&'s mut self, scratch: &'s mut [f32]) -> Buffers<'s> {
+        Buffers {
+            scratch,
+            corners: &mut self.corners,
+            pixels: &mut self.pixels,
+        }
+    }
+}
+
+/// One autocollimation reading with its time.
+#[derive(Clone, Copy, Debug)]
+struct AcSample {
+    time: Instant,
+    theta: f64,
+    psi: f64,
+    cov: Matrix2<f64>,
+    spot: Spot,
+}
+
+/// A photogrammetry frame waiting for its second bracketing autocollimation frame.
+#[derive(Clone, Copy, Debug)]
+struct PgSample {
+    time: Instant,
+    detection: Detection,
+    sigma_px: f64,
+}
+
+/// What the machine waits for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Wait {
+    /// Nothing outstanding (an action is pending or the machine is finished).
+    Nothing,
+    /// The acknowledgement of an LED switch for `channel`'s frame (`None`: the final one).
+    Led { on: bool, next: Option<Channel> },
+    /// LED settling before `channel`'s focus move.
+    LedSettle { until: Instant, channel: Channel },
+    /// Frame pacing before `channel`'s LED switch.
+    Pace { until: Instant, channel: Channel },
+    /// The focus for `channel`.
+    Focus { channel: Channel, deadline: Instant },
+    /// A frame.
+    Frame {
+        channel: Channel,
+        deadline: Instant,
+        requested: Instant,
+        dropped: u8,
+    },
+}
+
+/// The measurement sequence. See the [module documentation](self) for the protocol.
+#[derive(Debug)]
+pub struct Sequence<'s> {
+    cfg: SequenceConfig,
+    artefact: Artefact<'s>,
+    buf: Buffers<'s>,
+    pending_action: Option<Action>,
+    wait: Wait,
+    /// The ending, once decided; reported after the final LED acknowledgement.
+    ending: Option<Ending>,
+    /// True once the final LED-off has been handed out.
+    final_led_issued: bool,
+    finished: bool,
+    measurement: Option<Measurement>,
+    /// Single mode: the measurement, reported after the final LED-off.
+    held: Option<Measurement>,
+    end_event: Option<Ending>,
+    ac_prev: Option<AcSample>,
+    pg_pending: Option<PgSample>,
+    seen_spot: bool,
+    cycle_start: Option<Instant>,
+    count: u32,
+}
+
+impl<'s> Sequence<'s> {
+    /// A sequence ready to start: the first [`poll_action`](Self::poll_action) switches the LED
+    /// on for the first autocollimation frame. Validates the configuration and the storage.
+    pub fn new(cfg: SequenceConfig, artefact: Artefact<'s>, buf: Buffers<'s>) -> Result<Self, ConfigError> {
+        cfg.camera.validate().map_err(|_| ConfigError::Camera)?;
+        cfg.autocollimator.validate().map_err(ConfigError::Autocollimator)?;
+        cfg.spot.validate().map_err(|_| ConfigError::Spot)?;
+        let b = artefact.board;
+        if b.cols < 2 || b.rows < 2 || b.cols > chessboard::MAX_SIDE || b.rows > chessboard::MAX_SIDE {
+            return Err(ConfigError::Board);
+        }
+        let n = b.corners();
+        if artefact.points_mm.len() != n || !artefact.points_mm.iter().all(|p| all_finite(p)) {
+            return Err(ConfigError::Points {
+                expected: n,
+                got: artefact.points_mm.len(),
+            });
+        }
+        let nn = norm3(&artefact.normal_artefact);
+        if !(nn.is_finite() && nn > 0.0) {
+            return Err(ConfigError::MirrorNormal);
+        }
+        if !(cfg.sigma_tilt_rad.is_finite() && cfg.sigma_tilt_rad >= 0.0)
+            || cfg.sigma_px.is_some_and(|s| !(s.is_finite() && s > 0.0))
+        {
+            return Err(ConfigError::Sigma);
+        }
+        if cfg.exposure_ac_us == 0 || cfg.exposure_pg_us == 0 || cfg.capture_timeout_us == 0 || cfg.settle_timeout_us == 0
+        {
+            return Err(ConfigError::Timing);
+        }
+        if buf.corners.len() < n || buf.pixels.len() < n {
+            return Err(ConfigError::BufferTooSmall { needed: n });
+        }
+        Ok(Sequence {
+            cfg,
+            artefact,
+            buf,
+            pending_action: Some(Action::Led { on: true }),
+            wait: Wait::Led {
+                on: true,
+                next: Some(Channel::Autocollimation),
+            },
+            ending: None,
+            final_led_issued: false,
+            finished: false,
+            measurement: None,
+            held: None,
+            end_event: None,
+            ac_prev: None,
+            pg_pending: None,
+            seen_spot: false,
+            cycle_start: None,
+            count: 0,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SequenceConfig {
+        &self.cfg
+    }
+
+    /// The next action, or `None` while the machine waits for an answer (or has finished).
+    /// Call it after construction and after every `handle_*` call until it returns `None`
+    /// (it returns each action once; at most one is outstanding).
+    pub fn poll_action(&mut self) -> Option<Action> {
+        let a = self.pending_action.take();
+        if let Some(Action::Led { on: false }) = a
+            && self.ending.is_some()
+        {
+            self.final_led_issued = true;
+        }
+        a
+    }
+
+    /// The instant at which [`handle_timeout`](Self::handle_timeout) must be called if no other
+    /// answer came first: the outstanding capture's or focus move's deadline, or the end of a
+    /// wait. `None` when nothing is timed. Call it after `poll_action` returns `None`.
+    pub fn poll_timeout(&self) -> Option<Instant> {
+        match self.wait {
+            Wait::LedSettle { until, .. } | Wait::Pace { until, .. } => Some(until),
+            Wait::Focus { deadline, .. } | Wait::Frame { deadline, .. } => Some(deadline),
+            Wait::Nothing | Wait::Led { .. } => None,
+        }
+    }
+
+    /// The next event: measurements, then one [`Event::Finished`]. Drain it after every
+    /// `handle_*` call and after [`stop`](Self::stop).
+    pub fn poll_event(&mut self) -> Option<Event> {
+        if let Some(m) = self.measurement.take() {
+            return Some(Event::Measurement(m));
+        }
+        self.end_event.take().map(Event::Finished)
+    }
+
+    /// True once [`Event::Finished`] has been produced.
+    pub fn is_finished(&self) -> bool {
+        self.finished
+    }
+
+    /// End the sequence (continuous mode, or to abort): any outstanding action is abandoned, a
+    /// frame handed in later is refused, and the LED is switched off before
+    /// [`Ending::Stopped`] is reported. No effect once an ending is under way.
+    pub fn stop(&mut self, _now: Instant) {
+        if self.ending.is_none() && !self.finished {
+            self.end(Ending::Stopped);
+        }
+    }
+
+    /// Answer to [`Action::Led`]: `Ok(())` once the LED output is set, `Err(LedFailure)` if the
+    /// driver reported a fault.
+    pub fn handle_led(&mut self, now: Instant, result: Result<(), LedFailure>) -> Result<(), UnexpectedInput> {
+        let Wait::Led { on, next } = self.wait else {
+            return Err(UnexpectedInput);
+        };
+        if self.pending_action.is_some() {
+            return Err(UnexpectedInput);
+        }
+        self.wait = Wait::Nothing;
+        match (next, result) {
+            (None, r) => {
+                // The final LED-off: report the ending (an LED fault only if nothing worse).
+                let mut ending = self.ending.take().unwrap_or(Ending::Stopped);
+                if r.is_err() && !matches!(ending, Ending::Failed(_)) {
+                    ending = Ending::Failed(SequenceError::LedFault { on: false });
+                }
+                self.finished = true;
+                // Single mode: the measurement held back until the LED is off.
+                if let Some(m) = self.held.take() {
+                    self.measurement = Some(m);
+                }
+                self.end_event = Some(ending);
+            }
+            (Some(_), Err(LedFailure)) => self.fail(SequenceError::LedFault { on }),
+            (Some(channel), Ok(())) => {
+                if self.cfg.led_settle_us > 0 {
+                    let until = now.add_micros(self.cfg.led_settle_us);
+                    self.pending_action = Some(Action::WaitUntil(until));
+                    self.wait = Wait::LedSettle { until, channel };
+                } else {
+                    self.start_focus(now, channel);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Answer to [`Action::Focus`]: the actuator reports settled. Late (after `settle_by`) counts
+    /// as not settled.
+    pub fn handle_focus_settled(&mut self, now: Instant) -> Result<(), UnexpectedInput> {
+        let Wait::Focus { channel, deadline } = self.wait else {
+            return Err(UnexpectedInput);
+        };
+        if self.pending_action.is_some() {
+            return Err(UnexpectedInput);
+        }
+        self.wait = Wait::Nothing;
+        if now > deadline {
+            self.fail(SequenceError::FocusNotSettled {
+                target: channel.focus(),
+            });
+        } else {
+            self.start_capture(now, channel, 0);
+        }
+        Ok(())
+    }
+
+    /// Answer to [`Action::Focus`]: the actuator reported a fault.
+    pub fn handle_focus_error(&mut self, _now: Instant) -> Result<(), UnexpectedInput> {
+        let Wait::Focus { channel, .. } = self.wait else {
+            return Err(UnexpectedInput);
+        };
+        if self.pending_action.is_some() {
+            return Err(UnexpectedInput);
+        }
+        self.wait = Wait::Nothing;
+        self.fail(SequenceError::FocusFault {
+            target: channel.focus(),
+        });
+        Ok(())
+    }
+
+    /// Answer to [`Action::Capture`]: the sensor failed. `Dropped` is retried (with a new
+    /// deadline) up to `max_dropped_frames` times.
+    pub fn handle_capture_error(&mut self, now: Instant, failure: CaptureFailure) -> Result<(), UnexpectedInput> {
+        let Wait::Frame { channel, dropped, .. } = self.wait else {
+            return Err(UnexpectedInput);
+        };
+        if self.pending_action.is_some() {
+            return Err(UnexpectedInput);
+        }
+        self.wait = Wait::Nothing;
+        match failure {
+            CaptureFailure::Timeout => self.fail(SequenceError::FrameTimeout { channel }),
+            CaptureFailure::Fault => self.fail(SequenceError::CaptureFault { channel }),
+            CaptureFailure::Dropped if dropped < self.cfg.max_dropped_frames => {
+                self.start_capture(now, channel, dropped + 1)
+            }
+            CaptureFailure::Dropped => self.fail(SequenceError::FrameDropped { channel }),
+        }
+        Ok(())
+    }
+
+    /// Time has passed: call at or after [`poll_timeout`](Self::poll_timeout) (early calls
+    /// change nothing), and to complete [`Action::WaitUntil`].
+    pub fn handle_timeout(&mut self, now: Instant) {
+        if self.pending_action.is_some() {
+            return;
+        }
+        match self.wait {
+            Wait::LedSettle { until, channel } if now >= until => {
+                self.wait = Wait::Nothing;
+                self.start_focus(now, channel);
+            }
+            Wait::Pace { until, channel } if now >= until => {
+                self.wait = Wait::Nothing;
+                self.start_led(now, channel);
+            }
+            Wait::Focus { channel, deadline } if now >= deadline => {
+                self.wait = Wait::Nothing;
+                self.fail(SequenceError::FocusNotSettled {
+                    target: channel.focus(),
+                });
+            }
+            Wait::Frame { channel, deadline, .. } if now >= deadline => {
+                self.wait = Wait::Nothing;
+                self.fail(SequenceError::FrameTimeout { channel });
+            }
+            _ => {}
+        }
+    }
+
+    /// Answer to [`Action::Capture`]: the frame, with the timestamp of the middle of its
+    /// exposure on the caller's clock (`stamp`: the instant the frame's pose and tilt refer to),
+    /// handed over at `now`. The frame is processed here (spot
+    /// finding or chessboard detection and resection), so this call takes the processing time;
+    /// the view is not kept. A frame after the deadline counts as a timeout, one exposed before
+    /// the capture was requested as stale.
+    pub fn handle_frame<P: Pixel>(
+        &mut self,
+        now: Instant,
+        stamp: Instant,
+        view: &ImageView<'_, P>,
+    ) -> Result<(), UnexpectedInput> {
+        let Wait::Frame {
+            channel,
+            deadline,
+            requested,
+            ..
+        } = self.wait
+        else {
+            return Err(UnexpectedInput);
+        };
+        if self.pending_action.is_some() {
+            return Err(UnexpectedInput);
+        }
+        self.wait = Wait::Nothing;
+        if now > deadline {
+            self.fail(SequenceError::FrameTimeout { channel });
+            return Ok(());
+        }
+        if stamp < requested {
+            self.fail(SequenceError::StaleFrame { channel });
+            return Ok(());
+        }
+        let r = match channel {
+            Channel::Autocollimation => self.process_ac(now, stamp, view),
+            Channel::Photogrammetry => self.process_pg(now, stamp, view),
+        };
+        if let Err(e) = r {
+            self.fail(e);
+        }
+        Ok(())
+    }
+
+    // --- internal transitions ------------------------------------------------------------
+
+    fn fail(&mut self, e: SequenceError) {
+        self.end(Ending::Failed(e));
+    }
+
+    fn end(&mut self, ending: Ending) {
+        self.ending = Some(ending);
+        self.pending_action = Some(Action::Led { on: false });
+        self.wait = Wait::Led { on: false, next: None };
+    }
+
+    fn start_led(&mut self, now: Instant, channel: Channel) {
+        if channel == Channel::Autocollimation {
+            self.cycle_start = Some(now);
+        }
+        self.pending_action = Some(Action::Led { on: channel.led_on() });
+        self.wait = Wait::Led {
+            on: channel.led_on(),
+            next: Some(channel),
+        };
+    }
+
+    fn start_focus(&mut self, now: Instant, channel: Channel) {
+        let settle_by = now.add_micros(self.cfg.settle_timeout_us);
+        self.pending_action = Some(Action::Focus {
+            target: channel.focus(),
+            settle_by,
+        });
+        self.wait = Wait::Focus {
+            channel,
+            deadline: settle_by,
+        };
+    }
+
+    fn start_capture(&mut self, now: Instant, channel: Channel, dropped: u8) {
+        let exposure_us = match channel {
+            Channel::Autocollimation => self.cfg.exposure_ac_us,
+            Channel::Photogrammetry => self.cfg.exposure_pg_us,
+        };
+        let deadline = now.add_micros(exposure_us as u64 + self.cfg.capture_timeout_us);
+        self.pending_action = Some(Action::Capture {
+            channel,
+            exposure_us,
+            deadline,
+        });
+        self.wait = Wait::Frame {
+            channel,
+            deadline,
+            requested: now,
+            dropped,
+        };
+    }
+
+    /// The next autocollimation frame, paced to `period_us`.
+    fn next_ac(&mut self, now: Instant) {
+        let until = self.cycle_start.map(|s| s.add_micros(self.cfg.period_us));
+        match until {
+            Some(until) if self.cfg.period_us > 0 && until > now => {
+                self.pending_action = Some(Action::WaitUntil(until));
+                self.wait = Wait::Pace {
+                    until,
+                    channel: Channel::Autocollimation,
+                };
+            }
+            _ => self.start_led(now, Channel::Autocollimation),
+        }
+    }
+
+    fn spot_error(&self, e: SpotError) -> SequenceError {
+        match e {
+            SpotError::NoSpot if self.seen_spot => SequenceError::SpotLost,
+            SpotError::NoSpot => SequenceError::NoSpot,
+            SpotError::SeveralSpots { count } => SequenceError::SeveralSpots { count },
+            SpotError::Saturated { pixels } => SequenceError::SpotSaturated { pixels },
+            e => SequenceError::Spot(e),
+        }
+    }
+
+    fn process_ac<P: Pixel>(&mut self, now: Instant, stamp: Instant, view: &ImageView<'_, P>) -> Result<(), SequenceError> {
+        let spot = find_spot(view, &self.cfg.spot).map_err(|e| self.spot_error(e))?;
+        self.seen_spot = true;
+        let reading = spot
+            .mirror(&self.cfg.autocollimator)
+            .map_err(SequenceError::Autocollimation)?;
+        let sample = AcSample {
+            time: stamp,
+            theta: reading.theta_rad,
+            psi: reading.psi_rad,
+            cov: reading.tilt_covariance,
+            spot,
+        };
+        match self.cfg.run {
+            RunMode::Single => {
+                self.ac_prev = Some(sample);
+                self.start_led(now, Channel::Photogrammetry);
+            }
+            RunMode::Continuous => {
+                if let (Some(pg), Some(prev)) = (self.pg_pending.take(), self.ac_prev) {
+                    let tilts = self.interpolate(&prev, &sample, pg.time)?;
+                    self.measurement = Some(self.fuse(tilts, &sample.spot, pg, [prev.time, sample.time])?);
+                }
+                self.ac_prev = Some(sample);
+                self.start_led(now, Channel::Photogrammetry);
+            }
+        }
+        Ok(())
+    }
+
+    fn process_pg<P: Pixel>(&mut self, now: Instant, stamp: Instant, view: &ImageView<'_, P>) -> Result<(), SequenceError> {
+        let board = self.artefact.board;
+        let det = chessboard::detect(view, board, self.buf.scratch, self.buf.corners).map_err(|e| match e {
+            ChessboardError::NotFound => SequenceError::BoardNotFound,
+            ChessboardError::PartiallyVisible { found, expected } => {
+                SequenceError::BoardPartiallyVisible { found, expected }
+            }
+            ChessboardError::ScratchTooSmall { needed } => SequenceError::ScratchTooSmall { needed },
+            e => SequenceError::Board(e),
+        })?;
+        if det.ambiguous {
+            return Err(SequenceError::BoardAmbiguous);
+        }
+        let n = board.corners();
+        for (p, c) in self.buf.pixels[..n].iter_mut().zip(&self.buf.corners[..n]) {
+            *p = [c.x, c.y];
+        }
+        let sigma_px = match self.cfg.sigma_px {
+            Some(s) => s,
+            None => det.rms_sigma_px,
+        };
+        let pg = PgSample {
+            time: stamp,
+            detection: det,
+            sigma_px,
+        };
+        match self.cfg.run {
+            RunMode::Single => {
+                let ac = self.ac_prev.ok_or(SequenceError::Interpolation)?;
+                let tilts = self.tilts_of(&ac);
+                self.held = Some(self.fuse(tilts, &ac.spot, pg, [ac.time, ac.time])?);
+                self.end(Ending::Completed);
+            }
+            RunMode::Continuous => {
+                self.pg_pending = Some(pg);
+                self.next_ac(now);
+            }
+        }
+        Ok(())
+    }
+
+    fn tilts_from(&self, theta: f64, psi: f64, cov: &Matrix2<f64>, time: Instant, interpolated: bool) -> Tilts {
+        let var = if cov[(0, 0)] > cov[(1, 1)] { cov[(0, 0)] } else { cov[(1, 1)] };
+        let var = if var.is_finite() && var > 0.0 { var } else { 0.0 };
+        let n_ch = normal_from_tilts(theta, psi);
+        Tilts {
+            theta_rad: theta,
+            psi_rad: psi,
+            sigma_theta_rad: sqrt(cov[(0, 0)].max(0.0)),
+            sigma_psi_rad: sqrt(cov[(1, 1)].max(0.0)),
+            sigma_used_rad: sqrt(self.cfg.sigma_tilt_rad * self.cfg.sigma_tilt_rad + var),
+            normal_camera: self.cfg.autocollimator.boresight * n_ch,
+            time,
+            interpolated,
+        }
+    }
+
+    fn tilts_of(&self, ac: &AcSample) -> Tilts {
+        self.tilts_from(ac.theta, ac.psi, &ac.cov, ac.time, false)
+    }
+
+    /// Tilts at `t` by linear interpolation between `a` and `b`; the statistical covariances
+    /// of the two independent readings combine with the weights squared.
+    fn interpolate(&self, a: &AcSample, b: &AcSample, t: Instant) -> Result<Tilts, SequenceError> {
+        let span = b.time.micros_since(a.time);
+        if b.time <= a.time || t < a.time || t > b.time || span > self.cfg.max_interpolation_gap_us {
+            return Err(SequenceError::Interpolation);
+        }
+        let w = t.micros_since(a.time) as f64 / span as f64;
+        let theta = a.theta + w * (b.theta - a.theta);
+        let psi = a.psi + w * (b.psi - a.psi);
+        let cov = a.cov * ((1.0 - w) * (1.0 - w)) + b.cov * (w * w);
+        Ok(self.tilts_from(theta, psi, &cov, t, true))
+    }
+
+    fn fuse(&mut self, tilts: Tilts, spot: &Spot, pg: PgSample, ac_times: [Instant; 2]) -> Result<Measurement, SequenceError> {
+        let n = self.artefact.board.corners();
+        let c = Correspondences::new(self.artefact.points_mm, &self.buf.pixels[..n]);
+        let opts = ResectOptions::with_sigma(pg.sigma_px);
+        let k = MirrorConstraint {
+            normal_artefact: self.artefact.normal_artefact,
+            normal_camera: tilts.normal_camera,
+            sigma_tilt_rad: tilts.sigma_used_rad,
+        };
+        let r = match self.cfg.mode {
+            Mode::SixDof => resect_6dof(&self.cfg.camera, &c, &opts),
+            Mode::FourDof => resect_4dof(&self.cfg.camera, &c, &k, &opts),
+            Mode::Soft => resect_soft(&self.cfg.camera, &c, &k, &opts),
+        }
+        .map_err(SequenceError::Resection)?;
+        let m = Measurement {
+            index: self.count,
+            resection: r,
+            tilts,
+            spot: *spot,
+            board: pg.detection,
+            sigma_px: pg.sigma_px,
+            ac_times,
+            pg_time: pg.time,
+        };
+        self.count += 1;
+        Ok(m)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn instants_saturate() {
+        let t = Instant::from_micros(u64::MAX - 1);
+        assert_eq!(t.add_micros(10).as_micros(), u64::MAX);
+        assert_eq!(Instant::from_micros(5).micros_since(Instant::from_micros(9)), 0);
+    }
+
+    #[test]
+    fn board_points_follow_the_pinned_frame() {
+        let b = Board::new(3, 2);
+        let mut p = [[0.0; 3]; 6];
+        assert_eq!(board_points_mm(b, 10.0, &mut p), Some(6));
+        assert_eq!(p[0], [-10.0, -5.0, 0.0]);
+        assert_eq!(p[5], [10.0, 5.0, 0.0]);
+        assert_eq!(board_points_mm(b, 10.0, &mut p[..5]), None);
+    }
+}

@@ -112,13 +112,26 @@ pub fn run(
     cfg: SequenceConfig,
     max: usize,
 ) -> (Ending, Vec<Measurement>) {
+    run_board(sim, plan, cfg, BOARD, Vec3::new(0.0, 0.0, -1.0), max)
+}
+
+/// [`run`] for an artefact `board` (at most 54 corners) with a configured mirror normal.
+pub fn run_board(
+    sim: &SimInstrument,
+    plan: &FaultPlan,
+    cfg: SequenceConfig,
+    board: Board,
+    normal_artefact: Vec3,
+    max: usize,
+) -> (Ending, Vec<Measurement>) {
     let f = sim.sensor();
     let fmt = acv_hal::ImageSensor::format(&f);
     let mut st = Storage::new(fmt.width, fmt.height);
+    let n = board_points_mm(board, SQUARE_MM, &mut st.points).unwrap();
     let artefact = Artefact {
-        board: BOARD,
-        points_mm: &st.points,
-        normal_artefact: Vec3::new(0.0, 0.0, -1.0),
+        board,
+        points_mm: &st.points[..n],
+        normal_artefact,
     };
     let mut seq = Sequence::new(cfg, artefact, st.corners.buffers(&mut st.scratch)).expect("valid configuration");
     let mut drv = driver(sim, plan);

@@ -7,11 +7,13 @@
 //! - [`fault`]: wrappers around any sensor, LED or focus actuator that inject dropped frames,
 //!   timeouts, stale frames, sensor faults, a stuck or failing focus and an LED that does not
 //!   switch, following a shared, scripted [`fault::FaultPlan`].
+//! - [`ideal`]: an LED and a focus actuator that always work (for replay).
 //! - [`sim`]: the simulated instrument, which renders every frame with acv-sim from the true
 //!   LED and focus state and a scripted artefact trajectory.
 
 mod clock;
 pub mod fault;
+pub mod ideal;
 pub mod replay;
 #[cfg(feature = "sim")]
 pub mod sim;

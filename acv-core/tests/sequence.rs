@@ -51,7 +51,9 @@ fn spot_frame(x: f64, y: f64, flux: f64) -> Vec<u16> {
 
 /// The spot position of a pose's mirror (`m_a = (0, 0, -1)`).
 fn spot_of(p: &Pose) -> Vector2<f64> {
-    autocollimator().spot_from_normal(&(p.r * Vec3::new(0.0, 0.0, -1.0))).unwrap()
+    autocollimator()
+        .spot_from_normal(&(p.r * Vec3::new(0.0, 0.0, -1.0)))
+        .unwrap()
 }
 
 /// The 9×6 board at pose `p`, 4×4 samples per pixel, black 300 DN, white 3000 DN, surround
@@ -76,7 +78,11 @@ fn board_frame(p: &Pose) -> Vec<u16> {
                     let pi = (xa.x / SQUARE_MM + (cols - 1.0) / 2.0).floor() + 1.0;
                     let qi = (xa.y / SQUARE_MM + (rows - 1.0) / 2.0).floor() + 1.0;
                     acc += if pi >= 0.0 && pi <= cols && qi >= 0.0 && qi <= rows {
-                        if (pi as i64 + qi as i64) % 2 == 0 { 300.0 } else { 3000.0 }
+                        if (pi as i64 + qi as i64) % 2 == 0 {
+                            300.0
+                        } else {
+                            3000.0
+                        }
                     } else if pi >= -1.0 && pi <= cols + 1.0 && qi >= -1.0 && qi <= rows + 1.0 {
                         3000.0
                     } else {
@@ -144,7 +150,12 @@ enum Answer {
 
 /// Drive `seq` with well-behaved hardware except for `answer` at the `at`-th action. Returns the
 /// actions seen, the events and the ending. The clock advances 1 ms per action.
-fn drive(seq: &mut Sequence<'_>, frames: &[Vec<u16>], at: usize, answer: Answer) -> (Vec<Action>, Vec<Measurement>, Ending) {
+fn drive(
+    seq: &mut Sequence<'_>,
+    frames: &[Vec<u16>],
+    at: usize,
+    answer: Answer,
+) -> (Vec<Action>, Vec<Measurement>, Ending) {
     let mut now = Instant::from_micros(10_000_000);
     let mut actions = Vec::new();
     let mut ms = Vec::new();
@@ -174,7 +185,11 @@ fn drive(seq: &mut Sequence<'_>, frames: &[Vec<u16>], at: usize, answer: Answer)
         }
         match a {
             Action::Led { .. } => {
-                let r = if let Answer::LedFails = ans { Err(LedFailure) } else { Ok(()) };
+                let r = if let Answer::LedFails = ans {
+                    Err(LedFailure)
+                } else {
+                    Ok(())
+                };
                 seq.handle_led(now, r).unwrap();
             }
             Action::WaitUntil(t) => {
@@ -193,7 +208,9 @@ fn drive(seq: &mut Sequence<'_>, frames: &[Vec<u16>], at: usize, answer: Answer)
                 Answer::FocusError => seq.handle_focus_error(now).unwrap(),
                 _ => seq.handle_focus_settled(now).unwrap(),
             },
-            Action::Capture { deadline, exposure_us, .. } => match ans {
+            Action::Capture {
+                deadline, exposure_us, ..
+            } => match ans {
                 Answer::CaptureTimeout => {
                     assert_eq!(seq.poll_timeout(), Some(deadline));
                     seq.handle_timeout(deadline);
@@ -238,15 +255,37 @@ fn single_measurement_protocol_and_result() {
             Action::Led { on: true } => "led on",
             Action::Led { on: false } => "led off",
             Action::WaitUntil(_) => "wait",
-            Action::Focus { target: FocusTarget::Infinity, .. } => "focus inf",
-            Action::Focus { target: FocusTarget::Working, .. } => "focus work",
-            Action::Capture { channel: Channel::Autocollimation, .. } => "capture ac",
-            Action::Capture { channel: Channel::Photogrammetry, .. } => "capture pg",
+            Action::Focus {
+                target: FocusTarget::Infinity,
+                ..
+            } => "focus inf",
+            Action::Focus {
+                target: FocusTarget::Working,
+                ..
+            } => "focus work",
+            Action::Capture {
+                channel: Channel::Autocollimation,
+                ..
+            } => "capture ac",
+            Action::Capture {
+                channel: Channel::Photogrammetry,
+                ..
+            } => "capture pg",
         })
         .collect();
     assert_eq!(
         kinds,
-        ["led on", "wait", "focus inf", "capture ac", "led off", "wait", "focus work", "capture pg", "led off"]
+        [
+            "led on",
+            "wait",
+            "focus inf",
+            "capture ac",
+            "led off",
+            "wait",
+            "focus work",
+            "capture pg",
+            "led off"
+        ]
     );
     assert_eq!(ms.len(), 1);
     let m = &ms[0];
@@ -272,15 +311,63 @@ fn every_ending_is_preceded_by_led_off() {
     // The actions of a normal run: 0 led on, 1 wait, 2 focus, 3 capture ac, 4 led off, 5 wait,
     // 6 focus, 7 capture pg, 8 final led off.
     let cases: &[(usize, Answer, Ending)] = &[
-        (0, Answer::LedFails, Ending::Failed(SequenceError::LedFault { on: true })),
-        (4, Answer::LedFails, Ending::Failed(SequenceError::LedFault { on: false })),
-        (8, Answer::LedFails, Ending::Failed(SequenceError::LedFault { on: false })),
-        (2, Answer::FocusTimeout, Ending::Failed(SequenceError::FocusNotSettled { target: FocusTarget::Infinity })),
-        (6, Answer::FocusError, Ending::Failed(SequenceError::FocusFault { target: FocusTarget::Working })),
-        (3, Answer::CaptureTimeout, Ending::Failed(SequenceError::FrameTimeout { channel: Channel::Autocollimation })),
-        (7, Answer::CaptureFault, Ending::Failed(SequenceError::CaptureFault { channel: Channel::Photogrammetry })),
-        (7, Answer::LateFrame, Ending::Failed(SequenceError::FrameTimeout { channel: Channel::Photogrammetry })),
-        (3, Answer::StaleFrame, Ending::Failed(SequenceError::StaleFrame { channel: Channel::Autocollimation })),
+        (
+            0,
+            Answer::LedFails,
+            Ending::Failed(SequenceError::LedFault { on: true }),
+        ),
+        (
+            4,
+            Answer::LedFails,
+            Ending::Failed(SequenceError::LedFault { on: false }),
+        ),
+        (
+            8,
+            Answer::LedFails,
+            Ending::Failed(SequenceError::LedFault { on: false }),
+        ),
+        (
+            2,
+            Answer::FocusTimeout,
+            Ending::Failed(SequenceError::FocusNotSettled {
+                target: FocusTarget::Infinity,
+            }),
+        ),
+        (
+            6,
+            Answer::FocusError,
+            Ending::Failed(SequenceError::FocusFault {
+                target: FocusTarget::Working,
+            }),
+        ),
+        (
+            3,
+            Answer::CaptureTimeout,
+            Ending::Failed(SequenceError::FrameTimeout {
+                channel: Channel::Autocollimation,
+            }),
+        ),
+        (
+            7,
+            Answer::CaptureFault,
+            Ending::Failed(SequenceError::CaptureFault {
+                channel: Channel::Photogrammetry,
+            }),
+        ),
+        (
+            7,
+            Answer::LateFrame,
+            Ending::Failed(SequenceError::FrameTimeout {
+                channel: Channel::Photogrammetry,
+            }),
+        ),
+        (
+            3,
+            Answer::StaleFrame,
+            Ending::Failed(SequenceError::StaleFrame {
+                channel: Channel::Autocollimation,
+            }),
+        ),
         (1, Answer::Stop, Ending::Stopped),
         (3, Answer::Stop, Ending::Stopped),
         (7, Answer::Stop, Ending::Stopped),
@@ -305,14 +392,28 @@ fn dropped_frames_are_retried_then_fail() {
     let (actions, ms, ending) = drive(&mut seq, &frames, 3, Answer::CaptureDropped);
     assert_eq!(ending, Ending::Completed);
     assert_eq!(ms.len(), 1);
-    assert!(matches!(actions[4], Action::Capture { channel: Channel::Autocollimation, .. }), "retried");
+    assert!(
+        matches!(
+            actions[4],
+            Action::Capture {
+                channel: Channel::Autocollimation,
+                ..
+            }
+        ),
+        "retried"
+    );
 
     let mut cfg = config();
     cfg.max_dropped_frames = 0;
     let mut st = Store::new();
     let mut seq = st.sequence(cfg);
     let (_, _, ending) = drive(&mut seq, &frames, 3, Answer::CaptureDropped);
-    assert_eq!(ending, Ending::Failed(SequenceError::FrameDropped { channel: Channel::Autocollimation }));
+    assert_eq!(
+        ending,
+        Ending::Failed(SequenceError::FrameDropped {
+            channel: Channel::Autocollimation
+        })
+    );
 }
 
 #[test]
@@ -330,7 +431,10 @@ fn image_failures_are_typed() {
         }
         f
     };
-    let saturated = spot_frame(s.x, s.y, 5_000_000.0).iter().map(|&v| v.min(4095)).collect::<Vec<_>>();
+    let saturated = spot_frame(s.x, s.y, 5_000_000.0)
+        .iter()
+        .map(|&v| v.min(4095))
+        .collect::<Vec<_>>();
     let cases: Vec<(Vec<Vec<u16>>, SequenceError)> = vec![
         (vec![dark.clone()], SequenceError::NoSpot),
         (vec![two], SequenceError::SeveralSpots { count: 2 }),
@@ -363,7 +467,10 @@ fn answers_out_of_turn_are_refused_and_change_nothing() {
     assert_eq!(seq.poll_action(), Some(Action::Led { on: true }));
     assert_eq!(seq.handle_focus_settled(t), Err(UnexpectedInput));
     assert_eq!(seq.handle_frame(t, t, &view(&frames[0])), Err(UnexpectedInput));
-    assert_eq!(seq.handle_capture_error(t, CaptureFailure::Dropped), Err(UnexpectedInput));
+    assert_eq!(
+        seq.handle_capture_error(t, CaptureFailure::Dropped),
+        Err(UnexpectedInput)
+    );
     seq.handle_timeout(Instant::from_micros(u64::MAX));
     assert!(seq.poll_event().is_none());
     assert_eq!(seq.handle_led(t, Ok(())), Ok(()));
@@ -422,9 +529,11 @@ fn continuous_mode_interpolates_linearly_in_time() {
     let s = spot_of(&p);
     // Three autocollimation frames with the spot 6 px apart each (a turning mirror), the board
     // between them.
-    let ac: Vec<Vec<u16>> = (0..3).map(|k| spot_frame(s.x + 6.0 * k as f64, s.y - 3.0 * k as f64, 50_000.0)).collect();
+    let ac: Vec<Vec<u16>> = (0..3)
+        .map(|k| spot_frame(s.x + 6.0 * k as f64, s.y - 3.0 * k as f64, 50_000.0))
+        .collect();
     let board = board_frame(&p);
-    let frames = vec![ac[0].clone(), board.clone(), ac[1].clone(), board, ac[2].clone()];
+    let frames = [ac[0].clone(), board.clone(), ac[1].clone(), board, ac[2].clone()];
     // The single readings, for reference.
     let reading = |f: &Vec<u16>| {
         let sp = acv_core::spot::find_spot(&view(f), &Default::default()).unwrap();
@@ -480,4 +589,40 @@ fn continuous_mode_interpolates_linearly_in_time() {
         assert!((m.tilts.theta_rad - (a.0 + w * (b.0 - a.0))).abs() < 1e-12);
         assert!((m.tilts.psi_rad - (a.1 + w * (b.1 - a.1))).abs() < 1e-12);
     }
+}
+
+/// The offline helper gives the same measurement as the sequence driven step by step, and a
+/// bad frame its typed error.
+#[test]
+fn measure_frames_equals_the_driven_sequence() {
+    let frames = frames();
+    let mut st = Store::new();
+    let mut seq = st.sequence(config());
+    let (_, ms, _) = drive(&mut seq, &frames, usize::MAX, Answer::Normal);
+    let mut st = Store::new();
+    let mut seq = st.sequence(config());
+    let m = seq
+        .measure_frames(Instant::from_micros(0), &view(&frames[0]), &view(&frames[1]))
+        .unwrap();
+    assert_eq!(m.pose(), ms[0].pose());
+    assert_eq!(m.tilts.theta_rad, ms[0].tilts.theta_rad);
+    assert!(seq.is_finished());
+    let mut st = Store::new();
+    let mut seq = st.sequence(config());
+    let dark = vec![100u16; W * H];
+    assert_eq!(
+        seq.measure_frames(Instant::from_micros(0), &view(&dark), &view(&frames[1]))
+            .err(),
+        Some(SequenceError::NoSpot)
+    );
+    let mut cfg = config();
+    cfg.run = RunMode::Continuous;
+    let mut st = Store::new();
+    let mut seq = st.sequence(cfg);
+    // Continuous mode needs a third frame to bracket the board: none comes.
+    assert_eq!(
+        seq.measure_frames(Instant::from_micros(0), &view(&frames[0]), &view(&frames[1]))
+            .err(),
+        Some(SequenceError::Stopped)
+    );
 }

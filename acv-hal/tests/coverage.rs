@@ -49,23 +49,51 @@ fn binom_cdf(k: usize, n: usize, p: f64) -> f64 {
     sum
 }
 
-/// Standard normal quantile (Acklam's rational approximation, |error| < 1.2e-9 after one
-/// Newton step is not needed at this use).
+/// Standard normal quantile (Acklam's rational approximation, relative error below 1.2e-9;
+/// the coefficients as published).
+#[allow(clippy::excessive_precision)]
 fn norm_quantile(p: f64) -> f64 {
-    let a = [-3.969683028665376e+01, 2.209460984245205e+02, -2.759285104469687e+02, 1.383577518672690e+02, -3.066479806614716e+01, 2.506628277459239e+00];
-    let b = [-5.447609879822406e+01, 1.615858368580409e+02, -1.556989798598866e+02, 6.680131188771972e+01, -1.328068155288572e+01];
-    let c = [-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e+00, -2.549732539343734e+00, 4.374664141464968e+00, 2.938163982698783e+00];
-    let d = [7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e+00, 3.754408661907416e+00];
+    let a = [
+        -3.969683028665376e+01,
+        2.209460984245205e+02,
+        -2.759285104469687e+02,
+        1.383577518672690e+02,
+        -3.066479806614716e+01,
+        2.506628277459239e+00,
+    ];
+    let b = [
+        -5.447609879822406e+01,
+        1.615858368580409e+02,
+        -1.556989798598866e+02,
+        6.680131188771972e+01,
+        -1.328068155288572e+01,
+    ];
+    let c = [
+        -7.784894002430293e-03,
+        -3.223964580411365e-01,
+        -2.400758277161838e+00,
+        -2.549732539343734e+00,
+        4.374664141464968e+00,
+        2.938163982698783e+00,
+    ];
+    let d = [
+        7.784695709041462e-03,
+        3.224671290700398e-01,
+        2.445134137142996e+00,
+        3.754408661907416e+00,
+    ];
     let pl = 0.02425;
     if p < pl {
         let q = (-2.0 * p.ln()).sqrt();
-        (((((c[0] * q + c[1]) * q + c[2]) * q + c[3]) * q + c[4]) * q + c[5]) / ((((d[0] * q + d[1]) * q + d[2]) * q + d[3]) * q + 1.0)
+        (((((c[0] * q + c[1]) * q + c[2]) * q + c[3]) * q + c[4]) * q + c[5])
+            / ((((d[0] * q + d[1]) * q + d[2]) * q + d[3]) * q + 1.0)
     } else if p > 1.0 - pl {
         -norm_quantile(1.0 - p)
     } else {
         let q = p - 0.5;
         let r = q * q;
-        (((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5]) * q / (((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1.0)
+        (((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5]) * q
+            / (((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1.0)
     }
 }
 
@@ -113,7 +141,13 @@ fn replay(trial: &Trial, cfg: SequenceConfig) -> acv_core::sequence::Measurement
         normal_artefact: acv_core::math::Vec3::new(0.0, 0.0, -1.0),
     };
     let mut seq = Sequence::new(cfg, artefact, st.corners.buffers(&mut st.scratch)).unwrap();
-    let mut drv = Instrument::new(sensor, IdealLed::default(), IdealFocus::new(clock.clone(), 2000), clock.clone(), clock);
+    let mut drv = Instrument::new(
+        sensor,
+        IdealLed::default(),
+        IdealFocus::new(clock.clone(), 2000),
+        clock.clone(),
+        clock,
+    );
     drv.measure(&mut seq, &mut st.frame).expect("replayed measurement")
 }
 
@@ -137,7 +171,12 @@ fn reported_uncertainty_covers_the_error() {
         let y = rng.random_range(-0.015..0.015) * z;
         let truth = pose(z, rx, ry, rz, x, y);
         let b = [cal.sample(&mut rng), cal.sample(&mut rng), 0.0];
-        let sim = SimInstrument::new(setup(&cam, 1000 + trial_no as u64, b), still(truth), SimClock::new(1_000_000)).unwrap();
+        let sim = SimInstrument::new(
+            setup(&cam, 1000 + trial_no as u64, b),
+            still(truth),
+            SimClock::new(1_000_000),
+        )
+        .unwrap();
         sim.keep_frames(true);
         let plan = FaultPlan::new();
         let m4 = measure(&sim, &plan, config(&cam)).unwrap_or_else(|e| panic!("trial {trial_no}: {e}"));
@@ -184,7 +223,10 @@ fn reported_uncertainty_covers_the_error() {
     let mut judge = |label: String, t: &Tally| {
         let mz2 = t.z2 / t.n as f64;
         let p = binom_cdf(t.inside, t.n, 0.95);
-        println!("{label:<16} inside {:>3}/{}  P(X<=k|95%) {p:.3}  mean z^2 {mz2:.3}  max |z| {:.2}", t.inside, t.n, t.worst);
+        println!(
+            "{label:<16} inside {:>3}/{}  P(X<=k|95%) {p:.3}  mean z^2 {mz2:.3}  max |z| {:.2}",
+            t.inside, t.n, t.worst
+        );
         if p < alpha || !(lo..=hi).contains(&mz2) {
             failures.push(label);
         }

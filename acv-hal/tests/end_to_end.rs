@@ -5,9 +5,9 @@ mod common;
 
 use acv_core::math::Vec3;
 use acv_core::sequence::{Ending, RunMode};
+use acv_hal::doubles::SimClock;
 use acv_hal::doubles::fault::FaultPlan;
 use acv_hal::doubles::sim::SimInstrument;
-use acv_hal::doubles::SimClock;
 use common::*;
 
 #[test]
@@ -21,7 +21,10 @@ fn single_measurement_matches_the_truth() {
     let cov = m.covariance();
     for k in 0..6 {
         let (sa, sb) = (cov.frame_a[(k, k)].sqrt(), cov.frame_b[(k, k)].sqrt());
-        println!("dof {k}: A err {:+.3e} sigma {:.3e}; B err {:+.3e} sigma {:.3e}", ea[k], sa, eb[k], sb);
+        println!(
+            "dof {k}: A err {:+.3e} sigma {:.3e}; B err {:+.3e} sigma {:.3e}",
+            ea[k], sa, eb[k], sb
+        );
         assert!(ea[k].abs() < 4.0 * sa && eb[k].abs() < 4.0 * sb);
     }
     assert!(!sim.led_lit());
@@ -107,8 +110,11 @@ fn full_size_fixture_pair_through_the_replay_sensor() {
     let mut cfg = SequenceConfig::new(cam.intrinsics(), ac, SIGMA_TILT_ARCSEC / 206264.806);
     cfg.spot.gain_dn_per_e = Some(spot_truth.scene.sensor.gain_dn_per_e);
     let clock = SimClock::new(0);
-    let sensor =
-        ReplaySensor::from_files(&[dir.join("spot-5m-full.png"), dir.join("board-5m-full.png")], clock.clone()).unwrap();
+    let sensor = ReplaySensor::from_files(
+        &[dir.join("spot-5m-full.png"), dir.join("board-5m-full.png")],
+        clock.clone(),
+    )
+    .unwrap();
     let mut st = Storage::new(cam.width, cam.height);
     let artefact = Artefact {
         board: BOARD,
@@ -116,7 +122,13 @@ fn full_size_fixture_pair_through_the_replay_sensor() {
         normal_artefact: Vec3::new(0.0, 0.0, -1.0),
     };
     let mut seq = Sequence::new(cfg, artefact, st.corners.buffers(&mut st.scratch)).unwrap();
-    let mut drv = Instrument::new(sensor, IdealLed::default(), IdealFocus::new(clock.clone(), 3000), clock.clone(), clock);
+    let mut drv = Instrument::new(
+        sensor,
+        IdealLed::default(),
+        IdealFocus::new(clock.clone(), 3000),
+        clock.clone(),
+        clock,
+    );
     let m = drv.measure(&mut seq, &mut st.frame).expect("measurement");
     assert!(!drv.led.lit);
     assert_eq!(drv.sensor.remaining(), 0);
@@ -126,7 +138,13 @@ fn full_size_fixture_pair_through_the_replay_sensor() {
     let cov = m.covariance();
     for k in 0..6 {
         let (sa, sb) = (cov.frame_a[(k, k)].sqrt(), cov.frame_b[(k, k)].sqrt());
-        println!("full size dof {k}: A {:+.3e} ({:.2} sigma), B {:+.3e} ({:.2} sigma)", ea[k], ea[k] / sa, eb[k], eb[k] / sb);
+        println!(
+            "full size dof {k}: A {:+.3e} ({:.2} sigma), B {:+.3e} ({:.2} sigma)",
+            ea[k],
+            ea[k] / sa,
+            eb[k],
+            eb[k] / sb
+        );
         assert!(ea[k].abs() < 4.0 * sa && eb[k].abs() < 4.0 * sb);
     }
     let [th, ps] = spot_truth.tilts_rad;

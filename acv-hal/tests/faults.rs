@@ -26,11 +26,19 @@ fn sim_with(edit: impl FnOnce(&mut SimSetup)) -> SimInstrument {
 }
 
 /// Run a single measurement and return its ending, checking the LED-off invariant.
-fn ending_of(sim: &SimInstrument, plan: &FaultPlan, edit_cfg: impl FnOnce(&mut acv_core::sequence::SequenceConfig)) -> Ending {
+fn ending_of(
+    sim: &SimInstrument,
+    plan: &FaultPlan,
+    edit_cfg: impl FnOnce(&mut acv_core::sequence::SequenceConfig),
+) -> Ending {
     let mut cfg = config(&camera(4));
     edit_cfg(&mut cfg);
     let (ending, ms) = run(sim, plan, cfg, 10);
-    assert_eq!(plan.last_led_command(), Some(false), "LED not commanded off at the ending {ending:?}");
+    assert_eq!(
+        plan.last_led_command(),
+        Some(false),
+        "LED not commanded off at the ending {ending:?}"
+    );
     if let Ending::Failed(_) = ending {
         assert!(ms.is_empty(), "a failed single sequence reported a measurement");
     }
@@ -59,7 +67,10 @@ fn led_driver_fault() {
     let sim = sim_with(|_| {});
     let plan = FaultPlan::new();
     plan.with(|f| f.led = LedFault::FailsToSwitch);
-    assert_eq!(failed(ending_of(&sim, &plan, |_| {})), SequenceError::LedFault { on: true });
+    assert_eq!(
+        failed(ending_of(&sim, &plan, |_| {})),
+        SequenceError::LedFault { on: true }
+    );
     assert!(!sim.led_lit());
 }
 
@@ -68,7 +79,10 @@ fn led_that_does_not_switch_off() {
     let sim = sim_with(|_| {});
     let plan = FaultPlan::new();
     plan.with(|f| f.led = LedFault::FailsOff);
-    assert_eq!(failed(ending_of(&sim, &plan, |_| {})), SequenceError::LedFault { on: false });
+    assert_eq!(
+        failed(ending_of(&sim, &plan, |_| {})),
+        SequenceError::LedFault { on: false }
+    );
     // The off command was given at the ending; the fault is that the LED ignores it.
     assert!(sim.led_lit());
 }
@@ -99,7 +113,10 @@ fn focus_that_never_settles() {
     );
     let waited = sim.clock().instant().micros_since(t0);
     let cfg = config(&camera(4));
-    assert!(waited >= cfg.settle_timeout_us && waited < cfg.settle_timeout_us + 10_000, "waited {waited} us");
+    assert!(
+        waited >= cfg.settle_timeout_us && waited < cfg.settle_timeout_us + 10_000,
+        "waited {waited} us"
+    );
     assert!(sim.captures().is_empty());
     assert!(!sim.led_lit());
 }
@@ -145,7 +162,10 @@ fn frame_timeouts_in_either_channel() {
         let sim = sim_with(|_| {});
         let plan = FaultPlan::new();
         plan.with(|f| f.timeout_from = Some(from));
-        assert_eq!(failed(ending_of(&sim, &plan, |_| {})), SequenceError::FrameTimeout { channel });
+        assert_eq!(
+            failed(ending_of(&sim, &plan, |_| {})),
+            SequenceError::FrameTimeout { channel }
+        );
         assert!(!sim.led_lit());
     }
 }
@@ -239,7 +259,10 @@ fn ghost_gives_several_spots() {
         });
     });
     let plan = FaultPlan::new();
-    assert_eq!(failed(ending_of(&sim, &plan, |_| {})), SequenceError::SeveralSpots { count: 2 });
+    assert_eq!(
+        failed(ending_of(&sim, &plan, |_| {})),
+        SequenceError::SeveralSpots { count: 2 }
+    );
     assert!(!sim.led_lit());
 }
 
@@ -248,7 +271,10 @@ fn overexposed_spot_is_saturated() {
     let sim = sim_with(|_| {});
     let plan = FaultPlan::new();
     let e = failed(ending_of(&sim, &plan, |c| c.exposure_ac_us *= 40));
-    assert!(matches!(e, SequenceError::SpotSaturated { pixels } if pixels > 0), "{e:?}");
+    assert!(
+        matches!(e, SequenceError::SpotSaturated { pixels } if pixels > 0),
+        "{e:?}"
+    );
     assert!(!sim.led_lit());
 }
 
@@ -265,7 +291,10 @@ fn board_cut_by_the_frame_edge() {
     .unwrap();
     let plan = FaultPlan::new();
     let e = failed(ending_of(&sim, &plan, |_| {}));
-    assert!(matches!(e, SequenceError::BoardPartiallyVisible { expected: 54, found } if found < 54), "{e:?}");
+    assert!(
+        matches!(e, SequenceError::BoardPartiallyVisible { expected: 54, found } if found < 54),
+        "{e:?}"
+    );
     assert!(!sim.led_lit());
 }
 
@@ -276,7 +305,14 @@ fn symmetric_board_is_ambiguous() {
     s.board.board = acv_sim::Board::new(8, 6, SQUARE_MM);
     let sim = SimInstrument::new(s, still(nominal_pose()), SimClock::new(0)).unwrap();
     let plan = FaultPlan::new();
-    let (ending, ms) = run_board(&sim, &plan, config(&cam), acv_core::chessboard::Board::new(8, 6), Vec3::new(0.0, 0.0, -1.0), 1);
+    let (ending, ms) = run_board(
+        &sim,
+        &plan,
+        config(&cam),
+        acv_core::chessboard::Board::new(8, 6),
+        Vec3::new(0.0, 0.0, -1.0),
+        1,
+    );
     assert_eq!(failed(ending), SequenceError::BoardAmbiguous);
     assert!(ms.is_empty());
     assert_eq!(plan.last_led_command(), Some(false));

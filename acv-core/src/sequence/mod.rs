@@ -409,7 +409,10 @@ impl core::fmt::Display for SequenceError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         use SequenceError::*;
         match self {
-            NoSpot => write!(f, "no autocollimation spot (mirror out of range, or the LED is not lit)"),
+            NoSpot => write!(
+                f,
+                "no autocollimation spot (mirror out of range, or the LED is not lit)"
+            ),
             SpotLost => write!(f, "the autocollimation spot was lost"),
             SeveralSpots { count } => write!(f, "{count} comparable autocollimation spots"),
             SpotSaturated { pixels } => write!(f, "the autocollimation spot is saturated ({pixels} px)"),
@@ -429,7 +432,10 @@ impl core::fmt::Display for SequenceError {
             CaptureFault { channel } => write!(f, "image sensor fault ({channel:?} frame)"),
             StaleFrame { channel } => write!(f, "stale {channel:?} frame (exposed before it was requested)"),
             LedFault { on } => write!(f, "LED fault (switching {})", if *on { "on" } else { "off" }),
-            Interpolation => write!(f, "tilt interpolation impossible (timestamps out of order or too far apart)"),
+            Interpolation => write!(
+                f,
+                "tilt interpolation impossible (timestamps out of order or too far apart)"
+            ),
             ScratchTooSmall { needed } => write!(f, "chessboard scratch too small: {needed} f32 needed"),
             Stopped => write!(f, "stopped before a measurement"),
         }
@@ -662,7 +668,10 @@ impl<'s> Sequence<'s> {
         {
             return Err(ConfigError::Sigma);
         }
-        if cfg.exposure_ac_us == 0 || cfg.exposure_pg_us == 0 || cfg.capture_timeout_us == 0 || cfg.settle_timeout_us == 0
+        if cfg.exposure_ac_us == 0
+            || cfg.exposure_pg_us == 0
+            || cfg.capture_timeout_us == 0
+            || cfg.settle_timeout_us == 0
         {
             return Err(ConfigError::Timing);
         }
@@ -910,6 +919,67 @@ impl<'s> Sequence<'s> {
         Ok(())
     }
 
+    /// Run a fresh single-mode sequence on two frames that were already taken with the right
+    /// LED and focus state (files, a recording): every LED, focus and wait action is answered
+    /// at once on a virtual clock starting at `start`, the first capture gets `ac`, the second
+    /// `pg`, each stamped at its request plus half its exposure. This is the whole of an
+    /// offline measurement (`acv measure --ac … --pg …`). A continuous-mode sequence is stopped
+    /// after its first measurement; a sequence already under way gives
+    /// [`SequenceError::Stopped`].
+    pub fn measure_frames<P: Pixel>(
+        &mut self,
+        start: Instant,
+        ac: &ImageView<'_, P>,
+        pg: &ImageView<'_, P>,
+    ) -> Result<Measurement, SequenceError> {
+        let mut now = start;
+        let mut captures = 0u32;
+        let mut result = None;
+        // Bounded: a single sequence takes 9 actions (plus retries, which never happen here).
+        for _ in 0..64 {
+            while let Some(ev) = self.poll_event() {
+                match ev {
+                    Event::Measurement(m) => {
+                        result = Some(m);
+                        self.stop(now);
+                    }
+                    Event::Finished(Ending::Failed(e)) => return Err(e),
+                    Event::Finished(_) => return result.ok_or(SequenceError::Stopped),
+                }
+            }
+            let answered = match self.poll_action() {
+                None => {
+                    self.stop(now);
+                    Ok(())
+                }
+                Some(Action::Led { .. }) => self.handle_led(now, Ok(())),
+                Some(Action::WaitUntil(t)) => {
+                    now = now.max(t);
+                    self.handle_timeout(now);
+                    Ok(())
+                }
+                Some(Action::Focus { .. }) => self.handle_focus_settled(now),
+                Some(Action::Capture { exposure_us, .. }) => {
+                    let stamp = now.add_micros(exposure_us as u64 / 2);
+                    now = now.add_micros(exposure_us as u64);
+                    captures += 1;
+                    match captures {
+                        1 => self.handle_frame(now, stamp, ac),
+                        2 => self.handle_frame(now, stamp, pg),
+                        _ => {
+                            self.stop(now);
+                            Ok(())
+                        }
+                    }
+                }
+            };
+            if answered.is_err() {
+                return Err(SequenceError::Stopped);
+            }
+        }
+        Err(SequenceError::Stopped)
+    }
+
     // --- internal transitions ------------------------------------------------------------
 
     fn fail(&mut self, e: SequenceError) {
@@ -989,7 +1059,12 @@ impl<'s> Sequence<'s> {
         }
     }
 
-    fn process_ac<P: Pixel>(&mut self, now: Instant, stamp: Instant, view: &ImageView<'_, P>) -> Result<(), SequenceError> {
+    fn process_ac<P: Pixel>(
+        &mut self,
+        now: Instant,
+        stamp: Instant,
+        view: &ImageView<'_, P>,
+    ) -> Result<(), SequenceError> {
         let spot = find_spot(view, &self.cfg.spot).map_err(|e| self.spot_error(e))?;
         self.seen_spot = true;
         let reading = spot
@@ -1019,7 +1094,12 @@ impl<'s> Sequence<'s> {
         Ok(())
     }
 
-    fn process_pg<P: Pixel>(&mut self, now: Instant, stamp: Instant, view: &ImageView<'_, P>) -> Result<(), SequenceError> {
+    fn process_pg<P: Pixel>(
+        &mut self,
+        now: Instant,
+        stamp: Instant,
+        view: &ImageView<'_, P>,
+    ) -> Result<(), SequenceError> {
         let board = self.artefact.board;
         let det = chessboard::detect(view, board, self.buf.scratch, self.buf.corners).map_err(|e| match e {
             ChessboardError::NotFound => SequenceError::BoardNotFound,
@@ -1061,7 +1141,11 @@ impl<'s> Sequence<'s> {
     }
 
     fn tilts_from(&self, theta: f64, psi: f64, cov: &Matrix2<f64>, time: Instant, interpolated: bool) -> Tilts {
-        let var = if cov[(0, 0)] > cov[(1, 1)] { cov[(0, 0)] } else { cov[(1, 1)] };
+        let var = if cov[(0, 0)] > cov[(1, 1)] {
+            cov[(0, 0)]
+        } else {
+            cov[(1, 1)]
+        };
         let var = if var.is_finite() && var > 0.0 { var } else { 0.0 };
         let n_ch = normal_from_tilts(theta, psi);
         Tilts {
@@ -1094,7 +1178,13 @@ impl<'s> Sequence<'s> {
         Ok(self.tilts_from(theta, psi, &cov, t, true))
     }
 
-    fn fuse(&mut self, tilts: Tilts, spot: &Spot, pg: PgSample, ac_times: [Instant; 2]) -> Result<Measurement, SequenceError> {
+    fn fuse(
+        &mut self,
+        tilts: Tilts,
+        spot: &Spot,
+        pg: PgSample,
+        ac_times: [Instant; 2],
+    ) -> Result<Measurement, SequenceError> {
         let n = self.artefact.board.corners();
         let c = Correspondences::new(self.artefact.points_mm, &self.buf.pixels[..n]);
         let opts = ResectOptions::with_sigma(pg.sigma_px);

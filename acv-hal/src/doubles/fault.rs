@@ -216,7 +216,8 @@ impl<S: ImageSensor> ImageSensor for FaultySensor<S> {
             return Err(injected(sensor::ErrorKind::Dropped));
         }
         if stale {
-            info.timestamp = acv_core::sequence::Instant::from_micros(info.timestamp.as_micros().saturating_sub(stale_by));
+            info.timestamp =
+                acv_core::sequence::Instant::from_micros(info.timestamp.as_micros().saturating_sub(stale_by));
         }
         Ok(info)
     }

@@ -321,7 +321,11 @@ impl ImageSensor for SimSensor {
                 let mut scene = s.spot.clone();
                 scene.mirror_normal_camera = [n_c.x, n_c.y, n_c.z];
                 let lit = led && lens == Lens::At(FocusTarget::Infinity);
-                let scale = if lit { s.spot_e_per_us * exp as f64 / s.spot.spot_e.max(1e-300) } else { 0.0 };
+                let scale = if lit {
+                    s.spot_e_per_us * exp as f64 / s.spot.spot_e.max(1e-300)
+                } else {
+                    0.0
+                };
                 scene.spot_e = if lit { s.spot_e_per_us * exp as f64 } else { 0.0 };
                 for g in &mut scene.extra_spots {
                     g.spot_e *= scale;

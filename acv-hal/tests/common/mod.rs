@@ -70,7 +70,13 @@ pub fn config(cam: &CameraSpec) -> SequenceConfig {
 }
 
 /// The driver over the simulated instrument, every part behind the fault injector.
-pub type SimDriver = Instrument<FaultySensor<acv_hal::doubles::sim::SimSensor>, FaultyLed<acv_hal::doubles::sim::SimLed>, FaultyFocus<acv_hal::doubles::sim::SimFocus>, SimClock, SimClock>;
+pub type SimDriver = Instrument<
+    FaultySensor<acv_hal::doubles::sim::SimSensor>,
+    FaultyLed<acv_hal::doubles::sim::SimLed>,
+    FaultyFocus<acv_hal::doubles::sim::SimFocus>,
+    SimClock,
+    SimClock,
+>;
 
 pub fn driver(sim: &SimInstrument, plan: &FaultPlan) -> SimDriver {
     let clock = sim.clock();
@@ -106,12 +112,7 @@ impl Storage {
 
 /// Run one sequence with `cfg` over the simulated instrument behind `plan`; every measurement
 /// is collected (continuous mode stops after `max` of them).
-pub fn run(
-    sim: &SimInstrument,
-    plan: &FaultPlan,
-    cfg: SequenceConfig,
-    max: usize,
-) -> (Ending, Vec<Measurement>) {
+pub fn run(sim: &SimInstrument, plan: &FaultPlan, cfg: SequenceConfig, max: usize) -> (Ending, Vec<Measurement>) {
     run_board(sim, plan, cfg, BOARD, Vec3::new(0.0, 0.0, -1.0), max)
 }
 
@@ -138,7 +139,11 @@ pub fn run_board(
     let mut out = Vec::new();
     let ending = drv.run(&mut seq, &mut st.frame, |m| {
         out.push(*m);
-        if out.len() >= max { std::ops::ControlFlow::Break(()) } else { std::ops::ControlFlow::Continue(()) }
+        if out.len() >= max {
+            std::ops::ControlFlow::Break(())
+        } else {
+            std::ops::ControlFlow::Continue(())
+        }
     });
     (ending, out)
 }
@@ -167,7 +172,10 @@ pub fn true_tilts(n_c: &Vec3) -> (f64, f64) {
 }
 
 pub fn rotvec_pose(rv: [f64; 3], t: [f64; 3]) -> Pose {
-    Pose { r: exp_so3(&Vec3::from(rv)), t_mm: Vec3::from(t) }
+    Pose {
+        r: exp_so3(&Vec3::from(rv)),
+        t_mm: Vec3::from(t),
+    }
 }
 
 pub fn still(p: Pose) -> impl Trajectory {

@@ -12,7 +12,9 @@
 //! detector's corner sigma is known to be conservative (README: reported 1.08× the scatter).
 //!
 //! The frames are rendered on the instrument's optics with a sensor of 1/4 the resolution
-//! (612×512 px of 13.8 µm, f = 3623 px) so the 200 trials take seconds; every trial runs the
+//! (612×512 px of 13.8 µm, f = 3623 px) so the 200 trials take seconds (on all cores, one trial
+//! per thread; the draws are made in order first, so the result does not depend on the thread
+//! count); every trial runs the
 //! full sequence through the driver over the simulated instrument (4-DOF), then the same two
 //! frames are replayed through the sequence in 6-DOF and soft mode.
 
@@ -151,64 +153,123 @@ fn replay(trial: &Trial, cfg: SequenceConfig) -> acv_core::sequence::Measurement
     drv.measure(&mut seq, &mut st.frame).expect("replayed measurement")
 }
 
+/// One trial's draw: the pose and the channel's calibration error.
+struct Draw {
+    truth: acv_core::pose::Pose,
+    boresight_err_rad: [f64; 3],
+}
+
+/// One trial's result: per mode the errors and standard uncertainties in frames A and B, and
+/// the 4-DOF tilt errors with their sigma.
+struct Outcome {
+    modes: Vec<([f64; 6], [f64; 6], [f64; 6], [f64; 6])>,
+    tilt_err: [f64; 2],
+    tilt_sigma: f64,
+}
+
+const MODES: [Mode; 3] = [Mode::FourDof, Mode::SixDof, Mode::Soft];
+
+fn run_trial(trial_no: usize, d: &Draw) -> Outcome {
+    let cam = camera(4);
+    let sim = SimInstrument::new(
+        setup(&cam, 1000 + trial_no as u64, d.boresight_err_rad),
+        still(d.truth),
+        SimClock::new(1_000_000),
+    )
+    .unwrap();
+    sim.keep_frames(true);
+    let plan = FaultPlan::new();
+    let m4 = measure(&sim, &plan, config(&cam)).unwrap_or_else(|e| panic!("trial {trial_no}: {e}"));
+    assert_eq!(plan.last_led_command(), Some(false));
+    let caps = sim.captures();
+    let t = Trial {
+        ac: caps[0].frame.clone().unwrap(),
+        pg: caps[1].frame.clone().unwrap(),
+        truth: d.truth,
+        n_c: caps[0].mirror_normal_camera,
+    };
+    // The tilts against the true normal (the channel's calibration error included).
+    let (th, ps) = true_tilts(&t.n_c);
+    let mut modes = Vec::new();
+    for mode in MODES {
+        let m = if mode == Mode::FourDof {
+            m4
+        } else {
+            let mut cfg = config(&cam);
+            cfg.mode = mode;
+            replay(&t, cfg)
+        };
+        assert_eq!(m.mode(), mode);
+        let (ea, eb) = errors(m.pose(), &t.truth);
+        let cov = m.covariance();
+        let sa: [f64; 6] = std::array::from_fn(|k| cov.frame_a[(k, k)].sqrt());
+        let sb: [f64; 6] = std::array::from_fn(|k| cov.frame_b[(k, k)].sqrt());
+        modes.push((ea, sa, eb, sb));
+    }
+    Outcome {
+        modes,
+        tilt_err: [m4.tilts.theta_rad - th, m4.tilts.psi_rad - ps],
+        tilt_sigma: m4.tilts.sigma_used_rad,
+    }
+}
+
 #[test]
 fn reported_uncertainty_covers_the_error() {
-    let cam = camera(4);
     let sigma_cal = SIGMA_TILT_ARCSEC / ARCSEC_PER_RAD;
     let cal = Normal::new(0.0, sigma_cal).unwrap();
     let mut rng = ChaCha12Rng::seed_from_u64(20261213);
-    let modes = [Mode::FourDof, Mode::SixDof, Mode::Soft];
+    // All draws first (in order), so the trials can run on several threads.
+    let draws: Vec<Draw> = (0..TRIALS)
+        .map(|trial_no| {
+            let z = DISTANCES_MM[trial_no % 3];
+            let rx = rng.random_range(-0.005..0.005);
+            let ry = rng.random_range(-0.005..0.005);
+            let rz = rng.random_range(0.0..std::f64::consts::TAU);
+            // Offsets that keep the whole plate in the 612×512 frame at every roll.
+            let x = rng.random_range(-0.03..0.03) * z;
+            let y = rng.random_range(-0.015..0.015) * z;
+            Draw {
+                truth: pose(z, rx, ry, rz, x, y),
+                boresight_err_rad: [cal.sample(&mut rng), cal.sample(&mut rng), 0.0],
+            }
+        })
+        .collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results = std::sync::Mutex::new((0..TRIALS).map(|_| None).collect::<Vec<Option<Outcome>>>());
+    let workers = std::thread::available_parallelism().map_or(2, |n| n.get()).min(4);
+    std::thread::scope(|s| {
+        for _ in 0..workers {
+            s.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    if i >= TRIALS {
+                        break;
+                    }
+                    let o = run_trial(i, &draws[i]);
+                    results.lock().unwrap()[i] = Some(o);
+                }
+            });
+        }
+    });
     // tallies[mode][frame][dof]
     let mut tallies = vec![vec![vec![Tally::default(); 6]; 2]; 3];
     let mut tilt = [Tally::default(), Tally::default()];
-    for trial_no in 0..TRIALS {
-        let z = DISTANCES_MM[trial_no % 3];
-        let rx = rng.random_range(-0.005..0.005);
-        let ry = rng.random_range(-0.005..0.005);
-        let rz = rng.random_range(0.0..std::f64::consts::TAU);
-        // Offsets that keep the whole plate in the 612×512 frame at every roll.
-        let x = rng.random_range(-0.03..0.03) * z;
-        let y = rng.random_range(-0.015..0.015) * z;
-        let truth = pose(z, rx, ry, rz, x, y);
-        let b = [cal.sample(&mut rng), cal.sample(&mut rng), 0.0];
-        let sim = SimInstrument::new(
-            setup(&cam, 1000 + trial_no as u64, b),
-            still(truth),
-            SimClock::new(1_000_000),
-        )
-        .unwrap();
-        sim.keep_frames(true);
-        let plan = FaultPlan::new();
-        let m4 = measure(&sim, &plan, config(&cam)).unwrap_or_else(|e| panic!("trial {trial_no}: {e}"));
-        assert_eq!(plan.last_led_command(), Some(false));
-        let caps = sim.captures();
-        let t = Trial {
-            ac: caps[0].frame.clone().unwrap(),
-            pg: caps[1].frame.clone().unwrap(),
-            truth,
-            n_c: caps[0].mirror_normal_camera,
-        };
-        // The tilts against the true normal (the channel's calibration error included).
-        let (th, ps) = true_tilts(&t.n_c);
-        tilt[0].add(m4.tilts.theta_rad - th, m4.tilts.sigma_used_rad);
-        tilt[1].add(m4.tilts.psi_rad - ps, m4.tilts.sigma_used_rad);
-        for (mi, mode) in modes.iter().enumerate() {
-            let m = if *mode == Mode::FourDof {
-                m4
-            } else {
-                let mut cfg = config(&cam);
-                cfg.mode = *mode;
-                replay(&t, cfg)
-            };
-            assert_eq!(m.mode(), *mode);
-            let (ea, eb) = errors(m.pose(), &t.truth);
-            let cov = m.covariance();
+    for o in results
+        .into_inner()
+        .unwrap()
+        .into_iter()
+        .map(|o| o.expect("every trial ran"))
+    {
+        for (mi, (ea, sa, eb, sb)) in o.modes.iter().enumerate() {
             for k in 0..6 {
-                tallies[mi][0][k].add(ea[k], cov.frame_a[(k, k)].sqrt());
-                tallies[mi][1][k].add(eb[k], cov.frame_b[(k, k)].sqrt());
+                tallies[mi][0][k].add(ea[k], sa[k]);
+                tallies[mi][1][k].add(eb[k], sb[k]);
             }
         }
+        tilt[0].add(o.tilt_err[0], o.tilt_sigma);
+        tilt[1].add(o.tilt_err[1], o.tilt_sigma);
     }
+    let modes = MODES;
     let checks = 3 * 2 * 6 + 2;
     let alpha = ALPHA / checks as f64;
     let mut c_min = 0;

@@ -627,8 +627,6 @@ pub struct Sequence<'s> {
     wait: Wait,
     /// The ending, once decided; reported after the final LED acknowledgement.
     ending: Option<Ending>,
-    /// True once the final LED-off has been handed out.
-    final_led_issued: bool,
     finished: bool,
     measurement: Option<Measurement>,
     /// Single mode: the measurement, reported after the final LED-off.
@@ -688,7 +686,6 @@ impl<'s> Sequence<'s> {
                 next: Some(Channel::Autocollimation),
             },
             ending: None,
-            final_led_issued: false,
             finished: false,
             measurement: None,
             held: None,
@@ -710,13 +707,7 @@ impl<'s> Sequence<'s> {
     /// Call it after construction and after every `handle_*` call until it returns `None`
     /// (it returns each action once; at most one is outstanding).
     pub fn poll_action(&mut self) -> Option<Action> {
-        let a = self.pending_action.take();
-        if let Some(Action::Led { on: false }) = a
-            && self.ending.is_some()
-        {
-            self.final_led_issued = true;
-        }
-        a
+        self.pending_action.take()
     }
 
     /// The instant at which [`handle_timeout`](Self::handle_timeout) must be called if no other

@@ -6,10 +6,10 @@
 //!
 //! | fault | what the wrapper does |
 //! | --- | --- |
-//! | [`FaultPlan::drop_captures`] | the listed captures (0-based) fail with `Dropped` |
-//! | [`FaultPlan::timeout_from`] | from that capture on, every capture waits its whole timeout (on the [`SimClock`], if given) and fails with `Timeout` |
-//! | [`FaultPlan::sensor_fault_at`] | that capture fails with `Other` (sensor fault) |
-//! | [`FaultPlan::stale_capture`] | that capture's timestamp is moved back by `stale_by_us` (a buffered old frame) |
+//! | [`Faults::drop_captures`] | the listed captures (0-based) fail with `Dropped` |
+//! | [`Faults::timeout_from`] | from that capture on, every capture waits its whole timeout (on the [`SimClock`], if given) and fails with `Timeout` |
+//! | [`Faults::sensor_fault_at`] | that capture fails with `Other` (sensor fault) |
+//! | [`Faults::stale_capture`] | that capture's timestamp is moved back by `stale_by_us` (a buffered old frame) |
 //! | [`LedFault::FailsToSwitch`] | every LED command fails (the driver reports it) |
 //! | [`LedFault::FailsOff`] | switching off fails, switching on works |
 //! | [`LedFault::StuckOff`] | commands succeed but never reach the LED (a broken LED: it stays dark) |

@@ -626,3 +626,36 @@ fn measure_frames_equals_the_driven_sequence() {
         Some(SequenceError::Stopped)
     );
 }
+
+/// Continuous mode paces the autocollimation frames to `period_us`: each cycle after the first
+/// starts with a wait until the previous cycle's start plus the period.
+#[test]
+fn continuous_mode_is_paced_to_the_period() {
+    let frames = frames();
+    let mut cfg = config();
+    cfg.run = RunMode::Continuous;
+    cfg.period_us = 100_000;
+    let mut st = Store::new();
+    let mut seq = st.sequence(cfg);
+    let (actions, ms, ending) = drive(&mut seq, &frames, 40, Answer::Stop);
+    assert_eq!(ending, Ending::Stopped);
+    assert!(ms.len() >= 3, "{} measurements", ms.len());
+    // The waits that precede an LED-on (the pacing waits), in order.
+    let paces: Vec<u64> = actions
+        .windows(2)
+        .filter_map(|w| match w {
+            [Action::WaitUntil(t), Action::Led { on: true }] => Some(t.as_micros()),
+            _ => None,
+        })
+        .collect();
+    assert!(paces.len() >= 3);
+    for p in paces.windows(2) {
+        // The next cycle starts when the wait ends (plus the harness's 1 ms per action).
+        assert!(p[1] - p[0] >= 100_000 && p[1] - p[0] <= 102_000, "{:?}", p);
+    }
+    // Measurements come one per period.
+    for m in ms.windows(2) {
+        let dt = m[1].pg_time.micros_since(m[0].pg_time);
+        assert!((100_000..=102_000).contains(&dt), "{dt}");
+    }
+}

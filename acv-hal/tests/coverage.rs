@@ -159,10 +159,18 @@ struct Draw {
     boresight_err_rad: [f64; 3],
 }
 
+/// Errors and standard uncertainties of one mode: frame A, frame B.
+struct ModeResult {
+    ea: [f64; 6],
+    sa: [f64; 6],
+    eb: [f64; 6],
+    sb: [f64; 6],
+}
+
 /// One trial's result: per mode the errors and standard uncertainties in frames A and B, and
 /// the 4-DOF tilt errors with their sigma.
 struct Outcome {
-    modes: Vec<([f64; 6], [f64; 6], [f64; 6], [f64; 6])>,
+    modes: Vec<ModeResult>,
     tilt_err: [f64; 2],
     tilt_sigma: f64,
 }
@@ -204,7 +212,7 @@ fn run_trial(trial_no: usize, d: &Draw) -> Outcome {
         let cov = m.covariance();
         let sa: [f64; 6] = std::array::from_fn(|k| cov.frame_a[(k, k)].sqrt());
         let sb: [f64; 6] = std::array::from_fn(|k| cov.frame_b[(k, k)].sqrt());
-        modes.push((ea, sa, eb, sb));
+        modes.push(ModeResult { ea, sa, eb, sb });
     }
     Outcome {
         modes,
@@ -260,7 +268,7 @@ fn reported_uncertainty_covers_the_error() {
         .into_iter()
         .map(|o| o.expect("every trial ran"))
     {
-        for (mi, (ea, sa, eb, sb)) in o.modes.iter().enumerate() {
+        for (mi, ModeResult { ea, sa, eb, sb }) in o.modes.iter().enumerate() {
             for k in 0..6 {
                 tallies[mi][0][k].add(ea[k], sa[k]);
                 tallies[mi][1][k].add(eb[k], sb[k]);

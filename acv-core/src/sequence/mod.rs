@@ -770,6 +770,11 @@ impl<'s> Sequence<'s> {
             }
             (Some(_), Err(LedFailure)) => self.fail(SequenceError::LedFault { on }),
             (Some(channel), Ok(())) => {
+                // A cycle starts when the LED is on for its autocollimation frame (the first
+                // one's LED command is issued before the machine knows the time).
+                if channel == Channel::Autocollimation {
+                    self.cycle_start = Some(now);
+                }
                 if self.cfg.led_settle_us > 0 {
                     let until = now.add_micros(self.cfg.led_settle_us);
                     self.pending_action = Some(Action::WaitUntil(until));
@@ -851,7 +856,7 @@ impl<'s> Sequence<'s> {
             }
             Wait::Pace { until, channel } if now >= until => {
                 self.wait = Wait::Nothing;
-                self.start_led(now, channel);
+                self.start_led(channel);
             }
             Wait::Focus { channel, deadline } if now >= deadline => {
                 self.wait = Wait::Nothing;
@@ -901,7 +906,7 @@ impl<'s> Sequence<'s> {
             return Ok(());
         }
         let r = match channel {
-            Channel::Autocollimation => self.process_ac(now, stamp, view),
+            Channel::Autocollimation => self.process_ac(stamp, view),
             Channel::Photogrammetry => self.process_pg(now, stamp, view),
         };
         if let Err(e) = r {
@@ -983,10 +988,7 @@ impl<'s> Sequence<'s> {
         self.wait = Wait::Led { on: false, next: None };
     }
 
-    fn start_led(&mut self, now: Instant, channel: Channel) {
-        if channel == Channel::Autocollimation {
-            self.cycle_start = Some(now);
-        }
+    fn start_led(&mut self, channel: Channel) {
         self.pending_action = Some(Action::Led { on: channel.led_on() });
         self.wait = Wait::Led {
             on: channel.led_on(),
@@ -1036,7 +1038,7 @@ impl<'s> Sequence<'s> {
                     channel: Channel::Autocollimation,
                 };
             }
-            _ => self.start_led(now, Channel::Autocollimation),
+            _ => self.start_led(Channel::Autocollimation),
         }
     }
 
@@ -1050,12 +1052,7 @@ impl<'s> Sequence<'s> {
         }
     }
 
-    fn process_ac<P: Pixel>(
-        &mut self,
-        now: Instant,
-        stamp: Instant,
-        view: &ImageView<'_, P>,
-    ) -> Result<(), SequenceError> {
+    fn process_ac<P: Pixel>(&mut self, stamp: Instant, view: &ImageView<'_, P>) -> Result<(), SequenceError> {
         let spot = find_spot(view, &self.cfg.spot).map_err(|e| self.spot_error(e))?;
         self.seen_spot = true;
         let reading = spot
@@ -1071,7 +1068,7 @@ impl<'s> Sequence<'s> {
         match self.cfg.run {
             RunMode::Single => {
                 self.ac_prev = Some(sample);
-                self.start_led(now, Channel::Photogrammetry);
+                self.start_led(Channel::Photogrammetry);
             }
             RunMode::Continuous => {
                 if let (Some(pg), Some(prev)) = (self.pg_pending.take(), self.ac_prev) {
@@ -1079,7 +1076,7 @@ impl<'s> Sequence<'s> {
                     self.measurement = Some(self.fuse(tilts, &sample.spot, pg, [prev.time, sample.time])?);
                 }
                 self.ac_prev = Some(sample);
-                self.start_led(now, Channel::Photogrammetry);
+                self.start_led(Channel::Photogrammetry);
             }
         }
         Ok(())

@@ -122,16 +122,14 @@ fn full_size_fixture_pair_through_the_replay_sensor() {
         normal_artefact: Vec3::new(0.0, 0.0, -1.0),
     };
     let mut seq = Sequence::new(cfg, artefact, st.corners.buffers(&mut st.scratch)).unwrap();
-    let mut drv = Instrument::new(
-        sensor,
-        IdealLed::default(),
-        IdealFocus::new(clock.clone(), 3000),
-        clock.clone(),
-        clock,
-    );
+    // The parts by `&mut` (the traits' blanket implementations).
+    let (mut sensor, mut led, mut focus) = (sensor, IdealLed::default(), IdealFocus::new(clock.clone(), 3000));
+    let (mut clk, mut delay) = (clock.clone(), clock);
+    let mut drv = Instrument::new(&mut sensor, &mut led, &mut focus, &mut clk, &mut delay);
     let m = drv.measure(&mut seq, &mut st.frame).expect("measurement");
-    assert!(!drv.led.lit);
-    assert_eq!(drv.sensor.remaining(), 0);
+    assert!(!led.lit);
+    assert_eq!(focus.target, Some(acv_hal::focus::FocusTarget::Working));
+    assert_eq!(sensor.remaining(), 0);
     let p = &truth.pose;
     let truth_pose = rotvec_pose(p.rotation_vector_rad, p.translation_mm);
     let (ea, eb) = errors(m.pose(), &truth_pose);

@@ -317,6 +317,34 @@ pub enum ConfigError {
     },
 }
 
+impl core::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        use ConfigError::*;
+        match self {
+            Camera => write!(f, "camera intrinsics must be finite with positive focal lengths"),
+            Autocollimator(e) => write!(f, "invalid autocollimator: {e:?}"),
+            Spot => write!(f, "invalid spot-finder configuration"),
+            Board => write!(
+                f,
+                "board size must be 2..={} inner corners per side",
+                chessboard::MAX_SIDE
+            ),
+            Points { expected, got } => {
+                write!(
+                    f,
+                    "{got} finite artefact points given, the board has {expected} corners"
+                )
+            }
+            MirrorNormal => write!(f, "the artefact's mirror normal must be finite and non-zero"),
+            Sigma => write!(f, "sigma_tilt_rad must be >= 0 and sigma_px > 0, both finite"),
+            Timing => write!(f, "exposures and timeouts must be non-zero"),
+            BufferTooSmall { needed } => write!(f, "corner and pixel buffers must hold {needed} entries"),
+        }
+    }
+}
+
+impl core::error::Error for ConfigError {}
+
 /// Why a sequence ended without (further) measurements. Every one of them is reported only
 /// after the LED has been commanded off.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -332,7 +332,7 @@ impl core::fmt::Display for ConfigError {
             Points { expected, got } => {
                 write!(
                     f,
-                    "{got} finite artefact points given, the board has {expected} corners"
+                    "{got} artefact points for {expected} corners, or a point is not finite"
                 )
             }
             MirrorNormal => write!(f, "the artefact's mirror normal must be finite and non-zero"),

@@ -22,7 +22,7 @@
 //!
 //! Guarantees: every capture has a deadline (exposure plus `capture_timeout_us`) and every
 //! focus move a settle deadline (`settle_timeout_us`); a frame that arrives late, or whose
-//! exposure started before the capture was requested, is refused. **Every ending, failed or
+//! timestamp says its exposure started before the capture was requested, is refused. **Every ending, failed or
 //! not, is preceded by an `Led { on: false }` action**, and [`Event::Finished`] is only reported
 //! once the caller has acknowledged it (if switching the LED off itself fails the ending still
 //! comes, as [`SequenceError::LedFault`] unless an earlier failure is being reported).
@@ -640,7 +640,8 @@ enum Wait {
     Frame {
         channel: Channel,
         deadline: Instant,
-        requested: Instant,
+        /// The earliest valid timestamp: the request plus half the exposure.
+        earliest: Instant,
         dropped: u8,
     },
 }
@@ -904,8 +905,8 @@ impl<'s> Sequence<'s> {
     /// exposure on the caller's clock (`stamp`: the instant the frame's pose and tilt refer to),
     /// handed over at `now`. The frame is processed here (spot
     /// finding or chessboard detection and resection), so this call takes the processing time;
-    /// the view is not kept. A frame after the deadline counts as a timeout, one exposed before
-    /// the capture was requested as stale.
+    /// the view is not kept. A frame after the deadline counts as a timeout; one stamped before
+    /// the request plus half the exposure (its exposure began before the request) as stale.
     pub fn handle_frame<P: Pixel>(
         &mut self,
         now: Instant,
@@ -915,7 +916,7 @@ impl<'s> Sequence<'s> {
         let Wait::Frame {
             channel,
             deadline,
-            requested,
+            earliest,
             ..
         } = self.wait
         else {
@@ -929,7 +930,7 @@ impl<'s> Sequence<'s> {
             self.fail(SequenceError::FrameTimeout { channel });
             return Ok(());
         }
-        if stamp < requested {
+        if stamp < earliest {
             self.fail(SequenceError::StaleFrame { channel });
             return Ok(());
         }
@@ -1050,7 +1051,7 @@ impl<'s> Sequence<'s> {
         self.wait = Wait::Frame {
             channel,
             deadline,
-            requested: now,
+            earliest: now.add_micros(exposure_us as u64 / 2),
             dropped,
         };
     }

@@ -42,6 +42,7 @@ pub mod pose;
 pub mod relative;
 pub mod resection;
 pub mod rotation;
+pub mod sequence;
 pub mod spot;
 pub mod uncertainty;
 

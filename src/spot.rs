@@ -173,6 +173,7 @@ pub fn run(image: &Path, config: Option<&Path>) -> Result<Value, SpotCommandErro
         "noise_dn": spot.noise_dn,
         "gain_dn_per_e": spot.gain_dn_per_e,
         "gain_estimated": spot.gain_estimated,
+        "sigma_gain_dn_per_e": spot.gain_sigma_dn_per_e,
         "reduced_chi2": spot.reduced_chi2,
         "pixels_fitted": spot.pixels_fitted,
         "autocollimator": {

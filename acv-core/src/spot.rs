@@ -53,8 +53,11 @@
 //!
 //! ([`NoiseModel::variance_dn2`]). For estimation the finder measures `σ_bg² = var(background)`
 //! directly (it contains the read noise, the background's shot noise and quantisation) and adds
-//! `gain · s` for the spot signal `s`; the gain (DN per electron) is configured, or estimated
-//! from the fit residuals when unknown.
+//! `gain · s` for the spot signal `s`; the gain (DN per electron) is configured, or, when unknown,
+//! estimated from the spot itself by the photon-transfer relation on differences of
+//! point-symmetric pixel pairs (corrected for the noise the fit absorbs; see `estimate_gain`),
+//! which is blind to any symmetric model error, so the χ² test keeps its power without a
+//! configured gain.
 //!
 //! [`gaussian_spot_crb`] computes the bound for a pixel-integrated Gaussian spot on a constant
 //! background. The per-pixel mean is
@@ -80,7 +83,8 @@
 //! of at most [`MAX_SEARCH_SIDE`] px; at most [`MAX_REGIONS`] above-threshold regions per frame
 //! and [`MAX_RUNS`] runs per row (a cluttered frame is refused with
 //! [`SpotError::TooManyRegions`]; use a region of interest). Two spots whose footprints touch
-//! merge into one region; with the gain configured, [`SpotConfig::max_reduced_chi2`] catches them.
+//! merge into one region; [`SpotConfig::max_reduced_chi2`] catches them, with the gain configured
+//! or estimated.
 //! [`find_spot`] needs about 12 kB of stack (the region tables and the fit's profiles, never at
 //! the same time); [`gaussian_spot_crb`], an analysis tool, about 20 kB.
 
@@ -856,7 +860,12 @@ pub struct Spot {
     pub snr: f64,
     /// Gain used for the weights, DN per electron.
     pub gain_dn_per_e: f64,
-    /// Whether that gain was estimated from the residuals (not configured).
+    /// Standard uncertainty of an estimated gain, DN per electron (0 when configured). The
+    /// centre's reported variance scales about linearly with the gain in the shot-noise limit,
+    /// so its relative uncertainty is up to this relative uncertainty.
+    pub gain_sigma_dn_per_e: f64,
+    /// Whether that gain was estimated from the spot (point-symmetric pixel pairs, not
+    /// configured).
     pub gain_estimated: bool,
     /// `χ² / (n − 5)` of the weighted fit (≈ 1 when the noise model and the Gaussian hold).
     pub reduced_chi2: f64,
@@ -992,22 +1001,6 @@ impl<'i, 'a, P: Pixel> SpotFit<'i, 'a, P> {
             && s[3] < self.n as f64
     }
 
-    /// Visit every pixel with its raw residual `data − model` and its signal `F gx gy`.
-    fn for_each_residual(&self, s: &State, mut f: impl FnMut(f64, f64, f64)) {
-        let px = Profile::<MAX_FIT_SIDE>::new(self.x0 as f64, self.n, s[0], s[3]);
-        let py = Profile::<MAX_FIT_SIDE>::new(self.y0 as f64, self.n, s[1], s[3]);
-        for j in 0..self.n {
-            let row = self.img.row(self.y0 + j);
-            let Some(row) = row.get(self.x0..self.x0 + self.n) else {
-                return;
-            };
-            for (i, v) in row.iter().enumerate() {
-                let sig = s[2] * px.g[i] * py.g[j];
-                let var = self.noise_var + self.gain * (self.wflux * self.wx[i] * self.wy[j]).max(0.0);
-                f(v.to_f64() - sig - s[4], sig, var);
-            }
-        }
-    }
 }
 
 impl<P: Pixel> Problem<5> for SpotFit<'_, '_, P> {
@@ -1147,9 +1140,9 @@ pub fn find_spot<P: Pixel>(img: &ImageView<'_, P>, cfg: &SpotConfig) -> Result<S
     if !(r1.termination.converged() || r1.termination == lm::Termination::IterationLimit) || !fit.valid(&r1.state) {
         return Err(SpotError::FitFailed);
     }
-    let (gain, gain_estimated) = match cfg.gain_dn_per_e {
-        Some(g) => (g, false),
-        None => (estimate_gain(&fit, &r1.state), true),
+    let gain = match cfg.gain_dn_per_e {
+        Some(g) => g,
+        None => estimate_gain(&mut fit, &r1.state).gain,
     };
     fit.set_weights(&r1.state, gain);
     let mut r2 = lm::solve(&fit, r1.state, &opts);
@@ -1185,6 +1178,15 @@ pub fn find_spot<P: Pixel>(img: &ImageView<'_, P>, cfg: &SpotConfig) -> Result<S
         }
     }
     let s = r2.state;
+    // With the gain unknown, measure it again at the final solution and window (the first
+    // estimate only had to be good enough for the weights of the last solve).
+    let (gain, gain_sigma, gain_estimated) = match cfg.gain_dn_per_e {
+        Some(g) => (g, 0.0, false),
+        None => {
+            let e = estimate_gain(&mut fit, &s);
+            (e.gain, e.sigma, true)
+        }
+    };
     fit.set_weights(&s, gain);
     let ne = lm::normal_equations(&fit, &s, Loss::Squared).map_err(|_| SpotError::FitFailed)?;
     let cov = ne.jtj().cholesky().ok_or(SpotError::FitFailed)?.inverse();
@@ -1213,6 +1215,7 @@ pub fn find_spot<P: Pixel>(img: &ImageView<'_, P>, cfg: &SpotConfig) -> Result<S
         threshold_dn: threshold as f64,
         snr: peak_dn / bg.noise_dn,
         gain_dn_per_e: gain,
+        gain_sigma_dn_per_e: gain_sigma,
         gain_estimated,
         reduced_chi2,
         pixels_fitted: pixels,
@@ -1296,18 +1299,132 @@ fn fine_stage<P: Pixel>(
     Ok(main)
 }
 
-/// Shot-noise gain from the residuals of a fit: least squares of `r² − σ_bg² = g · s` over the
-/// window (`s` the spot signal), clamped at zero.
-fn estimate_gain<P: Pixel>(fit: &SpotFit<'_, '_, P>, s: &State) -> f64 {
-    let (mut num, mut den) = (0.0, 0.0);
-    fit.for_each_residual(s, |r, sig, _| {
-        if sig > 0.0 {
-            num += sig * (r * r - fit.noise_var);
-            den += sig * sig;
+/// A shot-noise gain estimated from the spot itself, with its standard uncertainty.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct GainEstimate {
+    gain: f64,
+    sigma: f64,
+}
+
+/// Shot-noise gain from the photon-transfer relation inside the fit window, measured on
+/// differences of **point-symmetric pixel pairs**.
+///
+/// Any centrosymmetric spot (Gaussian, Airy, a defocus disc, two merged spots of equal flux, an
+/// elongated spot) has equal means at `p` and its mirror image `p' = 2m − p` through the centre.
+/// With `m` the centre rounded to the nearest half pixel (so that `p'` is a pixel centre) and the
+/// fitted model's own difference `μ_p − μ_p'` subtracted (it accounts for the sub-pixel offset of
+/// `m` from the centre), the pair residual `d = r_p − r_p'` is zero-mean whatever the exact
+/// profile is, and
+///
+/// ```text
+/// E[d²] = 2 σ_bg² + g (s_p + s_p') − Δᵀ C Δ,        Δ = J_p − J_p'
+/// ```
+///
+/// with `s` the spot signal, `J` the model Jacobian and `C` the fit's covariance: the last term
+/// is the part of the noise the fit absorbed (leverage; here only the two centre parameters,
+/// since the symmetric ones cancel in `Δ`). `g` is the generalised-least-squares solution of
+/// that linear relation with weights `1 / (2 E[d²]²)` (iterated, since `C` and the weights
+/// depend on `g`), with the intercept `2 σ_bg²` fitted too (the window's own background
+/// variance: the frame-wide robust estimate is a few per cent high when the spot covers a
+/// visible fraction of a small view, or at sub-DN noise where quantisation dominates, and with a
+/// weak shot signal such an offset biases `g` by ten per cent). Its uncertainty is the
+/// asymptotic `√(M⁻¹)₁₁` of those normal equations `M`: it leaves out that the weights come from
+/// the same frame, and is measured 8–12 % below the observed scatter of `g` (whose relative
+/// standard deviation is 30–80 % from one spot; `acv-sim/tests/spot_gain.rs`).
+///
+/// Why not the raw residuals (the earlier estimator): (a) a fit absorbs noise where its
+/// leverage is, and for a spot that is exactly the few bright pixels that dominate a regression
+/// on the signal, so `E[r²] = var · (1 − h)` with `h` up to ~0.5 there; uncorrected, that gave
+/// 0.22 DN/e⁻ instead of 0.38 on the full fixture and a `sigma_px` about 22 % too small;
+/// (b) raw residuals also contain any *model error*, which a gain fitted to them absorbs, so the
+/// χ² test could not see two merged spots without a configured gain. Pair differences cancel
+/// every symmetric model error, so the gain stays the sensor's and the χ² keeps its power.
+fn estimate_gain<P: Pixel>(fit: &mut SpotFit<'_, '_, P>, s: &State) -> GainEstimate {
+    let n = fit.n;
+    let px = Profile::<MAX_FIT_SIDE>::new(fit.x0 as f64, n, s[0], s[3]);
+    let py = Profile::<MAX_FIT_SIDE>::new(fit.y0 as f64, n, s[1], s[3]);
+    let (f, b) = (s[2], s[4]);
+    // Twice the mirror centre, in window coordinates (an integer: the mirror is on the
+    // half-pixel grid).
+    let m2x = libm::round(2.0 * (s[0] - fit.x0 as f64)) as i64;
+    let m2y = libm::round(2.0 * (s[1] - fit.y0 as f64)) as i64;
+    let bg2 = 2.0 * fit.noise_var;
+    let jac = |i: usize, j: usize| {
+        SVector::<f64, 5>::new(
+            f * px.dc[i] * py.g[j],
+            f * px.g[i] * py.dc[j],
+            px.g[i] * py.g[j],
+            f * (px.ds[i] * py.g[j] + px.g[i] * py.ds[j]),
+            1.0,
+        )
+    };
+    let (img, wx0, wy0) = (fit.img, fit.x0, fit.y0);
+    let value = |i: usize, j: usize| -> Option<f64> { img.row(wy0 + j).get(wx0 + i).map(|v| v.to_f64()) };
+    // Visit every point-symmetric pair with `(x, y, w)` for the relation `y = a + g x`, with the
+    // weights of the current `(a, g)` and the fit covariance `cov`.
+    let pairs = |a_bg: f64, g: f64, cov: &SMatrix<f64, 5, 5>, visit: &mut dyn FnMut(f64, f64, f64)| {
+        for j in 0..n {
+            let jp = m2y - j as i64;
+            if jp < 0 || jp >= n as i64 {
+                continue;
+            }
+            let jp = jp as usize;
+            for i in 0..n {
+                let ip = m2x - i as i64;
+                if ip < 0 || ip >= n as i64 {
+                    continue;
+                }
+                let ip = ip as usize;
+                // Each unordered pair once; the self-pair (the mirror pixel) carries nothing.
+                if (jp, ip) <= (j, i) {
+                    continue;
+                }
+                let (Some(va), Some(vb)) = (value(i, j), value(ip, jp)) else {
+                    continue;
+                };
+                let (sa, sb) = (f * px.g[i] * py.g[j], f * px.g[ip] * py.g[jp]);
+                let d = (va - sa - b) - (vb - sb - b);
+                let delta = jac(i, j) - jac(ip, jp);
+                let q = (delta.transpose() * cov * delta)[(0, 0)];
+                let x = (sa + sb).max(0.0);
+                let e = (a_bg + g * x - q).max(0.5 * a_bg);
+                visit(x, d * d + q, 1.0 / (2.0 * e * e));
+            }
         }
-    });
-    let g = num / den;
-    if g.is_finite() && g > 0.0 { g } else { 0.0 }
+    };
+    let mut est = GainEstimate { gain: 0.0, sigma: 0.0 };
+    let mut a_bg = bg2;
+    for _ in 0..4 {
+        fit.set_weights(s, est.gain);
+        let Ok(ne) = lm::normal_equations(&*fit, s, Loss::Squared) else {
+            break;
+        };
+        let Some(chol) = ne.jtj().cholesky() else {
+            break;
+        };
+        let cov = chol.inverse();
+        // Weighted least squares of `d² + q = a + g x`.
+        let mut m = Matrix2::<f64>::zeros();
+        let mut rhs = Vector2::<f64>::zeros();
+        pairs(a_bg, est.gain, &cov, &mut |x, y, w| {
+            m += Matrix2::new(w, w * x, w * x, w * x * x);
+            rhs += Vector2::new(w * y, w * x * y);
+        });
+        let Some(minv) = m.try_inverse() else {
+            break;
+        };
+        let sol = minv * rhs;
+        if !sol.iter().all(|v| v.is_finite()) {
+            break;
+        }
+        // A negative intercept or slope is noise around zero: keep the physical range.
+        a_bg = sol[0].max(0.25 * bg2);
+        est = GainEstimate {
+            gain: sol[1].max(0.0),
+            sigma: sqrt(minv[(1, 1)].max(0.0)),
+        };
+    }
+    est
 }
 
 fn count_saturated<P: Pixel>(img: &ImageView<'_, P>, roi: Roi, saturation: u32) -> u32 {

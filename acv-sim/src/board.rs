@@ -157,6 +157,10 @@ pub(crate) struct BoardRenderer {
     exact_tol: f64,
     width: usize,
     height: usize,
+    /// Position of the output grid's first pixel centre in the camera's pixel coordinates
+    /// (0 for the camera's own grid; sub-pixel offsets for the defocus disc).
+    ox: f64,
+    oy: f64,
 }
 
 impl BoardRenderer {
@@ -210,6 +214,8 @@ impl BoardRenderer {
             moments: !scene.vignetting.is_none(),
             width: scene.camera.width as usize,
             height: scene.camera.height as usize,
+            ox: 0.0,
+            oy: 0.0,
         };
         for wr in decompose(scene) {
             if let Some(mut g) = me.build_rect(&wr)? {
@@ -573,13 +579,13 @@ impl BoardRenderer {
         let mut tx = 0;
         while tx < w {
             let tw = TILE.min(w - tx);
-            let (x0, x1) = (tx as f64, (tx + tw - 1) as f64);
-            let (y0, y1) = (y_start as f64, (y_start + rows - 1) as f64);
+            let (x0, x1) = (self.ox + tx as f64, self.ox + (tx + tw - 1) as f64);
+            let (y0, y1) = (self.oy + y_start as f64, self.oy + (y_start + rows - 1) as f64);
             let full = self.classify(x0, x1, y0, y1, &mut partial);
             for yy in 0..rows {
-                let v0 = (y_start + yy) as f64;
+                let v0 = self.oy + (y_start + yy) as f64;
                 for xx in tx..tx + tw {
-                    let u0 = xx as f64;
+                    let u0 = self.ox + xx as f64;
                     let mut s = [bg + full, 0.0, 0.0];
                     for &k in &partial {
                         let g = &self.rects[k];
@@ -612,7 +618,7 @@ impl BoardRenderer {
                 for xx in 0..w {
                     let s = m[yy * w + xx];
                     let e = if self.moments {
-                        let (f, g) = vig.factor(cam, xx as f64, (y_start + yy) as f64);
+                        let (f, g) = vig.factor(cam, self.ox + xx as f64, self.oy + (y_start + yy) as f64);
                         f * s[0] + g[0] * s[1] + g[1] * s[2]
                     } else {
                         s[0]
@@ -638,12 +644,66 @@ impl BoardRenderer {
 
 /// Render the mean electron image of a board scene (no noise, no quantisation).
 pub fn render_board_electrons(scene: &BoardScene) -> Result<Image, SimError> {
+    if let Some((radius, n)) = scene.blur.defocus() {
+        scene.validate()?;
+        return Ok(Image {
+            width: scene.camera.width,
+            height: scene.camera.height,
+            data: render_defocused(scene, radius, n)?,
+        });
+    }
     let r = BoardRenderer::new(scene)?;
     Ok(Image {
         width: scene.camera.width,
         height: scene.camera.height,
         data: r.render(scene),
     })
+}
+
+/// The defocused frame (see [`crate::defocus`]): for each of the `n × n` sub-pixel offsets
+/// `(a/n, b/n)` that the disc's cells use, one exact render (box ⊗ Gaussian, with vignetting)
+/// on the camera's pixel grid shifted by that offset and grown by the disc's reach, added into
+/// the output with the exact disc area of every cell of that offset.
+fn render_defocused(scene: &BoardScene, radius: f64, n: u32) -> Result<Vec<f64>, SimError> {
+    let (w, h) = (scene.camera.width as usize, scene.camera.height as usize);
+    let taps = crate::defocus::pillbox_taps(radius, n);
+    let nn = n as i64;
+    // Taps by sub-pixel offset: (integer shift I, J, weight).
+    let mut groups: Vec<Vec<(i64, i64, f64)>> = vec![Vec::new(); (n * n) as usize];
+    for &(i, j, wt) in &taps {
+        let (a, b) = (i.rem_euclid(nn), j.rem_euclid(nn));
+        groups[(b * nn + a) as usize].push((i.div_euclid(nn), j.div_euclid(nn), wt));
+    }
+    let mut out = vec![0.0; w * h];
+    for (k, g) in groups.iter().enumerate() {
+        if g.is_empty() {
+            continue;
+        }
+        let (a, b) = ((k as i64 % nn) as f64 / n as f64, (k as i64 / nn) as f64 / n as f64);
+        let xlo = g.iter().map(|t| t.0).min().unwrap_or(0);
+        let xhi = g.iter().map(|t| t.0).max().unwrap_or(0);
+        let ylo = g.iter().map(|t| t.1).min().unwrap_or(0);
+        let yhi = g.iter().map(|t| t.1).max().unwrap_or(0);
+        let sw = w + (xhi - xlo) as usize;
+        let sh = h + (yhi - ylo) as usize;
+        let mut r = BoardRenderer::new(scene)?;
+        r.width = sw;
+        r.height = sh;
+        r.ox = xlo as f64 + a;
+        r.oy = ylo as f64 + b;
+        let sub = r.render(scene);
+        out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            for &(ti, tj, wt) in g {
+                let sy = (y as i64 + tj - ylo) as usize;
+                let sx = (ti - xlo) as usize;
+                let src = &sub[sy * sw + sx..sy * sw + sx + w];
+                for (o, v) in row.iter_mut().zip(src) {
+                    *o += wt * v;
+                }
+            }
+        });
+    }
+    Ok(out)
 }
 
 /// The exact (ideal-irradiance) pixel value of a board scene at one pixel centre `(u, v)` — in
@@ -672,4 +732,44 @@ pub fn board_pixel_reference(
 pub fn board_pixel(scene: &BoardScene, u: f64, v: f64) -> Result<f64, SimError> {
     let r = BoardRenderer::new(scene)?;
     Ok(r.pixel(scene.background, u, v))
+}
+
+/// Reference value of a defocused board pixel for accuracy tests, independent of the renderer's
+/// sub-pixel cell grid: the disc average `(1/πR²) ∫ I_K(u + d) dd` of the exact box ⊗ Gaussian
+/// pixel value (reflectance units, no exposure, no vignetting) by Gauss–Legendre in the radius
+/// (`n_r` points on each of `panels` equal rings) and the trapezoidal rule in the angle
+/// (`n_theta` points, exact for a periodic integrand). `scene.blur` must be `Defocus`.
+pub fn board_pixel_defocus_reference(
+    scene: &BoardScene,
+    u: f64,
+    v: f64,
+    panels: usize,
+    n_r: usize,
+    n_theta: usize,
+) -> Result<f64, SimError> {
+    let Some((radius, _)) = scene.blur.defocus() else {
+        return Err(SimError::Invalid("the reference needs a defocus blur"));
+    };
+    let r = BoardRenderer::new(scene)?;
+    let (gx, gw) = gauss_legendre(n_r);
+    let mut pts = Vec::new();
+    let mut s = 0.0;
+    for p in 0..panels {
+        let (r0, r1) = (radius * p as f64 / panels as f64, radius * (p + 1) as f64 / panels as f64);
+        for (x, w) in gx.iter().zip(&gw) {
+            let rho = 0.5 * (r0 + r1) + 0.5 * (r1 - r0) * x;
+            let wr = w * 0.5 * (r1 - r0) * rho;
+            let mut ring = 0.0;
+            for k in 0..n_theta {
+                let t = 2.0 * std::f64::consts::PI * (k as f64 + 0.5) / n_theta as f64;
+                let mut val = scene.background;
+                for g in &r.rects {
+                    val += g.w * r.rect_integral(g, u + rho * t.cos(), v + rho * t.sin(), &mut pts)[0];
+                }
+                ring += val;
+            }
+            s += wr * ring * 2.0 * std::f64::consts::PI / n_theta as f64;
+        }
+    }
+    Ok(s / (std::f64::consts::PI * radius * radius))
 }

@@ -128,6 +128,7 @@
 #![warn(missing_docs)]
 
 pub mod board;
+pub mod defocus;
 pub mod io;
 pub mod kernel;
 pub mod scene;
@@ -135,7 +136,7 @@ pub mod sensor;
 pub mod spot;
 pub mod truth;
 
-pub use board::{board_pixel, board_pixel_reference, render_board_electrons};
+pub use board::{board_pixel, board_pixel_defocus_reference, board_pixel_reference, render_board_electrons};
 pub use io::{
     decode_pgm, decode_png, encode_pgm, encode_png, read_pgm, read_png, save_frame, to_json, write_json, write_pgm,
     write_png,

@@ -259,23 +259,65 @@ pub enum Blur {
         /// Standard deviation, px.
         sigma_px: f64,
     },
+    /// Defocus: a uniform disc (the geometric circle of confusion) of radius `radius_px`,
+    /// convolved with a Gaussian of `sigma_px` (0: the pure pillbox). Rendered as the exact
+    /// box (⊗ Gaussian) pixel integrals at `supersampling²` sub-pixel offsets per pixel, combined
+    /// with the disc's exact area over each sub-pixel cell (see `board::render_defocused`).
+    Defocus {
+        /// Radius of the circle of confusion, px (`(0, 50]`).
+        radius_px: f64,
+        /// Standard deviation of an additional Gaussian PSF, px (0 = none).
+        #[serde(default)]
+        sigma_px: f64,
+        /// Sub-pixel offsets per pixel side of the disc integration (8 ..= 64).
+        #[serde(default = "default_supersampling")]
+        supersampling: u32,
+    },
 }
 
+fn default_supersampling() -> u32 {
+    DEFOCUS_SUPERSAMPLING
+}
+
+/// Default sub-pixel sampling of the defocus disc per pixel side.
+pub const DEFOCUS_SUPERSAMPLING: u32 = 8;
+
 impl Blur {
+    /// The Gaussian part of the PSF, px.
     pub(crate) fn sigma(&self) -> f64 {
         match self {
             Blur::None => 0.0,
             Blur::Gaussian { sigma_px } => *sigma_px,
+            Blur::Defocus { sigma_px, .. } => *sigma_px,
+        }
+    }
+
+    /// The defocus disc `(radius_px, supersampling)`, if any.
+    pub(crate) fn defocus(&self) -> Option<(f64, u32)> {
+        match self {
+            Blur::Defocus {
+                radius_px,
+                supersampling,
+                ..
+            } => Some((*radius_px, *supersampling)),
+            _ => None,
         }
     }
 
     pub(crate) fn validate(&self) -> Result<(), SimError> {
         let s = self.sigma();
-        if s.is_finite() && (0.0..=50.0).contains(&s) {
-            Ok(())
-        } else {
-            Err(SimError::Invalid("PSF sigma must be in 0..=50 px"))
+        if !(s.is_finite() && (0.0..=50.0).contains(&s)) {
+            return Err(SimError::Invalid("PSF sigma must be in 0..=50 px"));
         }
+        if let Some((r, n)) = self.defocus() {
+            if !(r > 0.0 && r <= 50.0) {
+                return Err(SimError::Invalid("defocus radius must be in (0, 50] px"));
+            }
+            if !(8..=64).contains(&n) {
+                return Err(SimError::Invalid("defocus supersampling must be 8..=64"));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -583,6 +625,33 @@ pub enum SpotShape {
         /// Radius of the exact-ring zone, px.
         window_radius_px: f64,
     },
+    /// Defocused Gaussian spot: a uniform disc (circle of confusion) of radius `radius_px`
+    /// convolved with a Gaussian of `sigma_px`, integrated over each pixel (closed form along
+    /// one axis, converged Gauss–Legendre along the other; see [`crate::defocus`]).
+    Defocus {
+        /// Radius of the circle of confusion, px.
+        radius_px: f64,
+        /// Standard deviation of the Gaussian part, px (> 0).
+        sigma_px: f64,
+    },
+}
+
+impl SpotShape {
+    /// The Airy pattern of a diffraction-limited circular aperture: first-zero radius
+    /// `r₀ = 1.2197 λ N / pitch` px (`N` the f-number, or focal length / aperture diameter),
+    /// from `wavelength_um`, `f_number` and `pixel_um`; exact rings within `window_radius_px`.
+    pub fn airy_from_optics(wavelength_um: f64, f_number: f64, pixel_um: f64, window_radius_px: f64) -> Self {
+        SpotShape::Airy {
+            first_zero_radius_px: airy_first_zero_px(wavelength_um, f_number, pixel_um),
+            window_radius_px,
+        }
+    }
+}
+
+/// First-zero radius of the Airy pattern, px: `(j₁,₁ / π) λ N / pitch` with `j₁,₁ = 3.8317` the
+/// first zero of `J1` (`1.2197 λ N`). `f_number = focal length / aperture diameter`.
+pub fn airy_first_zero_px(wavelength_um: f64, f_number: f64, pixel_um: f64) -> f64 {
+    crate::spot::J1_FIRST_ZERO / core::f64::consts::PI * wavelength_um * f_number / pixel_um
 }
 
 /// A further spot (a ghost reflection or a second mirror), with the main spot's shape.
@@ -664,6 +733,14 @@ impl SpotScene {
                 }
                 if !(window_radius_px > 0.0 && window_radius_px <= 4096.0) {
                     return Err(SimError::Invalid("Airy window must be in (0, 4096] px"));
+                }
+            }
+            SpotShape::Defocus { radius_px, sigma_px } => {
+                if !(radius_px > 0.0 && radius_px <= 50.0) {
+                    return Err(SimError::Invalid("defocus radius must be in (0, 50] px"));
+                }
+                if !(sigma_px >= 0.05 && sigma_px <= 100.0) {
+                    return Err(SimError::Invalid("defocused spot sigma must be in [0.05, 100] px"));
                 }
             }
         }

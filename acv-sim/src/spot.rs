@@ -3,7 +3,7 @@
 use acv_core::math::Vec3;
 use rayon::prelude::*;
 
-use crate::kernel::{gauss_legendre, phi_cdf};
+use crate::kernel::{PixelKernel, gauss_legendre, phi_cdf};
 use crate::scene::{SpotScene, SpotShape};
 use crate::{Image, SimError};
 
@@ -107,6 +107,34 @@ pub fn render_spot_electrons(scene: &SpotScene) -> Result<Image, SimError> {
                         row[x0 + i] += e * gx * gy;
                     }
                 }
+            }
+            SpotShape::Defocus { radius_px, sigma_px } => {
+                let kern = PixelKernel::new(sigma_px, 1.0);
+                let rule = crate::defocus::spot_rule();
+                let reach = radius_px + kern.radius();
+                let lo_x = (c[0] - reach).floor().max(0.0) as usize;
+                let hi_x = ((c[0] + reach).ceil().max(0.0) as usize).min(w - 1);
+                let lo_y = (c[1] - reach).floor().max(0.0) as usize;
+                let hi_y = ((c[1] + reach).ceil().max(0.0) as usize).min(h - 1);
+                if c[0] - reach > (w - 1) as f64 || c[1] - reach > (h - 1) as f64 || lo_x > hi_x || lo_y > hi_y {
+                    continue;
+                }
+                data.par_chunks_mut(w)
+                    .enumerate()
+                    .skip(lo_y)
+                    .take(hi_y - lo_y + 1)
+                    .for_each(|(y, row)| {
+                        for (x, px) in row.iter_mut().enumerate().take(hi_x + 1).skip(lo_x) {
+                            let v = crate::defocus::defocused_gaussian_pixel(
+                                &kern,
+                                radius_px,
+                                x as f64 - c[0],
+                                y as f64 - c[1],
+                                &rule,
+                            );
+                            *px += e * v;
+                        }
+                    });
             }
             SpotShape::Airy {
                 first_zero_radius_px,

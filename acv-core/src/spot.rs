@@ -1000,7 +1000,6 @@ impl<'i, 'a, P: Pixel> SpotFit<'i, 'a, P> {
             && s[3] > 0.1
             && s[3] < self.n as f64
     }
-
 }
 
 impl<P: Pixel> Problem<5> for SpotFit<'_, '_, P> {

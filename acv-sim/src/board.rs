@@ -755,7 +755,10 @@ pub fn board_pixel_defocus_reference(
     let mut pts = Vec::new();
     let mut s = 0.0;
     for p in 0..panels {
-        let (r0, r1) = (radius * p as f64 / panels as f64, radius * (p + 1) as f64 / panels as f64);
+        let (r0, r1) = (
+            radius * p as f64 / panels as f64,
+            radius * (p + 1) as f64 / panels as f64,
+        );
         for (x, w) in gx.iter().zip(&gw) {
             let rho = 0.5 * (r0 + r1) + 0.5 * (r1 - r0) * x;
             let wr = w * 0.5 * (r1 - r0) * rho;

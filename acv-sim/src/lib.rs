@@ -146,7 +146,7 @@ pub use scene::{
     SpotShape, Vignetting,
 };
 pub use sensor::expose;
-pub use spot::{render_spot_electrons, spot_centre};
+pub use spot::{render_spot_electrons, spot_centre, spot_centre_crb};
 pub use truth::{BoardTruth, CornerTruth, PoseTruth, SpotTruth, board_truth, spot_truth};
 
 /// Why a scene could not be rendered or a file not read or written.

@@ -739,7 +739,7 @@ impl SpotScene {
                 if !(radius_px > 0.0 && radius_px <= 50.0) {
                     return Err(SimError::Invalid("defocus radius must be in (0, 50] px"));
                 }
-                if !(sigma_px >= 0.05 && sigma_px <= 100.0) {
+                if !(0.05..=100.0).contains(&sigma_px) {
                     return Err(SimError::Invalid("defocused spot sigma must be in [0.05, 100] px"));
                 }
             }

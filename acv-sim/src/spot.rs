@@ -177,3 +177,60 @@ pub fn render_spot_electrons(scene: &SpotScene) -> Result<Image, SimError> {
         data,
     })
 }
+
+/// The Cramér–Rao bound of the spot centre for the scene's own rendering model (Gaussian, Airy
+/// or defocused spot), with every nuisance parameter unknown: centre `(x, y)`, the spot's
+/// electrons, its width parameter (`sigma_px`, `first_zero_radius_px` or `radius_px`) and the
+/// background level. The Fisher information `Σ ∇μ ∇μᵀ / var` is summed over every pixel of the
+/// frame, with `μ` the rendered mean electrons ([`render_spot_electrons`]; derivatives by central
+/// differences, steps 1e-3 px and 1e-3 relative) and the sensor's noise `var = μ + read² +
+/// 1/(12 gain²)` electrons² (shot noise, read noise, quantisation; the shifted-Poisson form).
+/// Returns `(σ_x, σ_y)` in px. Meant for a scene with one spot, no vignetting, not saturated.
+pub fn spot_centre_crb(scene: &SpotScene) -> Result<[f64; 2], SimError> {
+    let base = render_spot_electrons(scene)?;
+    let h = 1e-3;
+    // Central differences of the centre through the channel's zero (the spot moves with it) and of
+    // the width parameter.
+    let render_with = |f: &dyn Fn(&mut SpotScene)| -> Result<Vec<f64>, SimError> {
+        let mut s = scene.clone();
+        f(&mut s);
+        Ok(render_spot_electrons(&s)?.data)
+    };
+    let central = |plus: &dyn Fn(&mut SpotScene), minus: &dyn Fn(&mut SpotScene), step: f64| {
+        let p = render_with(plus)?;
+        let m = render_with(minus)?;
+        Ok::<Vec<f64>, SimError>(p.iter().zip(&m).map(|(a, b)| (a - b) / (2.0 * step)).collect())
+    };
+    let dx = central(
+        &|s| s.autocollimator.zero_px[0] += h,
+        &|s| s.autocollimator.zero_px[0] -= h,
+        h,
+    )?;
+    let dy = central(
+        &|s| s.autocollimator.zero_px[1] += h,
+        &|s| s.autocollimator.zero_px[1] -= h,
+        h,
+    )?;
+    let width = |s: &mut SpotScene, k: f64| match &mut s.spot {
+        SpotShape::Gaussian { sigma_px } => *sigma_px *= k,
+        SpotShape::Airy {
+            first_zero_radius_px, ..
+        } => *first_zero_radius_px *= k,
+        SpotShape::Defocus { radius_px, .. } => *radius_px *= k,
+    };
+    let dw = central(&|s| width(s, 1.0 + h), &|s| width(s, 1.0 - h), h)?;
+    let sensor = &scene.sensor;
+    let q_e2 = 1.0 / (12.0 * sensor.gain_dn_per_e * sensor.gain_dn_per_e);
+    let mut fisher = acv_core::nalgebra::SMatrix::<f64, 5, 5>::zeros();
+    let flux = scene.spot_e.max(1e-300);
+    for i in 0..base.data.len() {
+        let mu = base.data[i];
+        let var = mu + sensor.read_noise_e * sensor.read_noise_e + q_e2;
+        let g = acv_core::nalgebra::SVector::<f64, 5>::new(dx[i], dy[i], (mu - scene.background_e) / flux, dw[i], 1.0);
+        fisher += g * g.transpose() / var;
+    }
+    let cov = fisher
+        .try_inverse()
+        .ok_or(SimError::Invalid("singular Fisher information"))?;
+    Ok([cov[(0, 0)].sqrt(), cov[(1, 1)].sqrt()])
+}

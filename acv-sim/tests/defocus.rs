@@ -42,7 +42,10 @@ fn probe_pixels(scene: &BoardScene) -> Vec<(u32, u32)> {
     g.sort_by(|a, b| b.0.total_cmp(&a.0));
     let mut out: Vec<(u32, u32)> = Vec::new();
     for (_, x, y) in g {
-        if out.iter().all(|&(a, b)| (a as i64 - x as i64).abs() + (b as i64 - y as i64).abs() > 6) {
+        if out
+            .iter()
+            .all(|&(a, b)| (a as i64 - x as i64).abs() + (b as i64 - y as i64).abs() > 6)
+        {
             out.push((x, y));
         }
         if out.len() == 5 {
@@ -72,7 +75,9 @@ fn board_error(radius_px: f64, sigma_px: f64, supersampling: u32) -> f64 {
             "reference not converged at ({x}, {y}): {r} vs {r2}"
         );
         let e = (v - r2).abs() / contrast;
-        println!("R {radius_px} sigma {sigma_px} n {supersampling}: pixel ({x}, {y}) value {v:.8} ref {r2:.8} error {e:.2e}");
+        println!(
+            "R {radius_px} sigma {sigma_px} n {supersampling}: pixel ({x}, {y}) value {v:.8} ref {r2:.8} error {e:.2e}"
+        );
         worst = worst.max(e);
     }
     worst
@@ -202,7 +207,10 @@ fn defocused_spot_matches_a_polar_reference_and_keeps_the_light() {
         }
         let reference = s.spot_e * acc / (std::f64::consts::PI * radius * radius);
         let e = (img.get(x, y) - reference).abs() / peak;
-        println!("spot pixel ({x}, {y}): {} vs {reference}: {e:.1e} of the peak", img.get(x, y));
+        println!(
+            "spot pixel ({x}, {y}): {} vs {reference}: {e:.1e} of the peak",
+            img.get(x, y)
+        );
         worst = worst.max(e);
     }
     assert!(worst < 1e-9, "defocused spot error {worst} of the peak");

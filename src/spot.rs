@@ -35,7 +35,7 @@ pub struct SpotFileConfig {
     /// Boresight rotation (channel → camera) as a rotation vector, rad.
     #[serde(default)]
     pub boresight_rotation_vector_rad: Option<[f64; 3]>,
-    /// Conversion gain, DN per electron (omitted: estimated from the fit residuals).
+    /// Conversion gain, DN per electron (omitted: estimated from the spot).
     #[serde(default)]
     pub gain_dn_per_e: Option<f64>,
     /// Saturation level, DN (omitted: `2^bits − 1` of the file).
@@ -62,6 +62,19 @@ pub struct SpotFileConfig {
     /// Largest accepted reduced χ² of the fit (omitted: any).
     #[serde(default)]
     pub max_reduced_chi2: Option<f64>,
+    /// Spot model of the final fit: `"gaussian"` (default) or `"airy"`.
+    #[serde(default)]
+    pub model: Option<ModelName>,
+}
+
+/// The spot model named in a config file.
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelName {
+    /// [`acv_core::spot::SpotModel::Gaussian`].
+    Gaussian,
+    /// [`acv_core::spot::SpotModel::Airy`].
+    Airy,
 }
 
 /// Why `acv spot` produced no reading. Each message starts with the typed error's name.
@@ -124,6 +137,11 @@ fn settings(config: Option<&Path>, width: usize, height: usize) -> Result<Settin
         saturation_dn: c.saturation_dn.or(d.saturation_dn),
         gain_dn_per_e: c.gain_dn_per_e.or(d.gain_dn_per_e),
         max_reduced_chi2: c.max_reduced_chi2.unwrap_or(d.max_reduced_chi2),
+        model: match c.model {
+            Some(ModelName::Airy) => acv_core::spot::SpotModel::Airy,
+            Some(ModelName::Gaussian) => acv_core::spot::SpotModel::Gaussian,
+            None => d.model,
+        },
     };
     Ok(Settings {
         ac,
@@ -174,6 +192,10 @@ pub fn run(image: &Path, config: Option<&Path>) -> Result<Value, SpotCommandErro
         "gain_dn_per_e": spot.gain_dn_per_e,
         "gain_estimated": spot.gain_estimated,
         "sigma_gain_dn_per_e": spot.gain_sigma_dn_per_e,
+        "model": match spot.model {
+            acv_core::spot::SpotModel::Gaussian => "gaussian",
+            acv_core::spot::SpotModel::Airy => "airy",
+        },
         "reduced_chi2": spot.reduced_chi2,
         "pixels_fitted": spot.pixels_fitted,
         "autocollimator": {

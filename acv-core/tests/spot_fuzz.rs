@@ -52,6 +52,11 @@ fn any_config() -> impl Strategy<Value = SpotConfig> {
                 saturation_dn: sat,
                 gain_dn_per_e: gain,
                 max_reduced_chi2: chi,
+                model: if ts.to_bits() & 1 == 1 {
+                    acv_core::spot::SpotModel::Airy
+                } else {
+                    acv_core::spot::SpotModel::Gaussian
+                },
             }
         })
 }

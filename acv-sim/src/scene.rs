@@ -624,6 +624,12 @@ pub enum SpotShape {
         first_zero_radius_px: f64,
         /// Radius of the exact-ring zone, px.
         window_radius_px: f64,
+        /// Standard deviation of a Gaussian PSF the pattern is convolved with (aberrations,
+        /// vibration, pixel cross-talk), px; 0 (the default) = the pure Airy pattern. The
+        /// convolution is a tabulated radial profile (Hankel-type integral with `I0`), then
+        /// pixel-integrated like the pure pattern.
+        #[serde(default)]
+        sigma_px: f64,
     },
     /// Defocused Gaussian spot: a uniform disc (circle of confusion) of radius `radius_px`
     /// convolved with a Gaussian of `sigma_px`, integrated over each pixel (closed form along
@@ -644,6 +650,7 @@ impl SpotShape {
         SpotShape::Airy {
             first_zero_radius_px: airy_first_zero_px(wavelength_um, f_number, pixel_um),
             window_radius_px,
+            sigma_px: 0.0,
         }
     }
 }
@@ -727,7 +734,11 @@ impl SpotScene {
             SpotShape::Airy {
                 first_zero_radius_px,
                 window_radius_px,
+                sigma_px,
             } => {
+                if !(0.0..=50.0).contains(&sigma_px) {
+                    return Err(SimError::Invalid("Airy Gaussian sigma must be in [0, 50] px"));
+                }
                 if !(first_zero_radius_px > 0.0 && first_zero_radius_px <= 100.0) {
                     return Err(SimError::Invalid("Airy radius must be in (0, 100] px"));
                 }

@@ -139,21 +139,35 @@ pub fn render_spot_electrons(scene: &SpotScene) -> Result<Image, SimError> {
             SpotShape::Airy {
                 first_zero_radius_px,
                 window_radius_px,
+                sigma_px,
             } => {
                 let k = J1_FIRST_ZERO / first_zero_radius_px;
                 let rw = window_radius_px;
                 // Exact Airy within `rw` of the centre (decided per integration point, so the
                 // boundary is a circle in continuous coordinates), its ring average
                 // 1/(π² k r³) beyond: radially symmetric everywhere, full energy.
-                let psf = |r: f64| if r <= rw { airy(r, k) } else { airy_envelope(r, k) };
-                let reach = rw + 1.0;
+                let bare = |r: f64| if r <= rw { airy(r, k) } else { airy_envelope(r, k) };
+                let table =
+                    (sigma_px > 0.0).then(|| RadialTable::airy_gaussian(&bare, first_zero_radius_px, sigma_px, rw));
+                let psf = |r: f64| match &table {
+                    None => bare(r),
+                    Some(t) => t.eval(r, k),
+                };
+                let reach = match &table {
+                    None => rw + 1.0,
+                    Some(t) => t.r_max,
+                };
+                let far = |r: f64| match &table {
+                    None => airy_envelope(r, k),
+                    Some(t) => t.eval(r, k),
+                };
                 data.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
                     let dy = y as f64 - c[1];
                     for (x, px) in row.iter_mut().enumerate() {
                         let dx = x as f64 - c[0];
                         let rc = (dx * dx + dy * dy).sqrt();
                         let v = if rc > reach {
-                            airy_envelope(rc, k)
+                            far(rc)
                         } else {
                             let mut s = 0.0;
                             for (yi, wy) in glx.iter().zip(&glw) {
@@ -176,6 +190,100 @@ pub fn render_spot_electrons(scene: &SpotScene) -> Result<Image, SimError> {
         height: cam.height,
         data,
     })
+}
+
+/// `e^{−x} I0(x)` for `x ≥ 0`: power series up to 20, the asymptotic series beyond (both to
+/// about 1e-15 relative).
+pub fn bessel_i0e(x: f64) -> f64 {
+    if x <= 20.0 {
+        let q = 0.25 * x * x;
+        let (mut term, mut sum) = (1.0, 1.0);
+        let mut m = 1.0;
+        while term > 1e-17 * sum {
+            term *= q / (m * m);
+            sum += term;
+            m += 1.0;
+        }
+        sum * (-x).exp()
+    } else {
+        // 1/√(2πx) Σ ((2m−1)!!)² / (m! (8x)^m)
+        let (mut term, mut sum) = (1.0, 1.0);
+        for m in 1..40 {
+            let mf = m as f64;
+            term *= (2.0 * mf - 1.0) * (2.0 * mf - 1.0) / (mf * 8.0 * x);
+            sum += term;
+            if term < 1e-17 * sum {
+                break;
+            }
+        }
+        sum / (2.0 * core::f64::consts::PI * x).sqrt()
+    }
+}
+
+/// The radial profile of the (windowed) Airy PSF convolved with a circular Gaussian,
+/// `h(r) = ∫₀^∞ ρ A(ρ) σ⁻² exp(−(r−ρ)²/2σ²) I0e(rρ/σ²) dρ`, tabulated on `[0, r_max]` with
+/// 4-point Lagrange interpolation; beyond `r_max` the Gaussian-smoothed envelope
+/// `(1 + 9σ²/2r²) / (π² k r³)` (the envelope's Laplacian term).
+struct RadialTable {
+    step: f64,
+    values: Vec<f64>,
+    r_max: f64,
+    sigma: f64,
+}
+
+impl RadialTable {
+    fn airy_gaussian(psf: &(dyn Fn(f64) -> f64 + Sync), r0: f64, sigma: f64, rw: f64) -> Self {
+        let r_max = rw + 8.0 * sigma + 1.5;
+        let step = sigma.min(0.25 * r0) / 32.0;
+        let count = (r_max / step).ceil() as usize + 3;
+        let (gx, gw) = gauss_legendre(8);
+        let panel = (0.5 * sigma).min(r0 / 8.0);
+        let values = (0..count)
+            .into_par_iter()
+            .map(|i| {
+                let r = i as f64 * step;
+                let (lo, hi) = ((r - 8.5 * sigma).max(0.0), r + 8.5 * sigma);
+                let np = ((hi - lo) / panel).ceil().max(1.0) as usize;
+                let h = (hi - lo) / np as f64;
+                let mut acc = 0.0;
+                for p in 0..np {
+                    let c = lo + (p as f64 + 0.5) * h;
+                    for (z, w) in gx.iter().zip(&gw) {
+                        let rho = c + 0.5 * h * z;
+                        let d = (r - rho) / sigma;
+                        acc +=
+                            w * 0.5 * h * rho * psf(rho) * (-0.5 * d * d).exp() * bessel_i0e(r * rho / (sigma * sigma));
+                    }
+                }
+                acc / (sigma * sigma)
+            })
+            .collect();
+        RadialTable {
+            step,
+            values,
+            r_max,
+            sigma,
+        }
+    }
+
+    fn eval(&self, r: f64, k: f64) -> f64 {
+        if r > self.r_max {
+            return (1.0 + 4.5 * self.sigma * self.sigma / (r * r)) * airy_envelope(r, k);
+        }
+        let x = r / self.step;
+        let i = (x.floor() as usize).max(1).min(self.values.len() - 3);
+        let t = x - i as f64;
+        let (a, b, c, d) = (
+            self.values[i - 1],
+            self.values[i],
+            self.values[i + 1],
+            self.values[i + 2],
+        );
+        // Lagrange through t = −1, 0, 1, 2.
+        -a * t * (t - 1.0) * (t - 2.0) / 6.0 + b * (t + 1.0) * (t - 1.0) * (t - 2.0) / 2.0
+            - c * (t + 1.0) * t * (t - 2.0) / 2.0
+            + d * (t + 1.0) * t * (t - 1.0) / 6.0
+    }
 }
 
 /// The Cramér–Rao bound of the spot centre for the scene's own rendering model (Gaussian, Airy

@@ -316,6 +316,7 @@ fn spot_centroid_equals_truth() {
         SpotShape::Airy {
             first_zero_radius_px: 2.4,
             window_radius_px: 80.0,
+            sigma_px: 0.0,
         },
     ] {
         s.spot = shape.clone();

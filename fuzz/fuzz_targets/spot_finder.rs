@@ -36,6 +36,11 @@ fn config(r: &mut Reader<'_>) -> SpotConfig {
         } else {
             f64::INFINITY
         },
+        model: if flags & 16 != 0 {
+            acv_core::spot::SpotModel::Airy
+        } else {
+            acv_core::spot::SpotModel::Gaussian
+        },
     }
 }
 

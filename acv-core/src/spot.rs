@@ -1395,7 +1395,8 @@ pub fn find_spot<P: Pixel>(img: &ImageView<'_, P>, cfg: &SpotConfig) -> Result<S
     }
     let gain = match cfg.gain_dn_per_e {
         Some(g) => g,
-        None => estimate_gain(&mut fit, &r1.state).gain,
+        // Two rounds suffice for the weights of the next solve.
+        None => estimate_gain(&mut fit, &r1.state, 2).gain,
     };
     fit.set_weights(&r1.state, gain);
     let mut r2 = lm::solve(&fit, r1.state, &opts);
@@ -1436,7 +1437,7 @@ pub fn find_spot<P: Pixel>(img: &ImageView<'_, P>, cfg: &SpotConfig) -> Result<S
     let (gain, gain_sigma, gain_estimated) = match cfg.gain_dn_per_e {
         Some(g) => (g, 0.0, false),
         None => {
-            let e = estimate_gain(&mut fit, &s);
+            let e = estimate_gain(&mut fit, &s, 4);
             (e.gain, e.sigma, true)
         }
     };
@@ -1610,7 +1611,7 @@ struct GainEstimate {
 /// (b) raw residuals also contain any *model error*, which a gain fitted to them absorbs, so the
 /// χ² test could not see two merged spots without a configured gain. Pair differences cancel
 /// every symmetric model error, so the gain stays the sensor's and the χ² keeps its power.
-fn estimate_gain<P: Pixel>(fit: &mut SpotFit<'_, '_, P>, s: &State) -> GainEstimate {
+fn estimate_gain<P: Pixel>(fit: &mut SpotFit<'_, '_, P>, s: &State, iterations: usize) -> GainEstimate {
     let n = fit.n;
     let px = Profile::<MAX_FIT_SIDE>::new(fit.x0 as f64, n, s[0], s[3]);
     let py = Profile::<MAX_FIT_SIDE>::new(fit.y0 as f64, n, s[1], s[3]);
@@ -1665,7 +1666,7 @@ fn estimate_gain<P: Pixel>(fit: &mut SpotFit<'_, '_, P>, s: &State) -> GainEstim
     };
     let mut est = GainEstimate { gain: 0.0, sigma: 0.0 };
     let mut a_bg = bg2;
-    for _ in 0..4 {
+    for _ in 0..iterations {
         fit.set_weights(s, est.gain);
         let Ok(ne) = lm::normal_equations(&*fit, s, Loss::Squared) else {
             break;

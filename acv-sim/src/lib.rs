@@ -98,16 +98,17 @@
 //! the test's locally-straight edge model, not of the renderer).
 //!
 //! Not modelled: a PSF that varies over the field, diffraction and aberrations on the board
-//! frame other than distortion, pixel cross-talk or fill factor < 1, defocus (pillbox) PSF
-//! (not implemented yet: it would plug into the same Green's machinery through a tabulated 2-D
-//! antiderivative of the disc ⊗ Gaussian ⊗ box kernel).
+//! frame other than distortion, pixel cross-talk or fill factor < 1. Defocus (a pillbox,
+//! optionally ⊗ Gaussian, [`Blur::Defocus`]) is the disc average of this exact pixel response
+//! over `n × n` sub-pixel offsets with exact disc areas per cell (see [`defocus`]).
 //!
 //! ## Spots
 //! The spot centre is `Autocollimator::spot_from_normal` of the mirror normal. A Gaussian spot
 //! is integrated over each pixel exactly (products of `Φ` differences); an Airy spot
 //! `(2 J1(x)/x)²` by 8×8 Gauss–Legendre points per pixel, exactly within `window_radius_px` and
 //! by its ring average `4/(π x³)` beyond (so the energy is complete and the profile radially
-//! symmetric). Vignetting scales each spot's total by the factor at its centre (all of the
+//! symmetric), optionally convolved with a Gaussian through a tabulated radial profile; a
+//! defocused Gaussian spot ([`SpotShape::Defocus`]) in closed form along one axis. Vignetting scales each spot's total by the factor at its centre (all of the
 //! spot's light comes from one field angle) and the background per pixel. Noise-free centroids
 //! equal the truth to 1e-12 px (Gaussian) and 1.5e-6 px (Airy).
 //!

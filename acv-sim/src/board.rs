@@ -728,7 +728,9 @@ pub fn board_pixel_reference(
 }
 
 /// Like [`board_pixel_reference`] but with the renderer's default quadrature (what
-/// [`render_board_electrons`] computes at that pixel, before exposure and vignetting).
+/// [`render_board_electrons`] computes at that pixel, before exposure and vignetting). For a
+/// [`crate::Blur::Defocus`] scene both give the box ⊗ Gaussian value without the disc (one
+/// sample of the disc average; [`board_pixel_defocus_reference`] gives the defocused value).
 pub fn board_pixel(scene: &BoardScene, u: f64, v: f64) -> Result<f64, SimError> {
     let r = BoardRenderer::new(scene)?;
     Ok(r.pixel(scene.background, u, v))

@@ -53,8 +53,11 @@
 //!
 //! ([`NoiseModel::variance_dn2`]). For estimation the finder measures `σ_bg² = var(background)`
 //! directly (it contains the read noise, the background's shot noise and quantisation) and adds
-//! `gain · s` for the spot signal `s`; the gain (DN per electron) is configured, or estimated
-//! from the fit residuals when unknown.
+//! `gain · s` for the spot signal `s`; the gain (DN per electron) is configured, or, when unknown,
+//! estimated from the spot itself by the photon-transfer relation on differences of
+//! point-symmetric pixel pairs (corrected for the noise the fit absorbs; see `estimate_gain`),
+//! which is blind to any symmetric model error, so the χ² test keeps its power without a
+//! configured gain.
 //!
 //! [`gaussian_spot_crb`] computes the bound for a pixel-integrated Gaussian spot on a constant
 //! background. The per-pixel mean is
@@ -80,7 +83,8 @@
 //! of at most [`MAX_SEARCH_SIDE`] px; at most [`MAX_REGIONS`] above-threshold regions per frame
 //! and [`MAX_RUNS`] runs per row (a cluttered frame is refused with
 //! [`SpotError::TooManyRegions`]; use a region of interest). Two spots whose footprints touch
-//! merge into one region; with the gain configured, [`SpotConfig::max_reduced_chi2`] catches them.
+//! merge into one region; [`SpotConfig::max_reduced_chi2`] catches them, with the gain configured
+//! or estimated.
 //! [`find_spot`] needs about 12 kB of stack (the region tables and the fit's profiles, never at
 //! the same time); [`gaussian_spot_crb`], an analysis tool, about 20 kB.
 
@@ -786,6 +790,26 @@ pub struct SpotConfig {
     /// Refuse a fit whose `χ²/(n − 5)` is larger ([`SpotError::BadFit`]); infinity to accept
     /// any (the default, since a real spot is only approximately Gaussian).
     pub max_reduced_chi2: f64,
+    /// The spot model of the final fit: [`SpotModel::Gaussian`] (the default) or
+    /// [`SpotModel::Airy`] for a diffraction-limited spot.
+    pub model: SpotModel,
+}
+
+/// The model whose pixel integrals [`find_spot`] fits to the spot.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum SpotModel {
+    /// Circular Gaussian (centre, flux, σ, background), exact `erf` pixel integrals, separable:
+    /// fast, and efficient for a Gaussian-like spot. On an Airy spot (r₀ = 1.8 px) it is still
+    /// within 1.12× of the Airy bound, but shifts the centre by up to ~0.005 px at sub-pixel
+    /// phases between 0 and ½ (the model's misfit is not symmetric about the pixel grid there).
+    #[default]
+    Gaussian,
+    /// Airy pattern `(k²/4π)(2 J1(k r)/(k r))²`, `k = 3.8317 / r₀` (centre, flux, first-zero
+    /// radius `r₀`, background), integrated over each pixel by 4 × 4 Gauss–Legendre points
+    /// (accurate to ~1e-5 of the peak for r₀ ≥ 1.5 px), fitted after the Gaussian fit and
+    /// started from it over a window of at least `± 3 r₀`. About 20× the Gaussian fit's cost.
+    Airy,
 }
 
 impl Default for SpotConfig {
@@ -800,6 +824,7 @@ impl Default for SpotConfig {
             saturation_dn: None,
             gain_dn_per_e: None,
             max_reduced_chi2: f64::INFINITY,
+            model: SpotModel::Gaussian,
         }
     }
 }
@@ -838,11 +863,13 @@ pub struct Spot {
     pub cov_xy_px2: f64,
     /// Variance of `y`, px².
     pub var_y_px2: f64,
-    /// Width: the fitted Gaussian's standard deviation, px.
+    /// Width, px: the fitted Gaussian's standard deviation, or for [`SpotModel::Airy`] the
+    /// fitted first-zero radius `r₀`.
     pub width_px: f64,
     /// Integrated signal above the local background, DN.
     pub flux_dn: f64,
-    /// Peak of the fitted Gaussian above the local background, `flux / (2π σ²)`, DN.
+    /// Peak of the fitted PSF above the local background, DN: `flux / (2π σ²)` (Gaussian) or
+    /// `flux · k² / 4π` (Airy).
     pub peak_dn: f64,
     /// Local background from the fit, DN.
     pub background_dn: f64,
@@ -856,14 +883,21 @@ pub struct Spot {
     pub snr: f64,
     /// Gain used for the weights, DN per electron.
     pub gain_dn_per_e: f64,
-    /// Whether that gain was estimated from the residuals (not configured).
+    /// Standard uncertainty of an estimated gain, DN per electron (0 when configured). The
+    /// centre's reported variance scales about linearly with the gain in the shot-noise limit,
+    /// so its relative uncertainty is up to this relative uncertainty.
+    pub gain_sigma_dn_per_e: f64,
+    /// Whether that gain was estimated from the spot (point-symmetric pixel pairs, not
+    /// configured).
     pub gain_estimated: bool,
     /// `χ² / (n − 5)` of the weighted fit (≈ 1 when the noise model and the Gaussian hold).
     pub reduced_chi2: f64,
     /// Pixels in the fit window.
     pub pixels_fitted: u32,
-    /// Levenberg–Marquardt iterations, both solves.
+    /// Levenberg–Marquardt iterations, all solves.
     pub iterations: u32,
+    /// The model that gave the centre.
+    pub model: SpotModel,
 }
 
 impl Spot {
@@ -991,23 +1025,6 @@ impl<'i, 'a, P: Pixel> SpotFit<'i, 'a, P> {
             && s[3] > 0.1
             && s[3] < self.n as f64
     }
-
-    /// Visit every pixel with its raw residual `data − model` and its signal `F gx gy`.
-    fn for_each_residual(&self, s: &State, mut f: impl FnMut(f64, f64, f64)) {
-        let px = Profile::<MAX_FIT_SIDE>::new(self.x0 as f64, self.n, s[0], s[3]);
-        let py = Profile::<MAX_FIT_SIDE>::new(self.y0 as f64, self.n, s[1], s[3]);
-        for j in 0..self.n {
-            let row = self.img.row(self.y0 + j);
-            let Some(row) = row.get(self.x0..self.x0 + self.n) else {
-                return;
-            };
-            for (i, v) in row.iter().enumerate() {
-                let sig = s[2] * px.g[i] * py.g[j];
-                let var = self.noise_var + self.gain * (self.wflux * self.wx[i] * self.wy[j]).max(0.0);
-                f(v.to_f64() - sig - s[4], sig, var);
-            }
-        }
-    }
 }
 
 impl<P: Pixel> Problem<5> for SpotFit<'_, '_, P> {
@@ -1050,6 +1067,235 @@ impl<P: Pixel> Problem<5> for SpotFit<'_, '_, P> {
     fn retract(&self, s: &State, delta: &SVector<f64, 5>) -> State {
         s + delta
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The Airy model
+
+/// First zero of `J1`: the Airy pattern's first dark ring is at `k r = 3.8317`.
+pub const AIRY_J1_ZERO: f64 = 3.831_705_970_207_512;
+
+/// 4-point Gauss–Legendre nodes and weights on `[-1, 1]`.
+const GL4_X: [f64; 4] = [
+    -0.861_136_311_594_052_6,
+    -0.339_981_043_584_856_3,
+    0.339_981_043_584_856_3,
+    0.861_136_311_594_052_6,
+];
+const GL4_W: [f64; 4] = [
+    0.347_854_845_137_453_9,
+    0.652_145_154_862_546_1,
+    0.652_145_154_862_546_1,
+    0.347_854_845_137_453_9,
+];
+
+/// `f(u) = 2 J1(u)/u` and `g(u) = f'(u)/u = −2 J2(u)/u²`, accurate near 0.
+#[inline]
+fn airy_f_g(u: f64) -> (f64, f64) {
+    if u < 0.05 {
+        let u2 = u * u;
+        let f = 1.0 - u2 / 8.0 * (1.0 - u2 / 24.0 * (1.0 - u2 / 48.0));
+        // J2(u) = (u²/8)(1 − u²/12 + u⁴/384 − u⁶/23040 …)
+        let g = -0.25 * (1.0 - u2 / 12.0 * (1.0 - u2 / 32.0 * (1.0 - u2 / 60.0)));
+        (f, g)
+    } else {
+        let j1 = libm::j1(u);
+        let j0 = libm::j0(u);
+        let f = 2.0 * j1 / u;
+        let j2 = f - j0;
+        (f, -2.0 * j2 / (u * u))
+    }
+}
+
+/// A circular Airy spot integrated over square pixels, on a constant background.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct AirySpot {
+    /// Centre, px.
+    pub x_px: f64,
+    /// Centre, px.
+    pub y_px: f64,
+    /// Integrated signal above the background, DN.
+    pub flux_dn: f64,
+    /// Radius of the first dark ring, px (`1.2197 λ N / pitch`).
+    pub first_zero_radius_px: f64,
+    /// Background, DN.
+    pub background_dn: f64,
+}
+
+impl AirySpot {
+    /// Expected value of the pixel centred at `(x, y)`, DN (the model [`SpotModel::Airy`]
+    /// fits).
+    pub fn pixel_mean(&self, x: f64, y: f64) -> f64 {
+        let k = AIRY_J1_ZERO / self.first_zero_radius_px;
+        self.background_dn + self.flux_dn * airy_pixel(x - self.x_px, y - self.y_px, k).0
+    }
+}
+
+/// The normalised Airy PSF integrated over the pixel whose centre is `(dx, dy)` from the spot
+/// centre, and its derivatives `(∂/∂x₀, ∂/∂y₀, ∂/∂k)` (x₀, y₀ the spot centre).
+#[inline]
+fn airy_pixel(dx: f64, dy: f64, k: f64) -> (f64, f64, f64, f64) {
+    let c = k * k / (4.0 * core::f64::consts::PI);
+    let c4 = k * k * k * k / (2.0 * core::f64::consts::PI);
+    let (mut p, mut px, mut py, mut pk) = (0.0, 0.0, 0.0, 0.0);
+    for (yb, wy) in GL4_X.iter().zip(&GL4_W) {
+        let y = dy + 0.5 * yb;
+        for (xa, wx) in GL4_X.iter().zip(&GL4_W) {
+            let x = dx + 0.5 * xa;
+            let r2 = x * x + y * y;
+            let u = k * sqrt(r2);
+            let (f, g) = airy_f_g(u);
+            let w = 0.25 * wx * wy;
+            p += w * c * f * f;
+            // ∂A/∂x₀ = −∂A/∂x = −(k⁴/2π) f g x;  ∂A/∂k = (k/2π) f² + (k³ r²/2π) f g.
+            let fg = f * g;
+            px -= w * c4 * fg * x;
+            py -= w * c4 * fg * y;
+            pk += w * (k / (2.0 * core::f64::consts::PI) * f * f + k * k * k * r2 / (2.0 * core::f64::consts::PI) * fg);
+        }
+    }
+    (p, px, py, pk)
+}
+
+/// The weighted ML fit of the pixel-integrated Airy model (state: x, y, flux, r₀, background),
+/// with the shot-noise weights taken from a fixed Airy state.
+struct AiryFit<'i, 'a, P: Pixel> {
+    img: &'i ImageView<'a, P>,
+    x0: usize,
+    y0: usize,
+    n: usize,
+    noise_var: f64,
+    gain: f64,
+    weight_state: State,
+}
+
+impl<P: Pixel> AiryFit<'_, '_, P> {
+    fn valid(&self, s: &State) -> bool {
+        let lo_x = self.x0 as f64 - 0.5;
+        let lo_y = self.y0 as f64 - 0.5;
+        let hi = self.n as f64;
+        s.iter().all(|v| v.is_finite())
+            && s[0] > lo_x
+            && s[0] < lo_x + hi
+            && s[1] > lo_y
+            && s[1] < lo_y + hi
+            && s[2] > 0.0
+            && s[3] > 0.3
+            && s[3] < self.n as f64
+    }
+
+    /// Shot-noise signal of the weights at pixel `(i, j)` of the window (a 2 × 2-point rule is
+    /// ample for a weight).
+    fn weight_signal(&self, i: usize, j: usize) -> f64 {
+        let w = &self.weight_state;
+        let k = AIRY_J1_ZERO / w[3];
+        let (dx, dy) = ((self.x0 + i) as f64 - w[0], (self.y0 + j) as f64 - w[1]);
+        let c = k * k / (4.0 * core::f64::consts::PI);
+        let h = 0.288_675_134_594_812_9; // 1/(2√3): the 2-point rule on [−½, ½]
+        let mut p = 0.0;
+        for (a, b) in [(-h, -h), (h, -h), (-h, h), (h, h)] {
+            let (f, _) = airy_f_g(k * sqrt((dx + a) * (dx + a) + (dy + b) * (dy + b)));
+            p += 0.25 * c * f * f;
+        }
+        (w[2] * p).max(0.0)
+    }
+}
+
+impl<P: Pixel> Problem<5> for AiryFit<'_, '_, P> {
+    type State = State;
+
+    fn evaluate(&self, s: &State, acc: &mut Accumulator<5>) -> Result<(), InvalidState> {
+        if !self.valid(s) {
+            return Err(InvalidState);
+        }
+        let (f, b) = (s[2], s[4]);
+        let k = AIRY_J1_ZERO / s[3];
+        let dk_dr0 = -k / s[3];
+        let want_j = acc.want_jacobian();
+        for j in 0..self.n {
+            let row = self.img.row(self.y0 + j);
+            let row = row.get(self.x0..self.x0 + self.n).ok_or(InvalidState)?;
+            let dy = (self.y0 + j) as f64 - s[1];
+            for (i, v) in row.iter().enumerate() {
+                let dx = (self.x0 + i) as f64 - s[0];
+                let (p, px, py, pk) = airy_pixel(dx, dy, k);
+                let var = self.noise_var + self.gain * self.weight_signal(i, j);
+                let w = 1.0 / sqrt(var);
+                let r = SVector::<f64, 1>::new((f * p + b - v.to_f64()) * w);
+                if want_j {
+                    let jac = SMatrix::<f64, 1, 5>::new(f * px * w, f * py * w, p * w, f * pk * dk_dr0 * w, w);
+                    acc.push(&r, &jac);
+                } else {
+                    acc.push_residual(&r);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn retract(&self, s: &State, delta: &SVector<f64, 5>) -> State {
+        s + delta
+    }
+}
+
+/// The Airy fit after the Gaussian one: window of at least `± 3 r₀` where the frame allows it
+/// (else the Gaussian window), two weighted solves (weights from the start, then from the first
+/// solution), and the normal equations at the result. Returns the state, its covariance, the
+/// cost `χ²/2`, the window side and the iterations.
+#[allow(clippy::type_complexity)]
+fn airy_stage<P: Pixel>(
+    img: &ImageView<'_, P>,
+    gfit: &SpotFit<'_, '_, P>,
+    g: &State,
+    gain: f64,
+    saturation: u32,
+    opts: &LmOptions,
+) -> Result<(State, SMatrix<f64, 5, 5>, f64, usize, u32), SpotError> {
+    // The pixel-integrated Gaussian closest to an Airy pattern has σ ≈ 0.3437 r₀
+    // (0.42 λN / 1.22 λN).
+    let r0 = g[3] / 0.3437;
+    let start = State::new(g[0], g[1], g[2], r0, g[4]);
+    let max_h = (MAX_FIT_SIDE - 1) / 2;
+    let h_want = libm::ceil(3.0 * r0).max(((gfit.n - 1) / 2) as f64);
+    let (cx, cy) = (libm::round(g[0]), libm::round(g[1]));
+    let mut win = (gfit.x0, gfit.y0, gfit.n);
+    if h_want <= max_h as f64 {
+        let h = h_want as usize;
+        let inside = cx - h as f64 >= 0.0
+            && cy - h as f64 >= 0.0
+            && cx + (h as f64) < img.width() as f64
+            && cy + (h as f64) < img.height() as f64;
+        if inside {
+            let cand = (cx as usize - h, cy as usize - h, 2 * h + 1);
+            if count_saturated(img, Roi::new(cand.0, cand.1, cand.2, cand.2), saturation) == 0 {
+                win = cand;
+            }
+        }
+    }
+    let mut fit = AiryFit {
+        img,
+        x0: win.0,
+        y0: win.1,
+        n: win.2,
+        noise_var: gfit.noise_var,
+        gain,
+        weight_state: start,
+    };
+    let r1 = lm::solve(&fit, start, opts);
+    if !(r1.termination.converged() || r1.termination == lm::Termination::IterationLimit) || !fit.valid(&r1.state) {
+        return Err(SpotError::FitFailed);
+    }
+    fit.weight_state = r1.state;
+    let r2 = lm::solve(&fit, r1.state, opts);
+    if !r2.termination.converged() || !fit.valid(&r2.state) {
+        return Err(SpotError::FitFailed);
+    }
+    let s = r2.state;
+    fit.weight_state = s;
+    let ne = lm::normal_equations(&fit, &s, Loss::Squared).map_err(|_| SpotError::FitFailed)?;
+    let cov = ne.jtj().cholesky().ok_or(SpotError::FitFailed)?.inverse();
+    Ok((s, cov, ne.cost(), fit.n, r1.iterations + r2.iterations))
 }
 
 fn touches_border<P: Pixel>(r: &Region, img: &ImageView<'_, P>, row_step: usize) -> bool {
@@ -1147,9 +1393,10 @@ pub fn find_spot<P: Pixel>(img: &ImageView<'_, P>, cfg: &SpotConfig) -> Result<S
     if !(r1.termination.converged() || r1.termination == lm::Termination::IterationLimit) || !fit.valid(&r1.state) {
         return Err(SpotError::FitFailed);
     }
-    let (gain, gain_estimated) = match cfg.gain_dn_per_e {
-        Some(g) => (g, false),
-        None => (estimate_gain(&fit, &r1.state), true),
+    let gain = match cfg.gain_dn_per_e {
+        Some(g) => g,
+        // Two rounds suffice for the weights of the next solve.
+        None => estimate_gain(&mut fit, &r1.state, 2).gain,
     };
     fit.set_weights(&r1.state, gain);
     let mut r2 = lm::solve(&fit, r1.state, &opts);
@@ -1185,19 +1432,45 @@ pub fn find_spot<P: Pixel>(img: &ImageView<'_, P>, cfg: &SpotConfig) -> Result<S
         }
     }
     let s = r2.state;
-    fit.set_weights(&s, gain);
-    let ne = lm::normal_equations(&fit, &s, Loss::Squared).map_err(|_| SpotError::FitFailed)?;
-    let cov = ne.jtj().cholesky().ok_or(SpotError::FitFailed)?.inverse();
+    // With the gain unknown, measure it again at the final solution and window (the first
+    // estimate only had to be good enough for the weights of the last solve).
+    let (gain, gain_sigma, gain_estimated) = match cfg.gain_dn_per_e {
+        Some(g) => (g, 0.0, false),
+        None => {
+            let e = estimate_gain(&mut fit, &s, 4);
+            (e.gain, e.sigma, true)
+        }
+    };
+    let mut iterations = r1.iterations + r2.iterations;
+    let (s, cov, cost, pixels, peak_dn) = match cfg.model {
+        SpotModel::Gaussian => {
+            fit.set_weights(&s, gain);
+            let ne = lm::normal_equations(&fit, &s, Loss::Squared).map_err(|_| SpotError::FitFailed)?;
+            let cov = ne.jtj().cholesky().ok_or(SpotError::FitFailed)?.inverse();
+            let peak = s[2] / (2.0 * core::f64::consts::PI * s[3] * s[3]);
+            (s, cov, ne.cost(), (fit.n * fit.n) as u32, peak)
+        }
+        SpotModel::Airy => {
+            let (a, cov, cost, n, it) = airy_stage(img, &fit, &s, gain, saturation, &opts)?;
+            iterations += it;
+            let k = AIRY_J1_ZERO / a[3];
+            (
+                a,
+                cov,
+                cost,
+                (n * n) as u32,
+                a[2] * k * k / (4.0 * core::f64::consts::PI),
+            )
+        }
+    };
     if !cov.iter().all(|v| v.is_finite()) || cov[(0, 0)] <= 0.0 || cov[(1, 1)] <= 0.0 {
         return Err(SpotError::FitFailed);
     }
-    let pixels = (fit.n * fit.n) as u32;
-    let reduced_chi2 = 2.0 * ne.cost() / (pixels as f64 - 5.0);
+    let reduced_chi2 = 2.0 * cost / (pixels as f64 - 5.0);
     if reduced_chi2 > cfg.max_reduced_chi2 {
         return Err(SpotError::BadFit { reduced_chi2 });
     }
     let (ox, oy) = img.origin();
-    let peak_dn = s[2] / (2.0 * core::f64::consts::PI * s[3] * s[3]);
     Ok(Spot {
         x_px: s[0] + ox as f64,
         y_px: s[1] + oy as f64,
@@ -1213,10 +1486,12 @@ pub fn find_spot<P: Pixel>(img: &ImageView<'_, P>, cfg: &SpotConfig) -> Result<S
         threshold_dn: threshold as f64,
         snr: peak_dn / bg.noise_dn,
         gain_dn_per_e: gain,
+        gain_sigma_dn_per_e: gain_sigma,
         gain_estimated,
         reduced_chi2,
         pixels_fitted: pixels,
-        iterations: r1.iterations + r2.iterations,
+        iterations,
+        model: cfg.model,
     })
 }
 
@@ -1296,18 +1571,132 @@ fn fine_stage<P: Pixel>(
     Ok(main)
 }
 
-/// Shot-noise gain from the residuals of a fit: least squares of `r² − σ_bg² = g · s` over the
-/// window (`s` the spot signal), clamped at zero.
-fn estimate_gain<P: Pixel>(fit: &SpotFit<'_, '_, P>, s: &State) -> f64 {
-    let (mut num, mut den) = (0.0, 0.0);
-    fit.for_each_residual(s, |r, sig, _| {
-        if sig > 0.0 {
-            num += sig * (r * r - fit.noise_var);
-            den += sig * sig;
+/// A shot-noise gain estimated from the spot itself, with its standard uncertainty.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct GainEstimate {
+    gain: f64,
+    sigma: f64,
+}
+
+/// Shot-noise gain from the photon-transfer relation inside the fit window, measured on
+/// differences of **point-symmetric pixel pairs**.
+///
+/// Any centrosymmetric spot (Gaussian, Airy, a defocus disc, two merged spots of equal flux, an
+/// elongated spot) has equal means at `p` and its mirror image `p' = 2m − p` through the centre.
+/// With `m` the centre rounded to the nearest half pixel (so that `p'` is a pixel centre) and the
+/// fitted model's own difference `μ_p − μ_p'` subtracted (it accounts for the sub-pixel offset of
+/// `m` from the centre), the pair residual `d = r_p − r_p'` is zero-mean whatever the exact
+/// profile is, and
+///
+/// ```text
+/// E[d²] = 2 σ_bg² + g (s_p + s_p') − Δᵀ C Δ,        Δ = J_p − J_p'
+/// ```
+///
+/// with `s` the spot signal, `J` the model Jacobian and `C` the fit's covariance: the last term
+/// is the part of the noise the fit absorbed (leverage; here only the two centre parameters,
+/// since the symmetric ones cancel in `Δ`). `g` is the generalised-least-squares solution of
+/// that linear relation with weights `1 / (2 E[d²]²)` (iterated, since `C` and the weights
+/// depend on `g`), with the intercept `2 σ_bg²` fitted too (the window's own background
+/// variance: the frame-wide robust estimate is a few per cent high when the spot covers a
+/// visible fraction of a small view, or at sub-DN noise where quantisation dominates, and with a
+/// weak shot signal such an offset biases `g` by ten per cent). Its uncertainty is the
+/// asymptotic `√(M⁻¹)₁₁` of those normal equations `M`: it leaves out that the weights come from
+/// the same frame, and is measured 8–12 % below the observed scatter of `g` (whose relative
+/// standard deviation is 30–80 % from one spot; `acv-sim/tests/spot_gain.rs`).
+///
+/// Why not the raw residuals (the earlier estimator): (a) a fit absorbs noise where its
+/// leverage is, and for a spot that is exactly the few bright pixels that dominate a regression
+/// on the signal, so `E[r²] = var · (1 − h)` with `h` up to ~0.5 there; uncorrected, that gave
+/// 0.22 DN/e⁻ instead of 0.38 on the full fixture and a `sigma_px` about 22 % too small;
+/// (b) raw residuals also contain any *model error*, which a gain fitted to them absorbs, so the
+/// χ² test could not see two merged spots without a configured gain. Pair differences cancel
+/// every symmetric model error, so the gain stays the sensor's and the χ² keeps its power.
+fn estimate_gain<P: Pixel>(fit: &mut SpotFit<'_, '_, P>, s: &State, iterations: usize) -> GainEstimate {
+    let n = fit.n;
+    let px = Profile::<MAX_FIT_SIDE>::new(fit.x0 as f64, n, s[0], s[3]);
+    let py = Profile::<MAX_FIT_SIDE>::new(fit.y0 as f64, n, s[1], s[3]);
+    let (f, b) = (s[2], s[4]);
+    // Twice the mirror centre, in window coordinates (an integer: the mirror is on the
+    // half-pixel grid).
+    let m2x = libm::round(2.0 * (s[0] - fit.x0 as f64)) as i64;
+    let m2y = libm::round(2.0 * (s[1] - fit.y0 as f64)) as i64;
+    let bg2 = 2.0 * fit.noise_var;
+    let jac = |i: usize, j: usize| {
+        SVector::<f64, 5>::new(
+            f * px.dc[i] * py.g[j],
+            f * px.g[i] * py.dc[j],
+            px.g[i] * py.g[j],
+            f * (px.ds[i] * py.g[j] + px.g[i] * py.ds[j]),
+            1.0,
+        )
+    };
+    let (img, wx0, wy0) = (fit.img, fit.x0, fit.y0);
+    let value = |i: usize, j: usize| -> Option<f64> { img.row(wy0 + j).get(wx0 + i).map(|v| v.to_f64()) };
+    // Visit every point-symmetric pair with `(x, y, w)` for the relation `y = a + g x`, with the
+    // weights of the current `(a, g)` and the fit covariance `cov`.
+    let pairs = |a_bg: f64, g: f64, cov: &SMatrix<f64, 5, 5>, visit: &mut dyn FnMut(f64, f64, f64)| {
+        for j in 0..n {
+            let jp = m2y - j as i64;
+            if jp < 0 || jp >= n as i64 {
+                continue;
+            }
+            let jp = jp as usize;
+            for i in 0..n {
+                let ip = m2x - i as i64;
+                if ip < 0 || ip >= n as i64 {
+                    continue;
+                }
+                let ip = ip as usize;
+                // Each unordered pair once; the self-pair (the mirror pixel) carries nothing.
+                if (jp, ip) <= (j, i) {
+                    continue;
+                }
+                let (Some(va), Some(vb)) = (value(i, j), value(ip, jp)) else {
+                    continue;
+                };
+                let (sa, sb) = (f * px.g[i] * py.g[j], f * px.g[ip] * py.g[jp]);
+                let d = (va - sa - b) - (vb - sb - b);
+                let delta = jac(i, j) - jac(ip, jp);
+                let q = (delta.transpose() * cov * delta)[(0, 0)];
+                let x = (sa + sb).max(0.0);
+                let e = (a_bg + g * x - q).max(0.5 * a_bg);
+                visit(x, d * d + q, 1.0 / (2.0 * e * e));
+            }
         }
-    });
-    let g = num / den;
-    if g.is_finite() && g > 0.0 { g } else { 0.0 }
+    };
+    let mut est = GainEstimate { gain: 0.0, sigma: 0.0 };
+    let mut a_bg = bg2;
+    for _ in 0..iterations {
+        fit.set_weights(s, est.gain);
+        let Ok(ne) = lm::normal_equations(&*fit, s, Loss::Squared) else {
+            break;
+        };
+        let Some(chol) = ne.jtj().cholesky() else {
+            break;
+        };
+        let cov = chol.inverse();
+        // Weighted least squares of `d² + q = a + g x`.
+        let mut m = Matrix2::<f64>::zeros();
+        let mut rhs = Vector2::<f64>::zeros();
+        pairs(a_bg, est.gain, &cov, &mut |x, y, w| {
+            m += Matrix2::new(w, w * x, w * x, w * x * x);
+            rhs += Vector2::new(w * y, w * x * y);
+        });
+        let Some(minv) = m.try_inverse() else {
+            break;
+        };
+        let sol = minv * rhs;
+        if !sol.iter().all(|v| v.is_finite()) {
+            break;
+        }
+        // A negative intercept or slope is noise around zero: keep the physical range.
+        a_bg = sol[0].max(0.25 * bg2);
+        est = GainEstimate {
+            gain: sol[1].max(0.0),
+            sigma: sqrt(minv[(1, 1)].max(0.0)),
+        };
+    }
+    est
 }
 
 fn count_saturated<P: Pixel>(img: &ImageView<'_, P>, roi: Roi, saturation: u32) -> u32 {
@@ -1320,4 +1709,37 @@ fn count_saturated<P: Pixel>(img: &ImageView<'_, P>, roi: Roi, saturation: u32) 
         }
     }
     count
+}
+
+#[cfg(test)]
+mod airy_tests {
+    use super::*;
+
+    #[test]
+    fn airy_pixel_derivatives_match_central_differences() {
+        let k = AIRY_J1_ZERO / 1.7;
+        for &(dx, dy) in &[(0.0, 0.0), (0.3, -0.2), (1.1, 0.4), (-2.3, 1.7), (0.01, 0.02)] {
+            let (p, px, py, pk) = airy_pixel(dx, dy, k);
+            assert!(p > 0.0);
+            let h = 1e-5;
+            // ∂/∂x₀ = −∂/∂dx.
+            let nx = -(airy_pixel(dx + h, dy, k).0 - airy_pixel(dx - h, dy, k).0) / (2.0 * h);
+            let ny = -(airy_pixel(dx, dy + h, k).0 - airy_pixel(dx, dy - h, k).0) / (2.0 * h);
+            let nk = (airy_pixel(dx, dy, k + h).0 - airy_pixel(dx, dy, k - h).0) / (2.0 * h);
+            for (a, n) in [(px, nx), (py, ny), (pk, nk)] {
+                assert!(
+                    (a - n).abs() < 1e-8 * (1.0 + n.abs()),
+                    "({dx}, {dy}): {a} vs {n} ({p} {px} {py} {pk})"
+                );
+            }
+        }
+        // Near zero the series and the Bessel forms agree.
+        for u in [0.49, 0.5, 0.51] {
+            let (f, g) = airy_f_g(u);
+            let j1 = libm::j1(u);
+            let j2 = 2.0 * j1 / u - libm::j0(u);
+            assert!((f - 2.0 * j1 / u).abs() < 1e-12);
+            assert!((g + 2.0 * j2 / (u * u)).abs() < 1e-9);
+        }
+    }
 }

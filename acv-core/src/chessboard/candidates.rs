@@ -99,7 +99,65 @@ impl Small<'_> {
 }
 
 /// Box-average `img` by `d` into `out` (`(w/d) × (h/d)`, row-major).
+///
+/// The `d` input rows of an output row are first summed column by column into integers (a
+/// plain vectorised pass over contiguous memory), a block of columns at a time in a small stack
+/// buffer; then each output pixel adds `d` neighbouring column sums. Sums are exact integers, so
+/// the result is `(Σ block) / d²` for any `d` (as `f32`, exact below 2²⁴).
 pub fn downsample<P: Pixel>(img: &ImageView<'_, P>, d: usize, out: &mut [f32]) {
+    match d {
+        1 => downsample_d::<P, 1>(img, out),
+        2 => downsample_d::<P, 2>(img, out),
+        3 => downsample_d::<P, 3>(img, out),
+        4 => downsample_d::<P, 4>(img, out),
+        5 => downsample_d::<P, 5>(img, out),
+        6 => downsample_d::<P, 6>(img, out),
+        _ => downsample_any(img, d, out),
+    }
+}
+
+/// Input columns summed per block of [`downsample`].
+const DOWN_BLOCK: usize = 960;
+
+fn downsample_d<P: Pixel, const D: usize>(img: &ImageView<'_, P>, out: &mut [f32]) {
+    let ws = img.width() / D;
+    let hs = img.height() / D;
+    let inv = 1.0 / (D * D) as f32;
+    let per_block = DOWN_BLOCK / D;
+    let mut tmp = [0u32; DOWN_BLOCK];
+    for ys in 0..hs {
+        let Some(orow) = out.get_mut(ys * ws..(ys + 1) * ws) else {
+            return;
+        };
+        let rows: [&[P]; D] = core::array::from_fn(|k| img.row(ys * D + k));
+        let mut xs0 = 0;
+        while xs0 < ws {
+            let nout = (ws - xs0).min(per_block);
+            let (x_in, n_in) = (xs0 * D, nout * D);
+            let t = &mut tmp[..n_in];
+            t.iter_mut().for_each(|v| *v = 0);
+            for row in rows {
+                if let Some(src) = row.get(x_in..x_in + n_in) {
+                    for (a, p) in t.iter_mut().zip(src) {
+                        *a += p.to_u32();
+                    }
+                }
+            }
+            if let Some(o) = orow.get_mut(xs0..xs0 + nout) {
+                for (o, blk) in o.iter_mut().zip(t.chunks_exact(D)) {
+                    let mut acc = 0u32;
+                    for &v in blk {
+                        acc += v;
+                    }
+                    *o = acc as f32 * inv;
+                }
+            }
+            xs0 += nout;
+        }
+    }
+}
+
+fn downsample_any<P: Pixel>(img: &ImageView<'_, P>, d: usize, out: &mut [f32]) {
     let ws = img.width() / d;
     let hs = img.height() / d;
     let inv = 1.0 / (d * d) as f32;

@@ -29,6 +29,7 @@
 //! least `cols · rows` [`Corner`]s.
 
 pub mod candidates;
+pub mod fastfit;
 pub mod grid;
 pub mod identify;
 pub mod refine;

@@ -28,10 +28,11 @@
 
 use nalgebra::{SMatrix, SVector};
 
+use super::fastfit::{self, Runs};
 use super::identify::Labelling;
 use super::{Board, ChessboardError, Corner, Detection};
 use crate::image::{ImageView, Pixel};
-use crate::lm::{self, Accumulator, InvalidState, LmOptions, Problem};
+use crate::lm::{self, Accumulator, InvalidState, Problem};
 use crate::math::{cos, sin, sqrt};
 
 /// Parameters of the X-junction model.
@@ -195,34 +196,22 @@ pub struct Window {
     pub reference: CornerModel,
 }
 
-impl Window {
-    fn contains(&self, r: &Prepared, x: i64, y: i64) -> bool {
-        let (d1, d2) = r.distances(x as f64, y as f64);
-        d1.abs() <= self.band || d2.abs() <= self.band
-    }
-}
-
 struct Fit<'a, P: Pixel> {
     img: &'a ImageView<'a, P>,
     win: Window,
 }
 
 impl<P: Pixel> Fit<'_, P> {
+    /// Every pixel of the window's runs (see [`Runs`]) in full-frame coordinates with its value.
     fn for_each(&self, mut f: impl FnMut(f64, f64, f64)) {
-        let w = &self.win;
-        let r = w.reference.prepare();
         let (ox, oy) = self.img.origin();
-        for y in (w.y0 - w.half)..=(w.y0 + w.half) {
-            if y < 0 {
-                continue;
-            }
-            let row = self.img.row(y as usize);
-            for x in (w.x0 - w.half)..=(w.x0 + w.half) {
-                if x < 0 || !w.contains(&r, x, y) {
-                    continue;
-                }
+        let runs = Runs::new(self.img, &self.win);
+        for run in runs.as_slice() {
+            let row = self.img.row(run.y as usize);
+            let y = (run.y as usize + oy) as f64;
+            for x in run.x..run.x + run.n {
                 if let Some(p) = row.get(x as usize) {
-                    f((x + ox as i64) as f64, (y + oy as i64) as f64, p.to_f64());
+                    f((x as usize + ox) as f64, y, p.to_f64());
                 }
             }
         }
@@ -312,60 +301,160 @@ pub struct CornerFit {
     pub half_window_px: u16,
 }
 
-/// Fit the model in the window once.
-fn fit_once<P: Pixel>(img: &ImageView<'_, P>, start: CornerModel, win: Window) -> Result<CornerFit, RefineFailure> {
-    let problem = Fit { img, win };
-    // Linear start for m and a (the other parameters fixed).
+/// Why the fit's own solver stopped without converging.
+fn not_converged(t: crate::lm::Termination) -> RefineFailure {
+    RefineFailure::NotConverged(t)
+}
+
+/// Size of a step in px of geometry: the corner, the edge ends at the window border (angle ×
+/// half-width) and the blur. Levels and gradients do not count: the fit is converged when the
+/// geometry has stopped moving.
+fn step_size(d: &SVector<f64, 9>, half: f64) -> f64 {
+    let mut m = crate::math::abs(d[0]).max(crate::math::abs(d[1]));
+    m = m.max(crate::math::abs(d[2]) * half).max(crate::math::abs(d[3]) * half);
+    m.max(crate::math::abs(d[4]))
+}
+
+/// Relative resolution of the `f32` evaluation's cost (observed rounding noise ~2e-7): a decrease
+/// below it cannot be told from rounding. A promised decrease `Δc` below `COST_RESOLUTION · c`
+/// means the optimum is within `√(2 Δc)` standard uncertainties, `√(1e-6 n)`: 0.04 σ for the
+/// 1700 pixels of a typical window.
+const COST_RESOLUTION: f64 = 1e-6;
+
+/// Levenberg–Marquardt on the `f32` evaluation of [`fastfit`]: Marquardt's scaled damping with
+/// Nielsen's update, like [`crate::lm`], with two changes for an evaluation whose cost is known to
+/// about 1e-6 relative (`f32` model values and lane sums):
+///
+/// - **Convergence** is tested on the undamped Gauss–Newton step before any trial: when it moves
+///   the geometry by less than `tol_px`, it is applied without another evaluation (its effect on
+///   the normal equations, and so on the covariance, is of the order of the step).
+/// - **Acceptance**: a trial counts as a decrease unless its cost rises by more than `1e-5` of the
+///   cost — below that the comparison is rounding, and a step that small is well inside the
+///   region where the quadratic model holds.
+///
+/// Returns the final model and the normal equations of the last evaluated state.
+fn solve<P: Pixel>(
+    img: &ImageView<'_, P>,
+    runs: &Runs,
+    win: &Window,
+    start: CornerModel,
+    tol_px: f64,
+) -> Result<(CornerModel, fastfit::Normal), RefineFailure> {
+    use crate::lm::Termination;
+    const MAX_ITERATIONS: u32 = 60;
+    const MAX_REJECTIONS: u32 = 12;
+    let valid = |v: &SVector<f64, 9>| v[4] > 0.05 && v.iter().all(|x| x.is_finite());
+    let eval = |v: &SVector<f64, 9>| {
+        if !valid(v) {
+            return None;
+        }
+        fastfit::evaluate(img, runs, win, &CornerModel::from_vec(v))
+    };
+    let half = win.half as f64;
+    let mut state = start.to_vec();
+    let mut cur = eval(&state).ok_or(not_converged(Termination::NonFinite))?;
+    let mut lambda = 1e-4;
+    let mut nu = 2.0;
+    for _ in 0..MAX_ITERATIONS {
+        let g = cur.jtr;
+        // The undamped step (a whisker of damping keeps a flat direction solvable).
+        let mut dmax = 0.0f64;
+        for i in 0..9 {
+            dmax = dmax.max(cur.jtj[(i, i)]);
+        }
+        if !(dmax > 0.0) {
+            return Err(RefineFailure::Singular);
+        }
+        let mut diag = SVector::<f64, 9>::zeros();
+        for i in 0..9 {
+            diag[i] = cur.jtj[(i, i)].max(1e-15 * dmax);
+        }
+        let mut a = cur.jtj;
+        for i in 0..9 {
+            a[(i, i)] += 1e-12 * dmax;
+        }
+        if let Some(ch) = a.cholesky() {
+            let gn = -ch.solve(&g);
+            let promised = -0.5 * g.dot(&gn);
+            if gn.iter().all(|x| x.is_finite())
+                && (step_size(&gn, half) <= tol_px || promised <= COST_RESOLUTION * cur.cost)
+            {
+                state += gn;
+                return Ok((CornerModel::from_vec(&state), cur));
+            }
+        }
+        let mut rejections = 0u32;
+        loop {
+            if rejections > MAX_REJECTIONS || lambda > 1e16 {
+                return Err(not_converged(Termination::Singular));
+            }
+            let mut a = cur.jtj;
+            for i in 0..9 {
+                a[(i, i)] += lambda * diag[i];
+            }
+            let step = match a.cholesky() {
+                Some(ch) => -ch.solve(&g),
+                None => SVector::<f64, 9>::from_element(f64::NAN),
+            };
+            let trial_state = state + step;
+            let trial = if step.iter().all(|x| x.is_finite()) {
+                eval(&trial_state)
+            } else {
+                None
+            };
+            if let Some(t) = trial {
+                let predicted = -(g.dot(&step)) - 0.5 * step.dot(&(cur.jtj * step));
+                let actual = cur.cost - t.cost;
+                if predicted > 0.0 && actual > -10.0 * COST_RESOLUTION * cur.cost {
+                    let rho = actual / predicted;
+                    let f = 1.0 - (2.0 * rho - 1.0) * (2.0 * rho - 1.0) * (2.0 * rho - 1.0);
+                    lambda = (lambda * f.max(1.0 / 3.0)).max(1e-12);
+                    nu = 2.0;
+                    state = trial_state;
+                    cur = t;
+                    break;
+                }
+            }
+            lambda *= nu;
+            nu *= 2.0;
+            rejections += 1;
+        }
+    }
+    Err(not_converged(Termination::IterationLimit))
+}
+
+/// Fit the model in the window once, from `start` (its levels are solved for first when
+/// `levels` is true), until the geometry moves by less than `tol_px`.
+fn fit_once<P: Pixel>(
+    img: &ImageView<'_, P>,
+    start: CornerModel,
+    win: Window,
+    levels: bool,
+    tol_px: f64,
+) -> Result<CornerFit, RefineFailure> {
+    let runs = Runs::new(img, &win);
+    if runs.pixels() < 16 {
+        return Err(RefineFailure::TooFewPixels);
+    }
     let mut start = start;
-    {
-        let (mut s11, mut s12, mut s22, mut b1, mut b2, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0, 0usize);
-        let (ox, oy) = img.origin();
-        let (x0, y0) = ((win.x0 + ox as i64) as f64, (win.y0 + oy as i64) as f64);
-        let base = CornerModel {
-            m: 0.0,
-            a: 1.0,
+    if levels {
+        // Linear start for m and a (the geometry fixed, no gradient).
+        let (m, a) = fastfit::linear_levels(img, &runs, &win, &start).ok_or(RefineFailure::TooFewPixels)?;
+        start = CornerModel {
+            m,
+            a,
             gx: 0.0,
             gy: 0.0,
             ..start
-        }
-        .prepare();
-        problem.for_each(|x, y, obs| {
-            let f = base.value(x, y, x0, y0);
-            s11 += 1.0;
-            s12 += f;
-            s22 += f * f;
-            b1 += obs;
-            b2 += f * obs;
-            n += 1;
-        });
-        let det = s11 * s22 - s12 * s12;
-        if n < 16 || !(det > 0.0) {
-            return Err(RefineFailure::TooFewPixels);
-        }
-        start.m = (s22 * b1 - s12 * b2) / det;
-        start.a = (s11 * b2 - s12 * b1) / det;
+        };
     }
-    // Stop when the geometry moves by less than 1e-7 px (far below any achievable precision).
-    let opts = LmOptions {
-        max_iterations: 60,
-        step_tol: 1e-7,
-        ..LmOptions::default()
-    };
-    let rep = lm::solve(&problem, start.to_vec(), &opts);
-    if !rep.termination.converged() {
-        return Err(RefineFailure::NotConverged(rep.termination));
-    }
-    // The solver hands back the normal equations of its final state: no extra pass.
-    let acc = rep
-        .normal
-        .ok_or(RefineFailure::NotConverged(crate::lm::Termination::NonFinite))?;
-    let n = acc.residual_count();
+    let (model, normal) = solve(img, &runs, &win, start, tol_px)?;
+    let n = normal.n;
     if n <= 9 {
         return Err(RefineFailure::TooFewPixels);
     }
-    let noise2 = 2.0 * acc.cost() / (n - 9) as f64;
-    let cov = acc.jtj().try_inverse().ok_or(RefineFailure::Singular)?;
-    let model = CornerModel::from_vec(&rep.state);
+    let noise2 = 2.0 * normal.cost / (n - 9) as f64;
+    let cov = normal.jtj.try_inverse().ok_or(RefineFailure::Singular)?;
     let vx = cov[(0, 0)] * noise2;
     let vy = cov[(1, 1)] * noise2;
     if !(vx >= 0.0 && vy >= 0.0) {
@@ -418,6 +507,12 @@ pub fn corner_crb_for_window<P: Pixel>(
     corner_crb(img, model, win, noise_sigma)
 }
 
+/// The first pass only has to come close: its result places the final window and band.
+const PASS1_TOL_PX: f64 = 1e-3;
+/// The final pass stops when the geometry moves by less than this (two orders of magnitude below
+/// the best corner uncertainty the tests see, 0.002 px).
+const FINAL_TOL_PX: f64 = 1e-5;
+
 /// Refine one corner from a start model: two passes (the second recentred). `step_px` is the
 /// shorter local lattice step.
 pub fn refine_corner<P: Pixel>(
@@ -428,10 +523,25 @@ pub fn refine_corner<P: Pixel>(
     let half = window_half_width(step_px);
     let mut model = start;
     let mut fit = None;
+    let (mut prev_x0, mut prev_y0) = (0i64, 0i64);
     for pass in 0..2 {
         let band_s = if pass == 0 { 1.0 } else { model.s };
         let win = window_for(img, &model, half, band_s);
-        let f = fit_once(img, model, win)?;
+        let (levels, tol_px) = if pass == 0 {
+            (true, PASS1_TOL_PX)
+        } else {
+            // The levels carry over; the gradient terms refer to the window centre, which moved.
+            let (ox, oy) = img.origin();
+            let (dx, dy) = (
+                (win.x0 + ox as i64) as f64 - (prev_x0 + ox as i64) as f64,
+                (win.y0 + oy as i64) as f64 - (prev_y0 + oy as i64) as f64,
+            );
+            model.m += model.gx * dx + model.gy * dy;
+            (false, FINAL_TOL_PX)
+        };
+        prev_x0 = win.x0;
+        prev_y0 = win.y0;
+        let f = fit_once(img, model, win, levels, tol_px)?;
         // The corner must stay inside its window and the blur be plausible.
         let (dx, dy) = (f.model.cx - start.cx, f.model.cy - start.cy);
         let moved = sqrt(dx * dx + dy * dy);
@@ -586,4 +696,136 @@ pub fn refine_all<P: Pixel>(
         rms_sigma_px: sqrt(sum_var / n as f64),
         decimation: 1,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lm::Loss;
+
+    /// A frame of the exact model with deterministic pseudo-random noise.
+    fn frame(truth: &CornerModel, w: usize, h: usize, noise: f64) -> [u16; 101 * 101] {
+        let mut data = [0u16; 101 * 101];
+        let p = truth.prepare();
+        let mut state = 0x2545_F491_4F6C_DD1Du64;
+        for y in 0..h {
+            for x in 0..w {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                let u = (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+                let v = p.value(x as f64, y as f64, 50.0, 50.0) + noise * u;
+                data[y * w + x] = v.round().clamp(0.0, 65535.0) as u16;
+            }
+        }
+        data
+    }
+
+    /// The `f32` evaluation the fit uses gives the normal equations of the exact `f64` model
+    /// (the one the Cramér–Rao bound uses) on the same pixels, to the `f32` resolution of its sums,
+    /// both at the truth and 0.4 px / 0.05 rad / 30 % of blur away from it, with the edges in any
+    /// of the kernels' arrangements.
+    #[test]
+    fn fast_normal_equations_match_the_exact_model() {
+        for (k, (theta1, theta2, s)) in [(0.3, 1.9, 1.1), (-0.05, 1.52, 0.6), (0.8, 2.6, 2.3)]
+            .into_iter()
+            .enumerate()
+        {
+            let truth = CornerModel {
+                cx: 50.3,
+                cy: 49.6,
+                theta1,
+                theta2,
+                s,
+                m: 2000.0,
+                a: if k == 1 { -1500.0 } else { 1500.0 },
+                gx: 3.0,
+                gy: -2.0,
+            };
+            let data = frame(&truth, 101, 101, 40.0);
+            let img = ImageView::packed(&data, 101, 101).unwrap();
+            for off in [0.0, 1.0] {
+                let at = CornerModel {
+                    cx: truth.cx + 0.4 * off,
+                    cy: truth.cy - 0.3 * off,
+                    theta1: truth.theta1 + 0.05 * off,
+                    theta2: truth.theta2 - 0.04 * off,
+                    s: truth.s * (1.0 + 0.3 * off),
+                    m: truth.m + 20.0 * off,
+                    a: truth.a * (1.0 - 0.1 * off),
+                    ..truth
+                };
+                let win = window_for(&img, &at, 30, at.s);
+                let exact = lm::normal_equations(&Fit { img: &img, win }, &at.to_vec(), Loss::Squared).unwrap();
+                let runs = Runs::new(&img, &win);
+                let fast = fastfit::evaluate(&img, &runs, &win, &at).unwrap();
+                assert_eq!(fast.n, exact.residual_count());
+                let rel_cost = (fast.cost - exact.cost()).abs() / exact.cost();
+                assert!(
+                    rel_cost < 2e-6,
+                    "case {k} off {off}: cost {} vs {}",
+                    fast.cost,
+                    exact.cost()
+                );
+                let (h, g) = (exact.jtj(), exact.jtr());
+                for i in 0..9 {
+                    let gi = (fast.jtr[i] - g[i]).abs() / (h[(i, i)] * 2.0 * exact.cost()).sqrt();
+                    assert!(
+                        gi < 1e-5,
+                        "case {k} off {off}: Jtr[{i}] {} vs {} ({gi:e})",
+                        fast.jtr[i],
+                        g[i]
+                    );
+                    for j in 0..9 {
+                        let e = (fast.jtj[(i, j)] - h[(i, j)]).abs() / (h[(i, i)] * h[(j, j)]).sqrt();
+                        assert!(
+                            e < 1e-5,
+                            "case {k} off {off}: JtJ[{i},{j}] {} vs {} ({e:e})",
+                            fast.jtj[(i, j)],
+                            h[(i, j)]
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// A fit on the same frame recovers the corner to well within its reported uncertainty.
+    #[test]
+    fn fit_recovers_the_corner() {
+        let truth = CornerModel {
+            cx: 50.3,
+            cy: 49.6,
+            theta1: 0.3,
+            theta2: 1.9,
+            s: 1.1,
+            m: 2000.0,
+            a: 1500.0,
+            gx: 3.0,
+            gy: -2.0,
+        };
+        let data = frame(&truth, 101, 101, 40.0);
+        let img = ImageView::packed(&data, 101, 101).unwrap();
+        let start = CornerModel {
+            cx: 51.2,
+            cy: 48.9,
+            theta1: 0.35,
+            theta2: 1.8,
+            s: 1.0,
+            m: 0.0,
+            a: 0.0,
+            gx: 0.0,
+            gy: 0.0,
+        };
+        let fit = refine_corner(&img, start, 70.0).unwrap();
+        let (dx, dy) = (fit.model.cx - truth.cx, fit.model.cy - truth.cy);
+        // Uniform noise of 40 DN peak to peak: σ = 11.5 DN, the fit's σ is ~0.01 px.
+        assert!(fit.sigma_xy[0] > 1e-3 && fit.sigma_xy[0] < 0.05, "{:?}", fit.sigma_xy);
+        assert!(
+            dx.abs() < 4.0 * fit.sigma_xy[0] && dy.abs() < 4.0 * fit.sigma_xy[1],
+            "{dx} {dy} {:?}",
+            fit.sigma_xy
+        );
+        assert!((fit.noise - 40.0 / 12f64.sqrt()).abs() < 0.5, "noise {}", fit.noise);
+    }
 }

@@ -1,0 +1,682 @@
+//! The corner fit's pixel loop: the X-junction model, its Jacobian and the normal equations of one
+//! evaluation, in `f32` lanes that the compiler turns into SIMD.
+//!
+//! [`refine`](super::refine) defines the model, `μ = m + g·p + a E(d₁/s) E(d₂/s)`, and computes
+//! it exactly in `f64` for the Cramér–Rao bound. The fit evaluates it about ten thousand times per
+//! corner, where `f64` and `libm`'s `erf` and `exp` cost about 770 instructions a pixel. Here:
+//!
+//! - **Runs**: the pixels a fit uses (a square window, and in it the band around either edge) are
+//!   found once per window as at most two runs of consecutive pixels per row ([`Runs`]), so the
+//!   inner loop never tests a pixel and reads the frame's rows as slices.
+//! - **Lanes**: each run is processed [`LANES`] pixels at a time in fixed-size `f32` arrays
+//!   (SSE2 on any x86-64, NEON on AArch64; plain scalar code on a Cortex-M4F), the last chunk of
+//!   a run padded with zero-weight pixels.
+//! - **Edge profile** `E(z) = erf(z/√2)`: the rational approximation of Abramowitz & Stegun
+//!   7.1.26 (absolute error below 1.5e-7, ~1.3 `f32` ulps at 1), which needs `exp(−z²/2)` —
+//!   the very exponential that the derivative `E'(z) = √(2/π) exp(−z²/2)` needs, so one
+//!   exponential serves both. `exp` is Cody–Waite range reduction and a degree-7 polynomial
+//!   (relative error ~1e-7), exponent assembled from bits. `E` is odd and `E'` even by
+//!   construction, so the model keeps its point symmetry about the corner, which is what makes
+//!   the fit free of pixel-locking bias.
+//! - **Sums**: the columns of the Jacobian that are constant or linear (`1`, `x`, `y`) are not
+//!   multiplied out more than needed, and the 53 lane sums are folded into the `f64` normal
+//!   equations once per evaluation. The cost `Σ r²` is moved into `f64` after every run, so that
+//!   its rounding (the solver compares costs) stays near 1e-7 relative.
+//!
+//! The differences to the exact `f64` model are far below anything a fit can resolve (the
+//! model's values differ by ~2e-7 of the contrast); a unit test compares the normal equations
+//! with the exact ones, and the corner accuracy tests (noise-free error, efficiency against the
+//! Cramér–Rao bound of the exact model) run on this path.
+
+use nalgebra::{SMatrix, SVector};
+
+use super::refine::{CornerModel, Window};
+use crate::image::{ImageView, Pixel};
+use crate::math::{cos, sin};
+
+/// Pixels per chunk of the inner loop (four `f32` lanes fill an SSE or NEON register).
+pub const LANES: usize = 4;
+
+/// Largest window side the fit allows (`2 · 40 + 1` px, see [`super::refine::window_half_width`]).
+const MAX_SIDE: usize = 81;
+
+/// Most runs a window can have: two per row.
+pub const MAX_RUNS: usize = 2 * MAX_SIDE;
+
+/// A run of consecutive pixels in one row of the view: `n` pixels from `(x, y)`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Run {
+    /// Row, view px.
+    pub y: u32,
+    /// First pixel, view px.
+    pub x: u32,
+    /// Number of pixels.
+    pub n: u32,
+}
+
+/// The pixels of a fit window as runs, in row order.
+#[derive(Clone, Copy, Debug)]
+pub struct Runs {
+    runs: [Run; MAX_RUNS],
+    len: usize,
+    pixels: usize,
+}
+
+impl Runs {
+    /// The pixels of `win` in `img`: the square window cut to the frame, and in it every pixel
+    /// within `win.band` of either edge line of `win.reference` (`|d_k| ≤ band`).
+    pub fn new<P: Pixel>(img: &ImageView<'_, P>, win: &Window) -> Self {
+        let mut out = Runs {
+            runs: [Run::default(); MAX_RUNS],
+            len: 0,
+            pixels: 0,
+        };
+        let (w, h) = (img.width() as i64, img.height() as i64);
+        let half = win.half.clamp(0, (MAX_SIDE as i64 - 1) / 2);
+        let (xa, xb) = ((win.x0 - half).max(0), (win.x0 + half).min(w - 1));
+        let (ya, yb) = ((win.y0 - half).max(0), (win.y0 + half).min(h - 1));
+        if xa > xb || ya > yb {
+            return out;
+        }
+        let r = &win.reference;
+        let lines = [(sin(r.theta1), cos(r.theta1)), (sin(r.theta2), cos(r.theta2))];
+        let b = win.band;
+        for y in ya..=yb {
+            let py = y as f64 - r.cy;
+            // |−s (x − cx) + c py| ≤ b as an interval of x, cut to the window.
+            let mut iv = [(0i64, -1i64); 2];
+            for (k, &(s, c)) in lines.iter().enumerate() {
+                let (lo, hi) = if crate::math::abs(s) < 1e-12 {
+                    if crate::math::abs(c * py) <= b {
+                        (xa as f64, xb as f64)
+                    } else {
+                        (1.0, 0.0)
+                    }
+                } else {
+                    let centre = r.cx + c * py / s;
+                    let hw = b / crate::math::abs(s);
+                    (libm::ceil(centre - hw), libm::floor(centre + hw))
+                };
+                let (lo, hi) = (lo.max(xa as f64), hi.min(xb as f64));
+                if lo <= hi {
+                    iv[k] = (lo as i64, hi as i64);
+                }
+            }
+            let [a, c] = if iv[0].0 <= iv[1].0 { iv } else { [iv[1], iv[0]] };
+            let (a_ok, c_ok) = (a.0 <= a.1, c.0 <= c.1);
+            let mut push = |lo: i64, hi: i64| {
+                if let Some(slot) = out.runs.get_mut(out.len) {
+                    *slot = Run {
+                        y: y as u32,
+                        x: lo as u32,
+                        n: (hi - lo + 1) as u32,
+                    };
+                    out.len += 1;
+                    out.pixels += (hi - lo + 1) as usize;
+                }
+            };
+            match (a_ok, c_ok) {
+                (true, true) if c.0 <= a.1 + 1 => push(a.0, a.1.max(c.1)),
+                (true, true) => {
+                    push(a.0, a.1);
+                    push(c.0, c.1);
+                }
+                (true, false) => push(a.0, a.1),
+                (false, true) => push(c.0, c.1),
+                (false, false) => {}
+            }
+        }
+        out
+    }
+
+    /// The runs.
+    pub fn as_slice(&self) -> &[Run] {
+        &self.runs[..self.len]
+    }
+
+    /// Number of pixels.
+    pub fn pixels(&self) -> usize {
+        self.pixels
+    }
+}
+
+const SQRT_2_OVER_PI: f32 = 0.797_884_6;
+const FRAC_1_SQRT_2: f32 = core::f32::consts::FRAC_1_SQRT_2;
+
+/// `exp(−w)` for `0 ≤ w ≤ 87` (callers clamp): `2^−n · exp(−f)` with `n = round(w / ln 2)`,
+/// `f = w − n ln 2` in two parts (Cody–Waite), `exp(−f)` by its degree-7 Taylor polynomial
+/// (`|f| ≤ ln 2 / 2`, remainder below 6e-9), `2^−n` assembled from its exponent bits.
+#[inline(always)]
+fn exp_neg(w: f32) -> f32 {
+    const LOG2E: f32 = core::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    // Adding 1.5 · 2^23 rounds to an integer (round to nearest even) in the low mantissa bits.
+    const MAGIC: f32 = 12_582_912.0;
+    let y = w * LOG2E + MAGIC;
+    let n = y - MAGIC;
+    let ni = (y.to_bits() as i32).wrapping_sub(0x4B40_0000);
+    let u = -((w - n * LN2_HI) - n * LN2_LO);
+    let p = 1.0
+        + u * (1.0
+            + u * (0.5
+                + u * (1.0 / 6.0 + u * (1.0 / 24.0 + u * (1.0 / 120.0 + u * (1.0 / 720.0 + u * (1.0 / 5040.0)))))));
+    let scale = f32::from_bits((127i32.wrapping_sub(ni) as u32) << 23);
+    p * scale
+}
+
+/// `(E(z), E'(z))`, `E(z) = erf(z/√2)`: Abramowitz & Stegun 7.1.26 on `|z|/√2` with the sign of
+/// `z`, and `E'(z) = √(2/π) exp(−z²/2)` from the same exponential.
+#[inline(always)]
+fn edge(z: f32) -> (f32, f32) {
+    const P: f32 = 0.327_591_1;
+    const A1: f32 = 0.254_829_6;
+    const A2: f32 = -0.284_496_72;
+    const A3: f32 = 1.421_413_8;
+    const A4: f32 = -1.453_152;
+    const A5: f32 = 1.061_405_4;
+    let w = (0.5 * z * z).min(87.0);
+    let ex = exp_neg(w);
+    let x = z.abs() * FRAC_1_SQRT_2;
+    let t = 1.0 / (1.0 + P * x);
+    let poly = t * (A1 + t * (A2 + t * (A3 + t * (A4 + t * A5))));
+    let ea = 1.0 - poly * ex;
+    // |ea| with the sign of z: odd exactly (ea rounds to ±1.2e-7 at z = 0).
+    let e = f32::from_bits((ea.to_bits() & 0x7FFF_FFFF) | (z.to_bits() & 0x8000_0000));
+    (e, SQRT_2_OVER_PI * ex)
+}
+
+/// `E(z)` alone.
+#[inline(always)]
+fn edge_value(z: f32) -> f32 {
+    edge(z).0
+}
+
+/// The model in `f32`, relative to the window centre.
+#[derive(Clone, Copy, Debug)]
+struct Model32 {
+    /// Corner relative to the window centre, px.
+    cx: f32,
+    cy: f32,
+    s1: f32,
+    c1: f32,
+    s2: f32,
+    c2: f32,
+    inv_s: f32,
+    m: f32,
+    a: f32,
+    gx: f32,
+    gy: f32,
+}
+
+impl Model32 {
+    fn new(model: &CornerModel, x0: f64, y0: f64) -> Self {
+        Model32 {
+            cx: (model.cx - x0) as f32,
+            cy: (model.cy - y0) as f32,
+            s1: sin(model.theta1) as f32,
+            c1: cos(model.theta1) as f32,
+            s2: sin(model.theta2) as f32,
+            c2: cos(model.theta2) as f32,
+            inv_s: (1.0 / model.s) as f32,
+            m: model.m as f32,
+            a: model.a as f32,
+            gx: model.gx as f32,
+            gy: model.gy as f32,
+        }
+    }
+}
+
+/// Columns of one pixel's Jacobian row as summed: `∂μ/∂(cx, cy, θ₁, θ₂, s)`, `E₁E₂` (`∂μ/∂a`),
+/// `x`, `y` (`∂μ/∂g`) and the residual; `∂μ/∂m = 1` is the implicit column of plain sums.
+const COLS: usize = 9;
+/// Lane sums: `Σ col` (9) and `Σ col_a col_b` for `a ≤ b` except `Σ r²` (44).
+const NS: usize = COLS + COLS * (COLS + 1) / 2 - 1;
+
+type Lane = [f32; LANES];
+
+/// One chunk of `LANES` pixels of a row: `dxw` their x and `dy` the row's y relative to the
+/// window centre, `obs` their grey values, `v` 1 for a pixel and 0 for padding.
+#[inline(always)]
+fn chunk(p: &Model32, dxw: &Lane, dy: f32, obs: &Lane, v: &Lane, sums: &mut [Lane; NS], r2: &mut Lane) {
+    let py = dy - p.cy;
+    let (b1, b2) = (p.c1 * py, p.c2 * py);
+    let (q1, q2) = (p.s1 * py, p.s2 * py);
+    let lin = p.m + p.gy * dy;
+    let mut col = [[0.0f32; LANES]; COLS];
+    for k in 0..LANES {
+        let px = dxw[k] - p.cx;
+        let z1 = (b1 - p.s1 * px) * p.inv_s;
+        let z2 = (b2 - p.s2 * px) * p.inv_s;
+        let (e1, g1) = edge(z1);
+        let (e2, g2) = edge(z2);
+        let e = e1 * e2;
+        let r = (lin + p.gx * dxw[k] + p.a * e - obs[k]) * v[k];
+        let ai = p.a * p.inv_s * v[k];
+        let a1 = ai * g1 * e2;
+        let a2 = ai * e1 * g2;
+        let t1 = p.c1 * px + q1;
+        let t2 = p.c2 * px + q2;
+        col[0][k] = a1 * p.s1 + a2 * p.s2;
+        col[1][k] = -(a1 * p.c1 + a2 * p.c2);
+        col[2][k] = -(a1 * t1);
+        col[3][k] = -(a2 * t2);
+        col[4][k] = -(a1 * z1 + a2 * z2);
+        col[5][k] = e * v[k];
+        col[6][k] = dxw[k] * v[k];
+        col[7][k] = dy * v[k];
+        col[8][k] = r;
+        r2[k] += r * r;
+    }
+    for a in 0..COLS {
+        for k in 0..LANES {
+            sums[a][k] += col[a][k];
+        }
+    }
+    let mut idx = COLS;
+    for a in 0..COLS {
+        for b in a..COLS {
+            if a == COLS - 1 && b == COLS - 1 {
+                continue;
+            }
+            for k in 0..LANES {
+                sums[idx][k] += col[a][k] * col[b][k];
+            }
+            idx += 1;
+        }
+    }
+}
+
+/// Columns of the arm kernel: `A = ∂μ/∂d` of the active edge, `A·t` (`t` along the edge), `A·z`,
+/// `E` (`∂μ/∂a`), `x`, `y` and the residual.
+const ARM_COLS: usize = 7;
+/// Lane sums of the arm kernel.
+const ARM_NS: usize = ARM_COLS + ARM_COLS * (ARM_COLS + 1) / 2 - 1;
+
+/// One edge of the model with the other one saturated at `sign` (`|z| > SATURATED` over the
+/// run, where `E = ±1` and `E' = 0` to `f32` precision): the pixels of an arm, away from the
+/// corner. Half the exponentials and 34 sums instead of 53.
+#[derive(Clone, Copy)]
+struct Arm {
+    s: f32,
+    c: f32,
+    sign: f32,
+}
+
+/// `|z|` beyond which an edge is saturated in `f32`: `1 − E(6) = 2e-9` and `E'(6) = 1.2e-8`,
+/// below the `f32` resolution of the values they multiply.
+const SATURATED: f64 = 6.0;
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn chunk_arm(
+    p: &Model32,
+    arm: Arm,
+    dxw: &Lane,
+    dy: f32,
+    obs: &Lane,
+    v: &Lane,
+    sums: &mut [Lane; ARM_NS],
+    r2: &mut Lane,
+) {
+    let py = dy - p.cy;
+    let (b, q) = (arm.c * py, arm.s * py);
+    let lin = p.m + p.gy * dy;
+    let asig = p.a * arm.sign;
+    let ai = asig * p.inv_s;
+    let mut col = [[0.0f32; LANES]; ARM_COLS];
+    for k in 0..LANES {
+        let px = dxw[k] - p.cx;
+        let z = (b - arm.s * px) * p.inv_s;
+        let (e1, g1) = edge(z);
+        let r = (lin + p.gx * dxw[k] + asig * e1 - obs[k]) * v[k];
+        let aa = ai * g1 * v[k];
+        let t = arm.c * px + q;
+        col[0][k] = aa;
+        col[1][k] = aa * t;
+        col[2][k] = aa * z;
+        col[3][k] = e1 * arm.sign * v[k];
+        col[4][k] = dxw[k] * v[k];
+        col[5][k] = dy * v[k];
+        col[6][k] = r;
+        r2[k] += r * r;
+    }
+    for a in 0..ARM_COLS {
+        for k in 0..LANES {
+            sums[a][k] += col[a][k];
+        }
+    }
+    let mut idx = ARM_COLS;
+    for a in 0..ARM_COLS {
+        for b in a..ARM_COLS {
+            if a == ARM_COLS - 1 && b == ARM_COLS - 1 {
+                continue;
+            }
+            for k in 0..LANES {
+                sums[idx][k] += col[a][k] * col[b][k];
+            }
+            idx += 1;
+        }
+    }
+}
+
+/// Add the sums of one kernel to the normal equations: `K` columns (the last the residual),
+/// `sums` = `Σ col` then `Σ col_a col_b` (`a ≤ b`, row-major, without `Σ r²`); the Jacobian of
+/// parameter `p` is `coef[p] · col[cols[p]]` (`cols[p] = None`: the constant `coef[p]`, and
+/// `coef[p] = 0` for a parameter the kernel does not see) over its `n` pixels.
+fn fold<const K: usize>(
+    sums: &[Lane],
+    cols: &[Option<usize>; 9],
+    coef: &[f64; 9],
+    n: f64,
+    jtj: &mut SMatrix<f64, 9, 9>,
+    jtr: &mut SVector<f64, 9>,
+) {
+    let s = |i: usize| sums.get(i).map_or(0.0, |l| l.iter().map(|&x| x as f64).sum::<f64>());
+    let r = K - 1;
+    // Index of Σ col_a col_b (a ≤ b) after the K plain sums.
+    let pair = |a: usize, b: usize| {
+        let (a, b) = if a <= b { (a, b) } else { (b, a) };
+        K + a * K - a * (a + 1) / 2 + b
+    };
+    // Σ x_a x_b with x = col or the constant 1.
+    let cross = |a: Option<usize>, b: Option<usize>| match (a, b) {
+        (Some(a), Some(b)) => s(pair(a, b)),
+        (Some(a), None) | (None, Some(a)) => s(a),
+        (None, None) => n,
+    };
+    for p in 0..9 {
+        if coef[p] == 0.0 {
+            continue;
+        }
+        jtr[p] += coef[p] * cross(cols[p], Some(r));
+        for q in p..9 {
+            if coef[q] == 0.0 {
+                continue;
+            }
+            let h = coef[p] * coef[q] * cross(cols[p], cols[q]);
+            jtj[(p, q)] += h;
+            if q != p {
+                jtj[(q, p)] += h;
+            }
+        }
+    }
+}
+
+/// The normal equations of one evaluation, in the parameter order of
+/// [`CornerModel`]: `cx, cy, θ₁, θ₂, s, m, a, gx, gy`.
+#[derive(Clone, Copy, Debug)]
+pub struct Normal {
+    /// `JᵀJ`, complete and symmetric.
+    pub jtj: SMatrix<f64, 9, 9>,
+    /// `Jᵀr`.
+    pub jtr: SVector<f64, 9>,
+    /// `½ Σ r²`.
+    pub cost: f64,
+    /// Pixels.
+    pub n: usize,
+}
+
+/// Iterate the chunks of every run: full chunks straight from the row, the last one padded with
+/// zero-weight pixels; `f(run, dxw, dy, obs, v, last)` with `last` set on a run's final chunk.
+#[inline(always)]
+fn for_chunks<P: Pixel>(
+    img: &ImageView<'_, P>,
+    runs: &Runs,
+    win: &Window,
+    mut f: impl FnMut(usize, &Lane, f32, &Lane, &Lane, bool),
+) {
+    const ONES: Lane = [1.0; LANES];
+    for (ri, run) in runs.as_slice().iter().enumerate() {
+        let row = img.row(run.y as usize);
+        let Some(px) = row.get(run.x as usize..(run.x + run.n) as usize) else {
+            continue;
+        };
+        if px.is_empty() {
+            continue;
+        }
+        let dy = (run.y as i64 - win.y0) as f32;
+        let mut base = (run.x as i64 - win.x0) as f32;
+        let chunks = px.chunks_exact(LANES);
+        let rest = chunks.remainder();
+        let full = chunks.len();
+        for (i, c) in chunks.enumerate() {
+            let mut obs = [0.0f32; LANES];
+            let mut dxw = [0.0f32; LANES];
+            for k in 0..LANES {
+                obs[k] = c[k].to_u32() as f32;
+                dxw[k] = base + k as f32;
+            }
+            f(ri, &dxw, dy, &obs, &ONES, rest.is_empty() && i + 1 == full);
+            base += LANES as f32;
+        }
+        if !rest.is_empty() {
+            let mut obs = [0.0f32; LANES];
+            let mut dxw = [0.0f32; LANES];
+            let mut v = [0.0f32; LANES];
+            for k in 0..LANES {
+                dxw[k] = base + k as f32;
+                if let Some(p) = rest.get(k) {
+                    obs[k] = p.to_u32() as f32;
+                    v[k] = 1.0;
+                }
+            }
+            f(ri, &dxw, dy, &obs, &v, true);
+        }
+    }
+}
+
+/// Evaluate the model at `model` (full-frame coordinates) over the window's runs: the normal
+/// equations, or `None` if any sum is not finite.
+pub fn evaluate<P: Pixel>(img: &ImageView<'_, P>, runs: &Runs, win: &Window, model: &CornerModel) -> Option<Normal> {
+    let (ox, oy) = img.origin();
+    let (x0, y0) = ((win.x0 + ox as i64) as f64, (win.y0 + oy as i64) as f64);
+    let p = Model32::new(model, x0, y0);
+    // Which kernel each run takes: 0 both edges, 1 edge 1 alone (edge 2 saturated), 2 edge 2
+    // alone. Saturation is tested at the run's ends (z is linear along a row).
+    let mut mode = [0u8; MAX_RUNS];
+    let mut sign = [0.0f32; MAX_RUNS];
+    let mut count = [0usize; 3];
+    for (ri, run) in runs.as_slice().iter().enumerate() {
+        let dy = (run.y as i64 - win.y0) as f64;
+        let px0 = (run.x as i64 - win.x0) as f64 - p.cx as f64;
+        let px1 = px0 + (run.n as f64 - 1.0);
+        let py = dy - p.cy as f64;
+        let z = |s: f32, c: f32, px: f64| (c as f64 * py - s as f64 * px) * p.inv_s as f64;
+        let sat = |s: f32, c: f32| {
+            let (za, zb) = (z(s, c, px0), z(s, c, px1));
+            if za > SATURATED && zb > SATURATED {
+                Some(1.0f32)
+            } else if za < -SATURATED && zb < -SATURATED {
+                Some(-1.0)
+            } else {
+                None
+            }
+        };
+        let (m, sg) = match (sat(p.s2, p.c2), sat(p.s1, p.c1)) {
+            (Some(sg), _) => (1u8, sg),
+            (None, Some(sg)) => (2u8, sg),
+            (None, None) => (0u8, 0.0),
+        };
+        mode[ri] = m;
+        sign[ri] = sg;
+        count[m as usize] += run.n as usize;
+    }
+    let mut full = [[0.0f32; LANES]; NS];
+    let mut arm1 = [[0.0f32; LANES]; ARM_NS];
+    let mut arm2 = [[0.0f32; LANES]; ARM_NS];
+    let mut r2 = [0.0f32; LANES];
+    let mut cost2 = 0.0f64;
+    for_chunks(img, runs, win, |ri, dxw, dy, obs, v, end| {
+        match mode[ri] {
+            1 => chunk_arm(
+                &p,
+                Arm {
+                    s: p.s1,
+                    c: p.c1,
+                    sign: sign[ri],
+                },
+                dxw,
+                dy,
+                obs,
+                v,
+                &mut arm1,
+                &mut r2,
+            ),
+            2 => chunk_arm(
+                &p,
+                Arm {
+                    s: p.s2,
+                    c: p.c2,
+                    sign: sign[ri],
+                },
+                dxw,
+                dy,
+                obs,
+                v,
+                &mut arm2,
+                &mut r2,
+            ),
+            _ => chunk(&p, dxw, dy, obs, v, &mut full, &mut r2),
+        }
+        if end {
+            // The cost leaves the lanes after every run (its rounding must stay small: the
+            // solver compares costs).
+            cost2 += r2.iter().map(|&x| x as f64).sum::<f64>();
+            r2 = [0.0; LANES];
+        }
+    });
+    let mut jtj = SMatrix::<f64, 9, 9>::zeros();
+    let mut jtr = SVector::<f64, 9>::zeros();
+    // ∂μ/∂m = 1 is the constant column of every kernel. Full kernel: parameter p is its own
+    // column.
+    let cols_full = [
+        Some(0),
+        Some(1),
+        Some(2),
+        Some(3),
+        Some(4),
+        None,
+        Some(5),
+        Some(6),
+        Some(7),
+    ];
+    fold::<COLS>(&full, &cols_full, &[1.0; 9], count[0] as f64, &mut jtj, &mut jtr);
+    // Arms: ∂μ/∂c = A (s, −c), ∂μ/∂θ = −A t, ∂μ/∂s = −A z for the active edge.
+    for (k, sums, (sk, ck), theta) in [(1usize, &arm1, (p.s1, p.c1), 2usize), (2, &arm2, (p.s2, p.c2), 3)] {
+        if count[k] == 0 {
+            continue;
+        }
+        let cols = [
+            Some(0),
+            Some(0),
+            Some(1),
+            Some(1),
+            Some(2),
+            None,
+            Some(3),
+            Some(4),
+            Some(5),
+        ];
+        let mut coef = [sk as f64, -(ck as f64), -1.0, -1.0, -1.0, 1.0, 1.0, 1.0, 1.0];
+        coef[5 - theta] = 0.0;
+        fold::<ARM_COLS>(sums, &cols, &coef, count[k] as f64, &mut jtj, &mut jtr);
+    }
+    let n = runs.pixels();
+    let cost = 0.5 * cost2;
+    let ok = cost.is_finite() && jtr.iter().all(|x| x.is_finite()) && jtj.iter().all(|x| x.is_finite());
+    ok.then_some(Normal { jtj, jtr, cost, n })
+}
+
+/// Least-squares levels `(m, a)` for the geometry of `model` (the gradient set to zero): the
+/// linear start of a fit. `None` when the window has fewer than 16 pixels or no contrast.
+pub fn linear_levels<P: Pixel>(
+    img: &ImageView<'_, P>,
+    runs: &Runs,
+    win: &Window,
+    model: &CornerModel,
+) -> Option<(f64, f64)> {
+    let (ox, oy) = img.origin();
+    let (x0, y0) = ((win.x0 + ox as i64) as f64, (win.y0 + oy as i64) as f64);
+    let p = Model32::new(model, x0, y0);
+    let mut acc = [[0.0f32; LANES]; 4];
+    let (mut s12, mut s22, mut b1, mut b2) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    let mut n = 0usize;
+    for_chunks(img, runs, win, |ri, dxw, dy, obs, v, end| {
+        // Every second row: the levels only start the fit, which then uses every pixel.
+        let Some(run) = runs.as_slice().get(ri) else {
+            return;
+        };
+        if (run.y as i64 - win.y0) % 2 != 0 {
+            return;
+        }
+        let py = dy - p.cy;
+        let (bb1, bb2) = (p.c1 * py, p.c2 * py);
+        for k in 0..LANES {
+            let px = dxw[k] - p.cx;
+            let f = edge_value((bb1 - p.s1 * px) * p.inv_s) * edge_value((bb2 - p.s2 * px) * p.inv_s) * v[k];
+            acc[0][k] += f;
+            acc[1][k] += f * f;
+            acc[2][k] += obs[k];
+            acc[3][k] += f * obs[k];
+        }
+        if end {
+            n += run.n as usize;
+            let s = |a: &Lane| a.iter().map(|&x| x as f64).sum::<f64>();
+            s12 += s(&acc[0]);
+            s22 += s(&acc[1]);
+            b1 += s(&acc[2]);
+            b2 += s(&acc[3]);
+            acc = [[0.0; LANES]; 4];
+        }
+    });
+    let s11 = n as f64;
+    let det = s11 * s22 - s12 * s12;
+    if n < 8 || !(det > 0.0) {
+        return None;
+    }
+    Some(((s22 * b1 - s12 * b2) / det, (s11 * b2 - s12 * b1) / det))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn edge_profile_matches_libm() {
+        let mut worst_e = 0.0f64;
+        let mut worst_g = 0.0f64;
+        let mut z = -12.0f64;
+        let mut at = 0.0;
+        while z <= 12.0 {
+            let (e, g) = edge(z as f32);
+            let zf = z as f32 as f64;
+            let e_ref = libm::erf(zf * core::f64::consts::FRAC_1_SQRT_2);
+            let g_ref = 0.797_884_560_802_865_4 * libm::exp(-0.5 * zf * zf);
+            if (e as f64 - e_ref).abs() > worst_e {
+                worst_e = (e as f64 - e_ref).abs();
+                at = z;
+            }
+            worst_g = worst_g.max((g as f64 - g_ref).abs());
+            // Odd and even exactly.
+            let (em, gm) = edge(-(z as f32));
+            assert_eq!(em, -e);
+            assert_eq!(gm, g);
+            z += 0.001;
+        }
+        // About 4 f32 ulps at 1: a few 1e-5 grey levels of model error for a contrast of 100.
+        assert!(worst_e < 5e-7, "E error {worst_e} at z = {at}");
+        assert!(worst_g < 2e-7, "E' error {worst_g}");
+    }
+
+    #[test]
+    fn exp_matches_libm() {
+        let mut w = 0.0f32;
+        while w <= 87.0 {
+            let r = libm::exp(-(w as f64));
+            let rel = (exp_neg(w) as f64 - r).abs() / r;
+            assert!(rel < 3e-7, "exp(-{w}): rel error {rel}");
+            w += 0.0137;
+        }
+    }
+}

@@ -30,8 +30,78 @@
 
 use nalgebra::{SMatrix, SVector};
 
+use super::candidates::Small;
 use super::refine::{CornerModel, Window};
 use crate::image::{ImageView, Pixel};
+
+/// Rows of grey values the fit reads: a frame view (`u8`, `u16`) or the detector's box-averaged
+/// working image (`f32`, where the first of the two fit passes runs on large frames).
+pub trait Source {
+    /// Stored sample type.
+    type T: Copy;
+    /// Row `y` (`width` samples, or empty outside).
+    fn row(&self, y: usize) -> &[Self::T];
+    /// Width, px.
+    fn width(&self) -> usize;
+    /// Height, px.
+    fn height(&self) -> usize;
+    /// Position of the source's pixel (0, 0) in the coordinates the model uses.
+    fn origin(&self) -> (usize, usize);
+    /// A sample as `f32`.
+    fn value(v: Self::T) -> f32;
+}
+
+impl<P: Pixel> Source for ImageView<'_, P> {
+    type T = P;
+    #[inline]
+    fn row(&self, y: usize) -> &[P] {
+        ImageView::row(self, y)
+    }
+    #[inline]
+    fn width(&self) -> usize {
+        ImageView::width(self)
+    }
+    #[inline]
+    fn height(&self) -> usize {
+        ImageView::height(self)
+    }
+    #[inline]
+    fn origin(&self) -> (usize, usize) {
+        ImageView::origin(self)
+    }
+    #[inline(always)]
+    fn value(v: P) -> f32 {
+        v.to_u32() as f32
+    }
+}
+
+/// The working image in its own pixel coordinates (origin 0).
+impl Source for Small<'_> {
+    type T = f32;
+    #[inline]
+    fn row(&self, y: usize) -> &[f32] {
+        if y >= self.height {
+            return &[];
+        }
+        self.data.get(y * self.width..(y + 1) * self.width).unwrap_or(&[])
+    }
+    #[inline]
+    fn width(&self) -> usize {
+        self.width
+    }
+    #[inline]
+    fn height(&self) -> usize {
+        self.height
+    }
+    #[inline]
+    fn origin(&self) -> (usize, usize) {
+        (0, 0)
+    }
+    #[inline(always)]
+    fn value(v: f32) -> f32 {
+        v
+    }
+}
 use crate::math::{cos, sin};
 
 /// Pixels per chunk of the inner loop (four `f32` lanes fill an SSE or NEON register).
@@ -65,7 +135,7 @@ pub struct Runs {
 impl Runs {
     /// The pixels of `win` in `img`: the square window cut to the frame, and in it every pixel
     /// within `win.band` of either edge line of `win.reference` (`|d_k| ≤ band`).
-    pub fn new<P: Pixel>(img: &ImageView<'_, P>, win: &Window) -> Self {
+    pub fn new<S: Source>(img: &S, win: &Window) -> Self {
         let mut out = Runs {
             runs: [Run::default(); MAX_RUNS],
             len: 0,
@@ -238,7 +308,7 @@ type Lane = [f32; LANES];
 /// One chunk of `LANES` pixels of a row: `dxw` their x and `dy` the row's y relative to the
 /// window centre, `obs` their grey values, `v` 1 for a pixel and 0 for padding.
 #[inline(always)]
-fn chunk(p: &Model32, dxw: &Lane, dy: f32, obs: &Lane, v: &Lane, sums: &mut [Lane; NS], r2: &mut Lane) {
+fn chunk<const H: bool>(p: &Model32, dxw: &Lane, dy: f32, obs: &Lane, v: &Lane, sums: &mut [Lane; NS], r2: &mut Lane) {
     let py = dy - p.cy;
     let (b1, b2) = (p.c1 * py, p.c2 * py);
     let (q1, q2) = (p.s1 * py, p.s2 * py);
@@ -279,6 +349,11 @@ fn chunk(p: &Model32, dxw: &Lane, dy: f32, obs: &Lane, v: &Lane, sums: &mut [Lan
             if a == COLS - 1 && b == COLS - 1 {
                 continue;
             }
+            // Without the Hessian only the gradient's products with the residual.
+            if !H && b != COLS - 1 {
+                idx += 1;
+                continue;
+            }
             for k in 0..LANES {
                 sums[idx][k] += col[a][k] * col[b][k];
             }
@@ -309,7 +384,7 @@ const SATURATED: f64 = 6.0;
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn chunk_arm(
+fn chunk_arm<const H: bool>(
     p: &Model32,
     arm: Arm,
     dxw: &Lane,
@@ -352,6 +427,10 @@ fn chunk_arm(
             if a == ARM_COLS - 1 && b == ARM_COLS - 1 {
                 continue;
             }
+            if !H && b != ARM_COLS - 1 {
+                idx += 1;
+                continue;
+            }
             for k in 0..LANES {
                 sums[idx][k] += col[a][k] * col[b][k];
             }
@@ -369,6 +448,7 @@ fn fold<const K: usize>(
     cols: &[Option<usize>; 9],
     coef: &[f64; 9],
     n: f64,
+    hessian: bool,
     jtj: &mut SMatrix<f64, 9, 9>,
     jtr: &mut SVector<f64, 9>,
 ) {
@@ -390,6 +470,9 @@ fn fold<const K: usize>(
             continue;
         }
         jtr[p] += coef[p] * cross(cols[p], Some(r));
+        if !hessian {
+            continue;
+        }
         for q in p..9 {
             if coef[q] == 0.0 {
                 continue;
@@ -420,12 +503,7 @@ pub struct Normal {
 /// Iterate the chunks of every run: full chunks straight from the row, the last one padded with
 /// zero-weight pixels; `f(run, dxw, dy, obs, v, last)` with `last` set on a run's final chunk.
 #[inline(always)]
-fn for_chunks<P: Pixel>(
-    img: &ImageView<'_, P>,
-    runs: &Runs,
-    win: &Window,
-    mut f: impl FnMut(usize, &Lane, f32, &Lane, &Lane, bool),
-) {
+fn for_chunks<S: Source>(img: &S, runs: &Runs, win: &Window, mut f: impl FnMut(usize, &Lane, f32, &Lane, &Lane, bool)) {
     const ONES: Lane = [1.0; LANES];
     for (ri, run) in runs.as_slice().iter().enumerate() {
         let row = img.row(run.y as usize);
@@ -444,7 +522,7 @@ fn for_chunks<P: Pixel>(
             let mut obs = [0.0f32; LANES];
             let mut dxw = [0.0f32; LANES];
             for k in 0..LANES {
-                obs[k] = c[k].to_u32() as f32;
+                obs[k] = S::value(c[k]);
                 dxw[k] = base + k as f32;
             }
             f(ri, &dxw, dy, &obs, &ONES, rest.is_empty() && i + 1 == full);
@@ -457,7 +535,7 @@ fn for_chunks<P: Pixel>(
             for k in 0..LANES {
                 dxw[k] = base + k as f32;
                 if let Some(p) = rest.get(k) {
-                    obs[k] = p.to_u32() as f32;
+                    obs[k] = S::value(*p);
                     v[k] = 1.0;
                 }
             }
@@ -468,7 +546,10 @@ fn for_chunks<P: Pixel>(
 
 /// Evaluate the model at `model` (full-frame coordinates) over the window's runs: the normal
 /// equations, or `None` if any sum is not finite.
-pub fn evaluate<P: Pixel>(img: &ImageView<'_, P>, runs: &Runs, win: &Window, model: &CornerModel) -> Option<Normal> {
+///
+/// With `hessian` false only the gradient and the cost are summed and `jtj` is returned zero
+/// (for trial steps so small that the solver keeps the `JᵀJ` it has).
+pub fn evaluate<S: Source>(img: &S, runs: &Runs, win: &Window, model: &CornerModel, hessian: bool) -> Option<Normal> {
     let (ox, oy) = img.origin();
     let (x0, y0) = ((win.x0 + ox as i64) as f64, (win.y0 + oy as i64) as f64);
     let p = Model32::new(model, x0, y0);
@@ -508,36 +589,17 @@ pub fn evaluate<P: Pixel>(img: &ImageView<'_, P>, runs: &Runs, win: &Window, mod
     let mut r2 = [0.0f32; LANES];
     let mut cost2 = 0.0f64;
     for_chunks(img, runs, win, |ri, dxw, dy, obs, v, end| {
-        match mode[ri] {
-            1 => chunk_arm(
-                &p,
-                Arm {
-                    s: p.s1,
-                    c: p.c1,
-                    sign: sign[ri],
-                },
-                dxw,
-                dy,
-                obs,
-                v,
-                &mut arm1,
-                &mut r2,
-            ),
-            2 => chunk_arm(
-                &p,
-                Arm {
-                    s: p.s2,
-                    c: p.c2,
-                    sign: sign[ri],
-                },
-                dxw,
-                dy,
-                obs,
-                v,
-                &mut arm2,
-                &mut r2,
-            ),
-            _ => chunk(&p, dxw, dy, obs, v, &mut full, &mut r2),
+        let arm = |k: usize| {
+            let (s, c) = if k == 1 { (p.s1, p.c1) } else { (p.s2, p.c2) };
+            Arm { s, c, sign: sign[ri] }
+        };
+        match (mode[ri], hessian) {
+            (1, true) => chunk_arm::<true>(&p, arm(1), dxw, dy, obs, v, &mut arm1, &mut r2),
+            (2, true) => chunk_arm::<true>(&p, arm(2), dxw, dy, obs, v, &mut arm2, &mut r2),
+            (_, true) => chunk::<true>(&p, dxw, dy, obs, v, &mut full, &mut r2),
+            (1, false) => chunk_arm::<false>(&p, arm(1), dxw, dy, obs, v, &mut arm1, &mut r2),
+            (2, false) => chunk_arm::<false>(&p, arm(2), dxw, dy, obs, v, &mut arm2, &mut r2),
+            (_, false) => chunk::<false>(&p, dxw, dy, obs, v, &mut full, &mut r2),
         }
         if end {
             // The cost leaves the lanes after every run (its rounding must stay small: the
@@ -561,7 +623,15 @@ pub fn evaluate<P: Pixel>(img: &ImageView<'_, P>, runs: &Runs, win: &Window, mod
         Some(6),
         Some(7),
     ];
-    fold::<COLS>(&full, &cols_full, &[1.0; 9], count[0] as f64, &mut jtj, &mut jtr);
+    fold::<COLS>(
+        &full,
+        &cols_full,
+        &[1.0; 9],
+        count[0] as f64,
+        hessian,
+        &mut jtj,
+        &mut jtr,
+    );
     // Arms: ∂μ/∂c = A (s, −c), ∂μ/∂θ = −A t, ∂μ/∂s = −A z for the active edge.
     for (k, sums, (sk, ck), theta) in [(1usize, &arm1, (p.s1, p.c1), 2usize), (2, &arm2, (p.s2, p.c2), 3)] {
         if count[k] == 0 {
@@ -580,7 +650,7 @@ pub fn evaluate<P: Pixel>(img: &ImageView<'_, P>, runs: &Runs, win: &Window, mod
         ];
         let mut coef = [sk as f64, -(ck as f64), -1.0, -1.0, -1.0, 1.0, 1.0, 1.0, 1.0];
         coef[5 - theta] = 0.0;
-        fold::<ARM_COLS>(sums, &cols, &coef, count[k] as f64, &mut jtj, &mut jtr);
+        fold::<ARM_COLS>(sums, &cols, &coef, count[k] as f64, hessian, &mut jtj, &mut jtr);
     }
     let n = runs.pixels();
     let cost = 0.5 * cost2;
@@ -590,12 +660,7 @@ pub fn evaluate<P: Pixel>(img: &ImageView<'_, P>, runs: &Runs, win: &Window, mod
 
 /// Least-squares levels `(m, a)` for the geometry of `model` (the gradient set to zero): the
 /// linear start of a fit. `None` when the window has fewer than 16 pixels or no contrast.
-pub fn linear_levels<P: Pixel>(
-    img: &ImageView<'_, P>,
-    runs: &Runs,
-    win: &Window,
-    model: &CornerModel,
-) -> Option<(f64, f64)> {
+pub fn linear_levels<S: Source>(img: &S, runs: &Runs, win: &Window, model: &CornerModel) -> Option<(f64, f64)> {
     let (ox, oy) = img.origin();
     let (x0, y0) = ((win.x0 + ox as i64) as f64, (win.y0 + oy as i64) as f64);
     let p = Model32::new(model, x0, y0);

@@ -247,6 +247,6 @@ pub fn detect<P: Pixel>(
     };
     let lattice = grid::grow(&cands, &resp_view, board, grid_buf)?;
     let labelled = identify::label(&lattice, board, &small_view)?;
-    let det = refine::refine_all(img, &labelled, board, out)?;
+    let det = refine::refine_all(img, Some(&small_view), &labelled, board, out)?;
     Ok(Detection { decimation: d, ..det })
 }

@@ -28,7 +28,8 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::fastfit::{self, Runs};
+use super::candidates::Small;
+use super::fastfit::{self, Runs, Source};
 use super::identify::Labelling;
 use super::{Board, ChessboardError, Corner, Detection};
 use crate::image::{ImageView, Pixel};
@@ -315,6 +316,9 @@ fn step_size(d: &SVector<f64, 9>, half: f64) -> f64 {
     m.max(crate::math::abs(d[4]))
 }
 
+/// Steps below this (px of geometry) are evaluated without a new `JᵀJ` (see [`solve`]).
+const HESSIAN_REUSE_PX: f64 = 0.003;
+
 /// Relative resolution of the `f32` evaluation's cost (observed rounding noise ~2e-7): a decrease
 /// below it cannot be told from rounding. A promised decrease `Δc` below `COST_RESOLUTION · c`
 /// means the optimum is within `√(2 Δc)` standard uncertainties, `√(1e-6 n)`: 0.04 σ for the
@@ -333,8 +337,8 @@ const COST_RESOLUTION: f64 = 1e-6;
 ///   region where the quadratic model holds.
 ///
 /// Returns the final model and the normal equations of the last evaluated state.
-fn solve<P: Pixel>(
-    img: &ImageView<'_, P>,
+fn solve<S: Source>(
+    img: &S,
     runs: &Runs,
     win: &Window,
     start: CornerModel,
@@ -344,17 +348,19 @@ fn solve<P: Pixel>(
     const MAX_ITERATIONS: u32 = 60;
     const MAX_REJECTIONS: u32 = 12;
     let valid = |v: &SVector<f64, 9>| v[4] > 0.05 && v.iter().all(|x| x.is_finite());
-    let eval = |v: &SVector<f64, 9>| {
+    let eval = |v: &SVector<f64, 9>, hessian: bool| {
         if !valid(v) {
             return None;
         }
-        fastfit::evaluate(img, runs, win, &CornerModel::from_vec(v))
+        fastfit::evaluate(img, runs, win, &CornerModel::from_vec(v), hessian)
     };
     let half = win.half as f64;
     let mut state = start.to_vec();
-    let mut cur = eval(&state).ok_or(not_converged(Termination::NonFinite))?;
+    let mut cur = eval(&state, true).ok_or(not_converged(Termination::NonFinite))?;
     let mut lambda = 1e-4;
     let mut nu = 2.0;
+    // Geometry moved since `cur.jtj` was evaluated, px.
+    let mut drift = 0.0;
     for _ in 0..MAX_ITERATIONS {
         let g = cur.jtr;
         // The undamped step (a whisker of damping keeps a flat direction solvable).
@@ -397,8 +403,18 @@ fn solve<P: Pixel>(
                 None => SVector::<f64, 9>::from_element(f64::NAN),
             };
             let trial_state = state + step;
+            // While the geometry has moved by less than HESSIAN_REUSE_PX since the current JᵀJ
+            // was summed, it is kept (it changes by a fraction of that over the blur scale,
+            // ≥ 0.3 px): the trial sums only the gradient and the cost.
+            let size = step_size(&step, half);
+            let hessian = drift + size > HESSIAN_REUSE_PX;
             let trial = if step.iter().all(|x| x.is_finite()) {
-                eval(&trial_state)
+                eval(&trial_state, hessian).map(|mut t| {
+                    if !hessian {
+                        t.jtj = cur.jtj;
+                    }
+                    t
+                })
             } else {
                 None
             };
@@ -412,6 +428,7 @@ fn solve<P: Pixel>(
                     nu = 2.0;
                     state = trial_state;
                     cur = t;
+                    drift = if hessian { 0.0 } else { drift + size };
                     break;
                 }
             }
@@ -425,8 +442,8 @@ fn solve<P: Pixel>(
 
 /// Fit the model in the window once, from `start` (its levels are solved for first when
 /// `levels` is true), until the geometry moves by less than `tol_px`.
-fn fit_once<P: Pixel>(
-    img: &ImageView<'_, P>,
+fn fit_once<S: Source>(
+    img: &S,
     start: CornerModel,
     win: Window,
     levels: bool,
@@ -479,7 +496,7 @@ pub fn window_half_width(step_px: f64) -> i64 {
 
 /// The fit window around `model` (full-frame coordinates in the model; the window is in the
 /// view's coordinates): half-width `half`, band `4 s + 2` px (at least 4, at most `half`).
-pub fn window_for<P: Pixel>(img: &ImageView<'_, P>, model: &CornerModel, half: i64, band_s: f64) -> Window {
+pub fn window_for<S: Source>(img: &S, model: &CornerModel, half: i64, band_s: f64) -> Window {
     let band = (4.0 * band_s + 2.0).max(4.0).min(half as f64);
     let (ox, oy) = img.origin();
     Window {
@@ -520,46 +537,90 @@ pub fn refine_corner<P: Pixel>(
     start: CornerModel,
     step_px: f64,
 ) -> Result<CornerFit, RefineFailure> {
-    let half = window_half_width(step_px);
-    let mut model = start;
-    let mut fit = None;
-    let (mut prev_x0, mut prev_y0) = (0i64, 0i64);
-    for pass in 0..2 {
-        let band_s = if pass == 0 { 1.0 } else { model.s };
-        let win = window_for(img, &model, half, band_s);
-        let (levels, tol_px) = if pass == 0 {
-            (true, PASS1_TOL_PX)
-        } else {
-            // The levels carry over; the gradient terms refer to the window centre, which moved.
-            let (ox, oy) = img.origin();
-            let (dx, dy) = (
-                (win.x0 + ox as i64) as f64 - (prev_x0 + ox as i64) as f64,
-                (win.y0 + oy as i64) as f64 - (prev_y0 + oy as i64) as f64,
-            );
-            model.m += model.gx * dx + model.gy * dy;
-            (false, FINAL_TOL_PX)
-        };
-        prev_x0 = win.x0;
-        prev_y0 = win.y0;
-        let f = fit_once(img, model, win, levels, tol_px)?;
-        // The corner must stay inside its window and the blur be plausible.
-        let (dx, dy) = (f.model.cx - start.cx, f.model.cy - start.cy);
-        let moved = sqrt(dx * dx + dy * dy);
-        if moved > 0.5 * half as f64 {
-            return Err(RefineFailure::Moved);
-        }
-        if !(f.model.s < half as f64) {
-            return Err(RefineFailure::Blur);
-        }
-        // The X must be there: its contrast at least 10 of its own standard uncertainties (a
-        // featureless or edge-only window fails this; a real, imperfect print passes easily).
-        if !(f.model.a.abs() > 10.0 * f.sigma_a) {
-            return Err(RefineFailure::Contrast);
-        }
-        model = f.model;
-        fit = Some(f);
+    refine_corner_from(img, None, start, step_px)
+}
+
+/// Smallest working-image window half-width (px) for which the first pass runs on the working
+/// image.
+const MIN_SMALL_HALF: i64 = 5;
+
+/// The checks every pass must pass: the corner stayed inside its window (within half its
+/// half-width of the start), the blur is plausible for the window, and the X is there: its
+/// contrast at least 10 of its own standard uncertainties (a featureless or edge-only window
+/// fails this; a real, imperfect print passes easily).
+fn check_pass(f: &CornerFit, start: &CornerModel, half: f64, s_limit: f64) -> Result<(), RefineFailure> {
+    let (dx, dy) = (f.model.cx - start.cx, f.model.cy - start.cy);
+    if sqrt(dx * dx + dy * dy) > 0.5 * half {
+        return Err(RefineFailure::Moved);
     }
-    fit.ok_or(RefineFailure::NotConverged(crate::lm::Termination::IterationLimit))
+    if !(f.model.s < s_limit) {
+        return Err(RefineFailure::Blur);
+    }
+    if !(f.model.a.abs() > 10.0 * f.sigma_a) {
+        return Err(RefineFailure::Contrast);
+    }
+    Ok(())
+}
+
+/// [`refine_corner`], with the first pass on the detector's box-averaged working image `small`
+/// when there is one (decimation `d > 1`) and the window there is at least [`MIN_SMALL_HALF`]
+/// px: the same model on `d²` times fewer pixels. The box average is a convolution with a
+/// symmetric kernel, so the junction stays point-symmetric about the same corner and the first
+/// pass is as unbiased as on the frame; it only has to place the final window. Its blur `s_d`
+/// (working px) converts to the frame's as `s² = (d s_d)² − (d² − 1)/12` (the box adds the
+/// variance of `d` pixels to that of one). The final pass is the full-resolution fit either way.
+pub fn refine_corner_from<P: Pixel>(
+    img: &ImageView<'_, P>,
+    small: Option<&Small<'_>>,
+    start: CornerModel,
+    step_px: f64,
+) -> Result<CornerFit, RefineFailure> {
+    let half = window_half_width(step_px);
+    let (ox, oy) = (img.origin().0 as f64, img.origin().1 as f64);
+    // Pass 1, and the point (full-frame px) its levels refer to.
+    let (mut model, (ref_x, ref_y)) = match small.filter(|sm| sm.d > 1 && half / sm.d as i64 >= MIN_SMALL_HALF) {
+        Some(sm) => {
+            let d = sm.d as f64;
+            let half_s = half / sm.d as i64;
+            let (xs, ys) = sm.to_small(start.cx - ox, start.cy - oy);
+            let st = CornerModel {
+                cx: xs,
+                cy: ys,
+                ..start
+            };
+            let win = window_for(sm, &st, half_s, 1.0);
+            let f = fit_once(sm, st, win, true, PASS1_TOL_PX / d)?;
+            check_pass(&f, &st, half_s as f64, half_s as f64)?;
+            let (xf, yf) = sm.to_full(f.model.cx, f.model.cy);
+            let s2 = (d * f.model.s) * (d * f.model.s) - (d * d - 1.0) / 12.0;
+            let (wx, wy) = sm.to_full(win.x0 as f64, win.y0 as f64);
+            (
+                CornerModel {
+                    cx: xf + ox,
+                    cy: yf + oy,
+                    s: sqrt(s2.max(0.09)),
+                    gx: f.model.gx / d,
+                    gy: f.model.gy / d,
+                    ..f.model
+                },
+                (wx + ox, wy + oy),
+            )
+        }
+        None => {
+            let win = window_for(img, &start, half, 1.0);
+            let f = fit_once(img, start, win, true, PASS1_TOL_PX)?;
+            check_pass(&f, &start, half as f64, half as f64)?;
+            (f.model, ((win.x0 as f64) + ox, (win.y0 as f64) + oy))
+        }
+    };
+    // Pass 2 at full resolution, recentred, band from the fitted blur. The levels carry over;
+    // the gradient terms refer to the window centre, which moved.
+    let win = window_for(img, &model, half, model.s);
+    let (x0, y0) = (win.x0 as f64 + ox, win.y0 as f64 + oy);
+    model.m += model.gx * (x0 - ref_x) + model.gy * (y0 - ref_y);
+    let f = fit_once(img, model, win, false, FINAL_TOL_PX)?;
+    check_pass(&f, &start, half as f64, half as f64)?;
+    Ok(f)
 }
 
 /// Cramér–Rao bound of the corner position for the model `truth` observed with Gaussian noise
@@ -589,9 +650,11 @@ fn norm2(v: (f64, f64)) -> f64 {
     sqrt(v.0 * v.0 + v.1 * v.1)
 }
 
-/// Refine every labelled corner and write the output.
+/// Refine every labelled corner and write the output (first passes on `small`, the working
+/// image, where [`refine_corner_from`] can).
 pub fn refine_all<P: Pixel>(
     img: &ImageView<'_, P>,
+    small: Option<&Small<'_>>,
     lab: &Labelling<'_>,
     board: Board,
     out: &mut [Corner],
@@ -626,7 +689,7 @@ pub fn refine_all<P: Pixel>(
             };
             // A corner that was only predicted (no candidate) and does not fit is hidden: the
             // board is partly visible. A detected corner that does not fit is a failed fit.
-            let fit = refine_corner(img, start, step).map_err(|reason| {
+            let fit = refine_corner_from(img, small, start, step).map_err(|reason| {
                 if l.predicted {
                     ChessboardError::PartiallyVisible {
                         found: lab.detected(),
@@ -758,7 +821,7 @@ mod tests {
                 let win = window_for(&img, &at, 30, at.s);
                 let exact = lm::normal_equations(&Fit { img: &img, win }, &at.to_vec(), Loss::Squared).unwrap();
                 let runs = Runs::new(&img, &win);
-                let fast = fastfit::evaluate(&img, &runs, &win, &at).unwrap();
+                let fast = fastfit::evaluate(&img, &runs, &win, &at, true).unwrap();
                 assert_eq!(fast.n, exact.residual_count());
                 let rel_cost = (fast.cost - exact.cost()).abs() / exact.cost();
                 assert!(

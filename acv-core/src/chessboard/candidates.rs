@@ -106,6 +106,12 @@ impl Small<'_> {
 /// the result is `(Σ block) / d²` for any `d` (as `f32`, exact below 2²⁴).
 pub fn downsample<P: Pixel>(img: &ImageView<'_, P>, d: usize, out: &mut [f32]) {
     match d {
+        1 if P::BITS == 8 => downsample_d16::<P, 1>(img, out),
+        2 if P::BITS == 8 => downsample_d16::<P, 2>(img, out),
+        3 if P::BITS == 8 => downsample_d16::<P, 3>(img, out),
+        4 if P::BITS == 8 => downsample_d16::<P, 4>(img, out),
+        5 if P::BITS == 8 => downsample_d16::<P, 5>(img, out),
+        6 if P::BITS == 8 => downsample_d16::<P, 6>(img, out),
         1 => downsample_d::<P, 1>(img, out),
         2 => downsample_d::<P, 2>(img, out),
         3 => downsample_d::<P, 3>(img, out),
@@ -135,12 +141,20 @@ fn downsample_d<P: Pixel, const D: usize>(img: &ImageView<'_, P>, out: &mut [f32
             let nout = (ws - xs0).min(per_block);
             let (x_in, n_in) = (xs0 * D, nout * D);
             let t = &mut tmp[..n_in];
-            t.iter_mut().for_each(|v| *v = 0);
-            for row in rows {
-                if let Some(src) = row.get(x_in..x_in + n_in) {
-                    for (a, p) in t.iter_mut().zip(src) {
-                        *a += p.to_u32();
+            for (k, row) in rows.iter().enumerate() {
+                match row.get(x_in..x_in + n_in) {
+                    Some(src) if k == 0 => {
+                        for (a, p) in t.iter_mut().zip(src) {
+                            *a = p.to_u32();
+                        }
                     }
+                    Some(src) => {
+                        for (a, p) in t.iter_mut().zip(src) {
+                            *a += p.to_u32();
+                        }
+                    }
+                    None if k == 0 => t.iter_mut().for_each(|v| *v = 0),
+                    None => {}
                 }
             }
             if let Some(o) = orow.get_mut(xs0..xs0 + nout) {
@@ -148,6 +162,54 @@ fn downsample_d<P: Pixel, const D: usize>(img: &ImageView<'_, P>, out: &mut [f32
                     let mut acc = 0u32;
                     for &v in blk {
                         acc += v;
+                    }
+                    *o = acc as f32 * inv;
+                }
+            }
+            xs0 += nout;
+        }
+    }
+}
+
+/// [`downsample_d`] with 16-bit column sums (twice the lanes), for 8-bit pixels: `D · 255`
+/// fits in a `u16` for every `D` used here.
+fn downsample_d16<P: Pixel, const D: usize>(img: &ImageView<'_, P>, out: &mut [f32]) {
+    let ws = img.width() / D;
+    let hs = img.height() / D;
+    let inv = 1.0 / (D * D) as f32;
+    let per_block = DOWN_BLOCK / D;
+    let mut tmp = [0u16; DOWN_BLOCK];
+    for ys in 0..hs {
+        let Some(orow) = out.get_mut(ys * ws..(ys + 1) * ws) else {
+            return;
+        };
+        let rows: [&[P]; D] = core::array::from_fn(|k| img.row(ys * D + k));
+        let mut xs0 = 0;
+        while xs0 < ws {
+            let nout = (ws - xs0).min(per_block);
+            let (x_in, n_in) = (xs0 * D, nout * D);
+            let t = &mut tmp[..n_in];
+            for (k, row) in rows.iter().enumerate() {
+                match row.get(x_in..x_in + n_in) {
+                    Some(src) if k == 0 => {
+                        for (a, p) in t.iter_mut().zip(src) {
+                            *a = p.to_u32() as u16;
+                        }
+                    }
+                    Some(src) => {
+                        for (a, p) in t.iter_mut().zip(src) {
+                            *a += p.to_u32() as u16;
+                        }
+                    }
+                    None if k == 0 => t.iter_mut().for_each(|v| *v = 0),
+                    None => {}
+                }
+            }
+            if let Some(o) = orow.get_mut(xs0..xs0 + nout) {
+                for (o, blk) in o.iter_mut().zip(t.chunks_exact(D)) {
+                    let mut acc = 0u32;
+                    for &v in blk {
+                        acc += v as u32;
                     }
                     *o = acc as f32 * inv;
                 }
@@ -191,9 +253,22 @@ fn downsample_any<P: Pixel>(img: &ImageView<'_, P>, d: usize, out: &mut [f32]) {
 pub fn response(s: &Small<'_>, out: &mut [f32]) {
     let r = RING_RADIUS;
     let (w, h) = (s.width, s.height);
-    out.iter_mut().for_each(|v| *v = 0.0);
     if w <= 2 * r || h <= 2 * r || s.data.len() < w * h || out.len() < w * h {
+        out.iter_mut().for_each(|v| *v = 0.0);
         return;
+    }
+    // Zero the border (the first and last r rows, the first and last r pixels of the others);
+    // every other pixel is written below.
+    let mut zero = |a: usize, b: usize| {
+        if let Some(sl) = out.get_mut(a..b) {
+            sl.iter_mut().for_each(|v| *v = 0.0);
+        }
+    };
+    zero(0, r * w);
+    zero((h - r) * w, w * h);
+    for y in r..h - r {
+        zero(y * w, y * w + r);
+        zero((y + 1) * w - r, (y + 1) * w);
     }
     let len = w - 2 * r;
     let d = s.data;
@@ -412,10 +487,11 @@ pub fn find<'a>(s: &Small<'_>, resp: &[f32], buf: &'a mut [f32]) -> Candidates<'
     const BINS: usize = 256;
     let mut hist = [0u32; BINS];
     let bin = |v: f32| ((((v - base) / (rmax - base)) * BINS as f32) as usize).min(BINS - 1);
+    // Rows as slices: the common case (below the base threshold) is one compare per pixel.
+    let row = |y: usize| resp.get(y * w + r..(y + 1) * w - r).unwrap_or(&[]);
     for y in r..h - r {
-        for x in r..w - r {
-            let v = at(x, y);
-            if v > base && is_local_max(resp, w, x, y, v) {
+        for (i, &v) in row(y).iter().enumerate() {
+            if v > base && is_local_max(resp, w, i + r, y, v) {
                 hist[bin(v)] += 1;
             }
         }
@@ -433,8 +509,8 @@ pub fn find<'a>(s: &Small<'_>, resp: &[f32], buf: &'a mut [f32]) -> Candidates<'
     let circle = Circle::new();
     let mut n = 0usize;
     for y in r..h - r {
-        for x in r..w - r {
-            let v = at(x, y);
+        for (i, &v) in row(y).iter().enumerate() {
+            let x = i + r;
             if !(v > base && v >= threshold && is_local_max(resp, w, x, y, v)) {
                 continue;
             }

@@ -308,7 +308,7 @@ type Lane = [f32; LANES];
 /// One chunk of `LANES` pixels of a row: `dxw` their x and `dy` the row's y relative to the
 /// window centre, `obs` their grey values, `v` 1 for a pixel and 0 for padding.
 #[inline(always)]
-fn chunk<const H: bool>(p: &Model32, dxw: &Lane, dy: f32, obs: &Lane, v: &Lane, sums: &mut [Lane; NS], r2: &mut Lane) {
+fn chunk(p: &Model32, dxw: &Lane, dy: f32, obs: &Lane, v: &Lane, r2: &mut Lane) -> [Lane; COLS] {
     let py = dy - p.cy;
     let (b1, b2) = (p.c1 * py, p.c2 * py);
     let (q1, q2) = (p.s1 * py, p.s2 * py);
@@ -338,28 +338,7 @@ fn chunk<const H: bool>(p: &Model32, dxw: &Lane, dy: f32, obs: &Lane, v: &Lane, 
         col[8][k] = r;
         r2[k] += r * r;
     }
-    for a in 0..COLS {
-        for k in 0..LANES {
-            sums[a][k] += col[a][k];
-        }
-    }
-    let mut idx = COLS;
-    for a in 0..COLS {
-        for b in a..COLS {
-            if a == COLS - 1 && b == COLS - 1 {
-                continue;
-            }
-            // Without the Hessian only the gradient's products with the residual.
-            if !H && b != COLS - 1 {
-                idx += 1;
-                continue;
-            }
-            for k in 0..LANES {
-                sums[idx][k] += col[a][k] * col[b][k];
-            }
-            idx += 1;
-        }
-    }
+    col
 }
 
 /// Columns of the arm kernel: `A = ∂μ/∂d` of the active edge, `A·t` (`t` along the edge), `A·z`,
@@ -384,16 +363,7 @@ const SATURATED: f64 = 6.0;
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn chunk_arm<const H: bool>(
-    p: &Model32,
-    arm: Arm,
-    dxw: &Lane,
-    dy: f32,
-    obs: &Lane,
-    v: &Lane,
-    sums: &mut [Lane; ARM_NS],
-    r2: &mut Lane,
-) {
+fn chunk_arm(p: &Model32, arm: Arm, dxw: &Lane, dy: f32, obs: &Lane, v: &Lane, r2: &mut Lane) -> [Lane; ARM_COLS] {
     let py = dy - p.cy;
     let (b, q) = (arm.c * py, arm.s * py);
     let lin = p.m + p.gy * dy;
@@ -416,26 +386,101 @@ fn chunk_arm<const H: bool>(
         col[6][k] = r;
         r2[k] += r * r;
     }
-    for a in 0..ARM_COLS {
-        for k in 0..LANES {
-            sums[a][k] += col[a][k];
+    col
+}
+
+/// Chunks buffered per kernel before their products are summed.
+const BLOCK_CHUNKS: usize = 16;
+
+/// The columns of up to [`BLOCK_CHUNKS`] chunks of one kernel and the lane sums they go into:
+/// `Σ col` (K) then `Σ col_a col_b` for `a ≤ b` without `Σ r²`. Summing a block at a time lets
+/// each product's accumulator stay in a register over the block instead of a load and a store
+/// per chunk.
+struct Block<const K: usize, const NSK: usize> {
+    cols: [[Lane; BLOCK_CHUNKS]; K],
+    n: usize,
+    sums: [Lane; NSK],
+}
+
+impl<const K: usize, const NSK: usize> Block<K, NSK> {
+    fn new() -> Self {
+        Block {
+            cols: [[[0.0; LANES]; BLOCK_CHUNKS]; K],
+            n: 0,
+            sums: [[0.0; LANES]; NSK],
         }
     }
-    let mut idx = ARM_COLS;
-    for a in 0..ARM_COLS {
-        for b in a..ARM_COLS {
-            if a == ARM_COLS - 1 && b == ARM_COLS - 1 {
-                continue;
+
+    #[inline(always)]
+    fn push<const H: bool>(&mut self, col: &[Lane; K]) {
+        if self.n >= BLOCK_CHUNKS {
+            self.flush::<H>();
+        }
+        let n = self.n;
+        for a in 0..K {
+            if let Some(slot) = self.cols[a].get_mut(n) {
+                *slot = col[a];
             }
-            if !H && b != ARM_COLS - 1 {
-                idx += 1;
-                continue;
-            }
+        }
+        self.n = n + 1;
+    }
+
+    /// Products of column `A` with columns `A..K` over the block (`A` const, so the inner
+    /// loop unrolls and its accumulators live in registers).
+    #[inline(always)]
+    fn row<const A: usize, const H: bool>(&mut self) {
+        if A >= K {
+            return;
+        }
+        let n = self.n.min(BLOCK_CHUNKS);
+        let mut acc = [[0.0f32; LANES]; K];
+        let mut plain = [0.0f32; LANES];
+        for c in 0..n {
+            let va = self.cols[A][c];
             for k in 0..LANES {
-                sums[idx][k] += col[a][k] * col[b][k];
+                plain[k] += va[k];
+            }
+            for b in A..K {
+                if !H && b != K - 1 {
+                    continue;
+                }
+                for k in 0..LANES {
+                    acc[b][k] += va[k] * self.cols[b][c][k];
+                }
+            }
+        }
+        for k in 0..LANES {
+            self.sums[A][k] += plain[k];
+        }
+        // Index of Σ col_A col_A in the row-major upper triangle after the K plain sums.
+        let mut idx = K + A * K - A * (A + 1) / 2 + A;
+        for b in A..K {
+            if A == K - 1 && b == K - 1 {
+                continue;
+            }
+            if H || b == K - 1 {
+                for k in 0..LANES {
+                    self.sums[idx][k] += acc[b][k];
+                }
             }
             idx += 1;
         }
+    }
+
+    fn flush<const H: bool>(&mut self) {
+        if self.n == 0 {
+            return;
+        }
+        self.row::<0, H>();
+        self.row::<1, H>();
+        self.row::<2, H>();
+        self.row::<3, H>();
+        self.row::<4, H>();
+        self.row::<5, H>();
+        self.row::<6, H>();
+        self.row::<7, H>();
+        self.row::<8, H>();
+        self.n = 0;
     }
 }
 
@@ -583,23 +628,23 @@ pub fn evaluate<S: Source>(img: &S, runs: &Runs, win: &Window, model: &CornerMod
         sign[ri] = sg;
         count[m as usize] += run.n as usize;
     }
-    let mut full = [[0.0f32; LANES]; NS];
-    let mut arm1 = [[0.0f32; LANES]; ARM_NS];
-    let mut arm2 = [[0.0f32; LANES]; ARM_NS];
+    let mut full = Block::<COLS, NS>::new();
+    let mut arm1 = Block::<ARM_COLS, ARM_NS>::new();
+    let mut arm2 = Block::<ARM_COLS, ARM_NS>::new();
     let mut r2 = [0.0f32; LANES];
     let mut cost2 = 0.0f64;
+    let arm = |k: usize, sign: f32| {
+        let (s, c) = if k == 1 { (p.s1, p.c1) } else { (p.s2, p.c2) };
+        Arm { s, c, sign }
+    };
     for_chunks(img, runs, win, |ri, dxw, dy, obs, v, end| {
-        let arm = |k: usize| {
-            let (s, c) = if k == 1 { (p.s1, p.c1) } else { (p.s2, p.c2) };
-            Arm { s, c, sign: sign[ri] }
-        };
         match (mode[ri], hessian) {
-            (1, true) => chunk_arm::<true>(&p, arm(1), dxw, dy, obs, v, &mut arm1, &mut r2),
-            (2, true) => chunk_arm::<true>(&p, arm(2), dxw, dy, obs, v, &mut arm2, &mut r2),
-            (_, true) => chunk::<true>(&p, dxw, dy, obs, v, &mut full, &mut r2),
-            (1, false) => chunk_arm::<false>(&p, arm(1), dxw, dy, obs, v, &mut arm1, &mut r2),
-            (2, false) => chunk_arm::<false>(&p, arm(2), dxw, dy, obs, v, &mut arm2, &mut r2),
-            (_, false) => chunk::<false>(&p, dxw, dy, obs, v, &mut full, &mut r2),
+            (1, true) => arm1.push::<true>(&chunk_arm(&p, arm(1, sign[ri]), dxw, dy, obs, v, &mut r2)),
+            (2, true) => arm2.push::<true>(&chunk_arm(&p, arm(2, sign[ri]), dxw, dy, obs, v, &mut r2)),
+            (_, true) => full.push::<true>(&chunk(&p, dxw, dy, obs, v, &mut r2)),
+            (1, false) => arm1.push::<false>(&chunk_arm(&p, arm(1, sign[ri]), dxw, dy, obs, v, &mut r2)),
+            (2, false) => arm2.push::<false>(&chunk_arm(&p, arm(2, sign[ri]), dxw, dy, obs, v, &mut r2)),
+            (_, false) => full.push::<false>(&chunk(&p, dxw, dy, obs, v, &mut r2)),
         }
         if end {
             // The cost leaves the lanes after every run (its rounding must stay small: the
@@ -608,6 +653,16 @@ pub fn evaluate<S: Source>(img: &S, runs: &Runs, win: &Window, model: &CornerMod
             r2 = [0.0; LANES];
         }
     });
+    if hessian {
+        full.flush::<true>();
+        arm1.flush::<true>();
+        arm2.flush::<true>();
+    } else {
+        full.flush::<false>();
+        arm1.flush::<false>();
+        arm2.flush::<false>();
+    }
+    let (full, arm1, arm2) = (&full.sums, &arm1.sums, &arm2.sums);
     let mut jtj = SMatrix::<f64, 9, 9>::zeros();
     let mut jtr = SVector::<f64, 9>::zeros();
     // ∂μ/∂m = 1 is the constant column of every kernel. Full kernel: parameter p is its own
@@ -624,7 +679,7 @@ pub fn evaluate<S: Source>(img: &S, runs: &Runs, win: &Window, model: &CornerMod
         Some(7),
     ];
     fold::<COLS>(
-        &full,
+        full,
         &cols_full,
         &[1.0; 9],
         count[0] as f64,
@@ -633,7 +688,7 @@ pub fn evaluate<S: Source>(img: &S, runs: &Runs, win: &Window, model: &CornerMod
         &mut jtr,
     );
     // Arms: ∂μ/∂c = A (s, −c), ∂μ/∂θ = −A t, ∂μ/∂s = −A z for the active edge.
-    for (k, sums, (sk, ck), theta) in [(1usize, &arm1, (p.s1, p.c1), 2usize), (2, &arm2, (p.s2, p.c2), 3)] {
+    for (k, sums, (sk, ck), theta) in [(1usize, arm1, (p.s1, p.c1), 2usize), (2, arm2, (p.s2, p.c2), 3)] {
         if count[k] == 0 {
             continue;
         }

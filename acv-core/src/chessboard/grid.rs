@@ -421,8 +421,10 @@ pub fn grow<'a>(
     let Some((filled, bounds, seed)) = best else {
         return Err(ChessboardError::NotFound);
     };
-    // Re-grow the best (the map holds the last attempt).
-    let _ = grow_from(cands, resp, seed, best_map, queue);
+    // Re-grow the best unless it was the last attempt (the map holds the last attempt).
+    if tried.iter().rev().find(|&&k| k != usize::MAX) != Some(&seed) {
+        let _ = grow_from(cands, resp, seed, best_map, queue);
+    }
     let lattice = Lattice {
         buf: best_map,
         umin: bounds[0],

@@ -411,6 +411,12 @@ impl<const K: usize, const NSK: usize> Block<K, NSK> {
         }
     }
 
+    /// Empty the block (the column buffer is overwritten before it is read).
+    fn reset(&mut self) {
+        self.n = 0;
+        self.sums = [[0.0; LANES]; NSK];
+    }
+
     #[inline(always)]
     fn push<const H: bool>(&mut self, col: &[Lane; K]) {
         if self.n >= BLOCK_CHUNKS {
@@ -531,6 +537,37 @@ fn fold<const K: usize>(
     }
 }
 
+/// The column buffers and sums of [`evaluate`] (about 7 KB), made once per fit rather than once
+/// per evaluation.
+pub struct Workspace {
+    full: Block<COLS, NS>,
+    arm1: Block<ARM_COLS, ARM_NS>,
+    arm2: Block<ARM_COLS, ARM_NS>,
+}
+
+impl Workspace {
+    /// Empty buffers.
+    pub fn new() -> Self {
+        Workspace {
+            full: Block::new(),
+            arm1: Block::new(),
+            arm2: Block::new(),
+        }
+    }
+
+    fn reset(&mut self) {
+        self.full.reset();
+        self.arm1.reset();
+        self.arm2.reset();
+    }
+}
+
+impl Default for Workspace {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 /// The normal equations of one evaluation, in the parameter order of
 /// [`CornerModel`]: `cx, cy, θ₁, θ₂, s, m, a, gx, gy`.
 #[derive(Clone, Copy, Debug)]
@@ -594,7 +631,14 @@ fn for_chunks<S: Source>(img: &S, runs: &Runs, win: &Window, mut f: impl FnMut(u
 ///
 /// With `hessian` false only the gradient and the cost are summed and `jtj` is returned zero
 /// (for trial steps so small that the solver keeps the `JᵀJ` it has).
-pub fn evaluate<S: Source>(img: &S, runs: &Runs, win: &Window, model: &CornerModel, hessian: bool) -> Option<Normal> {
+pub fn evaluate<S: Source>(
+    img: &S,
+    runs: &Runs,
+    win: &Window,
+    model: &CornerModel,
+    hessian: bool,
+    ws: &mut Workspace,
+) -> Option<Normal> {
     let (ox, oy) = img.origin();
     let (x0, y0) = ((win.x0 + ox as i64) as f64, (win.y0 + oy as i64) as f64);
     let p = Model32::new(model, x0, y0);
@@ -628,9 +672,8 @@ pub fn evaluate<S: Source>(img: &S, runs: &Runs, win: &Window, model: &CornerMod
         sign[ri] = sg;
         count[m as usize] += run.n as usize;
     }
-    let mut full = Block::<COLS, NS>::new();
-    let mut arm1 = Block::<ARM_COLS, ARM_NS>::new();
-    let mut arm2 = Block::<ARM_COLS, ARM_NS>::new();
+    ws.reset();
+    let Workspace { full, arm1, arm2 } = ws;
     let mut r2 = [0.0f32; LANES];
     let mut cost2 = 0.0f64;
     let arm = |k: usize, sign: f32| {

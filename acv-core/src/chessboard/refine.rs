@@ -316,8 +316,10 @@ fn step_size(d: &SVector<f64, 9>, half: f64) -> f64 {
     m.max(crate::math::abs(d[4]))
 }
 
-/// Steps below this (px of geometry) are evaluated without a new `JᵀJ` (see [`solve`]).
-const HESSIAN_REUSE_PX: f64 = 0.003;
+/// Trial steps are evaluated without a new `JᵀJ` while the geometry has moved by less than this
+/// fraction of the blur `s` since the current one was summed (see [`solve`]): `JᵀJ` changes on
+/// the scale of `s`, so it is then within about 1 % of the one at the trial.
+const HESSIAN_REUSE: f64 = 0.01;
 
 /// Relative resolution of the `f32` evaluation's cost (observed rounding noise ~2e-7): a decrease
 /// below it cannot be told from rounding. A promised decrease `Δc` below `COST_RESOLUTION · c`
@@ -348,11 +350,12 @@ fn solve<S: Source>(
     const MAX_ITERATIONS: u32 = 60;
     const MAX_REJECTIONS: u32 = 12;
     let valid = |v: &SVector<f64, 9>| v[4] > 0.05 && v.iter().all(|x| x.is_finite());
-    let eval = |v: &SVector<f64, 9>, hessian: bool| {
+    let mut ws = fastfit::Workspace::new();
+    let mut eval = |v: &SVector<f64, 9>, hessian: bool| {
         if !valid(v) {
             return None;
         }
-        fastfit::evaluate(img, runs, win, &CornerModel::from_vec(v), hessian)
+        fastfit::evaluate(img, runs, win, &CornerModel::from_vec(v), hessian, &mut ws)
     };
     let half = win.half as f64;
     let mut state = start.to_vec();
@@ -403,11 +406,10 @@ fn solve<S: Source>(
                 None => SVector::<f64, 9>::from_element(f64::NAN),
             };
             let trial_state = state + step;
-            // While the geometry has moved by less than HESSIAN_REUSE_PX since the current JᵀJ
-            // was summed, it is kept (it changes by a fraction of that over the blur scale,
-            // ≥ 0.3 px): the trial sums only the gradient and the cost.
+            // While the geometry has moved by less than HESSIAN_REUSE · s since the current JᵀJ
+            // was summed, it is kept: the trial sums only the gradient and the cost.
             let size = step_size(&step, half);
-            let hessian = drift + size > HESSIAN_REUSE_PX;
+            let hessian = drift + size > HESSIAN_REUSE * state[4].max(0.3);
             let trial = if step.iter().all(|x| x.is_finite()) {
                 eval(&trial_state, hessian).map(|mut t| {
                     if !hessian {
@@ -821,7 +823,7 @@ mod tests {
                 let win = window_for(&img, &at, 30, at.s);
                 let exact = lm::normal_equations(&Fit { img: &img, win }, &at.to_vec(), Loss::Squared).unwrap();
                 let runs = Runs::new(&img, &win);
-                let fast = fastfit::evaluate(&img, &runs, &win, &at, true).unwrap();
+                let fast = fastfit::evaluate(&img, &runs, &win, &at, true, &mut fastfit::Workspace::new()).unwrap();
                 assert_eq!(fast.n, exact.residual_count());
                 let rel_cost = (fast.cost - exact.cost()).abs() / exact.cost();
                 assert!(

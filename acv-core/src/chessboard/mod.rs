@@ -24,6 +24,8 @@
 //!    image it describes, which makes the fit free of the pixel-locking bias of gradient-based
 //!    refiners; the fit's covariance gives each corner's standard uncertainty, and the same
 //!    Fisher information evaluated at the truth is the Cramér–Rao bound ([`refine::corner_crb`]).
+//!    The first of the two passes runs on the working image of step 1; the pixel loop is `f32`
+//!    SIMD ([`fastfit`]).
 //!
 //! No heap: the caller passes a scratch buffer of [`scratch_len`] `f32`s and an output slice of at
 //! least `cols · rows` [`Corner`]s.

@@ -22,9 +22,15 @@
 //! reaches a neighbouring corner), limited to 3..=40 px; only pixels within a band of `4 s + 2` px
 //! (at least 4) of either edge take part: elsewhere the model is flat and carries no information
 //! about the corner. The fit runs twice: first with the band of a 1 px blur around the start (it
-//! only has to come close), then with the window recentred on that result and the band of the
-//! fitted blur. Trial steps are evaluated with their gradient and the solver returns the final
-//! normal equations, so each iteration is one pass over the pixels.
+//! only has to come close) — on the detector's box-averaged working image when the frame was
+//! decimated, `d²` times fewer pixels ([`refine_corner_from`]) — then at full resolution with the
+//! window recentred on that result and the band of the fitted blur.
+//!
+//! The fit evaluates the model in `f32` SIMD lanes over runs of pixels ([`super::fastfit`]); this
+//! module keeps the exact `f64` model for the Cramér–Rao bound, and a unit test checks that the
+//! two give the same normal equations. The solver is Levenberg–Marquardt with trial
+//! steps evaluated with their gradient, `JᵀJ` kept for steps far below the blur scale, and
+//! convergence tests suited to the `f32` cost's resolution (`solve`).
 
 use nalgebra::{SMatrix, SVector};
 
@@ -332,11 +338,14 @@ const COST_RESOLUTION: f64 = 1e-6;
 /// about 1e-6 relative (`f32` model values and lane sums):
 ///
 /// - **Convergence** is tested on the undamped Gauss–Newton step before any trial: when it moves
-///   the geometry by less than `tol_px`, it is applied without another evaluation (its effect on
+///   the geometry by less than `tol_px`, or the decrease it promises is below
+///   [`COST_RESOLUTION`] of the cost, it is applied without another evaluation (its effect on
 ///   the normal equations, and so on the covariance, is of the order of the step).
-/// - **Acceptance**: a trial counts as a decrease unless its cost rises by more than `1e-5` of the
-///   cost — below that the comparison is rounding, and a step that small is well inside the
-///   region where the quadratic model holds.
+/// - **Acceptance**: a trial counts as a decrease unless its cost rises by more than
+///   `10 · COST_RESOLUTION` of the cost — below that the comparison is rounding, and a step that
+///   small is well inside the region where the quadratic model holds.
+/// - Trials that move the geometry by less than `HESSIAN_REUSE · s` in all (since the last
+///   `JᵀJ`) sum only the gradient and the cost.
 ///
 /// Returns the final model and the normal equations of the last evaluated state.
 fn solve<S: Source>(

@@ -431,30 +431,36 @@ impl<const K: usize, const NSK: usize> Block<K, NSK> {
         self.n = n + 1;
     }
 
-    /// Products of column `A` with columns `A..K` over the block (`A` const, so the inner
-    /// loop unrolls and its accumulators live in registers).
+    /// Products of column `A` with columns `A..K`, and of column `B` with `B..K`, over the block
+    /// (`A`, `B` const, so the inner loops unroll and the accumulators live in registers; a
+    /// long and a short row together give each loop about ten independent sums, which keeps
+    /// the adds from waiting on each other). A row `≥ K` is skipped.
     #[inline(always)]
-    fn row<const A: usize, const H: bool>(&mut self) {
-        if A >= K {
-            return;
-        }
+    fn row_pair<const A: usize, const B: usize, const H: bool>(&mut self) {
         let n = self.n.min(BLOCK_CHUNKS);
-        let mut acc = [[0.0f32; LANES]; K];
-        let mut plain = [0.0f32; LANES];
+        let mut acc_a = [[0.0f32; LANES]; K];
+        let mut acc_b = [[0.0f32; LANES]; K];
+        let mut plain_a = [0.0f32; LANES];
+        let mut plain_b = [0.0f32; LANES];
         for c in 0..n {
-            let va = self.cols[A][c];
-            for k in 0..LANES {
-                plain[k] += va[k];
+            if A < K {
+                accumulate::<K, A, H>(&self.cols, c, &mut acc_a, &mut plain_a);
             }
-            for b in A..K {
-                if !H && b != K - 1 {
-                    continue;
-                }
-                for k in 0..LANES {
-                    acc[b][k] += va[k] * self.cols[b][c][k];
-                }
+            if B < K {
+                accumulate::<K, B, H>(&self.cols, c, &mut acc_b, &mut plain_b);
             }
         }
+        if A < K {
+            self.store::<A, H>(&acc_a, &plain_a);
+        }
+        if B < K {
+            self.store::<B, H>(&acc_b, &plain_b);
+        }
+    }
+
+    /// Add row `A`'s block sums to the lane sums.
+    #[inline(always)]
+    fn store<const A: usize, const H: bool>(&mut self, acc: &[Lane; K], plain: &Lane) {
         for k in 0..LANES {
             self.sums[A][k] += plain[k];
         }
@@ -477,16 +483,44 @@ impl<const K: usize, const NSK: usize> Block<K, NSK> {
         if self.n == 0 {
             return;
         }
-        self.row::<0, H>();
-        self.row::<1, H>();
-        self.row::<2, H>();
-        self.row::<3, H>();
-        self.row::<4, H>();
-        self.row::<5, H>();
-        self.row::<6, H>();
-        self.row::<7, H>();
-        self.row::<8, H>();
+        if K == 9 {
+            self.row_pair::<0, 8, H>();
+            self.row_pair::<1, 7, H>();
+            self.row_pair::<2, 6, H>();
+            self.row_pair::<3, 5, H>();
+            self.row_pair::<4, 99, H>();
+        } else {
+            // Any other K: rows paired long with short up to 7 columns, the rest alone.
+            self.row_pair::<0, 6, H>();
+            self.row_pair::<1, 5, H>();
+            self.row_pair::<2, 4, H>();
+            self.row_pair::<3, 99, H>();
+            self.row_pair::<7, 8, H>();
+        }
         self.n = 0;
+    }
+}
+
+/// One chunk `c` of row `A`: `plain += col_A`, `acc[b] += col_A col_b` for `b ≥ A` (only the
+/// residual column without the Hessian, `H` false; the residual's own square is summed elsewhere).
+#[inline(always)]
+fn accumulate<const K: usize, const A: usize, const H: bool>(
+    cols: &[[Lane; BLOCK_CHUNKS]; K],
+    c: usize,
+    acc: &mut [Lane; K],
+    plain: &mut Lane,
+) {
+    let va = cols[A][c];
+    for k in 0..LANES {
+        plain[k] += va[k];
+    }
+    for b in A..K {
+        if (!H && b != K - 1) || (A == K - 1 && b == K - 1) {
+            continue;
+        }
+        for k in 0..LANES {
+            acc[b][k] += va[k] * cols[b][c][k];
+        }
     }
 }
 

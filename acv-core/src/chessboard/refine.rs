@@ -577,9 +577,10 @@ fn check_pass(f: &CornerFit, start: &CornerModel, half: f64, s_limit: f64) -> Re
 /// when there is one (decimation `d > 1`) and the window there is at least [`MIN_SMALL_HALF`]
 /// px: the same model on `d²` times fewer pixels. The box average is a convolution with a
 /// symmetric kernel, so the junction stays point-symmetric about the same corner and the first
-/// pass is as unbiased as on the frame; it only has to place the final window. Its blur `s_d`
-/// (working px) converts to the frame's as `s² = (d s_d)² − (d² − 1)/12` (the box adds the
-/// variance of `d` pixels to that of one). The final pass is the full-resolution fit either way.
+/// pass is as unbiased as on the frame; it only has to place the final window. Blurs convert
+/// as `(d s_d)² = s² + (d² − 1)/12` (`s_d` in working px; the box adds the variance of `d`
+/// pixels to that of one): the start's blur goes to the working image that way (and sets the
+/// band there), the fitted one comes back. The final pass is the full-resolution fit either way.
 pub fn refine_corner_from<P: Pixel>(
     img: &ImageView<'_, P>,
     small: Option<&Small<'_>>,
@@ -594,12 +595,15 @@ pub fn refine_corner_from<P: Pixel>(
             let d = sm.d as f64;
             let half_s = half / sm.d as i64;
             let (xs, ys) = sm.to_small(start.cx - ox, start.cy - oy);
+            // The start's blur (1 px at full resolution) as the working image sees it.
+            let s_small = sqrt(start.s * start.s + (d * d - 1.0) / 12.0) / d;
             let st = CornerModel {
                 cx: xs,
                 cy: ys,
+                s: s_small,
                 ..start
             };
-            let win = window_for(sm, &st, half_s, 1.0);
+            let win = window_for(sm, &st, half_s, s_small);
             let f = fit_once(sm, st, win, true, PASS1_TOL_PX / d)?;
             check_pass(&f, &st, half_s as f64, half_s as f64)?;
             let (xf, yf) = sm.to_full(f.model.cx, f.model.cy);

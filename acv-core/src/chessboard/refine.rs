@@ -338,7 +338,8 @@ const COST_RESOLUTION: f64 = 1e-6;
 /// about 1e-6 relative (`f32` model values and lane sums):
 ///
 /// - **Convergence** is tested on the undamped Gauss–Newton step before any trial: when it moves
-///   the geometry by less than `tol_px`, or the decrease it promises is below
+///   the geometry by less than `tol_px` (or than [`FAST_TOL_PX`] while the steps shrink at least
+///   twentyfold per iteration), or the decrease it promises is below
 ///   [`COST_RESOLUTION`] of the cost, it is applied without another evaluation (its effect on
 ///   the normal equations, and so on the covariance, is of the order of the step).
 /// - **Acceptance**: a trial counts as a decrease unless its cost rises by more than
@@ -373,6 +374,8 @@ fn solve<S: Source>(
     let mut nu = 2.0;
     // Geometry moved since `cur.jtj` was evaluated, px.
     let mut drift = 0.0;
+    // Size of the last accepted step, px (0: none yet).
+    let mut last_size = 0.0;
     for _ in 0..MAX_ITERATIONS {
         let g = cur.jtr;
         // The undamped step (a whisker of damping keeps a flat direction solvable).
@@ -394,8 +397,10 @@ fn solve<S: Source>(
         if let Some(ch) = a.cholesky() {
             let gn = -ch.solve(&g);
             let promised = -0.5 * g.dot(&gn);
-            if gn.iter().all(|x| x.is_finite())
-                && (step_size(&gn, half) <= tol_px || promised <= COST_RESOLUTION * cur.cost)
+            let gn_size = step_size(&gn, half);
+            // Fast contraction: what remains after this step is about ratio × step.
+            let fast = gn_size <= FAST_TOL_PX.max(tol_px) && gn_size <= FAST_CONTRACTION * last_size;
+            if gn.iter().all(|x| x.is_finite()) && (gn_size <= tol_px || fast || promised <= COST_RESOLUTION * cur.cost)
             {
                 state += gn;
                 return Ok((CornerModel::from_vec(&state), cur));
@@ -439,6 +444,7 @@ fn solve<S: Source>(
                     nu = 2.0;
                     state = trial_state;
                     cur = t;
+                    last_size = size;
                     drift = if hessian { 0.0 } else { drift + size };
                     break;
                 }
@@ -537,9 +543,16 @@ pub fn corner_crb_for_window<P: Pixel>(
 
 /// The first pass only has to come close: its result places the final window and band.
 const PASS1_TOL_PX: f64 = 1e-3;
-/// The final pass stops when the geometry moves by less than this (two orders of magnitude below
-/// the best corner uncertainty the tests see, 0.002 px).
+/// The final pass stops when the Gauss–Newton step moves the geometry by less than this (two
+/// orders of magnitude below the best corner uncertainty the tests see, 0.002 px) …
 const FINAL_TOL_PX: f64 = 1e-5;
+/// … or by less than `FAST_TOL_PX` while the solver contracts fast: at most
+/// `FAST_CONTRACTION` of the step before. The step is applied, and what remains is about the
+/// contraction times the step, below 5e-5 px (typically 0.02 × 1e-3 = 2e-5 px, 1 % of 0.002 px).
+/// Slowly converging fits (real photographs, contraction up to ~0.8) go on to `FINAL_TOL_PX`.
+const FAST_TOL_PX: f64 = 1e-3;
+/// See [`FAST_TOL_PX`].
+const FAST_CONTRACTION: f64 = 0.05;
 
 /// Refine one corner from a start model: two passes (the second recentred). `step_px` is the
 /// shorter local lattice step.

@@ -24,11 +24,14 @@
 //!    image it describes, which makes the fit free of the pixel-locking bias of gradient-based
 //!    refiners; the fit's covariance gives each corner's standard uncertainty, and the same
 //!    Fisher information evaluated at the truth is the Cramér–Rao bound ([`refine::corner_crb`]).
+//!    The first of the two passes runs on the working image of step 1; the pixel loop is `f32`
+//!    SIMD ([`fastfit`]).
 //!
 //! No heap: the caller passes a scratch buffer of [`scratch_len`] `f32`s and an output slice of at
 //! least `cols · rows` [`Corner`]s.
 
 pub mod candidates;
+pub mod fastfit;
 pub mod grid;
 pub mod identify;
 pub mod refine;
@@ -246,6 +249,6 @@ pub fn detect<P: Pixel>(
     };
     let lattice = grid::grow(&cands, &resp_view, board, grid_buf)?;
     let labelled = identify::label(&lattice, board, &small_view)?;
-    let det = refine::refine_all(img, &labelled, board, out)?;
+    let det = refine::refine_all(img, Some(&small_view), &labelled, board, out)?;
     Ok(Detection { decimation: d, ..det })
 }

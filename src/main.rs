@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 
 mod detect;
 mod frame_io;
+mod measure;
 mod render;
 mod simulate;
 mod spot;
@@ -90,6 +91,9 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Measure the 6-DOF pose from an autocollimation and a photogrammetry frame (no arguments:
+    /// the bundled demo scene, compared with its truth).
+    Measure(measure::Args),
     /// Monte Carlo uncertainty study (JCGM 101) of 6-DOF, 4-DOF and soft resection for a config.
     Simulate(simulate::Args),
 }
@@ -153,6 +157,7 @@ fn run(cli: Cli) -> Result<String, String> {
             json,
         )
         .map_err(|e| format!("compare: {e}")),
+        Command::Measure(args) => measure::run(&args).map_err(|e| format!("measure: {e}")),
         Command::Simulate(args) => simulate::run(&args).map_err(|e| format!("simulate: {e}")),
     }
 }

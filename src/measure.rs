@@ -1,0 +1,631 @@
+//! `acv measure`: one 6-DOF measurement from an autocollimation frame and a photogrammetry
+//! frame, the README's main job.
+//!
+//! A thin loop: `system.toml` ([`acvision::config::SystemConfig`]) → the core's types → the
+//! Sans-IO sequence ([`acv_core::sequence::Sequence::measure_frames`]) → a report. The two files
+//! go through the very state machine the instrument runs (`acv_hal::Instrument` drives the
+//! same `Sequence` through the same `handle_frame` calls: spot → tilts → detection → fusion, the
+//! same error mapping); `measure_frames` answers the LED, focus and wait actions at once on a
+//! virtual clock, which is all a replay sensor would add here. Driving the `Instrument` over
+//! `acv_hal`'s replay sensor would pull the test doubles into the host tool for no extra code
+//! path (and needs one pixel type for both frames, which `measure_frames` needs too; see
+//! [`Frames`]).
+//!
+//! Without arguments the bundled demo scene is measured (`fixtures/measure/demo/demo.json`,
+//! found relative to the current directory, else to the crate's source directory as compiled)
+//! and compared with its truth.
+
+use std::path::{Path, PathBuf};
+
+use acv_core::chessboard::{self, MAX_SIDE};
+use acv_core::conventions::{ARCSEC_PER_RAD, UM_PER_MM};
+use acv_core::image::ImageView;
+use acv_core::math::{Mat3, Vec3};
+use acv_core::pose::Pose;
+use acv_core::resection::Mode;
+use acv_core::rotation::{euler_xyz, log_so3};
+use acv_core::sequence::{self, Artefact, CornerStore, Instant, Measurement, Sequence, SequenceConfig, SequenceError};
+use acv_core::uncertainty::{Cov6, standard_uncertainties};
+use acvision::config::{ConfigError, CornerNoise, SystemConfig};
+use acvision::resect::{correlation_json, std_json};
+use serde_json::{Value, json};
+
+use crate::frame_io::{FrameError, LoadedFrame, Pixels};
+
+/// The demo's index file, relative to the repository root.
+pub const DEMO_INDEX: &str = "fixtures/measure/demo/demo.json";
+
+/// Command-line arguments of `acv measure`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The system configuration (system.toml). Without --config, --ac and --pg the bundled demo
+    /// scene is measured.
+    #[arg(long, value_name = "FILE", requires_all = ["ac", "pg"])]
+    pub config: Option<PathBuf>,
+    /// The autocollimation frame (LED on, focus at infinity), PGM or PNG.
+    #[arg(long, value_name = "FILE", requires_all = ["config", "pg"])]
+    pub ac: Option<PathBuf>,
+    /// The photogrammetry frame (LED off, working focus), PGM or PNG.
+    #[arg(long, value_name = "FILE", requires_all = ["config", "ac"])]
+    pub pg: Option<PathBuf>,
+    /// Fusion: 4dof (the paper's: tilts fixed by the autocollimator), 6dof (tilts reported but
+    /// not used) or soft (tilts as a prior).
+    #[arg(long, value_enum, default_value_t = ModeArg::FourDof)]
+    pub mode: ModeArg,
+    /// One JSON object (the `acv resect` key conventions; usable in `acv compare`'s poses JSON).
+    #[arg(long, conflicts_with = "csv")]
+    pub json: bool,
+    /// One CSV header line and one row.
+    #[arg(long)]
+    pub csv: bool,
+    /// A position label, written as "position" (JSON) or the first column (CSV), so that the
+    /// outputs of several positions form `acv compare`'s poses JSON.
+    #[arg(long, value_name = "LABEL")]
+    pub position: Option<String>,
+}
+
+/// `--mode`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ModeArg {
+    /// The paper's 4-DOF resection.
+    #[value(name = "4dof")]
+    FourDof,
+    /// Plain 6-DOF resection.
+    #[value(name = "6dof")]
+    SixDof,
+    /// 6-DOF with the tilt prior.
+    #[value(name = "soft")]
+    Soft,
+}
+
+impl ModeArg {
+    fn core(self) -> Mode {
+        match self {
+            ModeArg::FourDof => Mode::FourDof,
+            ModeArg::SixDof => Mode::SixDof,
+            ModeArg::Soft => Mode::Soft,
+        }
+    }
+}
+
+/// Why `acv measure` gave no pose. Each message starts with the error's name.
+#[derive(Debug, thiserror::Error)]
+pub enum MeasureError {
+    /// The demo's index file or its truth could not be found or read.
+    #[error("Demo: {0}")]
+    Demo(String),
+    /// The system configuration was refused.
+    #[error("Config: {0}")]
+    Config(#[from] ConfigError),
+    /// A frame could not be read or decoded.
+    #[error("{0}")]
+    Frame(#[from] FrameError),
+    /// A frame's size differs from `[camera]`.
+    #[error("SizeMismatch: {name}: {width}x{height} px, [camera] says {expected_width}x{expected_height}")]
+    SizeMismatch {
+        /// The file.
+        name: String,
+        /// Its width, px.
+        width: usize,
+        /// Its height, px.
+        height: usize,
+        /// `[camera] width`.
+        expected_width: u32,
+        /// `[camera] height`.
+        expected_height: u32,
+    },
+    /// The sequence refused the configuration (points, sigma, buffers).
+    #[error("SequenceConfig: {0:?}: {0}")]
+    SequenceConfig(sequence::ConfigError),
+    /// The measurement failed: no spot, several spots, saturated, board not found, ambiguous or
+    /// partly visible, resection failure, …
+    #[error("{0:?}: {0}")]
+    Sequence(SequenceError),
+    /// The noise estimate from the residuals is not usable (no degrees of freedom, or zero).
+    #[error("NoiseEstimate: {0}")]
+    NoiseEstimate(String),
+}
+
+/// The two frames with one pixel type (the sequence takes one). An 8-bit frame beside a deeper
+/// one is widened to `u16` keeping its 8 significant bits (so its saturation level stays 255).
+enum Frames {
+    U8(Vec<u8>, Vec<u8>),
+    U16(Vec<u16>, Vec<u16>),
+}
+
+fn widen(p: Pixels) -> Vec<u16> {
+    match p {
+        Pixels::U8(d) => d.into_iter().map(u16::from).collect(),
+        Pixels::U16(d) => d,
+    }
+}
+
+/// Where `--config`/`--ac`/`--pg` came from.
+struct Inputs {
+    config: PathBuf,
+    ac: PathBuf,
+    pg: PathBuf,
+    /// The demo's truth file (demo only).
+    truth: Option<PathBuf>,
+}
+
+/// The truth of the demo scene (`truth.json`).
+pub struct Truth {
+    /// The true pose.
+    pub pose: Pose,
+    /// The true tilt theta, arcsec.
+    pub theta_arcsec: f64,
+    /// The true tilt psi, arcsec.
+    pub psi_arcsec: f64,
+}
+
+/// Locate the demo: `fixtures/measure/demo/demo.json` relative to the current directory (a
+/// fresh clone, `cargo run` from the repository root), else relative to this crate's source
+/// directory as it was compiled (`cargo run` from a subdirectory of the clone).
+pub fn demo_index() -> Result<PathBuf, MeasureError> {
+    let here = PathBuf::from(DEMO_INDEX);
+    if here.is_file() {
+        return Ok(here);
+    }
+    let built = Path::new(env!("CARGO_MANIFEST_DIR")).join(DEMO_INDEX);
+    if built.is_file() {
+        return Ok(built);
+    }
+    Err(MeasureError::Demo(format!(
+        "{DEMO_INDEX} not found in the current directory nor in the source tree: run from the repository root, or give --config, --ac and --pg"
+    )))
+}
+
+fn demo_inputs() -> Result<Inputs, MeasureError> {
+    let index = demo_index()?;
+    let text =
+        std::fs::read_to_string(&index).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
+    let v: Value =
+        serde_json::from_str(&text).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
+    let base = index.parent().unwrap_or(Path::new("."));
+    let path = |key: &str| {
+        v.get(key)
+            .and_then(Value::as_str)
+            .map(|s| base.join(s))
+            .ok_or_else(|| MeasureError::Demo(format!("{}: \"{key}\" (a path) missing", index.display())))
+    };
+    Ok(Inputs {
+        config: path("config")?,
+        ac: path("ac")?,
+        pg: path("pg")?,
+        truth: Some(path("truth")?),
+    })
+}
+
+fn read_truth(path: &Path) -> Result<Truth, MeasureError> {
+    let bad = |m: String| MeasureError::Demo(format!("{}: {m}", path.display()));
+    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+    let v: Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    let f = |x: &Value| x.as_f64().filter(|x| x.is_finite());
+    let r = v
+        .get("R")
+        .and_then(Value::as_array)
+        .filter(|a| a.len() == 3)
+        .ok_or_else(|| bad("\"R\" (3x3) missing".into()))?;
+    let mut m = Mat3::zeros();
+    for (i, row) in r.iter().enumerate() {
+        let row = row
+            .as_array()
+            .filter(|a| a.len() == 3)
+            .ok_or_else(|| bad("\"R\" (3x3) malformed".into()))?;
+        for (j, x) in row.iter().enumerate() {
+            m[(i, j)] = f(x).ok_or_else(|| bad("\"R\" not finite".into()))?;
+        }
+    }
+    let t = v
+        .get("t_mm")
+        .and_then(Value::as_array)
+        .filter(|a| a.len() == 3)
+        .and_then(|a| Some([f(&a[0])?, f(&a[1])?, f(&a[2])?]))
+        .ok_or_else(|| bad("\"t_mm\" (3 numbers) missing".into()))?;
+    let num = |k: &str| {
+        v.get(k)
+            .and_then(f)
+            .ok_or_else(|| bad(format!("\"{k}\" missing")))
+    };
+    Ok(Truth {
+        pose: Pose {
+            r: m,
+            t_mm: Vec3::from(t),
+        },
+        theta_arcsec: num("theta_arcsec")?,
+        psi_arcsec: num("psi_arcsec")?,
+    })
+}
+
+fn load_frame(path: &Path, cfg: &SystemConfig) -> Result<LoadedFrame, MeasureError> {
+    let f = LoadedFrame::read(path)?;
+    if f.width != cfg.camera.width as usize || f.height != cfg.camera.height as usize {
+        return Err(MeasureError::SizeMismatch {
+            name: f.name.clone(),
+            width: f.width,
+            height: f.height,
+            expected_width: cfg.camera.width,
+            expected_height: cfg.camera.height,
+        });
+    }
+    Ok(f)
+}
+
+/// How the corner noise of the result was obtained.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum NoiseSource {
+    /// `[noise] sigma_px` as configured.
+    Config,
+    /// `sigma_px = "estimate"`: from the residuals of a first fit.
+    Estimate,
+}
+
+/// One measurement with what the report needs.
+pub struct Outcome {
+    /// The sequence's measurement.
+    pub m: Measurement,
+    /// How `m.sigma_px` was obtained.
+    pub noise: NoiseSource,
+    /// Tilt characterisation, arcsec.
+    pub sigma_tilt_arcsec: f64,
+}
+
+/// Run the sequence once on the two frames with corner noise `sigma_px` (`None`: the
+/// detector's RMS corner sigma).
+fn run_sequence<P: acv_core::image::Pixel>(
+    cfg: &SystemConfig,
+    mode: Mode,
+    sigma_px: Option<f64>,
+    ac: &ImageView<'_, P>,
+    pg: &ImageView<'_, P>,
+) -> Result<Measurement, MeasureError> {
+    let artefact = Artefact {
+        board: cfg.board,
+        points_mm: &cfg.points_mm,
+        normal_artefact: cfg.mirror_normal_artefact,
+    };
+    let mut sc = SequenceConfig::new(cfg.camera.intrinsics, cfg.autocollimator, cfg.sigma_tilt_rad);
+    sc.mode = mode;
+    sc.sigma_px = sigma_px;
+    let mut scratch = vec![0.0f32; chessboard::scratch_len(pg.width(), pg.height())];
+    let mut store = Box::<CornerStore<{ MAX_SIDE * MAX_SIDE }>>::default();
+    let mut seq =
+        Sequence::new(sc, artefact, store.buffers(&mut scratch)).map_err(MeasureError::SequenceConfig)?;
+    seq.measure_frames(Instant::from_micros(0), ac, pg)
+        .map_err(MeasureError::Sequence)
+}
+
+/// The corner noise from the residuals of a fit: `σ² = Σ r² / dof`, with `Σ r² = 2N · rms²`
+/// and the fit's degrees of freedom (`2N − 6`, `2N − 4`; soft: `2N + 2 − 6`, its two prior
+/// residuals counted).
+pub fn sigma_from_residuals(m: &Measurement) -> Result<f64, MeasureError> {
+    let n2 = 2.0 * m.board.count as f64;
+    let dof = m.resection.dof as f64;
+    let s = (n2 * m.resection.rms_px * m.resection.rms_px / dof).sqrt();
+    if dof < 1.0 || !s.is_finite() || s <= 0.0 {
+        return Err(MeasureError::NoiseEstimate(format!(
+            "no usable estimate from {} residuals with {} degrees of freedom (rms {} px)",
+            n2, dof, m.resection.rms_px
+        )));
+    }
+    Ok(s)
+}
+
+fn measure_views<P: acv_core::image::Pixel>(
+    cfg: &SystemConfig,
+    mode: Mode,
+    ac: &ImageView<'_, P>,
+    pg: &ImageView<'_, P>,
+) -> Result<(Measurement, NoiseSource), MeasureError> {
+    match cfg.noise {
+        CornerNoise::SigmaPx(s) => Ok((run_sequence(cfg, mode, Some(s), ac, pg)?, NoiseSource::Config)),
+        CornerNoise::Estimate => {
+            // Two passes: the pose of 6-DOF and 4-DOF does not depend on the weight, but the
+            // covariance's image part and the soft fusion's balance do.
+            let first = run_sequence(cfg, mode, None, ac, pg)?;
+            let s = sigma_from_residuals(&first)?;
+            Ok((run_sequence(cfg, mode, Some(s), ac, pg)?, NoiseSource::Estimate))
+        }
+    }
+}
+
+/// Measure a pair of frames with a loaded configuration.
+pub fn measure(cfg: &SystemConfig, mode: Mode, ac_path: &Path, pg_path: &Path) -> Result<Outcome, MeasureError> {
+    let ac = load_frame(ac_path, cfg)?;
+    let pg = load_frame(pg_path, cfg)?;
+    let (w, h) = (ac.width, ac.height);
+    let (ac_bits, pg_bits) = (ac.bits, pg.bits);
+    let frames = match (ac.pixels, pg.pixels) {
+        (Pixels::U8(a), Pixels::U8(p)) => Frames::U8(a, p),
+        (a, p) => Frames::U16(widen(a), widen(p)),
+    };
+    let view_err = |name: &str| {
+        let name = name.to_string();
+        move |source| FrameError::Image { path: name.clone(), source }
+    };
+    let (m, noise) = match &frames {
+        Frames::U8(a, p) => {
+            let av = ImageView::packed(a, w, h).and_then(|v| v.with_bits(ac_bits)).map_err(view_err(&ac.name))?;
+            let pv = ImageView::packed(p, w, h).and_then(|v| v.with_bits(pg_bits)).map_err(view_err(&pg.name))?;
+            measure_views(cfg, mode, &av, &pv)?
+        }
+        Frames::U16(a, p) => {
+            let av = ImageView::packed(a, w, h).and_then(|v| v.with_bits(ac_bits)).map_err(view_err(&ac.name))?;
+            let pv = ImageView::packed(p, w, h).and_then(|v| v.with_bits(pg_bits)).map_err(view_err(&pg.name))?;
+            measure_views(cfg, mode, &av, &pv)?
+        }
+    };
+    Ok(Outcome {
+        m,
+        noise,
+        sigma_tilt_arcsec: cfg.sigma_tilt_arcsec(),
+    })
+}
+
+/// Estimate − truth per DOF in frame A (`t` µm, small rotation `δ = log(R Rₜᵀ)` about the camera
+/// axes, arcsec) and frame B (camera centre µm, `ω = −Rₜᵀ δ` about the artefact axes, arcsec).
+pub fn pose_differences(est: &Pose, truth: &Pose) -> ([f64; 6], [f64; 6]) {
+    let d = log_so3(&(est.r * truth.r.transpose()));
+    let w = -(truth.r.transpose() * d);
+    let dt = est.t_mm - truth.t_mm;
+    let dc = est.camera_centre_mm() - truth.camera_centre_mm();
+    let mut a = [0.0; 6];
+    let mut b = [0.0; 6];
+    for k in 0..3 {
+        a[k] = dt[k] * UM_PER_MM;
+        a[k + 3] = d[k] * ARCSEC_PER_RAD;
+        b[k] = dc[k] * UM_PER_MM;
+        b[k + 3] = w[k] * ARCSEC_PER_RAD;
+    }
+    (a, b)
+}
+
+/// Standard uncertainties in report units, order tx, ty, tz (µm), rx, ry, rz (arcsec).
+fn std6(cov: &Cov6) -> [f64; 6] {
+    let s = standard_uncertainties(cov);
+    [s.t_um[0], s.t_um[1], s.t_um[2], s.r_arcsec[0], s.r_arcsec[1], s.r_arcsec[2]]
+}
+
+const STD_KEYS: [&str; 6] = ["tx_um", "ty_um", "tz_um", "rx_arcsec", "ry_arcsec", "rz_arcsec"];
+
+fn keyed(v: &[f64; 6]) -> Value {
+    let mut o = serde_json::Map::new();
+    for (k, x) in STD_KEYS.iter().zip(v) {
+        o.insert(k.to_string(), if x.is_finite() { json!(x) } else { Value::Null });
+    }
+    Value::Object(o)
+}
+
+fn mode_name(m: Mode) -> &'static str {
+    match m {
+        Mode::SixDof => "6dof",
+        Mode::FourDof => "4dof",
+        Mode::Soft => "soft",
+    }
+}
+
+fn euler_deg(r: &Mat3) -> [f64; 3] {
+    let (rx, ry, rz) = euler_xyz(r);
+    [rx.to_degrees(), ry.to_degrees(), rz.to_degrees()]
+}
+
+fn twice(v: [f64; 6]) -> [f64; 6] {
+    v.map(|x| 2.0 * x)
+}
+
+/// The `--json` object.
+pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -> Value {
+    let m = &o.m;
+    let r = &m.resection;
+    let cov = m.covariance();
+    let s = &m.spot;
+    let pose = m.pose();
+    let mut v = json!({
+        "R": (0..3).map(|i| (0..3).map(|j| pose.r[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
+        "t_mm": [pose.t_mm.x, pose.t_mm.y, pose.t_mm.z],
+        "euler_deg": euler_deg(&pose.r),
+        "mode": mode_name(r.mode),
+        "std_a": std_json(&cov.frame_a),
+        "std_b": std_json(&cov.frame_b),
+        "u_k2_a": keyed(&twice(std6(&cov.frame_a))),
+        "u_k2_b": keyed(&twice(std6(&cov.frame_b))),
+        "correlation_a": correlation_json(&cov.frame_a),
+        "correlation_b": correlation_json(&cov.frame_b),
+        "theta_arcsec": m.tilts.theta_rad * ARCSEC_PER_RAD,
+        "psi_arcsec": m.tilts.psi_rad * ARCSEC_PER_RAD,
+        "sigma_theta_arcsec": m.tilts.sigma_theta_rad * ARCSEC_PER_RAD,
+        "sigma_psi_arcsec": m.tilts.sigma_psi_rad * ARCSEC_PER_RAD,
+        "sigma_tilt_used_arcsec": m.tilts.sigma_used_rad * ARCSEC_PER_RAD,
+        "sigma_tilt_config_arcsec": o.sigma_tilt_arcsec,
+        "normal_camera": [m.tilts.normal_camera.x, m.tilts.normal_camera.y, m.tilts.normal_camera.z],
+        "rms_px": r.rms_px,
+        "chi2": r.chi2,
+        "dof": r.dof,
+        "iterations": r.iterations,
+        "termination": format!("{:?}", r.termination),
+        "ambiguity_ratio": r.ambiguity_ratio.filter(|x| x.is_finite()).map(|x| json!(x)).unwrap_or(Value::Null),
+        "sigma_px": m.sigma_px,
+        "sigma_px_source": match o.noise { NoiseSource::Config => "config", NoiseSource::Estimate => "estimate" },
+        "quality": {
+            "spot": {
+                "x_px": s.x_px, "y_px": s.y_px,
+                "sigma_x_px": s.var_x_px2.max(0.0).sqrt(), "sigma_y_px": s.var_y_px2.max(0.0).sqrt(),
+                "snr": s.snr, "width_px": s.width_px, "flux_dn": s.flux_dn, "peak_dn": s.peak_dn,
+                "background_dn": s.background_dn, "noise_dn": s.noise_dn, "reduced_chi2": s.reduced_chi2,
+                "pixels_fitted": s.pixels_fitted,
+            },
+            "board": {
+                "corners": m.board.count, "square_px": m.board.square_px,
+                "rms_sigma_px": m.board.rms_sigma_px, "decimation": m.board.decimation,
+            },
+        },
+    });
+    if let Some(p) = position {
+        v["position"] = json!(p);
+    }
+    if let Some(t) = truth {
+        let (da, db) = pose_differences(pose, &t.pose);
+        let ua = twice(std6(&cov.frame_a));
+        let ub = twice(std6(&cov.frame_b));
+        let ratio = |d: &[f64; 6], u: &[f64; 6]| -> [f64; 6] { std::array::from_fn(|k| d[k] / u[k]) };
+        v["truth"] = json!({
+            "R": (0..3).map(|i| (0..3).map(|j| t.pose.r[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
+            "t_mm": [t.pose.t_mm.x, t.pose.t_mm.y, t.pose.t_mm.z],
+            "theta_arcsec": t.theta_arcsec, "psi_arcsec": t.psi_arcsec,
+            "diff_a": keyed(&da), "diff_b": keyed(&db),
+            "diff_over_u_a": keyed(&ratio(&da, &ua)), "diff_over_u_b": keyed(&ratio(&db, &ub)),
+            "diff_theta_arcsec": m.tilts.theta_rad * ARCSEC_PER_RAD - t.theta_arcsec,
+            "diff_psi_arcsec": m.tilts.psi_rad * ARCSEC_PER_RAD - t.psi_arcsec,
+        });
+    }
+    v
+}
+
+/// The `--csv` header.
+pub const CSV_HEADER: &str = "position,mode,tx_mm,ty_mm,tz_mm,rx_deg,ry_deg,rz_deg,\
+u_a_tx_um,u_a_ty_um,u_a_tz_um,u_a_rx_arcsec,u_a_ry_arcsec,u_a_rz_arcsec,\
+u_b_tx_um,u_b_ty_um,u_b_tz_um,u_b_rx_arcsec,u_b_ry_arcsec,u_b_rz_arcsec,\
+theta_arcsec,psi_arcsec,rms_px,sigma_px,corners,spot_snr";
+
+/// The `--csv` output: the header and one row (U at k = 2; floats round-trip exactly).
+pub fn result_csv(o: &Outcome, position: Option<&str>) -> String {
+    let m = &o.m;
+    let p = m.pose();
+    let e = euler_deg(&p.r);
+    let mut f: Vec<f64> = vec![p.t_mm.x, p.t_mm.y, p.t_mm.z, e[0], e[1], e[2]];
+    f.extend(twice(std6(&m.covariance().frame_a)));
+    f.extend(twice(std6(&m.covariance().frame_b)));
+    f.extend([
+        m.tilts.theta_rad * ARCSEC_PER_RAD,
+        m.tilts.psi_rad * ARCSEC_PER_RAD,
+        m.resection.rms_px,
+        m.sigma_px,
+    ]);
+    let nums: Vec<String> = f.iter().map(|x| format!("{x:?}")).collect();
+    format!(
+        "{CSV_HEADER}\n{},{},{},{},{:?}",
+        position.unwrap_or(""),
+        mode_name(m.mode()),
+        nums.join(","),
+        m.board.count,
+        m.spot.snr
+    )
+}
+
+fn row(label: &str, v: &[f64; 6], prec: [usize; 2]) -> String {
+    let mut s = format!("  {label:<22}");
+    for (k, x) in v.iter().enumerate() {
+        let p = if k < 3 { prec[0] } else { prec[1] };
+        s += &format!("{x:>11.p$}");
+    }
+    s
+}
+
+/// The human-readable report.
+pub fn result_text(o: &Outcome, what: &str, truth: Option<&Truth>) -> String {
+    let m = &o.m;
+    let p = m.pose();
+    let cov = m.covariance();
+    let e = euler_deg(&p.r);
+    let ua = twice(std6(&cov.frame_a));
+    let ub = twice(std6(&cov.frame_b));
+    let arc = ARCSEC_PER_RAD;
+    let mut s = String::new();
+    s += &format!("acv measure: {what}\n");
+    s += &format!(
+        "mode {}   corners {}   sigma_px {:.5} ({})   rms_px {:.5}   chi2/dof {:.2}/{}\n\n",
+        mode_name(m.mode()),
+        m.board.count,
+        m.sigma_px,
+        match o.noise {
+            NoiseSource::Config => "config",
+            NoiseSource::Estimate => "estimated from the residuals",
+        },
+        m.resection.rms_px,
+        m.resection.chi2,
+        m.resection.dof
+    );
+    s += "pose (artefact -> camera, X_c = R X_a + t; Euler R = Rz(rz) Ry(ry) Rx(rx))\n";
+    s += &format!(
+        "  t_mm   {:>14.6} {:>14.6} {:>14.6}\n",
+        p.t_mm.x, p.t_mm.y, p.t_mm.z
+    );
+    s += &format!(
+        "  euler  rx {:.6} deg   ry {:.6} deg   rz {:.6} deg\n\n",
+        e[0], e[1], e[2]
+    );
+    s += &format!(
+        "tilts    theta {:+.3} arcsec   psi {:+.3} arcsec   (spot statistics {:.3} / {:.3} arcsec; used in the fit {:.3} arcsec per tilt)\n\n",
+        m.tilts.theta_rad * arc,
+        m.tilts.psi_rad * arc,
+        m.tilts.sigma_theta_rad * arc,
+        m.tilts.sigma_psi_rad * arc,
+        m.tilts.sigma_used_rad * arc
+    );
+    s += "U (k = 2)                    tx um      ty um      tz um  rx arcsec  ry arcsec  rz arcsec\n";
+    s += &row("frame A (artefact)", &ua, [2, 2]);
+    s += "\n";
+    s += &row("frame B (camera centre)", &ub, [2, 2]);
+    s += "\n\n";
+    s += &format!(
+        "quality  spot: SNR {:.0}, width {:.2} px, peak {:.0} DN, reduced chi2 {:.2}, at ({:.3}, {:.3}) px\n",
+        m.spot.snr, m.spot.width_px, m.spot.peak_dn, m.spot.reduced_chi2, m.spot.x_px, m.spot.y_px
+    );
+    s += &format!(
+        "         board: {} corners, square {:.1} px, RMS corner sigma {:.5} px, decimation {}\n",
+        m.board.count, m.board.square_px, m.board.rms_sigma_px, m.board.decimation
+    );
+    if let Some(t) = truth {
+        let (da, db) = pose_differences(p, &t.pose);
+        s += "\ndifference to the truth (estimate - truth)\n";
+        s += "                             tx um      ty um      tz um  rx arcsec  ry arcsec  rz arcsec\n";
+        s += &row("frame A", &da, [2, 3]);
+        s += "\n";
+        s += &row("  / U", &std::array::from_fn(|k| da[k] / ua[k]), [3, 3]);
+        s += "\n";
+        s += &row("frame B", &db, [2, 3]);
+        s += "\n";
+        s += &row("  / U", &std::array::from_fn(|k| db[k] / ub[k]), [3, 3]);
+        s += "\n";
+        s += &format!(
+            "  tilts                  theta {:+.4} arcsec   psi {:+.4} arcsec\n",
+            m.tilts.theta_rad * arc - t.theta_arcsec,
+            m.tilts.psi_rad * arc - t.psi_arcsec
+        );
+    }
+    s.trim_end().to_string()
+}
+
+/// `acv measure`.
+pub fn run(args: &Args) -> Result<String, MeasureError> {
+    let inputs = match (&args.config, &args.ac, &args.pg) {
+        (Some(c), Some(a), Some(p)) => Inputs {
+            config: c.clone(),
+            ac: a.clone(),
+            pg: p.clone(),
+            truth: None,
+        },
+        _ => demo_inputs()?,
+    };
+    let cfg = SystemConfig::load(&inputs.config)?;
+    let truth = inputs.truth.as_deref().map(read_truth).transpose()?;
+    let o = measure(&cfg, args.mode.core(), &inputs.ac, &inputs.pg)?;
+    let position = args.position.as_deref();
+    Ok(if args.json {
+        result_json(&o, position, truth.as_ref()).to_string()
+    } else if args.csv {
+        result_csv(&o, position)
+    } else {
+        let what = match &truth {
+            Some(_) => format!(
+                "the bundled demo scene ({}; AC {}, PG {})",
+                inputs.config.display(),
+                inputs.ac.display(),
+                inputs.pg.display()
+            ),
+            None => format!("AC {}, PG {}", inputs.ac.display(), inputs.pg.display()),
+        };
+        result_text(&o, &what, truth.as_ref())
+    })
+}

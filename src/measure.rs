@@ -178,10 +178,8 @@ pub fn demo_index() -> Result<PathBuf, MeasureError> {
 
 fn demo_inputs() -> Result<Inputs, MeasureError> {
     let index = demo_index()?;
-    let text =
-        std::fs::read_to_string(&index).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
-    let v: Value =
-        serde_json::from_str(&text).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
+    let text = std::fs::read_to_string(&index).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
+    let v: Value = serde_json::from_str(&text).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
     let base = index.parent().unwrap_or(Path::new("."));
     let path = |key: &str| {
         v.get(key)
@@ -223,11 +221,7 @@ fn read_truth(path: &Path) -> Result<Truth, MeasureError> {
         .filter(|a| a.len() == 3)
         .and_then(|a| Some([f(&a[0])?, f(&a[1])?, f(&a[2])?]))
         .ok_or_else(|| bad("\"t_mm\" (3 numbers) missing".into()))?;
-    let num = |k: &str| {
-        v.get(k)
-            .and_then(f)
-            .ok_or_else(|| bad(format!("\"{k}\" missing")))
-    };
+    let num = |k: &str| v.get(k).and_then(f).ok_or_else(|| bad(format!("\"{k}\" missing")));
     Ok(Truth {
         pose: Pose {
             r: m,
@@ -290,8 +284,7 @@ fn run_sequence<P: acv_core::image::Pixel>(
     sc.sigma_px = sigma_px;
     let mut scratch = vec![0.0f32; chessboard::scratch_len(pg.width(), pg.height())];
     let mut store = Box::<CornerStore<{ MAX_SIDE * MAX_SIDE }>>::default();
-    let mut seq =
-        Sequence::new(sc, artefact, store.buffers(&mut scratch)).map_err(MeasureError::SequenceConfig)?;
+    let mut seq = Sequence::new(sc, artefact, store.buffers(&mut scratch)).map_err(MeasureError::SequenceConfig)?;
     seq.measure_frames(Instant::from_micros(0), ac, pg)
         .map_err(MeasureError::Sequence)
 }
@@ -342,17 +335,28 @@ pub fn measure(cfg: &SystemConfig, mode: Mode, ac_path: &Path, pg_path: &Path) -
     };
     let view_err = |name: &str| {
         let name = name.to_string();
-        move |source| FrameError::Image { path: name.clone(), source }
+        move |source| FrameError::Image {
+            path: name.clone(),
+            source,
+        }
     };
     let (m, noise) = match &frames {
         Frames::U8(a, p) => {
-            let av = ImageView::packed(a, w, h).and_then(|v| v.with_bits(ac_bits)).map_err(view_err(&ac.name))?;
-            let pv = ImageView::packed(p, w, h).and_then(|v| v.with_bits(pg_bits)).map_err(view_err(&pg.name))?;
+            let av = ImageView::packed(a, w, h)
+                .and_then(|v| v.with_bits(ac_bits))
+                .map_err(view_err(&ac.name))?;
+            let pv = ImageView::packed(p, w, h)
+                .and_then(|v| v.with_bits(pg_bits))
+                .map_err(view_err(&pg.name))?;
             measure_views(cfg, mode, &av, &pv)?
         }
         Frames::U16(a, p) => {
-            let av = ImageView::packed(a, w, h).and_then(|v| v.with_bits(ac_bits)).map_err(view_err(&ac.name))?;
-            let pv = ImageView::packed(p, w, h).and_then(|v| v.with_bits(pg_bits)).map_err(view_err(&pg.name))?;
+            let av = ImageView::packed(a, w, h)
+                .and_then(|v| v.with_bits(ac_bits))
+                .map_err(view_err(&ac.name))?;
+            let pv = ImageView::packed(p, w, h)
+                .and_then(|v| v.with_bits(pg_bits))
+                .map_err(view_err(&pg.name))?;
             measure_views(cfg, mode, &av, &pv)?
         }
     };
@@ -384,7 +388,14 @@ pub fn pose_differences(est: &Pose, truth: &Pose) -> ([f64; 6], [f64; 6]) {
 /// Standard uncertainties in report units, order tx, ty, tz (µm), rx, ry, rz (arcsec).
 fn std6(cov: &Cov6) -> [f64; 6] {
     let s = standard_uncertainties(cov);
-    [s.t_um[0], s.t_um[1], s.t_um[2], s.r_arcsec[0], s.r_arcsec[1], s.r_arcsec[2]]
+    [
+        s.t_um[0],
+        s.t_um[1],
+        s.t_um[2],
+        s.r_arcsec[0],
+        s.r_arcsec[1],
+        s.r_arcsec[2],
+    ]
 }
 
 const STD_KEYS: [&str; 6] = ["tx_um", "ty_um", "tz_um", "rx_arcsec", "ry_arcsec", "rz_arcsec"];
@@ -547,10 +558,7 @@ pub fn result_text(o: &Outcome, what: &str, truth: Option<&Truth>) -> String {
         m.resection.dof
     );
     s += "pose (artefact -> camera, X_c = R X_a + t; Euler R = Rz(rz) Ry(ry) Rx(rx))\n";
-    s += &format!(
-        "  t_mm   {:>14.6} {:>14.6} {:>14.6}\n",
-        p.t_mm.x, p.t_mm.y, p.t_mm.z
-    );
+    s += &format!("  t_mm   {:>14.6} {:>14.6} {:>14.6}\n", p.t_mm.x, p.t_mm.y, p.t_mm.z);
     s += &format!(
         "  euler  rx {:.6} deg   ry {:.6} deg   rz {:.6} deg\n\n",
         e[0], e[1], e[2]

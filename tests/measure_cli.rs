@@ -63,7 +63,9 @@ fn json_ok(args: &[&str]) -> Value {
 }
 
 fn tmp(name: &str) -> PathBuf {
-    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("measure_cli").join(name);
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
+        .join("measure_cli")
+        .join(name);
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
@@ -95,14 +97,29 @@ fn errors(est: &Pose, truth: &Pose) -> ([f64; 6], [f64; 6]) {
     let w = -(truth.r.transpose() * d);
     let dt = (est.t_mm - truth.t_mm) * UM_PER_MM;
     let dc = (est.camera_centre_mm() - truth.camera_centre_mm()) * UM_PER_MM;
-    let a = [dt.x, dt.y, dt.z, d.x * ARCSEC_PER_RAD, d.y * ARCSEC_PER_RAD, d.z * ARCSEC_PER_RAD];
-    let b = [dc.x, dc.y, dc.z, w.x * ARCSEC_PER_RAD, w.y * ARCSEC_PER_RAD, w.z * ARCSEC_PER_RAD];
+    let a = [
+        dt.x,
+        dt.y,
+        dt.z,
+        d.x * ARCSEC_PER_RAD,
+        d.y * ARCSEC_PER_RAD,
+        d.z * ARCSEC_PER_RAD,
+    ];
+    let b = [
+        dc.x,
+        dc.y,
+        dc.z,
+        w.x * ARCSEC_PER_RAD,
+        w.y * ARCSEC_PER_RAD,
+        w.z * ARCSEC_PER_RAD,
+    ];
     (a, b)
 }
 
 fn demo_truth() -> (Pose, f64, f64) {
-    let t: Value = serde_json::from_str(&std::fs::read_to_string(root().join("fixtures/measure/demo/truth.json")).unwrap())
-        .unwrap();
+    let t: Value =
+        serde_json::from_str(&std::fs::read_to_string(root().join("fixtures/measure/demo/truth.json")).unwrap())
+            .unwrap();
     (
         pose_of(&t),
         t["theta_arcsec"].as_f64().unwrap(),
@@ -140,13 +157,33 @@ fn demo_without_arguments_prints_the_report_and_is_within_u() {
     let ua = std6(&v["std_a"]).map(|s| 2.0 * s);
     let ub = std6(&v["std_b"]).map(|s| 2.0 * s);
     for k in 0..6 {
-        assert!(ea[k].abs() <= ua[k], "frame A {}: error {} > U {}", KEYS6[k], ea[k], ua[k]);
-        assert!(eb[k].abs() <= ub[k], "frame B {}: error {} > U {}", KEYS6[k], eb[k], ub[k]);
+        assert!(
+            ea[k].abs() <= ua[k],
+            "frame A {}: error {} > U {}",
+            KEYS6[k],
+            ea[k],
+            ua[k]
+        );
+        assert!(
+            eb[k].abs() <= ub[k],
+            "frame B {}: error {} > U {}",
+            KEYS6[k],
+            eb[k],
+            ub[k]
+        );
         // The tool's own difference block says the same.
         let tool_a = v["truth"]["diff_a"][KEYS6[k]].as_f64().unwrap();
         let tool_b = v["truth"]["diff_b"][KEYS6[k]].as_f64().unwrap();
-        assert!((tool_a - ea[k]).abs() <= 1e-6 * (1.0 + ea[k].abs()), "diff_a {}", KEYS6[k]);
-        assert!((tool_b - eb[k]).abs() <= 1e-6 * (1.0 + eb[k].abs()), "diff_b {}", KEYS6[k]);
+        assert!(
+            (tool_a - ea[k]).abs() <= 1e-6 * (1.0 + ea[k].abs()),
+            "diff_a {}",
+            KEYS6[k]
+        );
+        assert!(
+            (tool_b - eb[k]).abs() <= 1e-6 * (1.0 + eb[k].abs()),
+            "diff_b {}",
+            KEYS6[k]
+        );
         let r = v["truth"]["diff_over_u_a"][KEYS6[k]].as_f64().unwrap();
         assert!((r - ea[k] / ua[k]).abs() < 1e-6);
     }
@@ -154,7 +191,10 @@ fn demo_without_arguments_prints_the_report_and_is_within_u() {
     let sp = v["sigma_psi_arcsec"].as_f64().unwrap();
     let dth = v["theta_arcsec"].as_f64().unwrap() - theta;
     let dps = v["psi_arcsec"].as_f64().unwrap() - psi;
-    assert!(dth.abs() <= 5.0 * st && dps.abs() <= 5.0 * sp, "tilts {dth}, {dps} vs sigma {st}, {sp}");
+    assert!(
+        dth.abs() <= 5.0 * st && dps.abs() <= 5.0 * sp,
+        "tilts {dth}, {dps} vs sigma {st}, {sp}"
+    );
     println!("errors A {ea:?}\nU A {ua:?}\nerrors B {eb:?}\nU B {ub:?}\ntilts {dth} {dps}");
 }
 
@@ -230,7 +270,10 @@ fn json_has_the_contract_keys_and_values() {
     let q = &v["quality"];
     assert_eq!(q["board"]["corners"], 54);
     assert!(q["spot"]["snr"].as_f64().unwrap() > 100.0);
-    assert!((q["spot"]["width_px"].as_f64().unwrap() - 1.5).abs() < 0.1, "rendered σ 1.5 px");
+    assert!(
+        (q["spot"]["width_px"].as_f64().unwrap() - 1.5).abs() < 0.1,
+        "rendered σ 1.5 px"
+    );
     assert_eq!(v["sigma_px"], 0.002);
     assert_eq!(v["sigma_px_source"], "config");
     let (truth, _, _) = demo_truth();
@@ -262,9 +305,16 @@ fn csv_is_one_header_and_one_row_equal_to_the_json() {
     assert_eq!(header.len(), row.len());
     assert_eq!(
         &header[..8],
-        &["position", "mode", "tx_mm", "ty_mm", "tz_mm", "rx_deg", "ry_deg", "rz_deg"]
+        &[
+            "position", "mode", "tx_mm", "ty_mm", "tz_mm", "rx_deg", "ry_deg", "rz_deg"
+        ]
     );
-    let col = |name: &str| row[header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("{name}"))];
+    let col = |name: &str| {
+        row[header
+            .iter()
+            .position(|h| *h == name)
+            .unwrap_or_else(|| panic!("{name}"))]
+    };
     let num = |name: &str| col(name).parse::<f64>().unwrap();
     assert_eq!(col("position"), "P0");
     assert_eq!(col("mode"), "4dof");
@@ -309,8 +359,20 @@ fn modes_differ_as_the_physics_says() {
         let sa = std6(&v["std_a"]);
         let sb = std6(&v["std_b"]);
         for k in 0..6 {
-            assert!(ea[k].abs() <= 4.0 * sa[k], "{mode} A {}: {} vs {}", KEYS6[k], ea[k], sa[k]);
-            assert!(eb[k].abs() <= 4.0 * sb[k], "{mode} B {}: {} vs {}", KEYS6[k], eb[k], sb[k]);
+            assert!(
+                ea[k].abs() <= 4.0 * sa[k],
+                "{mode} A {}: {} vs {}",
+                KEYS6[k],
+                ea[k],
+                sa[k]
+            );
+            assert!(
+                eb[k].abs() <= 4.0 * sb[k],
+                "{mode} B {}: {} vs {}",
+                KEYS6[k],
+                eb[k],
+                sb[k]
+            );
         }
         tilt_std.push((sa[3], sa[4], sb[0]));
     }
@@ -321,7 +383,10 @@ fn modes_differ_as_the_physics_says() {
     for (s, a, b) in [(soft.0, four.0, six.0), (soft.1, four.1, six.1)] {
         let expect = 1.0 / (1.0 / (a * a) + 1.0 / (b * b)).sqrt();
         assert!(s < a && s < b, "soft {s} vs 4dof {a}, 6dof {b}");
-        assert!((s - expect).abs() < 0.05 * expect, "soft {s} vs information sum {expect}");
+        assert!(
+            (s - expect).abs() < 0.05 * expect,
+            "soft {s} vs information sum {expect}"
+        );
     }
     // Frame B lateral: the camera centre swings with the tilt over 5 m.
     assert!(six.2 > four.2 && four.2 > soft.2 * 0.99);
@@ -358,7 +423,9 @@ fn sigma_px_estimate_from_residuals() {
 }
 
 fn read_csv_rows(text: &str) -> Vec<Vec<String>> {
-    text.lines().map(|l| l.split(',').map(str::to_string).collect()).collect()
+    text.lines()
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect()
 }
 
 /// E_n rule of the module docs.
@@ -510,40 +577,81 @@ fn file_and_config_errors_are_typed() {
     let png = std::fs::read(root().join("fixtures/frames/spot-5m-full.png")).unwrap();
     let trunc_png = d.join("trunc.png");
     std::fs::write(&trunc_png, &png[..png.len() / 2]).unwrap();
-    expect_error(&["measure", "--config", &demo_cfg, "--ac", &s(&trunc_png), "--pg", &pg], "Decode");
+    expect_error(
+        &["measure", "--config", &demo_cfg, "--ac", &s(&trunc_png), "--pg", &pg],
+        "Decode",
+    );
     let trunc_pgm = d.join("trunc.pgm");
     std::fs::write(&trunc_pgm, b"P5\n2448 2048\n4095\n\x01\x02\x03").unwrap();
-    expect_error(&["measure", "--config", &demo_cfg, "--ac", &ac, "--pg", &s(&trunc_pgm)], "Decode");
+    expect_error(
+        &["measure", "--config", &demo_cfg, "--ac", &ac, "--pg", &s(&trunc_pgm)],
+        "Decode",
+    );
     let corrupt = d.join("corrupt.pgm");
     std::fs::write(&corrupt, b"P5\nwide high\n255\n").unwrap();
-    expect_error(&["measure", "--config", &demo_cfg, "--ac", &s(&corrupt), "--pg", &pg], "Decode");
+    expect_error(
+        &["measure", "--config", &demo_cfg, "--ac", &s(&corrupt), "--pg", &pg],
+        "Decode",
+    );
     let text = d.join("notes.png");
     std::fs::write(&text, "not an image").unwrap();
-    expect_error(&["measure", "--config", &demo_cfg, "--ac", &ac, "--pg", &s(&text)], "UnknownFormat");
     expect_error(
-        &["measure", "--config", &demo_cfg, "--ac", &s(&d.join("missing.png")), "--pg", &pg],
+        &["measure", "--config", &demo_cfg, "--ac", &ac, "--pg", &s(&text)],
+        "UnknownFormat",
+    );
+    expect_error(
+        &[
+            "measure",
+            "--config",
+            &demo_cfg,
+            "--ac",
+            &s(&d.join("missing.png")),
+            "--pg",
+            &pg,
+        ],
         "Io",
     );
 
     // A frame of another size than [camera].
     let e = expect_error(
-        &["measure", "--config", &demo_cfg, "--ac", &fx("fixtures/frames/spot-small.pgm"), "--pg", &pg],
+        &[
+            "measure",
+            "--config",
+            &demo_cfg,
+            "--ac",
+            &fx("fixtures/frames/spot-small.pgm"),
+            "--pg",
+            &pg,
+        ],
         "SizeMismatch",
     );
     assert!(e.contains("640x480") && e.contains("2448x2048"), "{e}");
 
     // Configuration: missing, a typo, a bad value.
     expect_error(
-        &["measure", "--config", &s(&d.join("none.toml")), "--ac", &ac, "--pg", &pg],
+        &[
+            "measure",
+            "--config",
+            &s(&d.join("none.toml")),
+            "--ac",
+            &ac,
+            "--pg",
+            &pg,
+        ],
         "Config: Io",
     );
     let typo = d.join("typo.toml");
     std::fs::write(
         &typo,
-        std::fs::read_to_string(&demo_cfg).unwrap().replace("sigma_arcsec", "sigma_arsec"),
+        std::fs::read_to_string(&demo_cfg)
+            .unwrap()
+            .replace("sigma_arcsec", "sigma_arsec"),
     )
     .unwrap();
-    expect_error(&["measure", "--config", &s(&typo), "--ac", &ac, "--pg", &pg], "Config: Syntax");
+    expect_error(
+        &["measure", "--config", &s(&typo), "--ac", &ac, "--pg", &pg],
+        "Config: Syntax",
+    );
     let word = d.join("word.toml");
     std::fs::write(
         &word,
@@ -576,28 +684,57 @@ fn measurement_failures_are_typed() {
         ("spot-saturated.png", "SpotSaturated"),
     ] {
         expect_error(
-            &["measure", "--config", &c640, "--ac", &fx(&format!("fixtures/frames/{file}")), "--pg", &blank640],
+            &[
+                "measure",
+                "--config",
+                &c640,
+                "--ac",
+                &fx(&format!("fixtures/frames/{file}")),
+                "--pg",
+                &blank640,
+            ],
             name,
         );
     }
     // A good spot, then no board.
     expect_error(
-        &["measure", "--config", &c640, "--ac", &fx("fixtures/frames/spot-small.pgm"), "--pg", &blank640],
+        &[
+            "measure",
+            "--config",
+            &c640,
+            "--ac",
+            &fx("fixtures/frames/spot-small.pgm"),
+            "--pg",
+            &blank640,
+        ],
         "BoardNotFound",
     );
 
     // 800×600: the board fixtures, with a spot rendered for the same camera.
-    let ac800 = s(&render(&d, "fixtures/frames/spot-small.scene.json", "spot-800.png", |v| {
-        let c = &mut v["spot"]["camera"];
-        c["width"] = 800.into();
-        c["height"] = 600.into();
-        c["cx"] = 399.5.into();
-        c["cy"] = 299.5.into();
-        v["spot"]["autocollimator"]["zero_px"] = serde_json::json!([399.5, 299.5]);
-    }));
+    let ac800 = s(&render(
+        &d,
+        "fixtures/frames/spot-small.scene.json",
+        "spot-800.png",
+        |v| {
+            let c = &mut v["spot"]["camera"];
+            c["width"] = 800.into();
+            c["height"] = 600.into();
+            c["cx"] = 399.5.into();
+            c["cy"] = 299.5.into();
+            v["spot"]["autocollimator"]["zero_px"] = serde_json::json!([399.5, 299.5]);
+        },
+    ));
     let c800 = s(&small_config(&d, 800, 600, 1600.0, -0.05, 9, 6));
     let e = expect_error(
-        &["measure", "--config", &c800, "--ac", &ac800, "--pg", &fx("fixtures/frames/board-occluded.png")],
+        &[
+            "measure",
+            "--config",
+            &c800,
+            "--ac",
+            &ac800,
+            "--pg",
+            &fx("fixtures/frames/board-occluded.png"),
+        ],
         "BoardPartiallyVisible",
     );
     assert!(e.contains("of 54 corners"), "{e}");
@@ -616,17 +753,29 @@ fn measurement_failures_are_typed() {
     ]);
     assert_eq!(code, 0, "{err}");
     // A symmetric 8×6 board: the roll would be a guess.
-    let pg86 = s(&render(&d, "fixtures/frames/board-clean.scene.json", "board-8x6.pgm", |v| {
-        v["board"]["board"]["cols"] = 8.into();
-    }));
+    let pg86 = s(&render(
+        &d,
+        "fixtures/frames/board-clean.scene.json",
+        "board-8x6.pgm",
+        |v| {
+            v["board"]["board"]["cols"] = 8.into();
+        },
+    ));
     let c86 = s(&small_config(&d, 800, 600, 1600.0, -0.05, 8, 6));
-    expect_error(&["measure", "--config", &c86, "--ac", &ac800, "--pg", &pg86], "BoardAmbiguous");
+    expect_error(
+        &["measure", "--config", &c86, "--ac", &ac800, "--pg", &pg86],
+        "BoardAmbiguous",
+    );
 
     // Resection failure: a zero position 10 000 px off puts the measured normal about 20° away
     // from the true one; the 4-DOF fit cannot reach the image.
     let demo = std::fs::read_to_string(root().join("fixtures/measure/demo/system.toml")).unwrap();
     let off = d.join("zero-off.toml");
-    std::fs::write(&off, demo.replace("zero_px = [1223.5, 1023.5]", "zero_px = [-8776.5, 1023.5]")).unwrap();
+    std::fs::write(
+        &off,
+        demo.replace("zero_px = [1223.5, 1023.5]", "zero_px = [-8776.5, 1023.5]"),
+    )
+    .unwrap();
     assert!(std::fs::read_to_string(&off).unwrap().contains("-8776.5"));
     expect_error(
         &[

@@ -378,7 +378,8 @@ fn modes_differ_as_the_physics_says() {
     }
     let (four, six, soft) = (tilt_std[0], tilt_std[1], tilt_std[2]);
     // 6-DOF at σ = 0.002 px: the image alone gives the tilts to about 400″ × 0.002/0.05 = 16″
-    // (README table), worse than the autocollimator's 7.5″; soft combines both: below either.
+    // for the README's 9×7 board (about 21″ for this 9×6 one), worse than the autocollimator's
+    // 7.5″; soft combines the two informations: below either.
     assert!(six.0 > 1.5 * four.0 && six.1 > 1.5 * four.1, "{six:?} vs {four:?}");
     for (s, a, b) in [(soft.0, four.0, six.0), (soft.1, four.1, six.1)] {
         let expect = 1.0 / (1.0 / (a * a) + 1.0 / (b * b)).sqrt();

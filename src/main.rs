@@ -226,8 +226,16 @@ fn main() -> ExitCode {
     };
     match run(cli) {
         Ok(out) => {
-            println!("{out}");
-            ExitCode::SUCCESS
+            use std::io::Write;
+            // A reader that stops early (`acv measure | head`) is no failure, and no panic.
+            match writeln!(std::io::stdout(), "{out}") {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("acv: cannot write the output: {e}");
+                    ExitCode::FAILURE
+                }
+            }
         }
         Err(msg) => {
             // One line, as the contract promises.

@@ -176,6 +176,25 @@ pub fn demo_index() -> Result<PathBuf, MeasureError> {
     )))
 }
 
+/// `base/rel` with `..` after a normal component removed lexically (`a/b/../c` → `a/c`), so the
+/// report names the demo's frames as `fixtures/frames/…`. Only the demo's own relative paths go
+/// through here; no link is resolved.
+fn lexical_join(base: &Path, rel: &str) -> PathBuf {
+    use std::path::Component;
+    let mut out: Vec<Component<'_>> = Vec::new();
+    let joined = base.join(rel);
+    for c in joined.components() {
+        match (c, out.last()) {
+            (Component::ParentDir, Some(Component::Normal(_))) => {
+                out.pop();
+            }
+            (Component::CurDir, _) => {}
+            _ => out.push(c),
+        }
+    }
+    out.iter().collect()
+}
+
 fn demo_inputs() -> Result<Inputs, MeasureError> {
     let index = demo_index()?;
     let text = std::fs::read_to_string(&index).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
@@ -184,7 +203,7 @@ fn demo_inputs() -> Result<Inputs, MeasureError> {
     let path = |key: &str| {
         v.get(key)
             .and_then(Value::as_str)
-            .map(|s| base.join(s))
+            .map(|s| lexical_join(base, s))
             .ok_or_else(|| MeasureError::Demo(format!("{}: \"{key}\" (a path) missing", index.display())))
     };
     Ok(Inputs {

@@ -739,8 +739,10 @@ fn measurement_failures_are_typed() {
         "BoardPartiallyVisible",
     );
     assert!(e.contains("of 54 corners"), "{e}");
-    // The same spot with a complete board measures (the pair is consistent).
-    let (code, _, err) = acv(&[
+    // The same spot with a complete board measures: an 8-bit PNG beside a 16-bit PGM (the
+    // 8-bit frame is widened keeping its saturation level). 6-DOF, since this spot's tilts are
+    // not the board's; the pose within 4 σ of the board's truth.
+    let (code, out, err) = acv(&[
         "measure",
         "--config",
         &c800,
@@ -753,6 +755,23 @@ fn measurement_failures_are_typed() {
         "--json",
     ]);
     assert_eq!(code, 0, "{err}");
+    let v: Value = serde_json::from_str(&out).unwrap();
+    let t: Value =
+        serde_json::from_str(&std::fs::read_to_string(root().join("fixtures/frames/board-clean.truth.json")).unwrap())
+            .unwrap();
+    let tp = &t["scene"]["pose"];
+    let truth = Pose::from_rotation_vector(&vec3(&tp["rotation_vector_rad"]), &vec3(&tp["translation_mm"]));
+    let (ea, _) = errors(&pose_of(&v), &truth);
+    let sa = std6(&v["std_a"]);
+    for k in 0..6 {
+        assert!(
+            ea[k].abs() <= 4.0 * sa[k],
+            "board-clean {}: {} vs {}",
+            KEYS6[k],
+            ea[k],
+            sa[k]
+        );
+    }
     // A symmetric 8×6 board: the roll would be a guess.
     let pg86 = s(&render(
         &d,
@@ -790,4 +809,22 @@ fn measurement_failures_are_typed() {
         ],
         "Resection",
     );
+}
+
+#[test]
+fn a_closed_pipe_is_not_a_panic() {
+    // `acv measure | head -1`: the reader is gone before the report is written (the read end is
+    // closed right after the spawn; the measurement takes a quarter of a second).
+    let mut child = Command::new(env!("CARGO_BIN_EXE_acv"))
+        .args(["measure", "--json"])
+        .current_dir(root())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(out.status.success(), "{err}");
 }

@@ -8,7 +8,9 @@ use acv_hal::Instant;
 /// happen for this clock).
 pub fn monotonic_us() -> u64 {
     match nix::time::clock_gettime(nix::time::ClockId::CLOCK_MONOTONIC) {
-        Ok(t) => (t.tv_sec().max(0) as u64).saturating_mul(1_000_000).saturating_add((t.tv_nsec().max(0) as u64) / 1000),
+        Ok(t) => (t.tv_sec().max(0) as u64)
+            .saturating_mul(1_000_000)
+            .saturating_add((t.tv_nsec().max(0) as u64) / 1000),
         Err(_) => 0,
     }
 }

@@ -9,10 +9,10 @@
 //! read-back to equal the command; a lens that has not arrived `stuck_margin_us` after its
 //! modelled settle time is a fault (a stuck focus), not an endless wait.
 
-use acv_hal::focus::{ErrorKind, FocusTarget};
 use acv_hal::Instant;
+use acv_hal::focus::{ErrorKind, FocusTarget};
 
-use crate::v4l2::{CameraError, ControlNode, CtrlDesc, CID_FOCUS_ABSOLUTE, CID_FOCUS_AUTO};
+use crate::v4l2::{CID_FOCUS_ABSOLUTE, CID_FOCUS_AUTO, CameraError, ControlNode, CtrlDesc};
 
 /// Settle time of a focus move.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -33,7 +33,11 @@ impl SettleModel {
             Some(f) => {
                 let travel = (to as i64 - f as i64).unsigned_abs() as f64;
                 let t = self.base_us as f64 + self.per_unit_us.max(0.0) * travel;
-                if t.is_finite() { (t as u64).min(self.max_us) } else { self.max_us }
+                if t.is_finite() {
+                    (t as u64).min(self.max_us)
+                } else {
+                    self.max_us
+                }
             }
         }
     }
@@ -93,6 +97,8 @@ impl acv_hal::focus::Error for FocusError {
             FocusError::OutOfRange { .. } => ErrorKind::OutOfRange,
             FocusError::Device(CameraError::OutOfRange { .. }) => ErrorKind::OutOfRange,
             FocusError::Stuck { .. } => ErrorKind::Fault,
+            // A node without the control is a configuration error, not a failing actuator.
+            FocusError::Device(CameraError::NoSuchControl { .. }) => ErrorKind::Other,
             FocusError::Device(_) => ErrorKind::Fault,
         }
     }
@@ -185,8 +191,16 @@ impl V4l2Focus {
 
     /// The actuator on any integer control `id` of `node` (a lens driver with a private
     /// control, or a test control).
-    pub fn with_control(node: ControlNode, id: u32, positions: FocusPositions, model: SettleModel) -> Result<Self, FocusError> {
-        let desc = node.controls().query(id)?.ok_or(CameraError::NoSuchControl { what: "focus", id })?;
+    pub fn with_control(
+        node: ControlNode,
+        id: u32,
+        positions: FocusPositions,
+        model: SettleModel,
+    ) -> Result<Self, FocusError> {
+        let desc = node
+            .controls()
+            .query(id)?
+            .ok_or(CameraError::NoSuchControl { what: "focus", id })?;
         for p in [positions.infinity, positions.working] {
             if p < desc.minimum || p > desc.maximum {
                 return Err(FocusError::OutOfRange {
@@ -236,13 +250,15 @@ impl acv_hal::focus::FocusActuator for V4l2Focus {
     fn move_to(&mut self, target: FocusTarget) -> Result<(), FocusError> {
         let p = self.positions.of(target);
         self.node.controls().set_checked("focus", self.desc.id, p as i64)?;
-        self.tracker.commanded(p, Instant::from_micros(crate::clock::monotonic_us()));
+        self.tracker
+            .commanded(p, Instant::from_micros(crate::clock::monotonic_us()));
         Ok(())
     }
 
     fn is_settled(&mut self) -> Result<bool, FocusError> {
         let rb = self.readback()?;
-        self.tracker.settled(Instant::from_micros(crate::clock::monotonic_us()), rb)
+        self.tracker
+            .settled(Instant::from_micros(crate::clock::monotonic_us()), rb)
     }
 }
 
@@ -277,7 +293,11 @@ mod tests {
         // Second move: 200 units from 300.
         let t1 = t0.add_micros(100_000);
         assert_eq!(tr.commanded(100, t1), 4_000);
-        assert_eq!(tr.settled(t1.add_micros(4_000), Some(250)), Ok(false), "lens still travelling");
+        assert_eq!(
+            tr.settled(t1.add_micros(4_000), Some(250)),
+            Ok(false),
+            "lens still travelling"
+        );
         assert_eq!(tr.settled(t1.add_micros(54_000), Some(250)), Ok(false), "at the margin");
         assert_eq!(
             tr.settled(t1.add_micros(54_001), Some(250)),
@@ -297,10 +317,20 @@ mod tests {
     #[test]
     fn error_kinds() {
         use acv_hal::focus::Error as _;
-        let e = FocusError::OutOfRange { position: 2000, min: 0, max: 1023 };
+        let e = FocusError::OutOfRange {
+            position: 2000,
+            min: 0,
+            max: 1023,
+        };
         assert_eq!(e.kind(), ErrorKind::OutOfRange);
-        let e = FocusError::Stuck { commanded: 1, actual: 2, late_us: 3 };
+        let e = FocusError::Stuck {
+            commanded: 1,
+            actual: 2,
+            late_us: 3,
+        };
         assert_eq!(e.kind(), ErrorKind::Fault);
         assert_eq!(FocusError::Device(CameraError::Disconnected).kind(), ErrorKind::Fault);
+        let missing = CameraError::NoSuchControl { what: "focus", id: 1 };
+        assert_eq!(FocusError::Device(missing).kind(), ErrorKind::Other);
     }
 }

@@ -89,7 +89,10 @@ impl GpioLed {
             Polarity::ActiveLow => b.as_active_low(),
         };
         b.as_output(Value::Inactive);
-        Ok(GpioLed { req: b.request()?, offset })
+        Ok(GpioLed {
+            req: b.request()?,
+            offset,
+        })
     }
 
     /// Requests the line named `name` (device tree `gpio-line-names`, or a chip driver's

@@ -23,8 +23,8 @@ use core::marker::PhantomData;
 use std::time::Duration;
 
 use acv_core::image::Pixel;
-use acv_hal::sensor::{ErrorKind, FrameFormat, FrameInfo};
 use acv_hal::Instant;
+use acv_hal::sensor::{ErrorKind, FrameFormat, FrameInfo};
 
 use crate::v4l2::{Camera, CameraError, FourCc, Frame};
 
@@ -76,7 +76,9 @@ pub enum SensorError {
     #[error(transparent)]
     Camera(#[from] CameraError),
     /// No V4L2 format carries this bit depth in this pixel container.
-    #[error("no monochrome V4L2 format has {bits} bits in a {container}-bit pixel (GREY: 8 in u8; Y10, Y12, Y16 in u16)")]
+    #[error(
+        "no monochrome V4L2 format has {bits} bits in a {container}-bit pixel (GREY: 8 in u8; Y10, Y12, Y16 in u16)"
+    )]
     UnsupportedBits {
         /// Bits asked for.
         bits: u8,
@@ -191,7 +193,9 @@ impl<P: MonoPixel> acv_hal::sensor::ImageSensor for V4l2Sensor<P> {
             container: P::BITS,
         })?;
         let bpp = (P::BITS / 8) as u32;
-        let f = self.cam.set_format(format.width, format.height, fourcc, format.stride.saturating_mul(bpp))?;
+        let f = self
+            .cam
+            .set_format(format.width, format.height, fourcc, format.stride.saturating_mul(bpp))?;
         self.format = FrameFormat {
             width: f.width,
             height: f.height,

@@ -73,7 +73,8 @@ bzimage="$kroot/boot/vmlinuz-$kver"
 kernel="$cache/vmlinux-$kver"
 if [ ! -s "$kernel" ]; then
   off="$(grep -obUaP '\xfd7zXZ\x00' "$bzimage" | head -1 | cut -d: -f1 || true)"
-  if [ -n "$off" ] && tail -c +"$((off + 1))" "$bzimage" | xz -dc --single-stream >"$kernel.tmp" 2>/dev/null \
+  # (xz stops after the first stream; tail then dies of SIGPIPE, which pipefail must not see.)
+  if [ -n "$off" ] && { tail -c +"$((off + 1))" "$bzimage" || true; } | xz -dc --single-stream >"$kernel.tmp" 2>/dev/null \
      && [ "$(head -c 4 "$kernel.tmp" | od -An -tx1 | tr -d ' ')" = 7f454c46 ]; then
     mv "$kernel.tmp" "$kernel"
   else

@@ -78,7 +78,11 @@ impl core::fmt::Display for FourCc {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         let b = self.0.to_le_bytes();
         for c in b {
-            let c = if c.is_ascii_graphic() || c == b' ' { c as char } else { '?' };
+            let c = if c.is_ascii_graphic() || c == b' ' {
+                c as char
+            } else {
+                '?'
+            };
             write!(f, "{c}")?;
         }
         Ok(())
@@ -319,7 +323,8 @@ impl<'a> Frame<'a> {
             stride_bytes: f.bytesperline as usize,
             pixel_bytes: 2,
         })?;
-        ImageView::from_stride_bytes(px, f.width as usize, f.height as usize, f.bytesperline as usize)?.with_bits(f.bits)
+        ImageView::from_stride_bytes(px, f.width as usize, f.height as usize, f.bytesperline as usize)?
+            .with_bits(f.bits)
     }
 }
 
@@ -368,7 +373,11 @@ impl Camera {
                 errno: Errno::from_raw(e.raw_os_error().unwrap_or(0)),
             })?;
         let cap = sys::querycap(file.as_fd()).map_err(|e| ioctl_err("VIDIOC_QUERYCAP", e))?;
-        let caps = if cap.capabilities & sys::CAP_DEVICE_CAPS != 0 { cap.device_caps } else { cap.capabilities };
+        let caps = if cap.capabilities & sys::CAP_DEVICE_CAPS != 0 {
+            cap.device_caps
+        } else {
+            cap.capabilities
+        };
         if caps & sys::CAP_VIDEO_CAPTURE == 0 || caps & sys::CAP_STREAMING == 0 {
             return Err(CameraError::NotACaptureDevice { path, caps });
         }
@@ -423,7 +432,13 @@ impl Camera {
     /// progressive, with rows of at least `bytesperline` bytes (0: the driver's minimum). Stops
     /// the stream and frees its buffers first (V4L2 refuses a new format while buffers exist).
     /// The driver may pad rows further; [`Camera::format`] tells the stride it chose.
-    pub fn set_format(&mut self, width: u32, height: u32, fourcc: FourCc, bytesperline: u32) -> Result<ActiveFormat, CameraError> {
+    pub fn set_format(
+        &mut self,
+        width: u32,
+        height: u32,
+        fourcc: FourCc,
+        bytesperline: u32,
+    ) -> Result<ActiveFormat, CameraError> {
         let (bytes_per_px, bits) = fourcc.mono_layout().ok_or(CameraError::UnsupportedFormat(fourcc))?;
         self.stop()?;
         self.format = None;
@@ -626,7 +641,8 @@ impl Camera {
                     format,
                     sequence: b.sequence,
                     timestamp_us: b.timestamp_us,
-                    timestamp_is_start_of_exposure: b.flags & sys::BUF_FLAG_TSTAMP_SRC_MASK == sys::BUF_FLAG_TSTAMP_SRC_SOE,
+                    timestamp_is_start_of_exposure: b.flags & sys::BUF_FLAG_TSTAMP_SRC_MASK
+                        == sys::BUF_FLAG_TSTAMP_SRC_SOE,
                 };
                 Ok(f(&frame))
             }
@@ -656,7 +672,10 @@ impl Camera {
     pub fn gain(&self) -> Result<i32, CameraError> {
         let c = self.controls();
         if c.query(CID_GAIN)?.is_none() {
-            return Err(CameraError::NoSuchControl { what: "gain", id: CID_GAIN });
+            return Err(CameraError::NoSuchControl {
+                what: "gain",
+                id: CID_GAIN,
+            });
         }
         c.get(CID_GAIN)
     }
@@ -705,7 +724,9 @@ impl Controls<'_> {
     pub fn all(&self) -> Result<Vec<CtrlDesc>, CameraError> {
         let mut out = Vec::new();
         let mut id = 0;
-        while let Some(d) = sys::queryctrl(self.0, id | sys::CTRL_FLAG_NEXT_CTRL).map_err(|e| ioctl_err("VIDIOC_QUERYCTRL", e))? {
+        while let Some(d) =
+            sys::queryctrl(self.0, id | sys::CTRL_FLAG_NEXT_CTRL).map_err(|e| ioctl_err("VIDIOC_QUERYCTRL", e))?
+        {
             if d.id <= id {
                 break; // a driver that does not advance would loop forever
             }
@@ -759,7 +780,10 @@ impl Controls<'_> {
             });
         }
         if d.flags & sys::CTRL_FLAG_READ_ONLY != 0 {
-            return Err(CameraError::ControlRefused { what, errno: Errno::EACCES });
+            return Err(CameraError::ControlRefused {
+                what,
+                errno: Errno::EACCES,
+            });
         }
         match sys::s_ctrl(self.0, id, value as i32) {
             Ok(v) => Ok(v),
@@ -767,7 +791,6 @@ impl Controls<'_> {
             Err(errno) => Err(CameraError::ControlRefused { what, errno }),
         }
     }
-
 }
 
 /// A V4L2 node opened for its controls only (a lens sub-device, or a second handle on a camera

@@ -449,7 +449,11 @@ pub fn dqbuf(fd: BorrowedFd<'_>) -> nix::Result<Dequeued> {
         bytesused: b.bytesused,
         flags: b.flags,
         sequence: b.sequence,
-        timestamp_us: b.timestamp.tv_sec.saturating_mul(1_000_000).saturating_add(b.timestamp.tv_usec),
+        timestamp_us: b
+            .timestamp
+            .tv_sec
+            .saturating_mul(1_000_000)
+            .saturating_add(b.timestamp.tv_usec),
     })
 }
 

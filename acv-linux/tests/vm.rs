@@ -1,0 +1,532 @@
+//! Device tests against the kernel's own drivers: vivid (the virtual video test driver) for the
+//! camera, and hid-cp2112 bound to an emulated CP2112 on `/dev/uhid` for the GPIO LED. The host
+//! has neither, so they are `#[ignore]`d there; `bash acv-linux/vm/run.sh` boots Debian's stock
+//! kernel in a VM and runs this binary with `--ignored --test-threads=1`.
+//!
+//! Known values (vivid 6.1, its test pattern generator): "100% White" is 254 in GREY and the
+//! 16-bit formats carry the 8-bit value shifted up (Y10 `<< 2`, Y12 `<< 4`, Y16 `<< 8`);
+//! "100% Black" is 0. vivid has no exposure or focus control, so the exposure path is tested for
+//! its typed error and the focus actuator runs on vivid's "Integer 32 Bits" test control.
+
+mod support;
+
+use std::time::{Duration, Instant as StdInstant};
+
+use acv_hal::focus::{Error as _, ErrorKind as FocusKind, FocusActuator, FocusTarget};
+use acv_hal::sensor::{Error as _, ErrorKind, FrameFormat, ImageSensor};
+use acv_linux::clock::monotonic_us;
+use acv_linux::focus::{FocusError, FocusPositions, SettleModel, V4l2Focus};
+use acv_linux::led::{GpioError, GpioLed, Polarity};
+use acv_linux::sensor::V4l2Sensor;
+use acv_linux::v4l2::{CID_EXPOSURE_ABSOLUTE, CID_GAIN, Camera, CameraError, ControlNode, CtrlDesc, FourCc, Fract};
+use embedded_hal::digital::{OutputPin, StatefulOutputPin};
+
+const VIVID: &str = "vivid-000-vid-cap";
+const W: u32 = 640;
+const H: u32 = 360;
+const WHITE: u32 = 254;
+
+fn ctrl(cam: &Camera, name: &str) -> CtrlDesc {
+    cam.controls()
+        .find(name)
+        .unwrap()
+        .unwrap_or_else(|| panic!("vivid has no control {name:?}"))
+}
+
+fn set(cam: &Camera, name: &str, value: i32) {
+    let d = ctrl(cam, name);
+    cam.controls().set(d.id, value).unwrap();
+}
+
+fn press(cam: &Camera, name: &str) {
+    set(cam, name, 0);
+}
+
+fn pattern(cam: &Camera, name: &str) {
+    let d = ctrl(cam, "Test Pattern");
+    let items = cam.controls().menu_items(&d).unwrap();
+    let (i, _) = items
+        .iter()
+        .find(|(_, n)| n == name)
+        .unwrap_or_else(|| panic!("no pattern {name:?}: {items:?}"));
+    cam.controls().set(d.id, *i as i32).unwrap();
+}
+
+/// vivid at 25 fps with no overlay text, default pattern state, nothing injected.
+fn vivid() -> Camera {
+    let mut cam = Camera::open_by_name(VIVID).unwrap();
+    cam.set_format(W, H, FourCc::GREY, 0).unwrap();
+    let got = cam
+        .set_frame_interval(Fract {
+            numerator: 1,
+            denominator: 25,
+        })
+        .unwrap();
+    assert_eq!(
+        got,
+        Fract {
+            numerator: 1,
+            denominator: 25
+        }
+    );
+    set(&cam, "OSD Text Mode", 2);
+    set(&cam, "Percentage of Dropped Buffers", 0);
+    set(&cam, "Timestamp Source", 0);
+    pattern(&cam, "100% White");
+    cam
+}
+
+fn sensor_u8(cam: Camera, stride: u32) -> V4l2Sensor<u8> {
+    let mut s = V4l2Sensor::<u8>::new(cam);
+    s.set_format(FrameFormat {
+        width: W,
+        height: H,
+        stride,
+        bits: 8,
+    })
+    .unwrap();
+    s
+}
+
+#[test]
+#[ignore = "needs vivid: run by acv-linux/vm/run.sh"]
+fn vivid_is_found_by_name_and_lists_the_mono_formats() {
+    let cam = Camera::open_by_name(VIVID).unwrap();
+    assert_eq!(cam.driver(), "vivid");
+    let f: Vec<FourCc> = cam.formats().unwrap().into_iter().map(|(f, _)| f).collect();
+    for want in [FourCc::GREY, FourCc::Y10, FourCc::Y12, FourCc::Y16] {
+        assert!(f.contains(&want), "{want} missing from {f:?}");
+    }
+    assert!(matches!(
+        Camera::open_by_name("no-such-camera"),
+        Err(CameraError::NotFound { .. })
+    ));
+}
+
+/// The 16×16 checkerboard through the hal sensor: two values, constant on 16×16 blocks,
+/// alternating — a wrong stride would shear it. Row padding is honoured and reported.
+#[test]
+#[ignore = "needs vivid: run by acv-linux/vm/run.sh"]
+fn grey_checkers_with_packed_and_padded_rows() {
+    for stride in [W, W + 64] {
+        let cam = vivid();
+        pattern(&cam, "16x16 Checkers");
+        let mut s = sensor_u8(cam, stride);
+        let f = s.format();
+        assert_eq!((f.width, f.height, f.stride, f.bits), (W, H, stride, 8));
+        let mut buf = vec![0u8; f.buffer_len()];
+        let info = s.capture(&mut buf, 2_000_000).unwrap();
+        assert_eq!(info.format, f);
+        let px = |x: u32, y: u32| buf[(y * f.stride + x) as usize] as u32;
+        let first = px(0, 0);
+        assert!(first == 0 || first == WHITE, "top-left {first}");
+        for y in 0..H {
+            for x in 0..W {
+                let same = ((x / 16) + (y / 16)) % 2 == 0;
+                let want = if same { first } else { WHITE - first };
+                assert_eq!(px(x, y), want, "pixel ({x}, {y}) with stride {stride}");
+            }
+        }
+        // Zero-copy: the driver's buffer as an ImageView with stride = bytesperline.
+        let cam = s.camera();
+        cam.next_frame(Duration::from_secs(2), |fr| {
+            let v = fr.view_u8().unwrap();
+            assert_eq!(
+                (v.width(), v.height(), v.stride()),
+                (W as usize, H as usize, stride as usize)
+            );
+            assert_eq!(v.get(16, 0).unwrap() as u32, WHITE - first);
+            assert_eq!(v.get(16, 16).unwrap() as u32, first);
+            assert!(fr.view_u16().is_err(), "GREY is not a 16-bit view");
+        })
+        .unwrap();
+    }
+}
+
+/// Every mono format through `V4l2Sensor<u16>`: white and a colour bar keep the 8-bit TPG
+/// value shifted into the container (the note's Y16 quirk), black is 0.
+#[test]
+#[ignore = "needs vivid: run by acv-linux/vm/run.sh"]
+fn sixteen_bit_formats_carry_the_eight_bit_value_shifted() {
+    let cam = vivid();
+    pattern(&cam, "100% Red");
+    let mut s8 = sensor_u8(cam, W);
+    let mut b8 = vec![0u8; s8.format().buffer_len()];
+    s8.capture(&mut b8, 2_000_000).unwrap();
+    let red8 = b8[0] as u32;
+    assert!(b8.iter().all(|&p| p as u32 == red8));
+    assert!(red8 > 0 && red8 < WHITE, "red luma {red8}");
+    let mut s = V4l2Sensor::<u16>::new(s8.into_camera());
+    for (bits, shift) in [(10u8, 2u32), (12, 4), (16, 8)] {
+        s.set_format(FrameFormat::packed(W, H, bits)).unwrap();
+        let f = s.format();
+        assert_eq!((f.stride, f.bits), (W, bits));
+        let mut buf = vec![0u16; f.buffer_len()];
+        for (name, want) in [("100% White", WHITE), ("100% Black", 0), ("100% Red", red8)] {
+            pattern(s.camera(), name);
+            s.capture(&mut buf, 2_000_000).unwrap();
+            assert!(
+                buf.iter().all(|&p| p as u32 == want << shift),
+                "{name} in {bits} bits: {:?}",
+                &buf[..4]
+            );
+        }
+        s.camera()
+            .next_frame(Duration::from_secs(2), |fr| {
+                let v = fr.view_u16().unwrap();
+                assert_eq!(
+                    (v.bits(), v.get(W as usize - 1, H as usize - 1).unwrap() as u32),
+                    (bits, red8 << shift)
+                );
+            })
+            .unwrap();
+    }
+    // A bit depth no V4L2 mono format has in the container is refused before the driver.
+    let e = s.set_format(FrameFormat::packed(W, H, 14)).unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::Unsupported);
+    let mut s8 = V4l2Sensor::<u8>::new(s.into_camera());
+    assert_eq!(
+        s8.set_format(FrameFormat::packed(W, H, 10)).unwrap_err().kind(),
+        ErrorKind::Unsupported
+    );
+}
+
+/// Timestamps are on CLOCK_MONOTONIC, increase with the frame counter, lie between the call
+/// and the return of each capture (the exposure middle of a frame exposed after the call), and
+/// a frame that waited in the queue is never returned.
+#[test]
+#[ignore = "needs vivid: run by acv-linux/vm/run.sh"]
+fn timestamps_are_monotonic_fresh_and_follow_the_sequence() {
+    let mut s = sensor_u8(vivid(), W);
+    let interval_us = 40_000;
+    assert_eq!(s.readout_us(), interval_us, "readout defaults to the frame interval");
+    let mut buf = vec![0u8; s.format().buffer_len()];
+    let mut last: Option<(u64, u32)> = None;
+    for i in 0..8 {
+        if i == 4 {
+            // Let the queue fill with frames completed before the next call.
+            std::thread::sleep(Duration::from_millis(300));
+        }
+        let called = monotonic_us();
+        let info = s.capture(&mut buf, 2_000_000).unwrap();
+        let returned = monotonic_us();
+        let t = info.timestamp.as_micros();
+        assert!(
+            t >= called && t <= returned,
+            "frame {i}: stamp {t} outside [{called}, {returned}]"
+        );
+        if let Some((t0, seq0)) = last {
+            assert!(
+                t > t0 && info.sequence > seq0,
+                "frame {i}: ({t}, {}) after ({t0}, {seq0})",
+                info.sequence
+            );
+            // At least one frame period apart (consecutive frames are exactly that in vivid's
+            // schedule, up to its jitter, which the TCG guest makes large).
+            assert!(t - t0 >= interval_us / 2, "frame {i}: {} µs after the previous", t - t0);
+        }
+        last = Some((t, info.sequence));
+    }
+    // Start-of-exposure stamps: the flag is read, and the middle of the exposure (= the stamp,
+    // the exposure being unknown on vivid) still lies between call and return.
+    set(s.camera(), "Timestamp Source", 1);
+    let soe = s
+        .camera()
+        .next_frame(Duration::from_secs(2), |fr| fr.timestamp_is_start_of_exposure)
+        .unwrap();
+    assert!(soe);
+    for _ in 0..3 {
+        let called = monotonic_us();
+        let t = s.capture(&mut buf, 2_000_000).unwrap().timestamp.as_micros();
+        let returned = monotonic_us();
+        assert!(
+            t >= called && t <= returned,
+            "SOE stamp {t} outside [{called}, {returned}]"
+        );
+    }
+}
+
+/// Gain goes through V4L2_CID_GAIN (automatic gain switched off first); the missing exposure
+/// control is a typed error, out-of-range values are refused before the driver clamps them.
+#[test]
+#[ignore = "needs vivid: run by acv-linux/vm/run.sh"]
+fn gain_round_trips_and_missing_exposure_is_a_typed_error() {
+    let mut cam = vivid();
+    assert_eq!(cam.set_gain(37).unwrap(), 37);
+    assert_eq!(cam.gain().unwrap(), 37);
+    assert_eq!(cam.controls().get(ctrl(&cam, "Gain, Automatic").id).unwrap(), 0);
+    assert_eq!(
+        cam.set_gain(256),
+        Err(CameraError::OutOfRange {
+            what: "gain",
+            value: 256,
+            min: 0,
+            max: 255
+        })
+    );
+    assert_eq!(cam.gain().unwrap(), 37, "a refused value changes nothing");
+    assert_eq!(
+        cam.set_exposure_us(5_000),
+        Err(CameraError::NoSuchControl {
+            what: "exposure (V4L2_CID_EXPOSURE_ABSOLUTE)",
+            id: CID_EXPOSURE_ABSOLUTE
+        })
+    );
+    let mut s = sensor_u8(cam, W);
+    let e = s.set_exposure_us(5_000).unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::Unsupported);
+    assert!(e.to_string().contains("no exposure"), "{e}");
+    assert_eq!(CID_GAIN, ctrl(s.camera(), "Gain").id);
+}
+
+/// With every buffer dropped no frame comes: a timeout of the asked length, typed; the stream
+/// delivers again once the drops stop.
+#[test]
+#[ignore = "needs vivid: run by acv-linux/vm/run.sh"]
+fn capture_times_out_when_no_frame_comes() {
+    let mut s = sensor_u8(vivid(), W);
+    let mut buf = vec![0u8; s.format().buffer_len()];
+    s.capture(&mut buf, 2_000_000).unwrap();
+    set(s.camera(), "Percentage of Dropped Buffers", 100);
+    let t0 = StdInstant::now();
+    let e = s.capture(&mut buf, 300_000).unwrap_err();
+    let waited = t0.elapsed();
+    assert_eq!(e.kind(), ErrorKind::Timeout, "{e}");
+    assert_eq!(e.to_string(), "no frame within 300000 µs");
+    assert!(waited >= Duration::from_millis(300), "returned after {waited:?}");
+    set(s.camera(), "Percentage of Dropped Buffers", 0);
+    s.capture(&mut buf, 2_000_000).unwrap();
+    // A buffer too small for the format is refused before anything is captured.
+    let mut small = vec![0u8; s.format().buffer_len() - 1];
+    assert_eq!(
+        s.capture(&mut small, 2_000_000).unwrap_err().kind(),
+        ErrorKind::BufferTooSmall
+    );
+}
+
+/// vivid's error injections, each ending in its typed error, and the next capture recovering.
+#[test]
+#[ignore = "needs vivid: run by acv-linux/vm/run.sh"]
+fn injected_driver_errors_are_typed_and_recovered_from() {
+    let mut s = sensor_u8(vivid(), W);
+    let mut buf = vec![0u8; s.format().buffer_len()];
+    s.capture(&mut buf, 2_000_000).unwrap();
+
+    // A buffer returned with V4L2_BUF_FLAG_ERROR: a dropped frame.
+    press(s.camera(), "Inject V4L2_BUF_FLAG_ERROR");
+    let mut kinds = Vec::new();
+    for _ in 0..3 {
+        match s.capture(&mut buf, 2_000_000) {
+            Ok(_) => break,
+            Err(e) => kinds.push((e.kind(), e.to_string())),
+        }
+    }
+    assert_eq!(kinds.len(), 1, "{kinds:?}");
+    assert_eq!(kinds[0].0, ErrorKind::Dropped);
+    assert!(kinds[0].1.contains("V4L2_BUF_FLAG_ERROR"), "{}", kinds[0].1);
+
+    // A fatal streaming error: EIO, the stream is torn down and restarted by the next capture.
+    press(s.camera(), "Inject Fatal Streaming Error");
+    let e = s.capture(&mut buf, 2_000_000).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            acv_linux::sensor::SensorError::Camera(CameraError::Streaming {
+                errno: nix::errno::Errno::EIO,
+                ..
+            })
+        ),
+        "{e:?}"
+    );
+    assert_eq!(e.kind(), ErrorKind::Other);
+    assert!(!s.camera().is_streaming());
+    s.capture(&mut buf, 2_000_000).unwrap();
+
+    // Failing QBUF, STREAMON and REQBUFS (the latter two happen when streaming starts).
+    for (button, op) in [
+        ("Inject VIDIOC_QBUF Error", "VIDIOC_QBUF"),
+        ("Inject VIDIOC_STREAMON Error", "VIDIOC_STREAMON"),
+        ("Inject VIDIOC_REQBUFS Error", "VIDIOC_REQBUFS"),
+    ] {
+        s.camera().stop().unwrap();
+        press(s.camera(), button);
+        let e = s.capture(&mut buf, 2_000_000).unwrap_err();
+        match &e {
+            acv_linux::sensor::SensorError::Camera(CameraError::Streaming { op: got, .. }) => {
+                assert_eq!(*got, op, "{button}")
+            }
+            other => panic!("{button}: {other:?}"),
+        }
+        assert!(
+            !s.camera().is_streaming(),
+            "{button}: the failed start leaves no stream"
+        );
+        s.capture(&mut buf, 2_000_000)
+            .unwrap_or_else(|e| panic!("after {button}: {e}"));
+        assert!(buf.iter().all(|&p| p as u32 == WHITE));
+    }
+}
+
+/// The focus actuator on a V4L2 control: vivid has no V4L2_CID_FOCUS_ABSOLUTE (a typed error),
+/// so the move/settle path runs on its "Integer 32 Bits" test control.
+#[test]
+#[ignore = "needs vivid: run by acv-linux/vm/run.sh"]
+fn focus_moves_a_v4l2_control_and_settles_by_the_model() {
+    let cam = vivid();
+    let node = || ControlNode::open(cam.path()).unwrap();
+    let pos = FocusPositions {
+        infinity: 100,
+        working: -400,
+    };
+    let model = SettleModel {
+        base_us: 5_000,
+        per_unit_us: 100.0,
+        max_us: 80_000,
+    };
+    let e = V4l2Focus::new(node(), pos, model).unwrap_err();
+    assert!(
+        matches!(e, FocusError::Device(CameraError::NoSuchControl { .. })),
+        "{e:?}"
+    );
+    assert_eq!(e.kind(), FocusKind::Other);
+
+    let int = ctrl(&cam, "Integer 32 Bits");
+    let mut f = V4l2Focus::with_control(node(), int.id, pos, model).unwrap();
+    for (target, p, settle_us) in [
+        (FocusTarget::Working, -400, 80_000u64),
+        (FocusTarget::Infinity, 100, 55_000),
+    ] {
+        let t0 = StdInstant::now();
+        f.move_to(target).unwrap();
+        assert_eq!(
+            cam.controls().get(int.id).unwrap(),
+            p,
+            "the control holds the commanded position"
+        );
+        let mut polls = 0;
+        while !f.is_settled().unwrap() {
+            polls += 1;
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let took = t0.elapsed();
+        assert!(polls > 0, "{target:?}: settled at once");
+        assert!(
+            took >= Duration::from_micros(settle_us),
+            "{target:?}: settled after {took:?} < {settle_us} µs"
+        );
+    }
+    // A calibrated position outside the control's range is refused at construction.
+    let gain = ctrl(&cam, "Gain");
+    let e = V4l2Focus::with_control(
+        node(),
+        gain.id,
+        FocusPositions {
+            infinity: 10,
+            working: 300,
+        },
+        model,
+    )
+    .unwrap_err();
+    assert_eq!(
+        e,
+        FocusError::OutOfRange {
+            position: 300,
+            min: 0,
+            max: 255
+        }
+    );
+    assert_eq!(e.kind(), FocusKind::OutOfRange);
+}
+
+/// The LED on the emulated CP2112's line 0: the pin really switches (the emulator's electrical
+/// record), the read-back follows, the monitor line 1 (wired to line 0) sees it, and dropping
+/// the LED leaves it dark.
+#[test]
+#[ignore = "needs uhid + hid-cp2112: run by acv-linux/vm/run.sh"]
+fn led_switches_the_gpio_line() {
+    let emu = support::cp2112::get();
+    let mut led = GpioLed::by_chip_label("cp2112_gpio", 0, Polarity::ActiveHigh).unwrap();
+    let monitor = gpiocdev::Request::builder()
+        .on_chip(led.chip_path())
+        .with_line(1)
+        .as_input()
+        .request()
+        .unwrap();
+    let level0 = || emu.pins.lock().unwrap().levels() & 1 != 0;
+    assert!(!level0() && !led.is_set_high().unwrap(), "requested dark");
+    for lit in [true, false, true] {
+        if lit {
+            led.set_high().unwrap()
+        } else {
+            led.set_low().unwrap()
+        }
+        assert_eq!(level0(), lit, "pin level");
+        assert_eq!(led.is_set_high().unwrap(), lit, "read-back");
+        assert_eq!(
+            monitor.value(1).unwrap() == gpiocdev::line::Value::Active,
+            lit,
+            "monitor line"
+        );
+    }
+    drop(led);
+    assert!(!level0(), "dropping a lit LED switches it off");
+    let levels = emu.pins.lock().unwrap().line0_levels.clone();
+    assert_eq!(levels, [false, true, false, true, false]);
+    // A second request of a held line is refused with the kernel's EBUSY.
+    let _a = GpioLed::by_chip_label("cp2112_gpio", 4, Polarity::ActiveHigh).unwrap();
+    let e = GpioLed::by_chip_label("cp2112_gpio", 4, Polarity::ActiveHigh).unwrap_err();
+    assert!(matches!(e, GpioError::Cdev(_)), "{e:?}");
+    assert!(matches!(
+        GpioLed::by_chip_label("cp2112_gpio", 8, Polarity::ActiveHigh),
+        Err(GpioError::NoSuchOffset { lines: 8, .. })
+    ));
+    assert!(matches!(
+        GpioLed::by_chip_label("no-such-chip", 0, Polarity::ActiveHigh),
+        Err(GpioError::NoSuchChip(_))
+    ));
+}
+
+/// An active-low LED: lit = line low, by the kernel's inversion alone.
+#[test]
+#[ignore = "needs uhid + hid-cp2112: run by acv-linux/vm/run.sh"]
+fn active_low_led_drives_the_line_low_when_lit() {
+    let emu = support::cp2112::get();
+    let mut led = GpioLed::by_chip_label("cp2112_gpio", 2, Polarity::ActiveLow).unwrap();
+    let level2 = || emu.pins.lock().unwrap().levels() & 0b100 != 0;
+    assert!(level2(), "dark = high");
+    led.set_high().unwrap();
+    assert!(!level2() && led.is_set_high().unwrap());
+    led.set_low().unwrap();
+    assert!(level2() && led.is_set_low().unwrap());
+}
+
+/// A broken LED driver (pin stuck low) shows on the read-back, not only in the command.
+#[test]
+#[ignore = "needs uhid + hid-cp2112: run by acv-linux/vm/run.sh"]
+fn stuck_led_pin_shows_on_the_read_back() {
+    let emu = support::cp2112::get();
+    emu.pins.lock().unwrap().stuck = (0b1000, 0);
+    let mut led = GpioLed::by_chip_label("cp2112_gpio", 3, Polarity::ActiveHigh).unwrap();
+    led.set_high().unwrap();
+    assert!(!led.is_set_high().unwrap(), "read-back shows the stuck level");
+    emu.pins.lock().unwrap().stuck = (0, 0);
+    assert!(led.is_set_high().unwrap(), "released: the latch drives the pin again");
+}
+
+/// Last (tests run in name order): vivid's "Disconnect" unregisters the device; every call is
+/// then a typed Disconnected, and dropping everything does not panic.
+#[test]
+#[ignore = "needs vivid: run by acv-linux/vm/run.sh"]
+fn zz_disconnect_is_a_typed_error() {
+    let mut s = sensor_u8(vivid(), W);
+    let mut buf = vec![0u8; s.format().buffer_len()];
+    s.capture(&mut buf, 2_000_000).unwrap();
+    press(s.camera(), "Disconnect");
+    let e = s.capture(&mut buf, 2_000_000).unwrap_err();
+    assert!(
+        matches!(e, acv_linux::sensor::SensorError::Camera(CameraError::Disconnected)),
+        "{e:?}"
+    );
+    assert_eq!(e.kind(), ErrorKind::Other);
+    drop(s);
+}

@@ -453,6 +453,7 @@ fn led_switches_the_gpio_line() {
         .request()
         .unwrap();
     let level0 = || emu.pins.lock().unwrap().levels() & 1 != 0;
+    let n0 = emu.pins.lock().unwrap().line0_levels.len();
     assert!(!level0() && !led.is_set_high().unwrap(), "requested dark");
     for lit in [true, false, true] {
         if lit {
@@ -470,8 +471,7 @@ fn led_switches_the_gpio_line() {
     }
     drop(led);
     assert!(!level0(), "dropping a lit LED switches it off");
-    let levels = emu.pins.lock().unwrap().line0_levels.clone();
-    assert_eq!(levels, [false, true, false, true, false]);
+    assert_eq!(line0_changes_since(emu, n0), [true, false, true, false]);
     // A second request of a held line is refused with the kernel's EBUSY.
     let _a = GpioLed::by_chip_label("cp2112_gpio", 4, Polarity::ActiveHigh).unwrap();
     let e = GpioLed::by_chip_label("cp2112_gpio", 4, Polarity::ActiveHigh).unwrap_err();
@@ -484,6 +484,99 @@ fn led_switches_the_gpio_line() {
         GpioLed::by_chip_label("no-such-chip", 0, Polarity::ActiveHigh),
         Err(GpioError::NoSuchChip(_))
     ));
+}
+
+/// The level changes of line 0 recorded since entry `n0` of the emulator's log (a leading
+/// "dark" entry is the line becoming an output, not a switch).
+fn line0_changes_since(emu: &support::cp2112::Cp2112, n0: usize) -> Vec<bool> {
+    let log = emu.pins.lock().unwrap().line0_levels[n0..].to_vec();
+    match log.split_first() {
+        Some((false, rest)) => rest.to_vec(),
+        _ => log,
+    }
+}
+
+/// The acv-hal `Instrument` driver over the Linux parts (vivid sensor, CP2112 LED, focus on a
+/// vivid control, CLOCK_MONOTONIC, thread sleep) running acv-core's measurement sequence: the
+/// LED goes on for the autocollimation frame, the focus moves to infinity, and the capture
+/// fails on vivid's missing exposure control — a typed capture fault, after which the LED has
+/// really been switched off.
+#[test]
+#[ignore = "needs vivid, uhid + hid-cp2112: run by acv-linux/vm/run.sh"]
+fn instrument_runs_the_sequence_over_the_linux_parts() {
+    use acv_core::autocollimation::Autocollimator;
+    use acv_core::camera::Intrinsics;
+    use acv_core::chessboard::{self, Board};
+    use acv_core::nalgebra::Vector2;
+    use acv_core::sequence::{
+        Artefact, Channel, CornerStore, Ending, Sequence, SequenceConfig, SequenceError, board_points_mm,
+    };
+    use acv_linux::clock::{LinuxClock, LinuxDelay};
+
+    let emu = support::cp2112::get();
+    let n0 = emu.pins.lock().unwrap().line0_levels.len();
+    let cam = vivid();
+    let int = ctrl(&cam, "Integer 32 Bits");
+    let focus_node = ControlNode::open(cam.path()).unwrap();
+    let model = SettleModel {
+        base_us: 2_000,
+        per_unit_us: 1.0,
+        max_us: 20_000,
+    };
+    let focus = V4l2Focus::with_control(
+        focus_node,
+        int.id,
+        FocusPositions {
+            infinity: 1000,
+            working: 0,
+        },
+        model,
+    )
+    .unwrap();
+    let sensor = sensor_u8(cam, W);
+    let led = GpioLed::by_chip_label("cp2112_gpio", 0, Polarity::ActiveHigh).unwrap();
+    let mut inst = acv_hal::Instrument::new(sensor, led, focus, LinuxClock, LinuxDelay);
+
+    let board = Board::new(9, 6);
+    let mut points = [[0.0; 3]; 54];
+    board_points_mm(board, 30.0, &mut points).unwrap();
+    let f_px = 1000.0;
+    let (cx, cy) = ((W as f64 - 1.0) / 2.0, (H as f64 - 1.0) / 2.0);
+    let mut cfg = SequenceConfig::new(
+        Intrinsics::pinhole(f_px, cx, cy),
+        Autocollimator::new(f_px, Vector2::new(cx, cy)),
+        7.5 / 206_264.8,
+    );
+    cfg.capture_timeout_us = 2_000_000;
+    let mut scratch = vec![0.0f32; chessboard::scratch_len(W as usize, H as usize)];
+    let mut corners = CornerStore::<54>::default();
+    let artefact = Artefact {
+        board,
+        points_mm: &points,
+        normal_artefact: acv_core::math::Vec3::new(0.0, 0.0, -1.0),
+    };
+    let mut seq = Sequence::new(cfg, artefact, corners.buffers(&mut scratch)).unwrap();
+    let mut frame = vec![0u8; W as usize * H as usize];
+    let ending = inst.run(&mut seq, &mut frame, |_| std::ops::ControlFlow::Continue(()));
+    assert_eq!(
+        ending,
+        Ending::Failed(SequenceError::CaptureFault {
+            channel: Channel::Autocollimation
+        })
+    );
+    let (sensor, mut led, focus, _, _) = inst.release();
+    assert!(!led.is_set_high().unwrap(), "LED read back dark after the ending");
+    assert_eq!(
+        line0_changes_since(emu, n0),
+        [true, false],
+        "the LED pin was lit once, then darkened"
+    );
+    assert_eq!(
+        focus.node().controls().get(int.id).unwrap(),
+        1000,
+        "focus went to infinity"
+    );
+    drop((sensor, led));
 }
 
 /// An active-low LED: lit = line low, by the kernel's inversion alone.

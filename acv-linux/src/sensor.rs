@@ -262,3 +262,84 @@ fn exposure_window_us(exposure_us: u32, readout_us: u64, frame: &Frame<'_>) -> (
         (ts - r - e, ts - r - e / 2)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::v4l2::ActiveFormat;
+    use acv_hal::sensor::Error as _;
+
+    fn frame(data: &[u8], soe: bool) -> Frame<'_> {
+        Frame {
+            data,
+            format: ActiveFormat {
+                width: 2,
+                height: 1,
+                fourcc: FourCc::Y12,
+                bytesperline: 4,
+                bytes_per_px: 2,
+                bits: 12,
+            },
+            sequence: 7,
+            timestamp_us: 1_000_000,
+            timestamp_is_start_of_exposure: soe,
+        }
+    }
+
+    #[test]
+    fn exposure_window_from_start_and_end_stamps() {
+        let d = [0u8; 4];
+        // Start of exposure: [ts, ts + e), middle ts + e/2.
+        assert_eq!(
+            exposure_window_us(5_000, 40_000, &frame(&d, true)),
+            (1_000_000, 1_002_500)
+        );
+        // End of frame: readout then exposure back from the stamp.
+        assert_eq!(exposure_window_us(5_000, 40_000, &frame(&d, false)), (955_000, 957_500));
+        // Exposure unknown (0): start = middle.
+        assert_eq!(exposure_window_us(0, 40_000, &frame(&d, false)), (960_000, 960_000));
+    }
+
+    #[test]
+    fn pixels_are_little_endian_and_formats_follow_the_bit_depth() {
+        let mut px = [0u16; 2];
+        u16::copy_from_le(&mut px, &[0x34, 0x12, 0xff, 0x0f]);
+        assert_eq!(px, [0x1234, 0x0fff]);
+        let mut b = [0u8; 3];
+        u8::copy_from_le(&mut b, &[1, 2, 3, 4]);
+        assert_eq!(b, [1, 2, 3]);
+        assert_eq!(u8::fourcc(8), Some(FourCc::GREY));
+        assert_eq!(u8::fourcc(10), None);
+        assert_eq!(u16::fourcc(10), Some(FourCc::Y10));
+        assert_eq!(u16::fourcc(12), Some(FourCc::Y12));
+        assert_eq!(u16::fourcc(16), Some(FourCc::Y16));
+        assert_eq!(u16::fourcc(8), None);
+        assert_eq!(FourCc::Y16.to_string(), "Y16 ");
+    }
+
+    #[test]
+    fn error_kinds() {
+        let k = |e: SensorError| e.kind();
+        assert_eq!(k(CameraError::Timeout { timeout_us: 1 }.into()), ErrorKind::Timeout);
+        assert_eq!(k(CameraError::CorruptFrame { sequence: 1 }.into()), ErrorKind::Dropped);
+        assert_eq!(
+            k(CameraError::UnsupportedFormat(FourCc::new(b"YUYV")).into()),
+            ErrorKind::Unsupported
+        );
+        let missing = CameraError::NoSuchControl {
+            what: "exposure",
+            id: 1,
+        };
+        assert_eq!(k(missing.into()), ErrorKind::Unsupported);
+        assert_eq!(
+            k(SensorError::BufferTooSmall { needed: 2, got: 1 }),
+            ErrorKind::BufferTooSmall
+        );
+        assert_eq!(k(CameraError::Disconnected.into()), ErrorKind::Other);
+        let streaming = CameraError::Streaming {
+            op: "VIDIOC_DQBUF",
+            errno: nix::errno::Errno::EIO,
+        };
+        assert_eq!(k(streaming.into()), ErrorKind::Other);
+    }
+}

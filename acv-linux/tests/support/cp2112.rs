@@ -121,7 +121,7 @@ pub struct Pins {
 impl Pins {
     /// The electrical level of every line.
     pub fn levels(&self) -> u8 {
-        let driven = (self.latch & self.direction) | (0xff & !self.direction);
+        let driven = (self.latch & self.direction) | !self.direction; // inputs pulled high
         let mut l = (driven & !self.stuck.0) | (self.stuck.1 & self.stuck.0);
         // Line 1 reads line 0 when line 1 is an input.
         if self.direction & 0b10 == 0 {

@@ -227,6 +227,20 @@ fn timestamps_are_monotonic_fresh_and_follow_the_sequence() {
         }
         last = Some((t, info.sequence));
     }
+    // A frame whose exposure (by the model) began before the call is skipped, however fresh its
+    // buffer: with a 200 ms readout the first frames after the call started before it.
+    s.set_readout_us(Some(200_000));
+    let called = monotonic_us();
+    let t = s.capture(&mut buf, 2_000_000).unwrap().timestamp.as_micros();
+    let returned = monotonic_us();
+    assert!(t >= called, "stamp {t} before the call {called}");
+    assert!(
+        returned - called >= 200_000 - interval_us,
+        "returned after {} µs",
+        returned - called
+    );
+    s.set_readout_us(None);
+
     // Start-of-exposure stamps: the flag is read, and the middle of the exposure (= the stamp,
     // the exposure being unknown on vivid) still lies between call and return.
     set(s.camera(), "Timestamp Source", 1);

@@ -593,6 +593,43 @@ fn instrument_runs_the_sequence_over_the_linux_parts() {
     drop((sensor, led));
 }
 
+/// linux-embedded-hal's `CdevPin` (GPIO uAPI v1) is an `OutputPin` too, so it serves as the
+/// acv-hal LED as it is; on a line requested active-low it inverts a second time on top of the
+/// kernel, so "high" drives the pin high — the reason `GpioLed` (uAPI v2) is the crate's LED.
+#[test]
+#[ignore = "needs uhid + hid-cp2112: run by acv-linux/vm/run.sh"]
+fn linux_embedded_hal_cdev_pin_works_but_double_inverts_active_low() {
+    use linux_embedded_hal::CdevPin;
+    use linux_embedded_hal::gpio_cdev::{self, LineRequestFlags};
+    let emu = support::cp2112::get();
+    let chip_path = acv_linux::led::find_chip("cp2112_gpio").unwrap();
+    let mut chip = gpio_cdev::Chip::new(&chip_path).unwrap();
+    let level = |line: u8| emu.pins.lock().unwrap().levels() & (1 << line) != 0;
+
+    let h = chip
+        .get_line(6)
+        .unwrap()
+        .request(LineRequestFlags::OUTPUT, 0, "cdevpin")
+        .unwrap();
+    let mut pin = CdevPin::new(h).unwrap();
+    assert!(!level(6));
+    pin.set_high().unwrap();
+    assert!(level(6), "CdevPin drives an active-high LED");
+    pin.set_low().unwrap();
+    assert!(!level(6));
+
+    let flags = LineRequestFlags::OUTPUT | LineRequestFlags::ACTIVE_LOW;
+    let h = chip.get_line(7).unwrap().request(flags, 0, "cdevpin").unwrap();
+    let mut pin = CdevPin::new(h).unwrap();
+    pin.set_high().unwrap();
+    assert!(
+        level(7),
+        "active-low request, set_high: the pin is high (inverted twice)"
+    );
+    pin.set_low().unwrap();
+    assert!(!level(7));
+}
+
 /// An active-low LED: lit = line low, by the kernel's inversion alone.
 #[test]
 #[ignore = "needs uhid + hid-cp2112: run by acv-linux/vm/run.sh"]

@@ -224,10 +224,12 @@ impl<P: MonoPixel> acv_hal::sensor::ImageSensor for V4l2Sensor<P> {
             return Err(SensorError::BufferTooSmall { needed, got: buf.len() });
         }
         let called_us = crate::clock::monotonic_us() as i64;
-        let deadline = std::time::Instant::now() + Duration::from_micros(timeout_us);
+        let deadline = std::time::Instant::now().checked_add(Duration::from_micros(timeout_us));
         self.cam.drain()?;
         loop {
-            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            let left = deadline.map_or(Duration::MAX, |d| {
+                d.saturating_duration_since(std::time::Instant::now())
+            });
             let (format, exposure_us, readout_us) = (self.format, self.exposure_us, self.readout_us());
             let got = self.cam.next_frame(left, |fr| {
                 let (start, mid) = exposure_window_us(exposure_us, readout_us, fr);

@@ -310,6 +310,8 @@ fn capture_times_out_when_no_frame_comes() {
     assert!(waited >= Duration::from_millis(300), "returned after {waited:?}");
     set(s.camera(), "Percentage of Dropped Buffers", 0);
     s.capture(&mut buf, 2_000_000).unwrap();
+    // A timeout beyond the clock's range means "no deadline", not an overflow.
+    s.capture(&mut buf, u64::MAX).unwrap();
     // A buffer too small for the format is refused before anything is captured.
     let mut small = vec![0u8; s.format().buffer_len() - 1];
     assert_eq!(

@@ -593,14 +593,15 @@ impl Camera {
     pub fn next_frame<R>(&mut self, timeout: Duration, f: impl FnOnce(&Frame<'_>) -> R) -> Result<R, CameraError> {
         self.start()?;
         let format = self.format.ok_or(CameraError::NoFormat)?;
-        let deadline = StdInstant::now() + timeout;
+        // No deadline at all for a timeout beyond the clock's range (u64::MAX µs, say).
+        let deadline = StdInstant::now().checked_add(timeout);
         let b = loop {
             match sys::dqbuf(self.fd()) {
                 Ok(b) => break b,
                 Err(Errno::EAGAIN) => {}
                 Err(e) => return Err(self.fail(stream_err("VIDIOC_DQBUF", e))),
             }
-            let left = deadline.saturating_duration_since(StdInstant::now());
+            let left = deadline.map_or(Duration::MAX, |d| d.saturating_duration_since(StdInstant::now()));
             if left.is_zero() {
                 return Err(CameraError::Timeout {
                     timeout_us: timeout.as_micros().min(u64::MAX as u128) as u64,

@@ -18,7 +18,9 @@ use acv_linux::clock::monotonic_us;
 use acv_linux::focus::{FocusError, FocusPositions, SettleModel, V4l2Focus};
 use acv_linux::led::{GpioError, GpioLed, Polarity};
 use acv_linux::sensor::V4l2Sensor;
-use acv_linux::v4l2::{CID_EXPOSURE_ABSOLUTE, CID_GAIN, Camera, CameraError, ControlNode, CtrlDesc, FourCc, Fract};
+use acv_linux::v4l2::{
+    CID_EXPOSURE_ABSOLUTE, CID_GAIN, Camera, CameraError, ControlNode, CtrlDesc, ExposureControl, FourCc, Fract,
+};
 use embedded_hal::digital::{OutputPin, StatefulOutputPin};
 
 const VIVID: &str = "vivid-000-vid-cap";
@@ -291,6 +293,29 @@ fn gain_round_trips_and_missing_exposure_is_a_typed_error() {
     assert_eq!(e.kind(), ErrorKind::Unsupported);
     assert!(e.to_string().contains("no exposure"), "{e}");
     assert_eq!(CID_GAIN, ctrl(s.camera(), "Gain").id);
+
+    // An exposure control of known unit (as a sensor's V4L2_CID_EXPOSURE in lines): vivid's
+    // "Alpha Component" (0..=255) standing in, 100 µs per unit.
+    let alpha = ctrl(s.camera(), "Alpha Component");
+    let bad = ExposureControl::Control {
+        id: alpha.id,
+        us_per_unit: 0.0,
+    };
+    assert_eq!(
+        s.camera().set_exposure_control(bad),
+        Err(CameraError::InvalidExposureUnit)
+    );
+    let good = ExposureControl::Control {
+        id: alpha.id,
+        us_per_unit: 100.0,
+    };
+    s.camera().set_exposure_control(good).unwrap();
+    s.set_exposure_us(5_049).unwrap();
+    assert_eq!(s.exposure_us(), 5_000, "rounded to the unit");
+    assert_eq!(s.camera().controls().get(alpha.id).unwrap(), 50);
+    let e = s.set_exposure_us(30_000).unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::Unsupported, "{e}");
+    assert_eq!(s.exposure_us(), 5_000, "a refused exposure changes nothing");
 }
 
 /// With every buffer dropped no frame comes: a timeout of the asked length, typed; the stream
@@ -580,19 +605,45 @@ fn instrument_runs_the_sequence_over_the_linux_parts() {
             channel: Channel::Autocollimation
         })
     );
-    let (sensor, mut led, focus, _, _) = inst.release();
-    assert!(!led.is_set_high().unwrap(), "LED read back dark after the ending");
+    assert!(!inst.led.is_set_high().unwrap(), "LED read back dark after the ending");
     assert_eq!(
         line0_changes_since(emu, n0),
         [true, false],
         "the LED pin was lit once, then darkened"
     );
     assert_eq!(
-        focus.node().controls().get(int.id).unwrap(),
+        inst.focus.node().controls().get(int.id).unwrap(),
         1000,
         "focus went to infinity"
     );
-    drop((sensor, led));
+
+    // With an exposure control (vivid's "Alpha Component", 100 µs per unit) the frames flow:
+    // the autocollimation frame (a black pattern: no spot) passes the sequence's freshness and
+    // deadline checks on real V4L2 timestamps and ends in the typed NoSpot.
+    let alpha = ctrl(inst.sensor.camera(), "Alpha Component");
+    let exposure = ExposureControl::Control {
+        id: alpha.id,
+        us_per_unit: 100.0,
+    };
+    inst.sensor.camera().set_exposure_control(exposure).unwrap();
+    pattern(inst.sensor.camera(), "100% Black");
+    frame.fill(1);
+    let n1 = emu.pins.lock().unwrap().line0_levels.len();
+    let mut seq = Sequence::new(cfg, artefact, corners.buffers(&mut scratch)).unwrap();
+    let ending = inst.run(&mut seq, &mut frame, |_| std::ops::ControlFlow::Continue(()));
+    assert_eq!(ending, Ending::Failed(SequenceError::NoSpot));
+    assert_eq!(
+        inst.sensor.exposure_us(),
+        cfg.exposure_ac_us,
+        "the autocollimation exposure was applied"
+    );
+    assert_eq!(
+        inst.sensor.camera().controls().get(alpha.id).unwrap(),
+        (cfg.exposure_ac_us / 100) as i32
+    );
+    assert!(frame.iter().all(|&p| p == 0), "the black frame was captured");
+    assert!(!inst.led.is_set_high().unwrap());
+    assert_eq!(line0_changes_since(emu, n1), [true, false]);
 }
 
 /// linux-embedded-hal's `CdevPin` (GPIO uAPI v1) is an `OutputPin` too, so it serves as the

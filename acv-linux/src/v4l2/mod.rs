@@ -186,6 +186,9 @@ pub enum CameraError {
         /// The error.
         errno: Errno,
     },
+    /// An exposure control unit that is not a positive, finite number of µs.
+    #[error("the exposure control's unit must be a positive, finite number of µs")]
+    InvalidExposureUnit,
     /// No frame completed within the timeout.
     #[error("no frame within {timeout_us} µs")]
     Timeout {
@@ -341,6 +344,7 @@ pub struct Camera {
     format: Option<ActiveFormat>,
     buffers: u32,
     stream: Option<Stream>,
+    exposure: ExposureControl,
 }
 
 impl core::fmt::Debug for Camera {
@@ -353,6 +357,23 @@ impl core::fmt::Debug for Camera {
             .field("streaming", &self.stream.is_some())
             .finish()
     }
+}
+
+/// Which control sets the exposure time.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub enum ExposureControl {
+    /// `V4L2_CID_EXPOSURE_ABSOLUTE`, 100 µs units (UVC cameras), automatic exposure switched to
+    /// manual first.
+    #[default]
+    Absolute,
+    /// Another integer control whose unit the caller knows: e.g. `V4L2_CID_EXPOSURE`
+    /// ([`CID_EXPOSURE`]) of a sensor driver counting lines, with the line time as the unit.
+    Control {
+        /// The control.
+        id: u32,
+        /// Microseconds per control unit.
+        us_per_unit: f64,
+    },
 }
 
 /// Buffers requested by default: enough to keep streaming while one is lent out.
@@ -389,6 +410,7 @@ impl Camera {
             format: None,
             buffers: DEFAULT_BUFFERS,
             stream: None,
+            exposure: ExposureControl::Absolute,
         })
     }
 
@@ -681,10 +703,29 @@ impl Camera {
         c.get(CID_GAIN)
     }
 
-    /// Sets the exposure time through `V4L2_CID_EXPOSURE_ABSOLUTE` (100 µs units, the only
-    /// exposure control whose unit V4L2 defines), switching automatic exposure to manual first
-    /// where the device has it. Returns the applied exposure, µs.
+    /// Chooses the control [`Camera::set_exposure_us`] uses (default
+    /// [`ExposureControl::Absolute`]).
+    /// [`ExposureControl::Control`]'s unit must be positive and finite.
+    pub fn set_exposure_control(&mut self, control: ExposureControl) -> Result<(), CameraError> {
+        if let ExposureControl::Control { us_per_unit, .. } = control
+            && (!(us_per_unit > 0.0) || !us_per_unit.is_finite())
+        {
+            return Err(CameraError::InvalidExposureUnit);
+        }
+        self.exposure = control;
+        Ok(())
+    }
+
+    /// Sets the exposure time, µs, through the chosen [`ExposureControl`]: by default
+    /// `V4L2_CID_EXPOSURE_ABSOLUTE` (100 µs units, the only exposure control whose unit V4L2
+    /// defines), switching automatic exposure to manual first where the device has it. Returns
+    /// the applied exposure, µs (rounded to the control's unit).
     pub fn set_exposure_us(&mut self, exposure_us: u32) -> Result<u32, CameraError> {
+        if let ExposureControl::Control { id, us_per_unit } = self.exposure {
+            let units = (exposure_us as f64 / us_per_unit).round() as i64;
+            let v = self.controls().set_checked("exposure", id, units)?;
+            return Ok((v.max(0) as f64 * us_per_unit).round().min(u32::MAX as f64) as u32);
+        }
         let c = self.controls();
         if c.query(CID_EXPOSURE_ABSOLUTE)?.is_none() {
             return Err(CameraError::NoSuchControl {

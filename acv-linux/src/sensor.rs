@@ -1,7 +1,7 @@
 //! The `acv-hal` image sensor on a V4L2 capture device.
 //!
 //! `V4l2Sensor<u8>` captures GREY, `V4l2Sensor<u16>` Y10, Y12 or Y16 (chosen by
-//! [`FrameFormat::bits`]). The row stride of [`ImageSensor::format`] is the driver's
+//! [`FrameFormat::bits`]). The row stride of [`ImageSensor::format`](acv_hal::sensor::ImageSensor::format) is the driver's
 //! `bytesperline` in pixels, which may exceed the stride asked for (drivers pad rows); the
 //! caller's buffer then needs [`FrameFormat::buffer_len`] of the reported format.
 //!
@@ -11,7 +11,7 @@
 //! `SOE + exposure/2`, or `EOF − readout − exposure/2` where the readout time is the frame
 //! interval unless set with [`V4l2Sensor::set_readout_us`] (most sensors read out for nearly a
 //! whole frame period at their full rate; calibrate it for a slower mode). The exposure is the
-//! one last applied through [`ImageSensor::set_exposure_us`]; on a device without an exposure
+//! one last applied through [`ImageSensor::set_exposure_us`](acv_hal::sensor::ImageSensor::set_exposure_us); on a device without an exposure
 //! control it is unknown and counted as 0.
 //!
 //! Freshness: a capture first requeues every frame that completed before the call and then
@@ -129,7 +129,7 @@ pub struct V4l2Sensor<P: MonoPixel> {
 }
 
 impl<P: MonoPixel> V4l2Sensor<P> {
-    /// The sensor on `cam` (no format yet: call [`ImageSensor::set_format`]).
+    /// The sensor on `cam` (no format yet: call [`ImageSensor::set_format`](acv_hal::sensor::ImageSensor::set_format)).
     pub fn new(cam: Camera) -> Self {
         V4l2Sensor {
             cam,

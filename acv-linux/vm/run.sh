@@ -50,7 +50,12 @@ file_is_static /bin/busybox || die "/bin/busybox is not statically linked (insta
 # --- the guest kernel ------------------------------------------------------------------------
 resolve_kpkg() { apt-cache depends linux-image-amd64 2>/dev/null | sed -n 's/^ *Depends: \(linux-image-[0-9].*\)$/\1/p' | head -1; }
 kpkg="$(resolve_kpkg)"
-if [ -z "$kpkg" ]; then apt_update; kpkg="$(resolve_kpkg)"; fi
+# A package list that is missing or old may name an ABI Debian no longer serves: refresh it
+# before any download (cached kernels need no network).
+if [ -z "$kpkg" ] || [ ! -f "$cache/kroot-${kpkg#linux-image-}/.complete" ]; then
+  apt_update
+  kpkg="$(resolve_kpkg)"
+fi
 [ -n "$kpkg" ] || die "cannot resolve the kernel package behind linux-image-amd64 (apt-cache depends)"
 kver="${kpkg#linux-image-}"
 kroot="$cache/kroot-$kver"

@@ -773,7 +773,7 @@ impl Controls<'_> {
                 break; // a driver that does not advance would loop forever
             }
             id = d.id;
-            if d.flags & sys::CTRL_FLAG_DISABLED == 0 && d.type_ != 6 {
+            if d.flags & sys::CTRL_FLAG_DISABLED == 0 && d.type_ != sys::CTRL_TYPE_CTRL_CLASS {
                 out.push(d);
             }
         }

@@ -56,6 +56,8 @@ pub const CTRL_FLAG_DISABLED: u32 = 0x0001;
 pub const CTRL_FLAG_READ_ONLY: u32 = 0x0004;
 /// `V4L2_CTRL_FLAG_VOLATILE`: the value is read from the hardware (e.g. a lens position).
 pub const CTRL_FLAG_VOLATILE: u32 = 0x0080;
+/// `V4L2_CTRL_TYPE_CTRL_CLASS` (a class heading, not a control).
+pub const CTRL_TYPE_CTRL_CLASS: u32 = 6;
 /// `V4L2_CTRL_TYPE_MENU`.
 pub const CTRL_TYPE_MENU: u32 = 3;
 /// `V4L2_CTRL_TYPE_BUTTON`.

@@ -94,9 +94,12 @@ if [ $# -gt 0 ]; then
 else
   command -v cargo >/dev/null 2>&1 || die "cargo not found"
   log "building the acv-linux vm test binary"
-  bin="$(cd "$repo" && cargo test -p acv-linux --test vm --no-run --message-format=json 2>/dev/null \
-        | sed -n 's/.*"executable":"\([^"]*\)".*/\1/p' | tail -1)"
-  [ -n "$bin" ] || { (cd "$repo" && cargo test -p acv-linux --test vm --no-run) >&2; die "building the vm test failed"; }
+  # --workspace: the same feature set as `cargo test --workspace`, so after it (as in CI) nothing
+  # is rebuilt.
+  bin="$(cd "$repo" && cargo test --workspace --no-run --message-format=json 2>/dev/null \
+        | grep '"reason":"compiler-artifact"' | grep 'acv-linux' | grep '"name":"vm"' \
+        | sed -n 's/.*"executable":"\([^"]*\)".*/\1/p' | tail -1 || true)"
+  [ -n "$bin" ] || { (cd "$repo" && cargo test --workspace --no-run) >&2; die "building the vm test failed"; }
   # The device tests are #[ignore]d on the host (no devices there); in the guest they are the point.
   args=(--ignored --test-threads=1)
 fi

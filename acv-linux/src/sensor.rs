@@ -15,9 +15,10 @@
 //! control it is unknown and counted as 0.
 //!
 //! Freshness: a capture first requeues every frame that completed before the call and then
-//! skips any frame whose exposure started before the call, so the frame it returns was exposed
-//! entirely after it (the sequence refuses stale frames, and the LED or focus may have just
-//! changed).
+//! skips any frame whose exposure started before the call (judged with the longer of the
+//! requested and the applied exposure, as the sequence judges it), so the frame it returns was
+//! exposed entirely after it (the sequence refuses stale frames, and the LED or focus may have
+//! just changed).
 
 use core::marker::PhantomData;
 use std::time::Duration;
@@ -123,6 +124,7 @@ pub struct V4l2Sensor<P: MonoPixel> {
     cam: Camera,
     format: FrameFormat,
     exposure_us: u32,
+    requested_exposure_us: u32,
     readout_us: Option<u64>,
     frame_interval_us: u64,
     _pixel: PhantomData<P>,
@@ -135,6 +137,7 @@ impl<P: MonoPixel> V4l2Sensor<P> {
             cam,
             format: FrameFormat::packed(0, 0, P::BITS),
             exposure_us: 0,
+            requested_exposure_us: 0,
             readout_us: None,
             frame_interval_us: 0,
             _pixel: PhantomData,
@@ -212,6 +215,7 @@ impl<P: MonoPixel> acv_hal::sensor::ImageSensor for V4l2Sensor<P> {
 
     fn set_exposure_us(&mut self, exposure_us: u32) -> Result<(), SensorError> {
         self.exposure_us = self.cam.set_exposure_us(exposure_us)?;
+        self.requested_exposure_us = exposure_us;
         Ok(())
     }
 
@@ -231,9 +235,13 @@ impl<P: MonoPixel> acv_hal::sensor::ImageSensor for V4l2Sensor<P> {
                 d.saturating_duration_since(std::time::Instant::now())
             });
             let (format, exposure_us, readout_us) = (self.format, self.exposure_us, self.readout_us());
+            // The sequence calls a frame stale when `mid − requested exposure / 2` precedes the
+            // request; the applied exposure may be rounded below the requested one, so the skip
+            // uses the longer of the two (never returning a frame the sequence would refuse).
+            let half_us = exposure_us.max(self.requested_exposure_us) as i64 / 2;
             let got = self.cam.next_frame(left, |fr| {
                 let (start, mid) = exposure_window_us(exposure_us, readout_us, fr);
-                if start < called_us {
+                if start.min(mid - half_us) < called_us {
                     return None; // exposed (partly) before the call: skip
                 }
                 P::copy_from_le(&mut buf[..needed], fr.data);

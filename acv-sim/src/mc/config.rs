@@ -30,6 +30,10 @@ pub struct SimConfig {
     /// Rendering settings of the image level.
     #[serde(default)]
     pub image: ImageConfig,
+    /// The autocollimation channel and its spot frame (the image level renders and measures
+    /// it; the point level uses the channel's geometry).
+    #[serde(default)]
+    pub spot: SpotTableConfig,
     /// An optional sweep (run with `acv simulate --sweep` or when `[sweep]` is present and
     /// `--sweep` names the same parameter).
     #[serde(default)]
@@ -142,6 +146,24 @@ pub struct UncertaintyConfig {
     /// `k3` (standard).
     #[serde(default)]
     pub k3_sigma: f64,
+    /// Autocollimator calibration: zero position (the spot of a square mirror) of the true
+    /// channel, per coordinate, px (standard). A zero error `d` tilts the measured normal by
+    /// `d / (2 f)` rad.
+    #[serde(default)]
+    pub autocollimator_zero_sigma_px: f64,
+    /// Autocollimator calibration: relative error of the channel's focal length (scale), standard
+    /// (0.001 = 0.1 %). It scales the measured tilt: `Δθ = ε θ`.
+    #[serde(default)]
+    pub autocollimator_focal_rel_sigma: f64,
+    /// Autocollimator calibration: each off-diagonal element of the channel's 2×2 coupling
+    /// matrix (cross-talk between the two spot axes), standard, dimensionless.
+    #[serde(default)]
+    pub autocollimator_coupling_sigma: f64,
+    /// Autocollimator calibration: boresight rotation of the channel about its own optical axis
+    /// (`z`) against the photogrammetry camera, arcsec (standard). The boresight about `x` and `y`
+    /// is what `autocollimation_U_k2_arcsec` describes.
+    #[serde(default)]
+    pub autocollimator_roll_sigma_arcsec: f64,
 }
 
 /// Sampling level.
@@ -265,6 +287,76 @@ impl Default for ImageConfig {
             read_noise_e: default_read(),
             shot_noise: true,
         }
+    }
+}
+
+/// The autocollimation channel and the rendering of its spot frame. The channel's nominal
+/// (believed, and on average true) parameters are a focal length, a zero and no coupling nor
+/// boresight; the true channel of a trial differs by the `[uncertainty]` calibration errors.
+/// Defaults are the paper's instrument: the channel shares the camera's lens at infinity focus
+/// (f = 50 mm on 3.45 µm pixels: `focal_px = camera.fx` = 14 492.75 px), zero at the principal
+/// point, a Gaussian spot of 1.5 px with 10⁵ e⁻ on 50 e⁻ of background, the typical 12-bit
+/// sensor (10 500 e⁻ full well, 2.5 e⁻ read noise, shot noise on), and the core's default spot
+/// finder (Gaussian fit, gain estimated from the frame).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpotTableConfig {
+    /// Focal length of the infinity-focus channel, px (default `camera.fx`).
+    #[serde(default)]
+    pub focal_px: Option<f64>,
+    /// Spot position for a mirror square to the beam, px (default `[camera.cx, camera.cy]`).
+    #[serde(default)]
+    pub zero_px: Option<[f64; 2]>,
+    /// Gaussian spot standard deviation, px (default 1.5); with `airy_first_zero_radius_px` the
+    /// Gaussian blur the Airy pattern is convolved with (default 0).
+    #[serde(default)]
+    pub sigma_px: Option<f64>,
+    /// A diffraction-limited (Airy) spot with this first dark ring radius, px, instead of the
+    /// Gaussian; the spot finder then fits the Airy model.
+    #[serde(default)]
+    pub airy_first_zero_radius_px: Option<f64>,
+    /// Electrons in the spot (default 10⁵).
+    #[serde(default)]
+    pub spot_e: Option<f64>,
+    /// Background, electrons per pixel (default 50).
+    #[serde(default)]
+    pub background_e: Option<f64>,
+    /// Sensor bit depth of the spot frame, 8..=16 (default 12).
+    #[serde(default)]
+    pub bits: Option<u8>,
+    /// Read noise, electrons (default 2.5).
+    #[serde(default)]
+    pub read_noise_e: Option<f64>,
+    /// Photon shot noise (default true).
+    #[serde(default)]
+    pub shot_noise: Option<bool>,
+}
+
+impl SpotTableConfig {
+    /// Gaussian σ (or the Airy pattern's extra blur), px.
+    pub fn sigma_px(&self) -> f64 {
+        self.sigma_px
+            .unwrap_or(if self.airy_first_zero_radius_px.is_some() { 0.0 } else { 1.5 })
+    }
+    /// Electrons in the spot.
+    pub fn spot_e(&self) -> f64 {
+        self.spot_e.unwrap_or(1e5)
+    }
+    /// Background, e⁻ per pixel.
+    pub fn background_e(&self) -> f64 {
+        self.background_e.unwrap_or(50.0)
+    }
+    /// Bit depth.
+    pub fn bits(&self) -> u8 {
+        self.bits.unwrap_or(12)
+    }
+    /// Read noise, e⁻.
+    pub fn read_noise_e(&self) -> f64 {
+        self.read_noise_e.unwrap_or(2.5)
+    }
+    /// Shot noise on or off.
+    pub fn shot_noise(&self) -> bool {
+        self.shot_noise.unwrap_or(true)
     }
 }
 
@@ -432,6 +524,10 @@ impl SimConfig {
             ("uncertainty.p1_sigma", u.p1_sigma),
             ("uncertainty.p2_sigma", u.p2_sigma),
             ("uncertainty.k3_sigma", u.k3_sigma),
+            ("uncertainty.autocollimator_zero_sigma_px", u.autocollimator_zero_sigma_px),
+            ("uncertainty.autocollimator_focal_rel_sigma", u.autocollimator_focal_rel_sigma),
+            ("uncertainty.autocollimator_coupling_sigma", u.autocollimator_coupling_sigma),
+            ("uncertainty.autocollimator_roll_sigma_arcsec", u.autocollimator_roll_sigma_arcsec),
         ] {
             non_negative(k, v)?;
         }
@@ -461,6 +557,48 @@ impl SimConfig {
                 "artefact.cols/rows",
                 "the image level's detector handles up to 32 per side",
             ));
+        }
+        for (k, v) in [
+            ("uncertainty.autocollimator_focal_rel_sigma", u.autocollimator_focal_rel_sigma),
+            ("uncertainty.autocollimator_coupling_sigma", u.autocollimator_coupling_sigma),
+        ] {
+            if v >= 0.1 {
+                return Err(invalid(k, "must be < 0.1 (a relative error)"));
+            }
+        }
+        let sp = &self.spot;
+        if let Some(f) = sp.focal_px {
+            positive("spot.focal_px", f)?;
+        }
+        if let Some(z) = sp.zero_px {
+            for v in z {
+                finite("spot.zero_px", v)?;
+            }
+        }
+        if let Some(s) = sp.sigma_px {
+            non_negative("spot.sigma_px", s)?;
+            if s > 100.0 {
+                return Err(invalid("spot.sigma_px", "must be <= 100"));
+            }
+        }
+        match sp.airy_first_zero_radius_px {
+            Some(r) => {
+                positive("spot.airy_first_zero_radius_px", r)?;
+                if r > 50.0 {
+                    return Err(invalid("spot.airy_first_zero_radius_px", "must be <= 50"));
+                }
+            }
+            None => {
+                if sp.sigma_px() <= 0.0 {
+                    return Err(invalid("spot.sigma_px", "must be > 0 for a Gaussian spot"));
+                }
+            }
+        }
+        positive("spot.spot_e", sp.spot_e())?;
+        non_negative("spot.background_e", sp.background_e())?;
+        non_negative("spot.read_noise_e", sp.read_noise_e())?;
+        if !(8..=16).contains(&sp.bits()) {
+            return Err(invalid("spot.bits", "must be 8..=16"));
         }
         let im = &self.image;
         non_negative("image.blur_sigma_px", im.blur_sigma_px)?;

@@ -16,7 +16,8 @@ use acv_core::uncertainty::Cov6;
 use super::McError;
 use super::config::Start;
 use super::inputs::{Group, Model, Perturbation};
-use super::trial::{OUTPUTS, OUTPUTS_PER_SOLVER, run_solvers, solve};
+use super::inputs::N_GROUPS;
+use super::trial::{OUTPUTS, OUTPUTS_PER_SOLVER, point_ac, run_solvers, solve};
 
 /// The GUM result.
 #[derive(Clone, Debug)]
@@ -26,7 +27,7 @@ pub struct GumResult {
     /// `cov[solver][frame]`, report units, all active groups.
     pub cov: [[[[f64; 6]; 6]; 2]; 3],
     /// Standard uncertainty contribution of each group (in [`Group::ALL`] order) to each output.
-    pub budget: [[f64; OUTPUTS]; 5],
+    pub budget: [[f64; OUTPUTS]; N_GROUPS],
     /// Number of scalar inputs differentiated.
     pub inputs: usize,
     /// The core's covariance at the nominal inputs, `core[solver][frame]`, report units.
@@ -52,12 +53,12 @@ pub fn gum(model: &Model, start: Start, active: &[Group]) -> Result<GumResult, M
     let mut pixels = Vec::new();
     let mut points = Vec::new();
     let zero = Perturbation::zero(n);
-    let y0 = solve(model, &zero, start, None, None, &mut pixels, &mut points);
+    let y0 = solve(model, &zero, start, None, None, None, &mut pixels, &mut points);
     if let Some(e) = y0.failure.iter().flatten().next() {
         return Err(McError::Nominal(super::describe(e)));
     }
     let mut cov = [[[[0.0; 6]; 6]; 2]; 3];
-    let mut budget = [[0.0; OUTPUTS]; 5];
+    let mut budget = [[0.0; OUTPUTS]; N_GROUPS];
     let mut inputs = 0;
     let mut p = zero.clone();
     for k in 0..Perturbation::len(n) {
@@ -68,7 +69,7 @@ pub fn gum(model: &Model, start: Start, active: &[Group]) -> Result<GumResult, M
         inputs += 1;
         let mut eval = |h: f64| {
             *p.component_mut(k).expect("index in range") = h;
-            let o = solve(model, &p, start, None, None, &mut pixels, &mut points);
+            let o = solve(model, &p, start, None, None, None, &mut pixels, &mut points);
             *p.component_mut(k).expect("index in range") = 0.0;
             match o.failure.iter().flatten().next() {
                 Some(e) => Err(McError::Nominal(format!("at input {k} ± u: {}", super::describe(e)))),
@@ -101,7 +102,8 @@ pub fn gum(model: &Model, start: Start, active: &[Group]) -> Result<GumResult, M
     }
     // The core's covariance at the nominal inputs.
     let mut core = [[[[f64::NAN; 6]; 6]; 2]; 3];
-    let rs = run_solvers(model, &zero, start, None, &model.ideal_px, &model.points_mm);
+    let ac0 = point_ac(model, &zero).ok_or_else(|| McError::Nominal("no autocollimation spot".into()))?;
+    let rs = run_solvers(model, &zero, start, None, &ac0, &model.ideal_px, &model.points_mm);
     for (s, r) in rs.iter().enumerate() {
         if let Ok(r) = r {
             core[s][0] = to_report_units(&r.covariance.frame_a);

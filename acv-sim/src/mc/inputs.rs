@@ -6,20 +6,30 @@
 //! estimators are handed what the instrument *believes* — a calibrated camera, calibrated points
 //! and mirror normal that differ from the truth by their calibration errors — together with
 //! the measured pixels (truth projected through the true camera, plus corner noise) and the
-//! measured mirror normal (the true one tilted by the autocollimator's error).
+//! measured mirror normal. The measured normal comes from the autocollimation channel's
+//! geometry (`acv_core::autocollimation::Autocollimator`): the true normal returns the beam to
+//! the spot position of the **true** channel, and the instrument decodes that spot with the
+//! **believed** (nominal) channel. The two channels differ by the autocollimator's
+//! characterisation error (a boresight rotation of the true channel about its `x` and `y`
+//! axes: it tilts the measured normal by exactly the drawn tilts about `tangent_basis(n_c)`)
+//! and by its calibration errors (zero, focal length, coupling, roll about the channel axis).
+//! At the point level the spot is the ideal one; at the image level it is rendered and
+//! measured (see [`super::image`]).
 
+use acv_core::autocollimation::{AutocollimationError, Autocollimator, tilts_from_normal};
 use acv_core::camera::Intrinsics;
 use acv_core::chessboard::Board;
 use acv_core::conventions::ARCSEC_PER_RAD;
 use acv_core::math::{Vec3, tangent_basis};
 use acv_core::pose::Pose;
 use acv_core::rotation::{exp_so3, from_euler_xyz};
+use nalgebra::{Matrix2, Vector2};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use super::McError;
-use super::config::SimConfig;
+use super::config::{Level, SimConfig, SpotTableConfig};
 
 /// The input groups of the uncertainty budget.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -34,16 +44,28 @@ pub enum Group {
     Mirror,
     /// CMM calibration of the artefact points.
     Artefact,
+    /// Calibration of the autocollimation channel: zero, focal length (scale), coupling and
+    /// roll about its axis (the boresight about `x`, `y` is the `Autocollimation` group).
+    AutocollimatorCalibration,
 }
+
+/// Number of input groups.
+pub const N_GROUPS: usize = 6;
+
+/// Scalar inputs of the autocollimator calibration group, in [`Perturbation::ac_cal`] order:
+/// zero `x`, zero `y` (px), relative focal error, roll about the channel axis (rad), coupling
+/// elements `(0, 1)` and `(1, 0)`.
+pub const AC_CAL_INPUTS: usize = 6;
 
 impl Group {
     /// All groups in report order.
-    pub const ALL: [Group; 5] = [
+    pub const ALL: [Group; N_GROUPS] = [
         Group::Corners,
         Group::Intrinsics,
         Group::Autocollimation,
         Group::Mirror,
         Group::Artefact,
+        Group::AutocollimatorCalibration,
     ];
 
     /// Key in reports.
@@ -54,6 +76,7 @@ impl Group {
             Group::Autocollimation => "autocollimation",
             Group::Mirror => "mirror",
             Group::Artefact => "artefact",
+            Group::AutocollimatorCalibration => "autocollimator_calibration",
         }
     }
 
@@ -79,6 +102,14 @@ pub struct Sigmas {
     pub mirror_rad: f64,
     /// Each artefact point coordinate, mm.
     pub point_mm: f64,
+    /// Autocollimator zero, per coordinate, px.
+    pub ac_zero_px: f64,
+    /// Autocollimator relative focal error.
+    pub ac_focal_rel: f64,
+    /// Autocollimator coupling, each off-diagonal element.
+    pub ac_coupling: f64,
+    /// Autocollimator roll about its axis, rad.
+    pub ac_roll_rad: f64,
 }
 
 impl Sigmas {
@@ -92,7 +123,20 @@ impl Sigmas {
             Group::Autocollimation => self.ac_rad > 0.0,
             Group::Mirror => self.mirror_rad > 0.0,
             Group::Artefact => self.point_mm > 0.0,
+            Group::AutocollimatorCalibration => self.ac_cal().iter().any(|s| *s > 0.0),
         }
+    }
+
+    /// Standard uncertainties of the [`AC_CAL_INPUTS`] calibration inputs, in order.
+    pub fn ac_cal(&self) -> [f64; AC_CAL_INPUTS] {
+        [
+            self.ac_zero_px,
+            self.ac_zero_px,
+            self.ac_focal_rel,
+            self.ac_roll_rad,
+            self.ac_coupling,
+            self.ac_coupling,
+        ]
     }
 }
 
@@ -124,9 +168,17 @@ pub struct Model {
     /// `sigma_px` the estimators weight the pixels with (the corner noise; 0.05 px when the
     /// corner noise is switched off, where the weight only scales the reported covariance).
     pub solver_sigma_px: f64,
-    /// `sigma_tilt_rad` the constrained estimators are told (the autocollimator's standard
-    /// uncertainty).
+    /// `sigma_tilt_rad` the constrained estimators are told at the point level: the channel's
+    /// characterisation uncertainty, `√(σ_ac² + σ_cal²)` with `σ_ac` the autocollimator's
+    /// stated standard uncertainty and `σ_cal` the larger of the two tilts' linearised
+    /// uncertainty from the calibration inputs at the nominal normal. At the image level the
+    /// spot's statistical uncertainty is added in quadrature, as the core's sequence does.
     pub solver_sigma_tilt_rad: f64,
+    /// The channel the instrument believes in (nominal: `[spot]` focal length and zero, no
+    /// coupling, no boresight).
+    pub channel: Autocollimator,
+    /// The spot frame of the image level.
+    pub spot: SpotTableConfig,
     /// Tilt directions of the measured normal (`tangent_basis(n_c)`).
     pub n_basis: (Vec3, Vec3),
     /// Tilt directions of the calibrated mirror normal (`tangent_basis(m_a)`).
@@ -186,6 +238,33 @@ impl Model {
             }
             ideal_px.push([uv.x, uv.y]);
         }
+        let sp = &cfg.spot;
+        let focal = sp.focal_px.unwrap_or(c.fx);
+        let zero = sp.zero_px.unwrap_or([c.cx, c.cy]);
+        let channel = Autocollimator::new(focal, Vector2::new(zero[0], zero[1]));
+        channel
+            .validate()
+            .map_err(|e| McError::Invalid(format!("spot: invalid autocollimation channel ({e:?})")))?;
+        let nominal_spot = channel.spot_from_normal(&n_c).map_err(|e| {
+            McError::Invalid(format!(
+                "artefact.mirror_normal: the autocollimator sees no spot at the nominal pose ({e:?})"
+            ))
+        })?;
+        if cfg.mc.level == Level::Image {
+            let width = sp.airy_first_zero_radius_px.unwrap_or(0.0) + sp.sigma_px();
+            let margin = (6.0 * width).max(4.0);
+            let (x, y) = (nominal_spot.x, nominal_spot.y);
+            if !(x >= margin
+                && y >= margin
+                && x <= c.width_px as f64 - 1.0 - margin
+                && y <= c.height_px as f64 - 1.0 - margin)
+            {
+                return Err(McError::Invalid(format!(
+                    "spot: the autocollimation spot at ({x:.1}, {y:.1}) px is not inside the {}x{} image (margin {margin:.0} px)",
+                    c.width_px, c.height_px
+                )));
+            }
+        }
         let u = &cfg.uncertainty;
         let sigmas = Sigmas {
             corner_px: u.corner_sigma_px,
@@ -195,8 +274,12 @@ impl Model {
             ac_rad: 0.5 * u.autocollimation_u_k2_arcsec / ARCSEC_PER_RAD,
             mirror_rad: u.mirror_normal_sigma_arcsec / ARCSEC_PER_RAD,
             point_mm: 0.5 * u.point_u_k2_um / 1000.0,
+            ac_zero_px: u.autocollimator_zero_sigma_px,
+            ac_focal_rel: u.autocollimator_focal_rel_sigma,
+            ac_coupling: u.autocollimator_coupling_sigma,
+            ac_roll_rad: u.autocollimator_roll_sigma_arcsec / ARCSEC_PER_RAD,
         };
-        Ok(Model {
+        let mut model = Model {
             cam,
             width_px: c.width_px,
             height_px: c.height_px,
@@ -210,9 +293,41 @@ impl Model {
             sigmas,
             solver_sigma_px: if sigmas.corner_px > 0.0 { sigmas.corner_px } else { 0.05 },
             solver_sigma_tilt_rad: sigmas.ac_rad,
+            channel,
+            spot: sp.clone(),
             n_basis: tangent_basis(&n_c),
             m_basis: tangent_basis(&m_a),
-        })
+        };
+        let cal = model.calibration_tilt_sigma_rad()?;
+        model.solver_sigma_tilt_rad = sigmas.ac_rad.hypot(cal);
+        Ok(model)
+    }
+
+    /// The larger of the two tilts' standard uncertainties from the calibration inputs alone,
+    /// linearised at the nominal normal by central differences through the channel geometry
+    /// (one standard uncertainty per step), rad.
+    pub fn calibration_tilt_sigma_rad(&self) -> Result<f64, McError> {
+        let mut var = [0.0f64; 2];
+        let mut p = Perturbation::zero(self.n_points());
+        for (k, u) in self.sigmas.ac_cal().into_iter().enumerate() {
+            if !(u > 0.0) {
+                continue;
+            }
+            let mut tilt = |h: f64| -> Result<(f64, f64), McError> {
+                p.ac_cal[k] = h;
+                let n = self.measured_normal(&p);
+                p.ac_cal[k] = 0.0;
+                let n = n.map_err(|e| {
+                    McError::Invalid(format!("uncertainty: autocollimator calibration input {k} ± u: {e:?}"))
+                })?;
+                Ok(tilts_from_normal(&(self.channel.boresight.transpose() * n)))
+            };
+            let (tp, pp) = tilt(u)?;
+            let (tm, pm) = tilt(-u)?;
+            var[0] += (0.5 * (tp - tm)).powi(2);
+            var[1] += (0.5 * (pp - pm)).powi(2);
+        }
+        Ok(var[0].max(var[1]).sqrt())
     }
 
     /// Number of artefact points.
@@ -236,11 +351,31 @@ impl Model {
         }
     }
 
-    /// The measured mirror normal in the camera frame: the true one tilted by the
-    /// autocollimator's error about its two tangent directions.
-    pub fn measured_normal(&self, p: &Perturbation) -> Vec3 {
+    /// The true autocollimation channel of a draw: the believed one with the calibration errors
+    /// (`f (1 + ε)`, zero `+ d`, coupling `I + [[0, c₁], [c₂, 0]]`, boresight roll `ρ` about its
+    /// axis) and the characterisation error as a boresight rotation `exp(−w)`,
+    /// `w = b₁ a₁ + b₂ a₂` about the tangent basis of the true normal: decoding the true
+    /// channel's spot with the believed channel then gives `Rz(−ρ) exp(w) n_c` up to the other
+    /// calibration errors — the true normal tilted by exactly the drawn tilts `(a₁, a₂)`.
+    pub fn true_channel(&self, p: &Perturbation) -> Autocollimator {
         let (b1, b2) = self.n_basis;
-        exp_so3(&(b1 * p.ac_rad[0] + b2 * p.ac_rad[1])) * self.n_c
+        let w = b1 * p.ac_rad[0] + b2 * p.ac_rad[1];
+        let c = &p.ac_cal;
+        let mut ch = self.channel;
+        ch.focal_px *= 1.0 + c[2];
+        ch.zero_px += Vector2::new(c[0], c[1]);
+        ch.coupling = Matrix2::new(1.0, c[4], c[5], 1.0) * self.channel.coupling;
+        ch.boresight = exp_so3(&(-w)) * self.channel.boresight * exp_so3(&Vec3::new(0.0, 0.0, c[3]));
+        ch
+    }
+
+    /// The measured mirror normal in the camera frame at the point level: the ideal spot of the
+    /// true normal through the true channel ([`Model::true_channel`],
+    /// `Autocollimator::spot_from_normal`), decoded by the believed channel
+    /// (`Autocollimator::normal_from_spot`, the call `Spot::mirror` makes).
+    pub fn measured_normal(&self, p: &Perturbation) -> Result<Vec3, AutocollimationError> {
+        let spot = self.true_channel(p).spot_from_normal(&self.n_c)?;
+        Ok(self.channel.normal_from_spot(&spot)?.0)
     }
 
     /// The calibrated mirror normal in the artefact frame.
@@ -279,6 +414,10 @@ impl Model {
         if k < 3 * n {
             return Some((Group::Artefact, s.point_mm));
         }
+        k -= 3 * n;
+        if k < AC_CAL_INPUTS {
+            return Some((Group::AutocollimatorCalibration, s.ac_cal()[k]));
+        }
         None
     }
 }
@@ -300,6 +439,9 @@ pub struct Perturbation {
     pub mirror_rad: [f64; 2],
     /// Artefact point calibration errors, mm.
     pub point_mm: Vec<[f64; 3]>,
+    /// Autocollimator calibration errors ([`AC_CAL_INPUTS`] order: zero x, y px, relative focal,
+    /// roll rad, coupling (0, 1), (1, 0)).
+    pub ac_cal: [f64; AC_CAL_INPUTS],
 }
 
 impl Perturbation {
@@ -313,16 +455,18 @@ impl Perturbation {
             ac_rad: [0.0; 2],
             mirror_rad: [0.0; 2],
             point_mm: vec![[0.0; 3]; n_points],
+            ac_cal: [0.0; AC_CAL_INPUTS],
         }
     }
 
     /// Number of scalar inputs for `n_points` points.
     pub fn len(n_points: usize) -> usize {
-        2 * n_points + 8 + 2 + 2 + 3 * n_points
+        2 * n_points + 8 + 2 + 2 + 3 * n_points + AC_CAL_INPUTS
     }
 
     /// The scalar input `k` in the order corners (u, v per point), focal, cx, cy, k1, k2, p1,
-    /// p2, k3, autocollimation (2), mirror (2), points (x, y, z per point).
+    /// p2, k3, autocollimation (2), mirror (2), points (x, y, z per point), autocollimator
+    /// calibration ([`AC_CAL_INPUTS`]).
     pub fn component_mut(&mut self, k: usize) -> Option<&mut f64> {
         let n = self.pixel_px.len();
         let mut k = k;
@@ -348,6 +492,10 @@ impl Perturbation {
         k -= 2;
         if k < 3 * n {
             return Some(&mut self.point_mm[k / 3][k % 3]);
+        }
+        k -= 3 * n;
+        if k < AC_CAL_INPUTS {
+            return Some(&mut self.ac_cal[k]);
         }
         None
     }
@@ -413,6 +561,14 @@ impl Perturbation {
             }
         } else {
             self.point_mm.iter_mut().for_each(|q| *q = [0.0; 3]);
+        }
+        if on(Group::AutocollimatorCalibration) {
+            let mut r = rng_for(Group::AutocollimatorCalibration);
+            for (v, sv) in self.ac_cal.iter_mut().zip(s.ac_cal()) {
+                *v = sv * normal(&mut r);
+            }
+        } else {
+            self.ac_cal = [0.0; AC_CAL_INPUTS];
         }
     }
 }

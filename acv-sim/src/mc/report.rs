@@ -67,15 +67,23 @@ pub fn simulate(cfg: &SimConfig, progress: &(dyn Fn(u64) + Sync)) -> Result<Repo
         image: &cfg.image,
     };
     // At the image level the corners' noise is the detector's, not the config's: the GUM
-    // result uses the detector's own RMS uncertainty of the first trial's frame.
+    // result uses the detector's own RMS uncertainty of the first trial's frame. Likewise the
+    // autocollimation group's uncertainty becomes the characterisation one combined with the
+    // spot's statistical one (the larger tilt) of the first trial's nominal spot frame.
     let gum_model = match cfg.mc.level {
         Level::Point => model.clone(),
         Level::Image => {
             let (_, sigma) = super::image::detect_corners(&model, &cfg.image, cfg.mc.seed, 0)
                 .ok_or_else(|| McError::Nominal("the board is not detected in the first rendered frame".into()))?;
+            let zero = super::inputs::Perturbation::zero(model.n_points());
+            let r = super::image::measure_spot(&model, &zero, cfg.mc.seed, 0)
+                .ok_or_else(|| McError::Nominal("the spot is not found in the first rendered frame".into()))?;
+            let stat = r.sigma_stat_rad[0].max(r.sigma_stat_rad[1]);
             let mut m = model.clone();
             m.sigmas.corner_px = sigma;
             m.solver_sigma_px = sigma;
+            m.sigmas.ac_rad = m.sigmas.ac_rad.hypot(if stat.is_finite() { stat } else { 0.0 });
+            m.solver_sigma_tilt_rad = r.ac.sigma_tilt_rad;
             m
         }
     };

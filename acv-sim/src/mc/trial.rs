@@ -14,6 +14,7 @@ use acv_core::resection::{
     Correspondences, MirrorConstraint, ResectError, ResectOptions, Resection, refine_4dof, refine_6dof, refine_soft,
     resect_4dof, resect_6dof, resect_soft,
 };
+use acv_core::math::Vec3;
 use acv_core::rotation::log_so3;
 
 use super::config::Start;
@@ -119,15 +120,30 @@ impl Scratch {
     }
 }
 
+/// The autocollimation reading the constrained estimators get: the measured mirror normal in
+/// the camera frame and the tilt standard uncertainty they are told.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AcInput {
+    /// Measured unit mirror normal, camera frame.
+    pub normal_camera: Vec3,
+    /// `sigma_tilt_rad` of the mirror constraint.
+    pub sigma_tilt_rad: f64,
+}
+
 /// Run the three estimators on the inputs of `p`. `measured_px` replaces the point-level pixels
 /// (ideal + `p.pixel_px`) with detected ones (the image level); `sigma_px` overrides the pixel
-/// weight (the detector's own estimate at the image level).
+/// weight (the detector's own estimate at the image level); `ac` replaces the point-level
+/// autocollimation reading ([`Model::measured_normal`], `model.solver_sigma_tilt_rad`) with a
+/// measured one (the image level). A point-level draw whose normal the channel cannot return
+/// fails all three solvers (`DegenerateImage`: no autocollimation reading).
+#[allow(clippy::too_many_arguments)]
 pub fn solve(
     model: &Model,
     p: &Perturbation,
     start: Start,
     measured_px: Option<&[[f64; 2]]>,
     sigma_px: Option<f64>,
+    ac: Option<AcInput>,
     pixels: &mut Vec<[f64; 2]>,
     points: &mut Vec<[f64; 3]>,
 ) -> TrialOutput {
@@ -150,11 +166,21 @@ pub fn solve(
             .zip(&p.point_mm)
             .map(|(q, e)| [q[0] + e[0], q[1] + e[1], q[2] + e[2]]),
     );
-    let results = run_solvers(model, p, start, sigma_px, pixels, points);
     let mut out = TrialOutput {
         failure: [None; 3],
         y: [f64::NAN; OUTPUTS],
     };
+    let ac = match ac {
+        Some(a) => a,
+        None => match point_ac(model, p) {
+            Some(a) => a,
+            None => {
+                out.failure = [Some(ResectError::DegenerateImage); 3];
+                return out;
+            }
+        },
+    };
+    let results = run_solvers(model, p, start, sigma_px, &ac, pixels, points);
     for (s, r) in results.iter().enumerate() {
         match r {
             Ok(r) => {
@@ -167,13 +193,22 @@ pub fn solve(
     out
 }
 
-/// The three estimators on the believed camera, points and mirror normal of `p`, the measured
-/// normal of `p`, and the given pixels and believed points (already filled in).
+/// The point-level autocollimation reading of `p` (`None` when the channel returns no spot).
+pub fn point_ac(model: &Model, p: &Perturbation) -> Option<AcInput> {
+    model.measured_normal(p).ok().map(|n| AcInput {
+        normal_camera: n,
+        sigma_tilt_rad: model.solver_sigma_tilt_rad,
+    })
+}
+
+/// The three estimators on the believed camera, points and mirror normal of `p`, the
+/// autocollimation reading `ac`, and the given pixels and believed points (already filled in).
 pub fn run_solvers(
     model: &Model,
     p: &Perturbation,
     start: Start,
     sigma_px: Option<f64>,
+    ac: &AcInput,
     pixels: &[[f64; 2]],
     points: &[[f64; 3]],
 ) -> [Result<Resection, ResectError>; 3] {
@@ -182,8 +217,8 @@ pub fn run_solvers(
     let opts = ResectOptions::with_sigma(sigma_px.unwrap_or(model.solver_sigma_px));
     let k = MirrorConstraint {
         normal_artefact: model.believed_mirror(p),
-        normal_camera: model.measured_normal(p),
-        sigma_tilt_rad: model.solver_sigma_tilt_rad,
+        normal_camera: ac.normal_camera,
+        sigma_tilt_rad: ac.sigma_tilt_rad,
     };
     let start_pose = &model.pose;
     match start {
@@ -210,5 +245,5 @@ pub fn point_trial(
     s: &mut Scratch,
 ) -> TrialOutput {
     s.draw.resample(model, seed, trial, active);
-    solve(model, &s.draw, start, None, None, &mut s.pixels, &mut s.points)
+    solve(model, &s.draw, start, None, None, None, &mut s.pixels, &mut s.points)
 }

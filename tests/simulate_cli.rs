@@ -169,3 +169,49 @@ fn errors_are_one_line_and_typed() {
     let (ok, _, err) = acv(&["simulate", "--config", &fixture(), "--level", "pixel"]);
     assert!(!ok && err.lines().count() == 1, "{err}");
 }
+
+/// The autocollimator's calibration errors as inputs (fixtures/sim/paper-5m-autocollimator.toml):
+/// the budget gains the `autocollimator_calibration` group, and its GUM contribution to the
+/// 4-DOF tilts is what the channel geometry predicts (acv-sim/tests/mc_ac.rs derives it): zero
+/// `σ_d/(2f)`, scale `σ_ε |n_y|` (rx) / `σ_ε |n_x|` (ry), coupling and roll `σ |n_x|` (rx) /
+/// `σ |n_y|` (ry), in quadrature, with `n = R (0, 0, −1)` the true normal.
+#[test]
+fn autocollimator_calibration_in_the_budget() {
+    let cfg = root().join("fixtures/sim/paper-5m-autocollimator.toml");
+    let (ok, out, err) = acv(&["simulate", "--config", cfg.to_str().unwrap(), "--trials", "2000", "--json"]);
+    assert!(ok, "{err}");
+    let v: Value = serde_json::from_str(&out).unwrap();
+    let arc = 180.0 * 3600.0 / std::f64::consts::PI;
+    let (a, b, g) = (180.0 / arc, -120.0 / arc, 7200.0 / arc);
+    // n = -R e_z, R = Rz(g) Ry(b) Rx(a).
+    let (x, y) = (a.cos() * b.sin(), -a.sin());
+    let (nx, ny) = ((x * g.cos() - y * g.sin()).abs(), (x * g.sin() + y * g.cos()).abs());
+    let zero: f64 = 0.2 / (2.0 * 14492.75);
+    let (eps, c, roll): (f64, f64, f64) = (0.001, 0.001, 60.0 / arc);
+    let want_rx = (zero.powi(2) + (eps * ny).powi(2) + (c * nx).powi(2) + (roll * nx).powi(2)).sqrt() * arc;
+    let want_ry = (zero.powi(2) + (eps * nx).powi(2) + (c * ny).powi(2) + (roll * ny).powi(2)).sqrt() * arc;
+    for s in ["4dof", "soft"] {
+        for (k, want) in [("rx_arcsec", want_rx), ("ry_arcsec", want_ry)] {
+            let got = v["budget"]["gum"]["a"][s][k]["autocollimator_calibration"].as_f64().unwrap();
+            assert!((got / want - 1.0).abs() < 0.01, "{s} {k}: {got} want {want}");
+            assert!(v["budget"]["mc"]["a"][s][k]["autocollimator_calibration"].is_number());
+        }
+    }
+    assert_eq!(v["budget"]["gum"]["a"]["6dof"]["rx_arcsec"]["autocollimator_calibration"], 0.0);
+}
+
+/// The image level end to end through the CLI on the small scene: board and spot frames
+/// rendered and measured in every trial, all converged, the JSON says so.
+#[test]
+fn image_level_small_scene() {
+    let cfg = root().join("fixtures/sim/small-image.toml");
+    let (ok, out, err) = acv(&["simulate", "--config", cfg.to_str().unwrap(), "--trials", "6", "--json"]);
+    assert!(ok, "{err}");
+    let v: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["level"], "image");
+    assert_eq!((v["trials"].as_u64(), v["converged"].as_u64()), (Some(6), Some(6)));
+    // The GUM result at the image level: the stated 3 arcsec with the first spot frame's
+    // statistical part (about 2.5 arcsec at f = 1200 px), so between 3 and 5 arcsec.
+    let u = v["gum"]["frames"]["a"]["4dof"]["u"]["rx_arcsec"].as_f64().unwrap();
+    assert!(u > 3.2 && u < 5.0, "GUM 4-DOF rx u {u}");
+}

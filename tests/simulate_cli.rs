@@ -178,7 +178,14 @@ fn errors_are_one_line_and_typed() {
 #[test]
 fn autocollimator_calibration_in_the_budget() {
     let cfg = root().join("fixtures/sim/paper-5m-autocollimator.toml");
-    let (ok, out, err) = acv(&["simulate", "--config", cfg.to_str().unwrap(), "--trials", "2000", "--json"]);
+    let (ok, out, err) = acv(&[
+        "simulate",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--trials",
+        "2000",
+        "--json",
+    ]);
     assert!(ok, "{err}");
     let v: Value = serde_json::from_str(&out).unwrap();
     let arc = 180.0 * 3600.0 / std::f64::consts::PI;
@@ -192,12 +199,17 @@ fn autocollimator_calibration_in_the_budget() {
     let want_ry = (zero.powi(2) + (eps * nx).powi(2) + (c * ny).powi(2) + (roll * ny).powi(2)).sqrt() * arc;
     for s in ["4dof", "soft"] {
         for (k, want) in [("rx_arcsec", want_rx), ("ry_arcsec", want_ry)] {
-            let got = v["budget"]["gum"]["a"][s][k]["autocollimator_calibration"].as_f64().unwrap();
+            let got = v["budget"]["gum"]["a"][s][k]["autocollimator_calibration"]
+                .as_f64()
+                .unwrap();
             assert!((got / want - 1.0).abs() < 0.01, "{s} {k}: {got} want {want}");
             assert!(v["budget"]["mc"]["a"][s][k]["autocollimator_calibration"].is_number());
         }
     }
-    assert_eq!(v["budget"]["gum"]["a"]["6dof"]["rx_arcsec"]["autocollimator_calibration"], 0.0);
+    assert_eq!(
+        v["budget"]["gum"]["a"]["6dof"]["rx_arcsec"]["autocollimator_calibration"],
+        0.0
+    );
 }
 
 /// The image level end to end through the CLI on the small scene: board and spot frames

@@ -133,14 +133,23 @@ fn calibration_inputs_give_the_geometric_tilt_contribution() {
             for (d, w) in [(3, want[0]), (4, want[1])] {
                 let k = output_index(s, 0, d);
                 let ug = g.budget[gi(Group::AutocollimatorCalibration)][k];
-                assert!((ug / w - 1.0).abs() < 0.01, "{key} solver {s} dof {d}: GUM {ug} want {w}");
+                assert!(
+                    (ug / w - 1.0).abs() < 0.01,
+                    "{key} solver {s} dof {d}: GUM {ug} want {w}"
+                );
                 let um = mc.stats[s][0].u[d];
-                assert!((um / w - 1.0).abs() < tol_mc, "{key} solver {s} dof {d}: MC {um} want {w}");
+                assert!(
+                    (um / w - 1.0).abs() < tol_mc,
+                    "{key} solver {s} dof {d}: MC {um} want {w}"
+                );
             }
         }
         for f in 0..2 {
             for d in 0..6 {
-                assert_eq!(g.budget[gi(Group::AutocollimatorCalibration)][output_index(0, f, d)], 0.0);
+                assert_eq!(
+                    g.budget[gi(Group::AutocollimatorCalibration)][output_index(0, f, d)],
+                    0.0
+                );
                 assert!(mc.stats[0][f].u[d] < 1e-6, "{key}: 6-DOF frame {f} dof {d}");
             }
         }
@@ -194,7 +203,10 @@ fn image_level_spot_tilt_is_unbiased_and_scatters_as_reported() {
         assert!(mean.abs() < 4.0 * rms / nf.sqrt(), "tilt {c}: bias {mean} rad");
         let band = 4.0 / (2.0 * nf).sqrt();
         assert!((rms / rep - 1.0).abs() < band, "tilt {c}: rms {rms} reported {rep}");
-        assert!((rep / bound - 1.0).abs() < band, "tilt {c}: reported {rep} CRB/2f {bound}");
+        assert!(
+            (rep / bound - 1.0).abs() < band,
+            "tilt {c}: reported {rep} CRB/2f {bound}"
+        );
     }
 }
 
@@ -225,7 +237,11 @@ fn image_level_tilt_uncertainty_is_the_stated_one_plus_the_spots() {
         let delta = model.n_c.cross(&nh);
         for (d, want) in [(3, delta.x), (4, delta.y)] {
             let y = mc.outcome.values[output_index(1, 0, d)][t] as f64;
-            assert!((y - want * a).abs() < 0.05, "trial {t} dof {d}: 4-DOF {y}\" normal says {}\"", want * a);
+            assert!(
+                (y - want * a).abs() < 0.05,
+                "trial {t} dof {d}: 4-DOF {y}\" normal says {}\"",
+                want * a
+            );
         }
     }
     let nf = n as f64;
@@ -235,8 +251,14 @@ fn image_level_tilt_uncertainty_is_the_stated_one_plus_the_spots() {
         let want = (3.0f64).hypot(stat(c) * a);
         let u = mc.stats[1][0].u[d];
         let mean = mc.stats[1][0].mean[d];
-        println!("4-DOF dof {d}: u {u:.3}\" predicted {want:.3}\" (spot {:.3}\"), mean {mean:.3}\"", stat(c) * a);
-        assert!((u / want - 1.0).abs() < 4.0 / (2.0 * (nf - 1.0)).sqrt(), "dof {d}: u {u} want {want}");
+        println!(
+            "4-DOF dof {d}: u {u:.3}\" predicted {want:.3}\" (spot {:.3}\"), mean {mean:.3}\"",
+            stat(c) * a
+        );
+        assert!(
+            (u / want - 1.0).abs() < 4.0 / (2.0 * (nf - 1.0)).sqrt(),
+            "dof {d}: u {u} want {want}"
+        );
         assert!(mean.abs() < 4.0 * want / nf.sqrt(), "dof {d}: mean {mean}");
     }
 }
@@ -303,9 +325,15 @@ fn config_errors_of_the_new_keys() {
             with("autocollimator_zero_px = 0.1"),
             "unknown field `autocollimator_zero_px`",
         ),
-        (format!("{base}\n[spot]\nfocal_px = 0.0\n"), "spot.focal_px: must be > 0"),
+        (
+            format!("{base}\n[spot]\nfocal_px = 0.0\n"),
+            "spot.focal_px: must be > 0",
+        ),
         (format!("{base}\n[spot]\nbits = 4\n"), "spot.bits: must be 8..=16"),
-        (format!("{base}\n[spot]\nsigma_px = 0.0\n"), "spot.sigma_px: must be > 0"),
+        (
+            format!("{base}\n[spot]\nsigma_px = 0.0\n"),
+            "spot.sigma_px: must be > 0",
+        ),
         (format!("{base}\n[spot]\nspot_e = -5.0\n"), "spot.spot_e: must be > 0"),
         (
             format!("{base}\n[spot]\nzero_px = [1.0, nan]\n"),

@@ -335,8 +335,11 @@ pub struct SpotTableConfig {
 impl SpotTableConfig {
     /// Gaussian σ (or the Airy pattern's extra blur), px.
     pub fn sigma_px(&self) -> f64 {
-        self.sigma_px
-            .unwrap_or(if self.airy_first_zero_radius_px.is_some() { 0.0 } else { 1.5 })
+        self.sigma_px.unwrap_or(if self.airy_first_zero_radius_px.is_some() {
+            0.0
+        } else {
+            1.5
+        })
     }
     /// Electrons in the spot.
     pub fn spot_e(&self) -> f64 {
@@ -524,10 +527,22 @@ impl SimConfig {
             ("uncertainty.p1_sigma", u.p1_sigma),
             ("uncertainty.p2_sigma", u.p2_sigma),
             ("uncertainty.k3_sigma", u.k3_sigma),
-            ("uncertainty.autocollimator_zero_sigma_px", u.autocollimator_zero_sigma_px),
-            ("uncertainty.autocollimator_focal_rel_sigma", u.autocollimator_focal_rel_sigma),
-            ("uncertainty.autocollimator_coupling_sigma", u.autocollimator_coupling_sigma),
-            ("uncertainty.autocollimator_roll_sigma_arcsec", u.autocollimator_roll_sigma_arcsec),
+            (
+                "uncertainty.autocollimator_zero_sigma_px",
+                u.autocollimator_zero_sigma_px,
+            ),
+            (
+                "uncertainty.autocollimator_focal_rel_sigma",
+                u.autocollimator_focal_rel_sigma,
+            ),
+            (
+                "uncertainty.autocollimator_coupling_sigma",
+                u.autocollimator_coupling_sigma,
+            ),
+            (
+                "uncertainty.autocollimator_roll_sigma_arcsec",
+                u.autocollimator_roll_sigma_arcsec,
+            ),
         ] {
             non_negative(k, v)?;
         }
@@ -559,8 +574,14 @@ impl SimConfig {
             ));
         }
         for (k, v) in [
-            ("uncertainty.autocollimator_focal_rel_sigma", u.autocollimator_focal_rel_sigma),
-            ("uncertainty.autocollimator_coupling_sigma", u.autocollimator_coupling_sigma),
+            (
+                "uncertainty.autocollimator_focal_rel_sigma",
+                u.autocollimator_focal_rel_sigma,
+            ),
+            (
+                "uncertainty.autocollimator_coupling_sigma",
+                u.autocollimator_coupling_sigma,
+            ),
         ] {
             if v >= 0.1 {
                 return Err(invalid(k, "must be < 0.1 (a relative error)"));

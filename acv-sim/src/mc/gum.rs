@@ -15,8 +15,8 @@ use acv_core::uncertainty::Cov6;
 
 use super::McError;
 use super::config::Start;
-use super::inputs::{Group, Model, Perturbation};
 use super::inputs::N_GROUPS;
+use super::inputs::{Group, Model, Perturbation};
 use super::trial::{OUTPUTS, OUTPUTS_PER_SOLVER, point_ac, run_solvers, solve};
 
 /// The GUM result.

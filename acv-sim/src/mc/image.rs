@@ -19,8 +19,8 @@
 //! is for small runs (tens to hundreds of trials) that check the point level's corner noise
 //! model; the pixel weight of the solvers is then the detector's own `rms_sigma_px`.
 
-use acv_core::chessboard::{Corner, detect, scratch_len};
 use acv_core::autocollimation::{Autocollimator, normal_from_tilts};
+use acv_core::chessboard::{Corner, detect, scratch_len};
 use acv_core::image::ImageView;
 use acv_core::math::Vec3;
 use acv_core::rotation::log_so3;

@@ -1,8 +1,8 @@
 //! # The Monte Carlo digital twin (JCGM 101)
 //!
 //! Propagates the distributions of the instrument's inputs — corner noise, camera calibration
-//! errors, the autocollimator's tilt error, the calibration of the mirror normal and of the
-//! artefact points — through acv-core's **real** estimators (`refine_*` / `resect_*` of
+//! errors, the autocollimator's tilt error and its calibration (zero, scale, coupling, roll),
+//! the calibration of the mirror normal and of the artefact points — through acv-core's **real** estimators (`refine_*` / `resect_*` of
 //! `acv_core::resection`; no second implementation), and reports the pose uncertainty of the
 //! plain 6-DOF resection, the paper's 4-DOF resection and the soft fusion side by side in both
 //! reporting frames of `acv_core::conventions`.
@@ -11,8 +11,10 @@
 //! - [`inputs`]: the nominal world ([`Model`]), the input groups, one trial's draw
 //!   ([`Perturbation`]) from per-trial seeded streams.
 //! - [`trial`]: one trial — the three estimators on the same inputs — and its outputs.
-//! - [`image`]: the image level: render the trial's frame with acv-sim's renderer and detect
-//!   its corners with `acv_core::chessboard::detect`.
+//! - [`image`]: the image level: render the trial's photogrammetry frame with acv-sim's
+//!   renderer and detect its corners with `acv_core::chessboard::detect`, and render its
+//!   autocollimation spot frame through the trial's true channel and measure it with
+//!   `acv_core::spot::find_spot` and `Spot::mirror` (as `acv_core::sequence` does).
 //! - [`adaptive`]: JCGM 101 §7.7 intervals, §7.9 adaptive procedure.
 //! - [`gum`]: the GUM law of propagation with sensitivities of the same estimators (central
 //!   differences with respect to every input), and the core's own covariance.

@@ -9,12 +9,12 @@
 //! `tx, ty, tz, rx, ry, rz`.
 
 use acv_core::conventions::{ARCSEC_PER_RAD, UM_PER_MM};
+use acv_core::math::Vec3;
 use acv_core::pose::Pose;
 use acv_core::resection::{
     Correspondences, MirrorConstraint, ResectError, ResectOptions, Resection, refine_4dof, refine_6dof, refine_soft,
     resect_4dof, resect_6dof, resect_soft,
 };
-use acv_core::math::Vec3;
 use acv_core::rotation::log_so3;
 
 use super::config::Start;

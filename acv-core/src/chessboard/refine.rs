@@ -568,6 +568,35 @@ pub fn refine_corner<P: Pixel>(
 /// image.
 const MIN_SMALL_HALF: i64 = 5;
 
+/// Excess factor `k` of the blur a Gaussian-edge fit reports for an edge seen through a pixel
+/// box: a Gaussian PSF `σ` integrated over a box of width `w` and fitted with an `erf` edge at
+/// the pixel centres gives `s² = σ² + k · w²/12`, with `k` a function of the box's share of the
+/// variance `f = (w²/12) / (σ² + w²/12)` only (the problem scales with `w`). `k = 1` would be
+/// variance matching; the box's flat top makes the fitted edge wider (`k → 1.22` for a pure box).
+/// Least-squares fits of the continuous profile over the fit's band (`4 s + 2` px), phases
+/// averaged, give `k − 1` from 0.012 (`w = σ`) to 0.197 (`w = 10 σ`); the quadratic here matches
+/// them to 8e-4 for `w ≥ 0.75 σ` (and tends to 0 with `f` below).
+fn box_fit_excess(f: f64) -> f64 {
+    1.0 + f * (0.1514 + 0.0773 * f)
+}
+
+/// The full-resolution blur `s²` (px²) that corresponds to a blur fitted on the working image
+/// decimated by `d`, given as `fitted2 = (d s_d)²` in full-resolution px²: the PSF variance `σ²`
+/// is solved from `fitted2 = σ² + k(f_d) d²/12` by fixed-point iteration (a contraction: its
+/// derivative is `k'(f) f² ≤ 0.31`; six steps leave under 1e-3 of the box term), then
+/// `s² = σ² + k(f_1)/12` is what the full-resolution fit reports for the same PSF (see
+/// [`box_fit_excess`]). At `d = 3` and the benchmark's blur this is 2.6 % below the
+/// variance-matched `√(fitted2 − (d² − 1)/12)`, so the final pass starts at its blur.
+fn full_blur_from_box_fit(fitted2: f64, d: f64) -> f64 {
+    let box_d = d * d / 12.0;
+    let mut v = (fitted2 - box_d).max(0.01);
+    for _ in 0..6 {
+        v = (fitted2 - box_d * box_fit_excess(box_d / (v + box_d))).max(0.01);
+    }
+    let box_1 = 1.0 / 12.0;
+    v + box_1 * box_fit_excess(box_1 / (v + box_1))
+}
+
 /// The checks every pass must pass: the corner stayed inside its window (within half its
 /// half-width of the start), the blur is plausible for the window, and the X is there: its
 /// contrast at least 10 of its own standard uncertainties (a featureless or edge-only window
@@ -603,7 +632,8 @@ pub fn refine_corner_from<P: Pixel>(
     let half = window_half_width(step_px);
     let (ox, oy) = (img.origin().0 as f64, img.origin().1 as f64);
     // Pass 1, and the point (full-frame px) its levels refer to.
-    let (mut model, (ref_x, ref_y)) = match small.filter(|sm| sm.d > 1 && half / sm.d as i64 >= MIN_SMALL_HALF) {
+    let (mut model, (ref_x, ref_y), band_s) = match small.filter(|sm| sm.d > 1 && half / sm.d as i64 >= MIN_SMALL_HALF)
+    {
         Some(sm) => {
             let d = sm.d as f64;
             let half_s = half / sm.d as i64;
@@ -620,30 +650,34 @@ pub fn refine_corner_from<P: Pixel>(
             let f = fit_once(sm, st, win, true, PASS1_TOL_PX / d)?;
             check_pass(&f, &st, half_s as f64, half_s as f64)?;
             let (xf, yf) = sm.to_full(f.model.cx, f.model.cy);
-            let s2 = (d * f.model.s) * (d * f.model.s) - (d * d - 1.0) / 12.0;
+            let fitted2 = (d * f.model.s) * (d * f.model.s);
+            // The band keeps the variance-matched blur (as before the conversion was corrected:
+            // the final pass uses the same pixels); the start takes the corrected one.
+            let band_s = sqrt((fitted2 - (d * d - 1.0) / 12.0).max(0.09));
             let (wx, wy) = sm.to_full(win.x0 as f64, win.y0 as f64);
             (
                 CornerModel {
                     cx: xf + ox,
                     cy: yf + oy,
-                    s: sqrt(s2.max(0.09)),
+                    s: sqrt(full_blur_from_box_fit(fitted2, d).max(0.09)),
                     gx: f.model.gx / d,
                     gy: f.model.gy / d,
                     ..f.model
                 },
                 (wx + ox, wy + oy),
+                band_s,
             )
         }
         None => {
             let win = window_for(img, &start, half, 1.0);
             let f = fit_once(img, start, win, true, PASS1_TOL_PX)?;
             check_pass(&f, &start, half as f64, half as f64)?;
-            (f.model, ((win.x0 as f64) + ox, (win.y0 as f64) + oy))
+            (f.model, ((win.x0 as f64) + ox, (win.y0 as f64) + oy), f.model.s)
         }
     };
     // Pass 2 at full resolution, recentred, band from the fitted blur. The levels carry over;
     // the gradient terms refer to the window centre, which moved.
-    let win = window_for(img, &model, half, model.s);
+    let win = window_for(img, &model, half, band_s);
     let (x0, y0) = (win.x0 as f64 + ox, win.y0 as f64 + oy);
     model.m += model.gx * (x0 - ref_x) + model.gy * (y0 - ref_y);
     let f = fit_once(img, model, win, false, FINAL_TOL_PX)?;

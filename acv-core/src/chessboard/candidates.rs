@@ -465,18 +465,55 @@ fn is_local_max(resp: &[f32], w: usize, x: usize, y: usize, v: f32) -> bool {
     true
 }
 
+/// Block length of [`lane_max`] and [`above_spans`].
+const SCAN_LANES: usize = 16;
+
+/// The largest value of `v` and 0 (exactly the running maximum, in lanes of [`SCAN_LANES`]).
+fn lane_max(v: &[f32]) -> f32 {
+    let mut acc = [0.0f32; SCAN_LANES];
+    let mut blocks = v.chunks_exact(SCAN_LANES);
+    for b in &mut blocks {
+        for (a, &x) in acc.iter_mut().zip(b) {
+            *a = if x > *a { x } else { *a };
+        }
+    }
+    let mut m = 0.0f32;
+    for &x in acc.iter().chain(blocks.remainder()) {
+        if x > m {
+            m = x;
+        }
+    }
+    m
+}
+
+/// The `(index, value)` pairs of `row` with value above `base`, in order: blocks of
+/// [`SCAN_LANES`] with none above are skipped after one lane-wise comparison (most of a frame is
+/// far below the candidate threshold).
+fn above_spans(row: &[f32], base: f32) -> impl Iterator<Item = (usize, &f32)> {
+    row.chunks(SCAN_LANES)
+        .enumerate()
+        .filter(move |(_, b)| {
+            let mut hit = false;
+            for &x in b.iter() {
+                hit |= x > base;
+            }
+            hit
+        })
+        .flat_map(move |(k, b)| {
+            b.iter()
+                .enumerate()
+                .filter(move |(_, x)| **x > base)
+                .map(move |(i, x)| (k * SCAN_LANES + i, x))
+        })
+}
+
 /// Local maxima of the response with their line directions. When there are more maxima above the
 /// base threshold than [`MAX_CANDIDATES`], a first pass over a 256-bin histogram of their
 /// strengths raises the threshold so that only the strongest are examined (bounded work, no
 /// per-candidate replacement scans).
 pub fn find<'a>(s: &Small<'_>, resp: &[f32], buf: &'a mut [f32]) -> Candidates<'a> {
     let (w, h) = (s.width, s.height);
-    let mut rmax = 0.0f32;
-    for &v in resp.iter() {
-        if v > rmax {
-            rmax = v;
-        }
-    }
+    let rmax = lane_max(resp);
     let r = RING_RADIUS + 2;
     if !(rmax > 0.0) || w <= 2 * r || h <= 2 * r || resp.len() < w * h {
         return Candidates { buf, n: 0 };
@@ -490,8 +527,8 @@ pub fn find<'a>(s: &Small<'_>, resp: &[f32], buf: &'a mut [f32]) -> Candidates<'
     // Rows as slices: the common case (below the base threshold) is one compare per pixel.
     let row = |y: usize| resp.get(y * w + r..(y + 1) * w - r).unwrap_or(&[]);
     for y in r..h - r {
-        for (i, &v) in row(y).iter().enumerate() {
-            if v > base && is_local_max(resp, w, i + r, y, v) {
+        for (i, &v) in above_spans(row(y), base) {
+            if is_local_max(resp, w, i + r, y, v) {
                 hist[bin(v)] += 1;
             }
         }
@@ -509,9 +546,9 @@ pub fn find<'a>(s: &Small<'_>, resp: &[f32], buf: &'a mut [f32]) -> Candidates<'
     let circle = Circle::new();
     let mut n = 0usize;
     for y in r..h - r {
-        for (i, &v) in row(y).iter().enumerate() {
+        for (i, &v) in above_spans(row(y), base) {
             let x = i + r;
-            if !(v > base && v >= threshold && is_local_max(resp, w, x, y, v)) {
+            if !(v >= threshold && is_local_max(resp, w, x, y, v)) {
                 continue;
             }
             if n >= MAX_CANDIDATES {

@@ -492,12 +492,16 @@ fn lane_max(v: &[f32]) -> f32 {
 fn above_spans(row: &[f32], base: f32) -> impl Iterator<Item = (usize, &f32)> {
     row.chunks(SCAN_LANES)
         .enumerate()
-        .filter(move |(_, b)| {
-            let mut hit = false;
-            for &x in b.iter() {
-                hit |= x > base;
+        .filter(move |(_, b)| match <&[f32; SCAN_LANES]>::try_from(*b) {
+            // A whole block as an array: the comparisons become one vector compare.
+            Ok(a) => {
+                let mut hit = [false; SCAN_LANES];
+                for (h, &x) in hit.iter_mut().zip(a.iter()) {
+                    *h = x > base;
+                }
+                hit.iter().fold(false, |acc, &h| acc | h)
             }
-            hit
+            Err(_) => b.iter().any(|&x| x > base),
         })
         .flat_map(move |(k, b)| {
             b.iter()

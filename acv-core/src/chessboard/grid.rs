@@ -8,7 +8,7 @@
 //! is taken, and it inherits the lattice vectors with the one along the step replaced by the step
 //! itself — so the prediction follows perspective and distortion gradually across the board.
 
-use super::candidates::{Candidates, Small};
+use super::candidates::{Candidates, MAX_CANDIDATES, Small};
 use super::{Board, ChessboardError, MAX_SIDE};
 
 /// Side of the lattice map: any board fits whatever corner the seed is.
@@ -78,7 +78,8 @@ fn read(map: &[f32], u: i32, v: i32) -> Option<Cell> {
     })
 }
 
-fn write(map: &mut [f32], u: i32, v: i32, c: &Cell) {
+/// Store a cell; true if it was stored (its slot is inside the map).
+fn write(map: &mut [f32], u: i32, v: i32, c: &Cell) -> bool {
     if let Some(sl) = slot(u, v)
         && let Some(f) = map.get_mut(sl * CELL_FIELDS..sl * CELL_FIELDS + CELL_FIELDS)
     {
@@ -95,11 +96,29 @@ fn write(map: &mut [f32], u: i32, v: i32, c: &Cell) {
             c.a_v.0 as f32,
             c.a_v.1 as f32,
         ]);
+        true
+    } else {
+        false
     }
 }
 
-fn is_used(map: &[f32], k: usize) -> bool {
-    map.iter().step_by(CELL_FIELDS).any(|&x| x >= 0.0 && x as usize == k)
+/// Which candidates a lattice being grown holds: one bit per candidate, set when a cell with it
+/// is written (cells are written once, into empty slots, and never cleared during a growth), so
+/// "used" is a bit test instead of a scan over the map's cells.
+struct Used([u32; MAX_CANDIDATES.div_ceil(32)]);
+
+impl Used {
+    fn new() -> Self {
+        Used([0; MAX_CANDIDATES.div_ceil(32)])
+    }
+    fn set(&mut self, k: usize) {
+        if let Some(w) = self.0.get_mut(k / 32) {
+            *w |= 1 << (k % 32);
+        }
+    }
+    fn get(&self, k: usize) -> bool {
+        self.0.get(k / 32).is_some_and(|w| w & (1 << (k % 32)) != 0)
+    }
 }
 
 impl Lattice<'_> {
@@ -156,7 +175,7 @@ const LINE_TOL: f64 = 0.3;
 #[allow(clippy::too_many_arguments)]
 fn nearest(
     cands: &Candidates<'_>,
-    map: &[f32],
+    used: &Used,
     px: f64,
     py: f64,
     radius: f64,
@@ -169,7 +188,7 @@ fn nearest(
     for k in 0..cands.len() {
         let c = cands.get(k);
         let d2 = (c.x - px) * (c.x - px) + (c.y - py) * (c.y - py);
-        if d2 < best_d2 && lines_match(&c, au, av, line_tol) && !is_used(map, k) {
+        if d2 < best_d2 && lines_match(&c, au, av, line_tol) && !used.get(k) {
             best_d2 = d2;
             best = Some(k);
         }
@@ -238,18 +257,17 @@ fn grow_from(
     let au = pick(s.theta1)?;
     let av = pick(s.theta2)?;
     clear(map);
-    write(
-        map,
-        0,
-        0,
-        &Cell {
-            cand: Some(seed),
-            x: s.x,
-            y: s.y,
-            a_u: au,
-            a_v: av,
-        },
-    );
+    let mut used = Used::new();
+    let cell = Cell {
+        cand: Some(seed),
+        x: s.x,
+        y: s.y,
+        a_u: au,
+        a_v: av,
+    };
+    if write(map, 0, 0, &cell) {
+        used.set(seed);
+    }
     let (mut head, mut tail) = (0usize, 0usize);
     let push = |queue: &mut [f32], tail: &mut usize, u: i32, v: i32| {
         if let Some(q) = queue.get_mut(*tail * 2..*tail * 2 + 2) {
@@ -282,25 +300,23 @@ fn grow_from(
             let px = c.x + du as f64 * c.a_u.0 + dv as f64 * c.a_v.0;
             let py = c.y + du as f64 * c.a_u.1 + dv as f64 * c.a_v.1;
             let radius = 0.3 * norm(c.a_u).min(norm(c.a_v));
-            let Some(k) = nearest(cands, map, px, py, radius, c.a_u, c.a_v, LINE_TOL) else {
+            let Some(k) = nearest(cands, &used, px, py, radius, c.a_u, c.a_v, LINE_TOL) else {
                 continue;
             };
             let n = cands.get(k);
             let sign = (du + dv) as f64;
             let step = ((n.x - c.x) * sign, (n.y - c.y) * sign);
             let (a_u, a_v) = if du != 0 { (step, c.a_v) } else { (c.a_u, step) };
-            write(
-                map,
-                nu,
-                nv,
-                &Cell {
-                    cand: Some(k),
-                    x: n.x,
-                    y: n.y,
-                    a_u,
-                    a_v,
-                },
-            );
+            let cell = Cell {
+                cand: Some(k),
+                x: n.x,
+                y: n.y,
+                a_u,
+                a_v,
+            };
+            if write(map, nu, nv, &cell) {
+                used.set(k);
+            }
             bounds = [lo_u, hi_u, lo_v, hi_v];
             filled += 1;
             push(queue, &mut tail, nu, nv);
@@ -339,23 +355,23 @@ fn grow_from(
                 }
                 let Some((px, py, au, av)) = pred else { continue };
                 let radius = 0.4 * norm(au).min(norm(av));
-                let found = nearest(cands, map, px, py, radius, au, av, 2.0 * LINE_TOL);
+                let found = nearest(cands, &used, px, py, radius, au, av, 2.0 * LINE_TOL);
                 let (x, y) = match found {
                     Some(k) => (cands.get(k).x, cands.get(k).y),
                     None => response_peak(resp, px, py, radius).unwrap_or((px, py)),
                 };
-                write(
-                    map,
-                    u,
-                    v,
-                    &Cell {
-                        cand: found,
-                        x,
-                        y,
-                        a_u: au,
-                        a_v: av,
-                    },
-                );
+                let cell = Cell {
+                    cand: found,
+                    x,
+                    y,
+                    a_u: au,
+                    a_v: av,
+                };
+                if write(map, u, v, &cell)
+                    && let Some(k) = found
+                {
+                    used.set(k);
+                }
                 filled += 1;
                 added = true;
             }

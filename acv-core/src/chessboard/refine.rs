@@ -953,4 +953,31 @@ mod tests {
         );
         assert!((fit.noise - 40.0 / 12f64.sqrt()).abs() < 0.5, "noise {}", fit.noise);
     }
+
+    /// The working-image blur converts back to what the full-resolution fit reports for the same
+    /// PSF. Reference values: continuous least-squares `erf` fits (bisection to 1e-4, over the
+    /// fit's band, phases averaged) of a Gaussian-PSF edge `σ` integrated over a box of `1` and
+    /// of `d` px: (`d s_d` fitted, `d`) → `s` fitted at full resolution. The conversion must be
+    /// within 1e-3 px (its excess factor matches the fits to 8e-4); the variance-matched
+    /// conversion it replaces is off by 0.03–0.09 px on the same cases, so the test can fail.
+    #[test]
+    fn box_blur_converts_to_the_full_resolution_fit() {
+        // (d s_d, d, s) for σ = 0.8, 0.5, 1.0 at d = 3, and σ = 0.8 at d = 2 and d = 4.
+        let cases = [
+            (1.2117, 3.0, 0.8514),
+            (1.0575, 3.0, 0.5804),
+            (1.3450, 3.0, 1.0413),
+            (0.9967, 2.0, 0.8514),
+            (1.4688, 4.0, 0.8514),
+        ];
+        for (sd, d, s) in cases {
+            let got = sqrt(full_blur_from_box_fit(sd * sd, d));
+            assert!((got - s).abs() < 1e-3, "d = {d}, d s_d = {sd}: {got} against {s}");
+            let variance = sqrt(sd * sd - (d * d - 1.0) / 12.0);
+            assert!(
+                (variance - s).abs() > 5e-3,
+                "variance matching {variance} is already right"
+            );
+        }
+    }
 }

@@ -5,7 +5,9 @@ use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
     let Ok(text) = std::str::from_utf8(data) else { return };
-    let Ok(case) = acvision::resect::parse_case(text) else { return };
+    let Ok(case) = acvision::resect::parse_case(text) else {
+        return;
+    };
     if let Ok(r) = acvision::resect::solve(&case) {
         assert!(r.pose.is_finite());
         assert!(r.termination.converged());

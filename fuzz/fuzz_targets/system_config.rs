@@ -14,11 +14,16 @@ fuzz_target!(|data: &[u8]| {
     let again = SystemFile::parse(&written).expect("to_toml output parses");
     assert_eq!(again.to_toml(), written, "a parsed file round-trips through TOML");
     // Relative camera and points files resolve against a folder that does not exist.
-    let Ok(c) = file.resolve(Path::new("acv-fuzz-no-such-dir")) else { return };
+    let Ok(c) = file.resolve(Path::new("acv-fuzz-no-such-dir")) else {
+        return;
+    };
     let k = c.camera.intrinsics;
     assert!(k.validate().is_ok(), "validated intrinsics are usable");
     assert!(c.camera.width > 0 && c.camera.height > 0);
-    assert!((c.mirror_normal_artefact.norm() - 1.0).abs() < 1e-12, "the normal is unit");
+    assert!(
+        (c.mirror_normal_artefact.norm() - 1.0).abs() < 1e-12,
+        "the normal is unit"
+    );
     assert!(c.mirror_normal_artefact.z < 0.0, "the normal faces the camera");
     assert!(c.sigma_tilt_rad.is_finite() && c.sigma_tilt_rad > 0.0);
     assert_eq!(c.points_mm.len(), c.board.cols * c.board.rows);

@@ -106,18 +106,18 @@ impl Small<'_> {
 /// the result is `(Σ block) / d²` for any `d` (as `f32`, exact below 2²⁴).
 pub fn downsample<P: Pixel>(img: &ImageView<'_, P>, d: usize, out: &mut [f32]) {
     match d {
-        1 if P::BITS == 8 => downsample_d16::<P, 1>(img, out),
-        2 if P::BITS == 8 => downsample_d16::<P, 2>(img, out),
-        3 if P::BITS == 8 => downsample_d16::<P, 3>(img, out),
-        4 if P::BITS == 8 => downsample_d16::<P, 4>(img, out),
-        5 if P::BITS == 8 => downsample_d16::<P, 5>(img, out),
-        6 if P::BITS == 8 => downsample_d16::<P, 6>(img, out),
-        1 => downsample_d::<P, 1>(img, out),
-        2 => downsample_d::<P, 2>(img, out),
-        3 => downsample_d::<P, 3>(img, out),
-        4 => downsample_d::<P, 4>(img, out),
-        5 => downsample_d::<P, 5>(img, out),
-        6 => downsample_d::<P, 6>(img, out),
+        1 if P::BITS == 8 => downsample_d::<P, u16, 1>(img, out),
+        2 if P::BITS == 8 => downsample_d::<P, u16, 2>(img, out),
+        3 if P::BITS == 8 => downsample_d::<P, u16, 3>(img, out),
+        4 if P::BITS == 8 => downsample_d::<P, u16, 4>(img, out),
+        5 if P::BITS == 8 => downsample_d::<P, u16, 5>(img, out),
+        6 if P::BITS == 8 => downsample_d::<P, u16, 6>(img, out),
+        1 => downsample_d::<P, u32, 1>(img, out),
+        2 => downsample_d::<P, u32, 2>(img, out),
+        3 => downsample_d::<P, u32, 3>(img, out),
+        4 => downsample_d::<P, u32, 4>(img, out),
+        5 => downsample_d::<P, u32, 5>(img, out),
+        6 => downsample_d::<P, u32, 6>(img, out),
         _ => downsample_any(img, d, out),
     }
 }
@@ -125,60 +125,33 @@ pub fn downsample<P: Pixel>(img: &ImageView<'_, P>, d: usize, out: &mut [f32]) {
 /// Input columns summed per block of [`downsample`].
 const DOWN_BLOCK: usize = 960;
 
-fn downsample_d<P: Pixel, const D: usize>(img: &ImageView<'_, P>, out: &mut [f32]) {
-    let ws = img.width() / D;
-    let hs = img.height() / D;
-    let inv = 1.0 / (D * D) as f32;
-    let per_block = DOWN_BLOCK / D;
-    let mut tmp = [0u32; DOWN_BLOCK];
-    for ys in 0..hs {
-        let Some(orow) = out.get_mut(ys * ws..(ys + 1) * ws) else {
-            return;
-        };
-        let rows: [&[P]; D] = core::array::from_fn(|k| img.row(ys * D + k));
-        let mut xs0 = 0;
-        while xs0 < ws {
-            let nout = (ws - xs0).min(per_block);
-            let (x_in, n_in) = (xs0 * D, nout * D);
-            let t = &mut tmp[..n_in];
-            for (k, row) in rows.iter().enumerate() {
-                match row.get(x_in..x_in + n_in) {
-                    Some(src) if k == 0 => {
-                        for (a, p) in t.iter_mut().zip(src) {
-                            *a = p.to_u32();
-                        }
-                    }
-                    Some(src) => {
-                        for (a, p) in t.iter_mut().zip(src) {
-                            *a += p.to_u32();
-                        }
-                    }
-                    None if k == 0 => t.iter_mut().for_each(|v| *v = 0),
-                    None => {}
-                }
-            }
-            if let Some(o) = orow.get_mut(xs0..xs0 + nout) {
-                for (o, blk) in o.iter_mut().zip(t.chunks_exact(D)) {
-                    let mut acc = 0u32;
-                    for &v in blk {
-                        acc += v;
-                    }
-                    *o = acc as f32 * inv;
-                }
-            }
-            xs0 += nout;
-        }
+/// The integer type of [`downsample_d`]'s column sums: `u16` for 8-bit pixels (`D · 255` fits
+/// for every `D` used here, and twice the lanes of `u32`), `u32` otherwise.
+trait ColumnSum: Copy + core::ops::AddAssign + Into<u32> {
+    const ZERO: Self;
+    fn from_pixel(v: u32) -> Self;
+}
+
+impl ColumnSum for u16 {
+    const ZERO: Self = 0;
+    fn from_pixel(v: u32) -> Self {
+        v as u16
     }
 }
 
-/// [`downsample_d`] with 16-bit column sums (twice the lanes), for 8-bit pixels: `D · 255`
-/// fits in a `u16` for every `D` used here.
-fn downsample_d16<P: Pixel, const D: usize>(img: &ImageView<'_, P>, out: &mut [f32]) {
+impl ColumnSum for u32 {
+    const ZERO: Self = 0;
+    fn from_pixel(v: u32) -> Self {
+        v
+    }
+}
+
+fn downsample_d<P: Pixel, A: ColumnSum, const D: usize>(img: &ImageView<'_, P>, out: &mut [f32]) {
     let ws = img.width() / D;
     let hs = img.height() / D;
     let inv = 1.0 / (D * D) as f32;
     let per_block = DOWN_BLOCK / D;
-    let mut tmp = [0u16; DOWN_BLOCK];
+    let mut tmp = [A::ZERO; DOWN_BLOCK];
     for ys in 0..hs {
         let Some(orow) = out.get_mut(ys * ws..(ys + 1) * ws) else {
             return;
@@ -193,15 +166,15 @@ fn downsample_d16<P: Pixel, const D: usize>(img: &ImageView<'_, P>, out: &mut [f
                 match row.get(x_in..x_in + n_in) {
                     Some(src) if k == 0 => {
                         for (a, p) in t.iter_mut().zip(src) {
-                            *a = p.to_u32() as u16;
+                            *a = A::from_pixel(p.to_u32());
                         }
                     }
                     Some(src) => {
                         for (a, p) in t.iter_mut().zip(src) {
-                            *a += p.to_u32() as u16;
+                            *a += A::from_pixel(p.to_u32());
                         }
                     }
-                    None if k == 0 => t.iter_mut().for_each(|v| *v = 0),
+                    None if k == 0 => t.iter_mut().for_each(|v| *v = A::ZERO),
                     None => {}
                 }
             }
@@ -209,7 +182,7 @@ fn downsample_d16<P: Pixel, const D: usize>(img: &ImageView<'_, P>, out: &mut [f
                 for (o, blk) in o.iter_mut().zip(t.chunks_exact(D)) {
                     let mut acc = 0u32;
                     for &v in blk {
-                        acc += v as u32;
+                        acc += v.into();
                     }
                     *o = acc as f32 * inv;
                 }

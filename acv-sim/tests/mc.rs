@@ -13,28 +13,13 @@ use acv_sim::mc::adaptive::{self, AdaptiveOptions, K_P95_NORMAL, numerical_toler
 use acv_sim::mc::config::{SimConfig, Start};
 use acv_sim::mc::gum::gum;
 use acv_sim::mc::inputs::{Group, Model};
-use acv_sim::mc::{McError, RunOptions, adaptive_options, monte_carlo, output_index};
+use acv_sim::mc::{McError, output_index};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-fn fixture(name: &str) -> SimConfig {
-    let path = format!("{}/../fixtures/sim/{name}", env!("CARGO_MANIFEST_DIR"));
-    SimConfig::load(std::path::Path::new(&path)).expect("fixture loads")
-}
-
-fn run(cfg: &SimConfig, active: &[Group], trials: usize) -> acv_sim::mc::McResult {
-    let model = Model::new(cfg).unwrap();
-    let opts = RunOptions {
-        seed: cfg.mc.seed,
-        level: cfg.mc.level,
-        start: cfg.mc.start,
-        adaptive: adaptive_options(cfg, Some(trials)),
-        active,
-        image: &cfg.image,
-    };
-    monte_carlo(&model, &opts, &|_| {}).unwrap()
-}
+mod common;
+use common::{fixture, run};
 
 /// Linear model `y_k = a_k x`, `x ~ N(0, 1)`: `u_k = |a_k|`, interval `±1.96 |a_k|`, mean 0.
 /// The procedure must stop at the first block where its rule holds (checked by re-evaluating

@@ -32,26 +32,11 @@ use acv_sim::mc::config::{SimConfig, Start};
 use acv_sim::mc::gum::gum;
 use acv_sim::mc::image::measure_spot;
 use acv_sim::mc::inputs::{Group, Model, Perturbation};
-use acv_sim::mc::{McError, RunOptions, adaptive_options, monte_carlo, output_index};
+use acv_sim::mc::{McError, output_index};
 use rayon::prelude::*;
 
-fn fixture(name: &str) -> SimConfig {
-    let path = format!("{}/../fixtures/sim/{name}", env!("CARGO_MANIFEST_DIR"));
-    SimConfig::load(std::path::Path::new(&path)).expect("fixture loads")
-}
-
-fn run(cfg: &SimConfig, active: &[Group], trials: usize) -> acv_sim::mc::McResult {
-    let model = Model::new(cfg).unwrap();
-    let opts = RunOptions {
-        seed: cfg.mc.seed,
-        level: cfg.mc.level,
-        start: cfg.mc.start,
-        adaptive: adaptive_options(cfg, Some(trials)),
-        active,
-        image: &cfg.image,
-    };
-    monte_carlo(&model, &opts, &|_| {}).unwrap()
-}
+mod common;
+use common::{fixture, run};
 
 fn gi(g: Group) -> usize {
     Group::ALL.iter().position(|x| *x == g).unwrap()

@@ -1010,20 +1010,7 @@ impl<'i, 'a, P: Pixel> SpotFit<'i, 'a, P> {
     }
 
     fn valid(&self, s: &State) -> bool {
-        // The centre must lie on the window's pixels (which lie inside the view): a fit that
-        // wanders past the window's outer pixel edge is not a spot in this window (fuzz finding:
-        // a centre 0.5 px beyond the frame's last pixel).
-        let lo_x = self.x0 as f64 - 0.5;
-        let lo_y = self.y0 as f64 - 0.5;
-        let hi = self.n as f64;
-        s.iter().all(|v| v.is_finite())
-            && s[0] > lo_x
-            && s[0] < lo_x + hi
-            && s[1] > lo_y
-            && s[1] < lo_y + hi
-            && s[2] > 0.0
-            && s[3] > 0.1
-            && s[3] < self.n as f64
+        state_in_window(s, self.x0, self.y0, self.n, 0.1)
     }
 }
 
@@ -1170,19 +1157,28 @@ struct AiryFit<'i, 'a, P: Pixel> {
     weight_state: State,
 }
 
+/// Whether a fit state `(x, y, flux, width, background)` is a spot in the `n × n` window at
+/// `(x0, y0)`: finite, positive flux, width between `min_width_px` and the window, and the centre
+/// on the window's pixels (which lie inside the view). A fit that wanders past the window's outer
+/// pixel edge is not a spot in this window (fuzz finding: a centre 0.5 px beyond the frame's last
+/// pixel).
+fn state_in_window(s: &State, x0: usize, y0: usize, n: usize, min_width_px: f64) -> bool {
+    let lo_x = x0 as f64 - 0.5;
+    let lo_y = y0 as f64 - 0.5;
+    let hi = n as f64;
+    s.iter().all(|v| v.is_finite())
+        && s[0] > lo_x
+        && s[0] < lo_x + hi
+        && s[1] > lo_y
+        && s[1] < lo_y + hi
+        && s[2] > 0.0
+        && s[3] > min_width_px
+        && s[3] < hi
+}
+
 impl<P: Pixel> AiryFit<'_, '_, P> {
     fn valid(&self, s: &State) -> bool {
-        let lo_x = self.x0 as f64 - 0.5;
-        let lo_y = self.y0 as f64 - 0.5;
-        let hi = self.n as f64;
-        s.iter().all(|v| v.is_finite())
-            && s[0] > lo_x
-            && s[0] < lo_x + hi
-            && s[1] > lo_y
-            && s[1] < lo_y + hi
-            && s[2] > 0.0
-            && s[3] > 0.3
-            && s[3] < self.n as f64
+        state_in_window(s, self.x0, self.y0, self.n, 0.3)
     }
 
     /// Shot-noise signal of the weights at pixel `(i, j)` of the window (a 2 × 2-point rule is

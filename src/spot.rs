@@ -168,7 +168,9 @@ pub fn run(image: &Path, config: Option<&Path>) -> Result<Value, SpotCommandErro
     let spot = frame
         .with_view(|v| find(v, &s.cfg), |v| find(v, &s.cfg))?
         .map_err(SpotCommandError::Spot)?;
-    let m = spot.mirror(&s.ac).map_err(SpotCommandError::Mirror)?;
+    let m =
+        s.ac.reading(&spot.centre(), &spot.covariance())
+            .map_err(SpotCommandError::Mirror)?;
     let (ux, uy) = spot.uncertainty_px();
     let k = ARCSEC_PER_RAD;
     let n = m.normal_camera;

@@ -330,7 +330,7 @@ fn measure(cfg: &SystemConfig, ac: &Path, pg: &Path) -> (Pose, Cov6, f64) {
             .unwrap();
         find_spot(&img, &SpotConfig::default()).unwrap()
     };
-    let mirror = spot.mirror(&cfg.autocollimator).unwrap();
+    let mirror = cfg.autocollimator.reading(&spot.centre(), &spot.covariance()).unwrap();
     // The measured tilts against the rendered truth, within 5 of the spot's own standard
     // uncertainties (its Cramér–Rao bound at the estimate, far below the configured 7.5″).
     let st: acv_sim::SpotTruth =

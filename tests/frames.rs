@@ -310,7 +310,7 @@ fn spot_fixtures_give_the_centre_or_the_typed_error() {
                 let t = truth.spot_px.expect("a spot case has a spot");
                 let (ux, uy) = s.uncertainty_px();
                 let (zx, zy) = ((s.x_px - t[0]) / ux, (s.y_px - t[1]) / uy);
-                let m = s.mirror(&ac).unwrap();
+                let m = ac.reading(&s.centre(), &s.covariance()).unwrap();
                 let k = acv_core::conventions::ARCSEC_PER_RAD;
                 let (dt, dp) = (
                     m.theta_rad * k - truth.tilts_arcsec[0],

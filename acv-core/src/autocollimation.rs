@@ -22,9 +22,9 @@
 //! `psi = atan2(-n_y, -n_z)` (see [`crate::conventions`]). The two differ by about
 //! `4θ³/3` — 0.2 arcsec at a 0.5° tilt, 12 arcsec at 2°.
 
-use nalgebra::{Matrix2, Matrix2x3, Vector2};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3x2, Vector2};
 
-use crate::math::{Mat3, Vec3, abs, all_finite, atan2, norm3};
+use crate::math::{Mat3, Vec3, abs, all_finite, atan2, norm3, sqrt};
 
 /// Why an autocollimation computation failed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -147,6 +147,65 @@ impl Autocollimator {
             .ok_or(AutocollimationError::SingularCoupling)?;
         Ok(self.zero_px + inv * off)
     }
+
+    /// The mirror as this channel reads it from a spot centre `centre_px` (px) with covariance
+    /// `centre_cov` (px²): the normal in the camera frame and the exact tilts, with their
+    /// uncertainties propagated to first order through [`Autocollimator::normal_from_spot`]'s
+    /// Jacobian. The channel, not the spot, owns this geometry: the spot finder only measures a
+    /// centre and how well it knows it.
+    pub fn reading(
+        &self,
+        centre_px: &Vector2<f64>,
+        centre_cov: &Matrix2<f64>,
+    ) -> Result<MirrorReading, AutocollimationError> {
+        let cov = *centre_cov;
+        let (n_cam, j) = self.normal_from_spot(centre_px)?;
+        // j is ∂n/∂(x, y) transposed (2 × 3).
+        let jn: Matrix3x2<f64> = j.transpose();
+        let cov_n: Mat3 = jn * cov * jn.transpose();
+        let bt = self.boresight.transpose();
+        let n = bt * n_cam;
+        let jn_ch = bt * jn;
+        // θ = atan2(-n_x, -n_z), ψ = atan2(-n_y, -n_z): dθ = (n_z dn_x − n_x dn_z) / (n_x² + n_z²).
+        let dt = Vec3::new(n.z, 0.0, -n.x) / (n.x * n.x + n.z * n.z);
+        let dp = Vec3::new(0.0, n.z, -n.y) / (n.y * n.y + n.z * n.z);
+        let mut jt = Matrix2x3::zeros();
+        jt.set_row(0, &dt.transpose());
+        jt.set_row(1, &dp.transpose());
+        let j_tilt = jt * jn_ch;
+        let cov_t = j_tilt * cov * j_tilt.transpose();
+        let (theta, psi) = tilts_from_normal(&n);
+        let s = |v: f64| if v >= 0.0 { sqrt(v) } else { f64::NAN };
+        Ok(MirrorReading {
+            normal_camera: n_cam,
+            normal_covariance: (cov_n + cov_n.transpose()) * 0.5,
+            theta_rad: theta,
+            psi_rad: psi,
+            sigma_theta_rad: s(cov_t[(0, 0)]),
+            sigma_psi_rad: s(cov_t[(1, 1)]),
+            tilt_covariance: (cov_t + cov_t.transpose()) * 0.5,
+        })
+    }
+}
+
+/// The mirror as the autocollimation channel reads it from one spot ([`Autocollimator::reading`]):
+/// what the sequence and the Monte Carlo twin turn into the resection's tilt constraint.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MirrorReading {
+    /// Unit mirror normal in the camera frame (boresight applied).
+    pub normal_camera: Vec3,
+    /// Its covariance (rank 2: the normal stays unit), 1.
+    pub normal_covariance: Mat3,
+    /// Exact tilt about the channel's `+y`, rad ([`crate::conventions`]).
+    pub theta_rad: f64,
+    /// Exact tilt about the channel's `-x`, rad.
+    pub psi_rad: f64,
+    /// Standard uncertainty of `theta`, rad.
+    pub sigma_theta_rad: f64,
+    /// Standard uncertainty of `psi`, rad.
+    pub sigma_psi_rad: f64,
+    /// Covariance of `(theta, psi)`, rad².
+    pub tilt_covariance: Matrix2<f64>,
 }
 
 /// Exact tilts `(theta, psi)` in radians of a mirror normal given in the channel's frame:

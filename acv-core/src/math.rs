@@ -11,6 +11,26 @@ pub type Vec3 = Vector3<f64>;
 /// 3×3 matrix of `f64`.
 pub type Mat3 = Matrix3<f64>;
 
+// ---------------------------------------------------------------------------------------------
+// Constants shared by the detectors and the simulator (each written once, so that the renderer and
+// the models it is checked against cannot drift apart in the last digit).
+
+/// First zero of the Bessel function `J1`, `j₁,₁`: the Airy pattern's first dark ring is at
+/// `k r = 3.8317`. The spot finder's Airy model and the simulator's Airy renderer both scale by it.
+pub const AIRY_J1_ZERO: f64 = 3.831_705_970_207_512;
+
+/// `1/√(2π)`, the peak of the standard normal density (`core` has `FRAC_1_SQRT_2PI` only as an
+/// unstable constant).
+pub const FRAC_1_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
+
+/// `√(2/π)`, the peak of the derivative of `erf(z/√2)`: the slope of the blurred-edge profile of
+/// the chessboard corner model.
+pub const SQRT_2_OVER_PI: f64 = 0.797_884_560_802_865_4;
+
+/// `1/√12`, the standard deviation of a uniform variable of unit width: the quantisation noise
+/// of one DN, and the half-spacing of the 2-point Gauss–Legendre rule on `[−½, ½]`.
+pub const FRAC_1_SQRT_12: f64 = 0.288_675_134_594_812_9;
+
 /// Square root (`libm`).
 #[inline]
 pub fn sqrt(x: f64) -> f64 {

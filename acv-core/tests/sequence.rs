@@ -537,7 +537,7 @@ fn continuous_mode_interpolates_linearly_in_time() {
     // The single readings, for reference.
     let reading = |f: &Vec<u16>| {
         let sp = acv_core::spot::find_spot(&view(f), &Default::default()).unwrap();
-        let r = sp.mirror(&autocollimator()).unwrap();
+        let r = autocollimator().reading(&sp.centre(), &sp.covariance()).unwrap();
         (r.theta_rad, r.psi_rad)
     };
     let mut cfg = config();

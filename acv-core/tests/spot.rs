@@ -496,7 +496,7 @@ fn mirror_normal_and_tilts_from_the_spot() {
     let (w, h) = (300, 220);
     let buf = frame_u8(w, h, w, &SENSOR, &[spot(at.x, at.y, 3000.0, 1.6)], &mut rng);
     let s = find_spot(&ImageU8::packed(&buf, w, h).unwrap(), &SpotConfig::default()).unwrap();
-    let m = s.mirror(&ac).unwrap();
+    let m = ac.reading(&s.centre(), &s.covariance()).unwrap();
     assert!((m.normal_camera.norm() - 1.0).abs() < 1e-12);
     // Near zero the tilt is the offset over 2f, and so is its uncertainty.
     let (ux, uy) = s.uncertainty_px();
@@ -509,5 +509,5 @@ fn mirror_normal_and_tilts_from_the_spot() {
     assert!(along[(0, 0)].abs() < 1e-6 * m.normal_covariance.trace());
     // An invalid channel is reported by the geometry's own error.
     let bad = Autocollimator::new(-1.0, Vector2::new(0.0, 0.0));
-    assert!(s.mirror(&bad).is_err());
+    assert!(bad.reading(&s.centre(), &s.covariance()).is_err());
 }

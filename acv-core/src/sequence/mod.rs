@@ -1084,8 +1084,10 @@ impl<'s> Sequence<'s> {
     fn process_ac<P: Pixel>(&mut self, stamp: Instant, view: &ImageView<'_, P>) -> Result<(), SequenceError> {
         let spot = find_spot(view, &self.cfg.spot).map_err(|e| self.spot_error(e))?;
         self.seen_spot = true;
-        let reading = spot
-            .mirror(&self.cfg.autocollimator)
+        let reading = self
+            .cfg
+            .autocollimator
+            .reading(&spot.centre(), &spot.covariance())
             .map_err(SequenceError::Autocollimation)?;
         let sample = AcSample {
             time: stamp,

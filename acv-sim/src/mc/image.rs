@@ -138,7 +138,7 @@ pub fn measure_spot(model: &Model, p: &Perturbation, seed: u64, trial: u64) -> O
         ..SpotConfig::default()
     };
     let spot = find_spot(&view, &cfg).ok()?;
-    let reading = spot.mirror(&model.channel).ok()?;
+    let reading = model.channel.reading(&spot.centre(), &spot.covariance()).ok()?;
     let cov = reading.tilt_covariance;
     let var = cov[(0, 0)].max(cov[(1, 1)]);
     let var = if var.is_finite() && var > 0.0 { var } else { 0.0 };

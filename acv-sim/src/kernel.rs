@@ -14,6 +14,7 @@
 //! and the 2-D pixel response is the product `K(x, y) = a(x) a(y)` (both the Gaussian and the box
 //! are separable). `σ = 0` is the pure box (`a` the indicator of `|s| < ½`).
 
+use acv_core::math::FRAC_1_SQRT_2PI;
 use libm::{erfc, exp};
 
 /// How many PSF standard deviations the kernel support extends beyond the pixel edge. The
@@ -21,7 +22,6 @@ use libm::{erfc, exp};
 pub const TAIL_SIGMAS: f64 = 6.5;
 
 const INV_SQRT_2: f64 = core::f64::consts::FRAC_1_SQRT_2;
-const INV_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
 
 /// Standard normal distribution function, accurate in both tails.
 #[inline]
@@ -32,7 +32,7 @@ pub fn phi_cdf(z: f64) -> f64 {
 /// Standard normal density.
 #[inline]
 pub fn phi_pdf(z: f64) -> f64 {
-    INV_SQRT_2PI * exp(-0.5 * z * z)
+    FRAC_1_SQRT_2PI * exp(-0.5 * z * z)
 }
 
 /// The separable pixel response of a Gaussian PSF of width `sigma` px integrated over a unit

@@ -658,7 +658,7 @@ impl SpotShape {
 /// First-zero radius of the Airy pattern, px: `(j₁,₁ / π) λ N / pitch` with `j₁,₁ = 3.8317` the
 /// first zero of `J1` (`1.2197 λ N`). `f_number = focal length / aperture diameter`.
 pub fn airy_first_zero_px(wavelength_um: f64, f_number: f64, pixel_um: f64) -> f64 {
-    crate::spot::J1_FIRST_ZERO / core::f64::consts::PI * wavelength_um * f_number / pixel_um
+    acv_core::math::AIRY_J1_ZERO / core::f64::consts::PI * wavelength_um * f_number / pixel_um
 }
 
 /// A further spot (a ghost reflection or a second mirror), with the main spot's shape.

@@ -1,14 +1,11 @@
 //! The autocollimation spot renderer.
 
-use acv_core::math::Vec3;
+use acv_core::math::{AIRY_J1_ZERO, Vec3};
 use rayon::prelude::*;
 
 use crate::kernel::{PixelKernel, gauss_legendre, phi_cdf};
 use crate::scene::{SpotScene, SpotShape};
 use crate::{Image, SimError};
-
-/// First zero of `J1`.
-pub const J1_FIRST_ZERO: f64 = 3.831_705_970_207_512;
 
 /// The spot centre (px) the scene's mirror normal returns the beam to, or `None` when the
 /// mirror does not return it (faces away or tilted by 45° or more).
@@ -141,7 +138,7 @@ pub fn render_spot_electrons(scene: &SpotScene) -> Result<Image, SimError> {
                 window_radius_px,
                 sigma_px,
             } => {
-                let k = J1_FIRST_ZERO / first_zero_radius_px;
+                let k = AIRY_J1_ZERO / first_zero_radius_px;
                 let rw = window_radius_px;
                 // Exact Airy within `rw` of the centre (decided per integration point, so the
                 // boundary is a circle in continuous coordinates), its ring average

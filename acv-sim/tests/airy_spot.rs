@@ -4,6 +4,7 @@
 //! against the Airy bound, over seeded noise.
 
 use acv_core::image::ImageView;
+use acv_core::math::AIRY_J1_ZERO;
 use acv_core::spot::{AirySpot, GaussianSpot, NoiseModel, SpotConfig, SpotModel, find_spot, gaussian_spot_crb};
 use acv_sim::scene::airy_first_zero_px;
 use acv_sim::{Sensor, SpotScene, SpotShape, expose, render_spot_electrons, spot_centre, spot_centre_crb};
@@ -49,7 +50,7 @@ fn airy_radius_from_optics_and_pixel_integration_converged() {
     let sc = scene(airy(), (0.3, -0.2));
     let c = spot_centre(&sc).unwrap().unwrap();
     let img = render_spot_electrons(&sc).unwrap();
-    let k = 3.831_705_970_207_512 / r0;
+    let k = AIRY_J1_ZERO / r0;
     // Reference: 4 × 4 sub-panels of 16 × 16 Gauss–Legendre points per pixel (the renderer uses
     // one 8 × 8 rule per pixel), inside the exact-ring zone. (A 64 × 64 midpoint reference is
     // itself wrong by h²/24 · ∇²f / f ≈ 5e-5 of the peak here.)
@@ -298,7 +299,7 @@ fn airy_convolved_with_a_gaussian_matches_brute_force() {
     let total_pure: f64 = render_spot_electrons(&pure).unwrap().data.iter().sum();
     println!("light: {total} vs pure Airy {total_pure}");
     assert!((total / total_pure - 1.0).abs() < 1e-5);
-    let k = 3.831_705_970_207_512 / r0;
+    let k = AIRY_J1_ZERO / r0;
     let (g8x, g8w) = acv_sim::kernel::gauss_legendre(8);
     let pix = |px: f64, py: f64| {
         let mut s = 0.0;

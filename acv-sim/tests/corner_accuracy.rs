@@ -9,8 +9,8 @@
 //!    (and not below 0.8×, which would mean the bound or the test is wrong), and the standard
 //!    uncertainty each corner reports must match the observed scatter within 20 %.
 
-use acv_core::chessboard::refine::{CornerModel, corner_crb_for_window, refine_corner};
 use acv_core::chessboard::{Board as DBoard, Corner, detect, scratch_len};
+use acv_core::chessboard::{CornerModel, corner_crb_for_window, refine_corner};
 use acv_core::image::ImageView;
 use acv_sim::*;
 

@@ -313,10 +313,6 @@ impl Candidates<'_> {
     pub fn len(&self) -> usize {
         self.n
     }
-    /// True when there are none.
-    pub fn is_empty(&self) -> bool {
-        self.n == 0
-    }
     /// Candidate `k` (`k < len()`).
     pub fn get(&self, k: usize) -> Candidate {
         let f = |o: usize| self.buf.get(k * FIELDS + o).copied().unwrap_or(0.0) as f64;
@@ -337,12 +333,6 @@ fn wrap_pi(a: f64) -> f64 {
         a += pi;
     }
     a
-}
-
-/// The two line directions through a working-image point, or `None` unless the ring shows
-/// exactly four sign changes in two antipodal pairs.
-pub fn line_directions(s: &Small<'_>, x: f64, y: f64, radius: f64) -> Option<(f64, f64)> {
-    line_directions_on(s, &Circle::new(), x, y, radius)
 }
 
 const N_RING: usize = 64;
@@ -368,6 +358,8 @@ impl Default for Circle {
     }
 }
 
+/// The two line directions through a working-image point (on the sampled `circle`), or `None`
+/// unless the ring shows exactly four sign changes in two antipodal pairs.
 fn line_directions_on(s: &Small<'_>, circle: &Circle, x: f64, y: f64, radius: f64) -> Option<(f64, f64)> {
     const N: usize = N_RING;
     let mut v = [0.0f64; N];

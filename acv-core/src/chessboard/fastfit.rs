@@ -1,7 +1,7 @@
 //! The corner fit's pixel loop: the X-junction model, its Jacobian and the normal equations of one
 //! evaluation, in `f32` lanes that the compiler turns into SIMD.
 //!
-//! [`refine`](super::refine) defines the model, `μ = m + g·p + a E(d₁/s) E(d₂/s)`, and computes
+//! [`model`](super::model) defines the model, `μ = m + g·p + a E(d₁/s) E(d₂/s)`, and computes
 //! it exactly in `f64` for the Cramér–Rao bound. The fit evaluates it about ten thousand times per
 //! corner, where `f64` and `libm`'s `erf` and `exp` cost about 770 instructions a pixel. Here:
 //!
@@ -31,7 +31,7 @@
 use nalgebra::{SMatrix, SVector};
 
 use super::candidates::Small;
-use super::refine::{CornerModel, Window};
+use super::model::{CornerModel, Window};
 use crate::image::{ImageView, Pixel};
 
 /// Rows of grey values the fit reads: a frame view (`u8`, `u16`) or the detector's box-averaged
@@ -107,7 +107,7 @@ use crate::math::{cos, sin};
 /// Pixels per chunk of the inner loop (four `f32` lanes fill an SSE or NEON register).
 pub const LANES: usize = 4;
 
-/// Largest window side the fit allows (`2 · 40 + 1` px, see [`super::refine::window_half_width`]).
+/// Largest window side the fit allows (`2 · 40 + 1` px, see `refine::window_half_width`).
 const MAX_SIDE: usize = 81;
 
 /// Most runs a window can have: two per row.
@@ -210,7 +210,7 @@ impl Runs {
     }
 }
 
-const SQRT_2_OVER_PI: f32 = 0.797_884_6;
+const SQRT_2_OVER_PI: f32 = crate::math::SQRT_2_OVER_PI as f32;
 const FRAC_1_SQRT_2: f32 = core::f32::consts::FRAC_1_SQRT_2;
 
 /// `exp(−w)` for `0 ≤ w ≤ 87` (callers clamp): `2^−n · exp(−f)` with `n = round(w / ln 2)`,
@@ -849,7 +849,7 @@ mod tests {
             let (e, g) = edge(z as f32);
             let zf = z as f32 as f64;
             let e_ref = libm::erf(zf * core::f64::consts::FRAC_1_SQRT_2);
-            let g_ref = 0.797_884_560_802_865_4 * libm::exp(-0.5 * zf * zf);
+            let g_ref = crate::math::SQRT_2_OVER_PI * libm::exp(-0.5 * zf * zf);
             if (e as f64 - e_ref).abs() > worst_e {
                 worst_e = (e as f64 - e_ref).abs();
                 at = z;

@@ -35,8 +35,6 @@ pub struct Lattice<'a> {
     pub vmin: i32,
     /// See `umin`.
     pub vmax: i32,
-    /// Number of filled cells.
-    pub filled: usize,
 }
 
 /// A filled lattice cell.
@@ -447,7 +445,6 @@ pub fn grow<'a>(
         umax: bounds[1],
         vmin: bounds[2],
         vmax: bounds[3],
-        filled,
     };
     let (nu, nv) = (lattice.nu(), lattice.nv());
     // Noise, texture and clutter grow small lattices too: only a lattice of at least 3 × 3 cells

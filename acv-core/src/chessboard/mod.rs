@@ -30,11 +30,17 @@
 //! No heap: the caller passes a scratch buffer of [`scratch_len`] `f32`s and an output slice of at
 //! least `cols · rows` [`Corner`]s.
 
-pub mod candidates;
-pub mod fastfit;
-pub mod grid;
-pub mod identify;
-pub mod refine;
+pub(crate) mod candidates;
+pub(crate) mod fastfit;
+pub(crate) mod grid;
+pub(crate) mod identify;
+pub(crate) mod model;
+pub(crate) mod refine;
+
+// The refinement stage's model, single-corner fit and Cramér–Rao bound are stable building blocks:
+// the simulator's corner-accuracy tests compare the fit with the bound on rendered corners.
+pub use model::{CornerModel, Window};
+pub use refine::{CornerFit, RefineFailure, corner_crb, corner_crb_for_window, refine_corner};
 
 use crate::image::{ImageView, Pixel};
 
@@ -158,7 +164,7 @@ pub enum ChessboardError {
         /// `j` of the corner.
         j: u16,
         /// What was wrong with the fit.
-        reason: refine::RefineFailure,
+        reason: RefineFailure,
     },
 }
 
@@ -186,6 +192,8 @@ impl core::fmt::Display for ChessboardError {
         }
     }
 }
+
+impl core::error::Error for ChessboardError {}
 
 /// Decimation factor for a frame: the search runs on an image about 800 px wide.
 pub fn decimation(width: usize, height: usize) -> usize {

@@ -3,7 +3,9 @@
 //!
 //! [`model`](super::model) defines the model, `μ = m + g·p + a E(d₁/s) E(d₂/s)`, and computes
 //! it exactly in `f64` for the Cramér–Rao bound. The fit evaluates it about ten thousand times per
-//! corner, where `f64` and `libm`'s `erf` and `exp` cost about 770 instructions a pixel. Here:
+//! corner, where `f64` and `libm`'s `erf` and `exp` cost hundreds of instructions a pixel (counted
+//! with `acv-sim/examples/detect_profile` under callgrind; the numbers are in
+//! `docs/notes/chessboard-speed.md`). Here:
 //!
 //! - **Runs**: the pixels a fit uses (a square window, and in it the band around either edge) are
 //!   found once per window as at most two runs of consecutive pixels per row ([`Runs`]), so the

@@ -41,15 +41,18 @@ pub struct SpotConfig {
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum SpotModel {
     /// Circular Gaussian (centre, flux, σ, background), exact `erf` pixel integrals, separable:
-    /// fast, and efficient for a Gaussian-like spot. On an Airy spot (r₀ = 1.8 px) it is still
-    /// within 1.12× of the Airy bound, but shifts the centre by up to ~0.005 px at sub-pixel
-    /// phases between 0 and ½ (the model's misfit is not symmetric about the pixel grid there).
+    /// fast, and efficient for a Gaussian-like spot. On an Airy spot it stays near the Airy bound
+    /// but shifts the centre by a few thousandths of a pixel at sub-pixel phases between 0 and ½
+    /// (the model's misfit is not symmetric about the pixel grid there); measured by
+    /// `acv-sim/tests/airy_spot.rs`, the numbers are in `docs/front-end.md`.
     #[default]
     Gaussian,
-    /// Airy pattern `(k²/4π)(2 J1(k r)/(k r))²`, `k = 3.8317 / r₀` (centre, flux, first-zero
-    /// radius `r₀`, background), integrated over each pixel by 4 × 4 Gauss–Legendre points
+    /// Airy pattern `(k²/4π)(2 J1(k r)/(k r))²`, `k = j₁,₁ / r₀` ([`crate::math::AIRY_J1_ZERO`];
+    /// centre, flux, first-zero radius `r₀`, background), integrated over each pixel by 4 × 4 Gauss–Legendre points
     /// (accurate to ~1e-5 of the peak for r₀ ≥ 1.5 px), fitted after the Gaussian fit and
-    /// started from it over a window of at least `± 3 r₀`. About 20× the Gaussian fit's cost.
+    /// started from it over a window of at least `± 3 r₀`. An order of magnitude dearer than the
+    /// Gaussian fit (`acv-sim/examples/spot_cost.rs` under callgrind; numbers in
+    /// `docs/front-end.md`).
     Airy,
 }
 

@@ -4,28 +4,29 @@
 //!
 //! The pipeline, each stage in its own module:
 //!
-//! 1. [`candidates`] — the frame is box-averaged by a factor `D` (chosen from the frame size so the
+//! 1. `candidates` — the frame is box-averaged by a factor `D` (chosen from the frame size so the
 //!    working image is about 800 px wide) and an X-junction response in the style of ChESS
 //!    (Bennett & Lasenby 2014) is computed on a 16-sample ring: it is large at chessboard corners
 //!    and negative on edges, blobs and texture. Local maxima become candidates, each with the
 //!    directions of its two grid lines from the sign changes around a finer ring.
-//! 2. [`grid`] — from the strongest candidates, a lattice is grown breadth-first: each known corner
+//! 2. `grid` — from the strongest candidates, a lattice is grown breadth-first: each known corner
 //!    predicts its four neighbours from its local lattice vectors, and a candidate is accepted only
 //!    near the prediction and with matching line directions. A result that is not a complete
 //!    `cols × rows` rectangle is reported as partly visible, never guessed.
-//! 3. [`identify`] — the lattice axes are assigned to `i` and `j` so that the board frame is
+//! 3. `identify` — the lattice axes are assigned to `i` and `j` so that the board frame is
 //!    right-handed as seen from the camera, and the 180° ambiguity is resolved by the colour of the
 //!    squares at the corners (square `(0, 0)` is black). That is only possible when one side has an
 //!    odd and the other an even number of squares; otherwise the ordering is made consistent and
 //!    the result is flagged [`Detection::ambiguous`].
-//! 4. [`refine`] — every corner is refined on the full-resolution frame by Levenberg–Marquardt on
+//! 4. `refine` — every corner is refined on the full-resolution frame by Levenberg–Marquardt on
 //!    the intensity model of a blurred X-junction, `m + g·p + a · E(d₁/s) E(d₂/s)`, over a window
 //!    sized from the local square size. The model is point-symmetric about the corner like the
 //!    image it describes, which makes the fit free of the pixel-locking bias of gradient-based
 //!    refiners; the fit's covariance gives each corner's standard uncertainty, and the same
-//!    Fisher information evaluated at the truth is the Cramér–Rao bound ([`refine::corner_crb`]).
+//!    Fisher information evaluated at the truth is the Cramér–Rao bound ([`corner_crb`]).
 //!    The first of the two passes runs on the working image of step 1; the pixel loop is `f32`
-//!    SIMD ([`fastfit`]).
+//!    SIMD (`fastfit`). The model and
+//!    its pixel window live in `model`, which both the exact and the SIMD path use.
 //!
 //! No heap: the caller passes a scratch buffer of [`scratch_len`] `f32`s and an output slice of at
 //! least `cols · rows` [`Corner`]s.

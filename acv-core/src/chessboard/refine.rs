@@ -131,6 +131,21 @@ pub enum RefineFailure {
     Contrast,
 }
 
+impl core::fmt::Display for RefineFailure {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            RefineFailure::TooFewPixels => write!(f, "fewer than 16 usable pixels in the corner's window"),
+            RefineFailure::NotConverged(t) => write!(f, "the corner fit did not converge ({t:?})"),
+            RefineFailure::Singular => write!(f, "the corner fit's information matrix is singular"),
+            RefineFailure::Moved => write!(f, "the fitted corner left its window"),
+            RefineFailure::Blur => write!(f, "the fitted blur is implausible for the window"),
+            RefineFailure::Contrast => write!(f, "the corner's contrast is not significant"),
+        }
+    }
+}
+
+impl core::error::Error for RefineFailure {}
+
 /// Fit result for one corner.
 #[derive(Clone, Copy, Debug)]
 pub struct CornerFit {

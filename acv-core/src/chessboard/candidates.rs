@@ -86,12 +86,16 @@ impl Small<'_> {
     }
 
     /// Full-frame coordinates of a working-image position.
+    // A coordinate map of the borrowed view, by reference like its other methods (not a conversion).
+    #[allow(clippy::wrong_self_convention)]
     pub fn to_full(&self, x: f64, y: f64) -> (f64, f64) {
         let d = self.d as f64;
         ((x + 0.5) * d - 0.5, (y + 0.5) * d - 0.5)
     }
 
     /// Working-image coordinates of a full-frame position.
+    // A coordinate map of the borrowed view, by reference like its other methods (not a conversion).
+    #[allow(clippy::wrong_self_convention)]
     pub fn to_small(&self, x: f64, y: f64) -> (f64, f64) {
         let d = self.d as f64;
         ((x + 0.5) / d - 0.5, (y + 0.5) / d - 0.5)

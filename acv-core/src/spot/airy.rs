@@ -3,7 +3,7 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::SpotError;
+use super::error::SpotError;
 use super::fit::{MAX_FIT_SIDE, ModelFit, SpotFit, State, state_in_window};
 use super::select::count_saturated;
 use crate::image::{ImageView, Pixel, Roi};

@@ -1,6 +1,6 @@
 //! The settings of [`find_spot`](super::find_spot) and the choice of the spot model.
 
-use super::SpotError;
+use super::error::SpotError;
 
 /// Settings of [`find_spot`](super::find_spot). The defaults suit a dark autocollimation frame with one spot.
 #[derive(Clone, Copy, Debug, PartialEq)]

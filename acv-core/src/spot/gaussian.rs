@@ -21,7 +21,7 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::SpotError;
+use super::error::SpotError;
 use super::noise::NoiseModel;
 use crate::math::{FRAC_1_SQRT_2PI, abs, sqrt};
 

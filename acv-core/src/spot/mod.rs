@@ -20,8 +20,8 @@
 //!    [`SpotError::SeveralSpots`], [`SpotError::TouchesBorder`], [`SpotError::Saturated`]); around
 //!    the chosen region the search is repeated on every row at full resolution, which separates
 //!    spots the coarse pass merged.
-//! 4. `fit` — **subpixel centre** by a maximum-likelihood fit of a pixel-integrated circular
-//!    Gaussian (`gaussian`: exact `erf` pixel integrals, separable) with the fixed-size
+//! 4. `solve` — **subpixel centre** by a maximum-likelihood fit (the problem in `fit`) of a
+//!    pixel-integrated circular Gaussian (`gaussian`: exact `erf` pixel integrals, separable) with the fixed-size
 //!    Levenberg–Marquardt solver of [`crate::lm`], weighted by the noise model (`noise`,
 //!    [`NoiseModel`]) with the gain configured or estimated from the spot (`gain`).
 //!    [`SpotModel::Airy`] refines the result with the Airy pattern (`airy`).
@@ -44,20 +44,21 @@
 mod airy;
 mod background;
 mod config;
+mod error;
 mod fit;
 mod gain;
 mod gaussian;
 mod noise;
 mod regions;
 mod select;
-
-use core::fmt;
+mod solve;
 
 use nalgebra::{Matrix2, Vector2};
 
 pub use airy::AirySpot;
 pub use background::{Background, estimate_background};
 pub use config::{SpotConfig, SpotModel};
+pub use error::SpotError;
 pub use fit::MAX_FIT_SIDE;
 pub use gaussian::{GaussianSpot, SpotBound, gaussian_spot_crb};
 pub use noise::NoiseModel;
@@ -66,64 +67,6 @@ pub use select::MAX_SEARCH_SIDE;
 
 use crate::image::{ImageView, Pixel};
 use crate::math::sqrt;
-
-/// Why no spot measurement came out.
-#[derive(Clone, Copy, Debug, PartialEq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub enum SpotError {
-    /// A [`SpotConfig`] field is out of its documented range.
-    InvalidConfig,
-    /// A [`GaussianSpot`] or [`NoiseModel`] given to [`gaussian_spot_crb`] is not finite or
-    /// not physical (width or variance not positive).
-    InvalidModel,
-    /// Nothing above the threshold (or only specks smaller than `min_pixels`).
-    NoSpot,
-    /// More than one region carries at least `ambiguity_ratio` of the brightest one's flux.
-    SeveralSpots {
-        /// Comparable regions, the brightest included.
-        count: u32,
-    },
-    /// The spot, or the window its centre needs, reaches the edge of the view.
-    TouchesBorder,
-    /// Pixels of the spot are at or above the saturation level.
-    Saturated {
-        /// Saturated pixels counted in the spot's search box.
-        pixels: u32,
-    },
-    /// The spot is larger than the fit or search window allows.
-    TooLarge,
-    /// More above-threshold regions (or runs on one row) than the fixed tables hold.
-    TooManyRegions,
-    /// The model fit did not converge or ended at a degenerate solution.
-    FitFailed,
-    /// The fit converged but does not explain the pixels (`reduced_chi2` above
-    /// [`SpotConfig::max_reduced_chi2`]): two merged spots, a non-Gaussian spot, or a wrong gain.
-    BadFit {
-        /// `χ² / (n − 5)` of the fit.
-        reduced_chi2: f64,
-    },
-}
-
-impl fmt::Display for SpotError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            SpotError::InvalidConfig => write!(f, "invalid spot-finder configuration"),
-            SpotError::InvalidModel => write!(f, "invalid spot or noise model"),
-            SpotError::NoSpot => write!(f, "no spot above the threshold"),
-            SpotError::SeveralSpots { count } => write!(f, "{count} comparable spots: ambiguous"),
-            SpotError::TouchesBorder => write!(f, "the spot touches the border of the image"),
-            SpotError::Saturated { pixels } => write!(f, "the spot is saturated ({pixels} px)"),
-            SpotError::TooLarge => write!(f, "the spot is larger than the fit window allows"),
-            SpotError::TooManyRegions => write!(f, "too many bright regions in the image"),
-            SpotError::FitFailed => write!(f, "the spot model fit failed"),
-            SpotError::BadFit { reduced_chi2 } => {
-                write!(f, "the spot model does not fit (reduced chi2 {reduced_chi2:.2})")
-            }
-        }
-    }
-}
-
-impl core::error::Error for SpotError {}
 
 /// A measured spot. Coordinates are full-frame pixels (a region of interest's origin is added).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -223,13 +166,13 @@ pub fn find_spot<P: Pixel>(img: &ImageView<'_, P>, cfg: &SpotConfig) -> Result<S
     let main = select::fine_stage(img, search_box, &search, cfg)?;
 
     // Start values and the Gaussian fit.
-    let start = fit::start_values(img, &main, search_box, &bg, threshold, saturation, cfg)?;
-    let mut g = fit::gaussian_stage(img, &start, &bg, saturation, cfg)?;
+    let start = solve::start_values(img, &main, search_box, &bg, threshold, saturation, cfg)?;
+    let mut g = solve::gaussian_stage(img, &start, &bg, saturation, cfg)?;
     let (gain, gain_sigma, gain_estimated) = (g.gain, g.gain_sigma, g.gain_estimated);
     // The final model at the Gaussian solution.
     let m = match cfg.model {
-        SpotModel::Gaussian => fit::gaussian_model(&mut g.fit, &g.state, gain)?,
-        SpotModel::Airy => airy::airy_stage(img, &g.fit, &g.state, gain, saturation, &fit::solve_options())?,
+        SpotModel::Gaussian => solve::gaussian_model(&mut g.fit, &g.state, gain)?,
+        SpotModel::Airy => airy::airy_stage(img, &g.fit, &g.state, gain, saturation, &solve::solve_options())?,
     };
     let iterations = g.iterations + m.iterations;
     let (s, cov, cost, pixels, peak_dn) = (m.state, m.covariance, m.cost, m.pixels, m.peak_dn);

@@ -8,7 +8,7 @@
 //! pass a pixel counts only if a horizontal neighbour is above the threshold too
 //! ([`RegionSearch::pair_filter`]), which removes isolated hot pixels.
 
-use super::SpotError;
+use super::error::SpotError;
 use crate::image::{ImageView, Pixel};
 
 /// Capacity of the region table of one search.

@@ -8,8 +8,9 @@
 //! model). Around the chosen region the search is repeated on every row at full resolution
 //! ([`fine_stage`]), which separates spots the coarse pass ([`coarse_stage`]) merged.
 
+use super::config::SpotConfig;
+use super::error::SpotError;
 use super::regions::{Region, RegionSearch, find_regions};
-use super::{SpotConfig, SpotError};
 use crate::image::{ImageView, Pixel, Roi};
 
 /// Largest side of the full-resolution search window around the coarse region, px.

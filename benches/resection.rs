@@ -13,9 +13,7 @@
 use std::hint::black_box;
 use std::time::Duration;
 
-use acv_core::resection::{
-    Correspondences, refine_4dof, refine_6dof, refine_soft, resect_4dof, resect_6dof, resect_soft,
-};
+use acv_core::resection::{Correspondences, Estimator, Start, resect};
 use criterion::{Criterion, criterion_group, criterion_main};
 
 #[allow(dead_code)]
@@ -26,35 +24,64 @@ fn bench_resection(c: &mut Criterion) {
     let s = scenario::paper_scenario();
     let corr = Correspondences::new(&s.points_mm, &s.pixels);
     // Sanity: every estimator succeeds on this scenario (a benchmark of an error path is useless).
-    refine_6dof(&s.cam, &corr, &s.start, &s.opts).expect("refine_6dof");
-    refine_4dof(&s.cam, &corr, &s.constraint, &s.start, &s.opts).expect("refine_4dof");
-    refine_soft(&s.cam, &corr, &s.constraint, &s.start, &s.opts).expect("refine_soft");
-    resect_6dof(&s.cam, &corr, &s.opts).expect("resect_6dof");
-    resect_4dof(&s.cam, &corr, &s.constraint, &s.opts).expect("resect_4dof");
-    resect_soft(&s.cam, &corr, &s.constraint, &s.opts).expect("resect_soft");
+    resect(&s.cam, &corr, Estimator::SixDof, Start::From(s.start), &s.opts).expect("refine_6dof");
+    resect(
+        &s.cam,
+        &corr,
+        Estimator::FourDof(s.constraint),
+        Start::From(s.start),
+        &s.opts,
+    )
+    .expect("refine_4dof");
+    resect(
+        &s.cam,
+        &corr,
+        Estimator::Soft(s.constraint),
+        Start::From(s.start),
+        &s.opts,
+    )
+    .expect("refine_soft");
+    resect(&s.cam, &corr, Estimator::SixDof, Start::ClosedForm, &s.opts).expect("resect_6dof");
+    resect(
+        &s.cam,
+        &corr,
+        Estimator::FourDof(s.constraint),
+        Start::ClosedForm,
+        &s.opts,
+    )
+    .expect("resect_4dof");
+    resect(&s.cam, &corr, Estimator::Soft(s.constraint), Start::ClosedForm, &s.opts).expect("resect_soft");
 
     let mut g = c.benchmark_group("refine");
     g.bench_function("4dof", |b| {
         b.iter(|| {
-            refine_4dof(
+            resect(
                 black_box(&s.cam),
                 black_box(&corr),
-                &s.constraint,
-                black_box(&s.start),
+                Estimator::FourDof(s.constraint),
+                Start::From(*black_box(&s.start)),
                 &s.opts,
             )
         })
     });
     g.bench_function("6dof", |b| {
-        b.iter(|| refine_6dof(black_box(&s.cam), black_box(&corr), black_box(&s.start), &s.opts))
+        b.iter(|| {
+            resect(
+                black_box(&s.cam),
+                black_box(&corr),
+                Estimator::SixDof,
+                Start::From(*black_box(&s.start)),
+                &s.opts,
+            )
+        })
     });
     g.bench_function("soft", |b| {
         b.iter(|| {
-            refine_soft(
+            resect(
                 black_box(&s.cam),
                 black_box(&corr),
-                &s.constraint,
-                black_box(&s.start),
+                Estimator::Soft(s.constraint),
+                Start::From(*black_box(&s.start)),
                 &s.opts,
             )
         })
@@ -63,13 +90,37 @@ fn bench_resection(c: &mut Criterion) {
 
     let mut g = c.benchmark_group("pipeline");
     g.bench_function("resect_4dof", |b| {
-        b.iter(|| resect_4dof(black_box(&s.cam), black_box(&corr), &s.constraint, &s.opts))
+        b.iter(|| {
+            resect(
+                black_box(&s.cam),
+                black_box(&corr),
+                Estimator::FourDof(s.constraint),
+                Start::ClosedForm,
+                &s.opts,
+            )
+        })
     });
     g.bench_function("resect_6dof", |b| {
-        b.iter(|| resect_6dof(black_box(&s.cam), black_box(&corr), &s.opts))
+        b.iter(|| {
+            resect(
+                black_box(&s.cam),
+                black_box(&corr),
+                Estimator::SixDof,
+                Start::ClosedForm,
+                &s.opts,
+            )
+        })
     });
     g.bench_function("resect_soft", |b| {
-        b.iter(|| resect_soft(black_box(&s.cam), black_box(&corr), &s.constraint, &s.opts))
+        b.iter(|| {
+            resect(
+                black_box(&s.cam),
+                black_box(&corr),
+                Estimator::Soft(s.constraint),
+                Start::ClosedForm,
+                &s.opts,
+            )
+        })
     });
     g.finish();
 }

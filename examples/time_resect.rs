@@ -17,10 +17,7 @@ use std::time::{Duration, Instant};
 
 use acv_core::conventions::{ARCSEC_PER_RAD, UM_PER_MM};
 use acv_core::pose::Pose;
-use acv_core::resection::{
-    Correspondences, ResectError, ResectOptions, Resection, refine_4dof, refine_6dof, refine_soft, resect_4dof,
-    resect_6dof, resect_soft,
-};
+use acv_core::resection::{Correspondences, Estimator, ResectError, ResectOptions, Resection, Start, resect};
 use acv_core::rotation::angle_between;
 use serde_json::{Value, json};
 
@@ -93,32 +90,56 @@ fn main() {
         (
             "refine_4dof",
             "refine",
-            Box::new(|o| refine_4dof(cam, black_box(&corr), k, black_box(start), o)),
+            Box::new(|o| {
+                resect(
+                    cam,
+                    black_box(&corr),
+                    Estimator::FourDof(*k),
+                    Start::From(*black_box(start)),
+                    o,
+                )
+            }),
         ),
         (
             "refine_6dof",
             "refine",
-            Box::new(|o| refine_6dof(cam, black_box(&corr), black_box(start), o)),
+            Box::new(|o| {
+                resect(
+                    cam,
+                    black_box(&corr),
+                    Estimator::SixDof,
+                    Start::From(*black_box(start)),
+                    o,
+                )
+            }),
         ),
         (
             "refine_soft",
             "refine",
-            Box::new(|o| refine_soft(cam, black_box(&corr), k, black_box(start), o)),
+            Box::new(|o| {
+                resect(
+                    cam,
+                    black_box(&corr),
+                    Estimator::Soft(*k),
+                    Start::From(*black_box(start)),
+                    o,
+                )
+            }),
         ),
         (
             "resect_4dof",
             "pipeline",
-            Box::new(|o| resect_4dof(cam, black_box(&corr), k, o)),
+            Box::new(|o| resect(cam, black_box(&corr), Estimator::FourDof(*k), Start::ClosedForm, o)),
         ),
         (
             "resect_6dof",
             "pipeline",
-            Box::new(|o| resect_6dof(cam, black_box(&corr), o)),
+            Box::new(|o| resect(cam, black_box(&corr), Estimator::SixDof, Start::ClosedForm, o)),
         ),
         (
             "resect_soft",
             "pipeline",
-            Box::new(|o| resect_soft(cam, black_box(&corr), k, o)),
+            Box::new(|o| resect(cam, black_box(&corr), Estimator::Soft(*k), Start::ClosedForm, o)),
         ),
     ];
 

@@ -427,14 +427,6 @@ fn keyed(v: &[f64; 6]) -> Value {
     Value::Object(o)
 }
 
-fn mode_name(m: Mode) -> &'static str {
-    match m {
-        Mode::SixDof => "6dof",
-        Mode::FourDof => "4dof",
-        Mode::Soft => "soft",
-    }
-}
-
 fn euler_deg(r: &Mat3) -> [f64; 3] {
     let (rx, ry, rz) = euler_xyz(r);
     [rx.to_degrees(), ry.to_degrees(), rz.to_degrees()]
@@ -455,7 +447,7 @@ pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -
         "R": (0..3).map(|i| (0..3).map(|j| pose.r[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
         "t_mm": [pose.t_mm.x, pose.t_mm.y, pose.t_mm.z],
         "euler_deg": euler_deg(&pose.r),
-        "mode": mode_name(r.mode),
+        "mode": r.mode.name(),
         "std_a": std_json(&cov.frame_a),
         "std_b": std_json(&cov.frame_b),
         "u_k2_a": keyed(&twice(std6(&cov.frame_a))),
@@ -536,7 +528,7 @@ pub fn result_csv(o: &Outcome, position: Option<&str>) -> String {
     format!(
         "{CSV_HEADER}\n{},{},{},{},{:?}",
         position.unwrap_or(""),
-        mode_name(m.mode()),
+        m.mode().name(),
         nums.join(","),
         m.board.count,
         m.spot.snr
@@ -565,7 +557,7 @@ pub fn result_text(o: &Outcome, what: &str, truth: Option<&Truth>) -> String {
     s += &format!("acv measure: {what}\n");
     s += &format!(
         "mode {}   corners {}   sigma_px {:.5} ({})   rms_px {:.5}   chi2/dof {:.2}/{}\n\n",
-        mode_name(m.mode()),
+        m.mode().name(),
         m.board.count,
         m.sigma_px,
         match o.noise {

@@ -9,8 +9,7 @@ use acv_core::camera::Intrinsics;
 use acv_core::conventions::ARCSEC_PER_RAD;
 use acv_core::math::Vec3;
 use acv_core::resection::{
-    Correspondences, MirrorConstraint, Mode, ResectError, ResectOptions, Resection, resect_4dof, resect_6dof,
-    resect_soft,
+    Correspondences, Estimator, MirrorConstraint, ResectError, ResectOptions, Resection, Start, resect,
 };
 use acv_core::uncertainty::{Cov6, correlation, standard_uncertainties};
 use serde::{Deserialize, Serialize};
@@ -123,8 +122,8 @@ pub fn solve(case: &Case) -> Result<Resection, ResectCliError> {
     let cam: Intrinsics = case.camera.into();
     let c = Correspondences::new(&case.points_mm, &case.pixels);
     let opts = ResectOptions::with_sigma(case.sigma_px);
-    let r = match &case.constraint {
-        None => resect_6dof(&cam, &c, &opts),
+    let estimator = match &case.constraint {
+        None => Estimator::SixDof,
         Some(k) => {
             let mc = MirrorConstraint {
                 normal_artefact: Vec3::from(k.mirror_normal_artefact),
@@ -132,12 +131,12 @@ pub fn solve(case: &Case) -> Result<Resection, ResectCliError> {
                 sigma_tilt_rad: k.sigma_arcsec / ARCSEC_PER_RAD,
             };
             match k.mode {
-                ConstraintMode::Hard => resect_4dof(&cam, &c, &mc, &opts),
-                ConstraintMode::Soft => resect_soft(&cam, &c, &mc, &opts),
+                ConstraintMode::Hard => Estimator::FourDof(mc),
+                ConstraintMode::Soft => Estimator::Soft(mc),
             }
         }
     };
-    r.map_err(ResectCliError::Resect)
+    resect(&cam, &c, estimator, Start::ClosedForm, &opts).map_err(ResectCliError::Resect)
 }
 
 fn num(x: f64) -> Value {
@@ -166,11 +165,7 @@ pub fn correlation_json(cov: &Cov6) -> Value {
 /// The result object of the contract.
 pub fn result_json(r: &Resection) -> Value {
     let rm = &r.pose.r;
-    let mode = match r.mode {
-        Mode::SixDof => "6dof",
-        Mode::FourDof => "4dof",
-        Mode::Soft => "soft",
-    };
+    let mode = r.mode.name();
     json!({
         "R": (0..3).map(|i| (0..3).map(|j| rm[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
         "t_mm": [r.pose.t_mm.x, r.pose.t_mm.y, r.pose.t_mm.z],

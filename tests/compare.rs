@@ -18,7 +18,7 @@ use acv_core::image::ImageView;
 use acv_core::math::Vec3;
 use acv_core::pose::Pose;
 use acv_core::relative::relative_pose;
-use acv_core::resection::{Correspondences, MirrorConstraint, ResectOptions, resect_4dof};
+use acv_core::resection::{Correspondences, Estimator, MirrorConstraint, ResectOptions, Start, resect};
 use acv_core::rotation::log_so3;
 use acv_core::spot::{SpotConfig, find_spot};
 use acv_core::uncertainty::Cov6;
@@ -365,14 +365,15 @@ fn measure(cfg: &SystemConfig, ac: &Path, pg: &Path) -> (Pose, Cov6, f64) {
     let CornerNoise::SigmaPx(sigma_px) = cfg.noise else {
         panic!("the fixtures give sigma_px")
     };
-    let r = resect_4dof(
+    let r = resect(
         &cfg.camera.intrinsics,
         &Correspondences::new(&cfg.points_mm, &pixels),
-        &MirrorConstraint {
+        Estimator::FourDof(MirrorConstraint {
             normal_artefact: cfg.mirror_normal_artefact,
             normal_camera: mirror.normal_camera,
             sigma_tilt_rad: cfg.sigma_tilt_rad,
-        },
+        }),
+        Start::ClosedForm,
         &ResectOptions::with_sigma(sigma_px),
     )
     .unwrap();

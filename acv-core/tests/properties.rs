@@ -243,7 +243,7 @@ proptest! {
         let pose = scene_pose(d, ox, oy, ta, tilt, roll);
         let pixels = project_all(&cam, &pose, &pts);
         let c = Correspondences::new(&pts, &pixels);
-        let r = resect_6dof(&cam, &c, &ResectOptions::with_sigma(0.05)).map_err(|e| TestCaseError::fail(format!("{e}")))?;
+        let r = resect(&cam, &c, Estimator::SixDof, Start::ClosedForm, &ResectOptions::with_sigma(0.05)).map_err(|e| TestCaseError::fail(format!("{e}")))?;
         assert_same_pose(&r.pose, &pose, 1e-9, "6-DOF")?;
     }
 
@@ -265,9 +265,9 @@ proptest! {
         let m_a = Vec3::new(mx, my, -1.0).normalize();
         let k = MirrorConstraint { normal_artefact: m_a, normal_camera: pose.r * m_a, sigma_tilt_rad: 5e-5 };
         let opts = ResectOptions::with_sigma(0.05);
-        let r4 = resect_4dof(&cam, &c, &k, &opts).map_err(|e| TestCaseError::fail(format!("{e}")))?;
+        let r4 = resect(&cam, &c, Estimator::FourDof(k), Start::ClosedForm, &opts).map_err(|e| TestCaseError::fail(format!("{e}")))?;
         assert_same_pose(&r4.pose, &pose, 1e-9, "4-DOF")?;
-        let rs = resect_soft(&cam, &c, &k, &opts).map_err(|e| TestCaseError::fail(format!("{e}")))?;
+        let rs = resect(&cam, &c, Estimator::Soft(k), Start::ClosedForm, &opts).map_err(|e| TestCaseError::fail(format!("{e}")))?;
         assert_same_pose(&rs.pose, &pose, 1e-9, "soft")?;
     }
 }
@@ -296,8 +296,8 @@ fn soft_interpolates_between_hard_and_free() {
         normal_camera: n_c,
         sigma_tilt_rad: s,
     };
-    let hard = resect_4dof(&cam, &c, &mk(0.0), &opts).unwrap();
-    let free = resect_6dof(&cam, &c, &opts).unwrap();
+    let hard = resect(&cam, &c, Estimator::FourDof(mk(0.0)), Start::ClosedForm, &opts).unwrap();
+    let free = resect(&cam, &c, Estimator::SixDof, Start::ClosedForm, &opts).unwrap();
     let gap = angle_between(&hard.pose.r, &free.pose.r);
     assert!(
         gap > 1e-4,
@@ -305,7 +305,8 @@ fn soft_interpolates_between_hard_and_free() {
     );
     let mut last = 0.0;
     for s in [1e-9, 1e-7, 1e-5, 1e-3, 1e-1] {
-        let soft = resect_soft(&cam, &c, &mk(s), &opts).unwrap_or_else(|e| panic!("sigma {s}: {e}"));
+        let soft = resect(&cam, &c, Estimator::Soft(mk(s)), Start::ClosedForm, &opts)
+            .unwrap_or_else(|e| panic!("sigma {s}: {e}"));
         let to_hard = angle_between(&soft.pose.r, &hard.pose.r);
         assert!(to_hard >= last - 1e-12, "distance to hard grows with sigma");
         last = to_hard;
@@ -314,6 +315,6 @@ fn soft_interpolates_between_hard_and_free() {
             assert!(to_hard < 1e-9 * (s / 1e-7).max(1.0) + 1e-10, "sigma {s}: {to_hard}");
         }
     }
-    let soft_loose = resect_soft(&cam, &c, &mk(0.1), &opts).unwrap();
+    let soft_loose = resect(&cam, &c, Estimator::Soft(mk(0.1)), Start::ClosedForm, &opts).unwrap();
     assert!(angle_between(&soft_loose.pose.r, &free.pose.r) < 0.01 * gap);
 }

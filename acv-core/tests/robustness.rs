@@ -54,12 +54,12 @@ proptest! {
         let c = Correspondences::new(&pts, &pxs);
         let opts = ResectOptions { sigma_px: sigma, ..ResectOptions::with_sigma(0.05) };
         let k = MirrorConstraint { normal_artefact: Vec3::new(0.0, 0.0, -1.0), normal_camera: Vec3::from(normal), sigma_tilt_rad: tilt };
-        check(resect_6dof(&intr, &c, &opts), &opts)?;
-        check(resect_4dof(&intr, &c, &k, &opts), &opts)?;
-        check(resect_soft(&intr, &c, &k, &opts), &opts)?;
+        check(resect(&intr, &c, Estimator::SixDof, Start::ClosedForm, &opts), &opts)?;
+        check(resect(&intr, &c, Estimator::FourDof(k), Start::ClosedForm, &opts), &opts)?;
+        check(resect(&intr, &c, Estimator::Soft(k), Start::ClosedForm, &opts), &opts)?;
         let start = acv_core::pose::Pose::from_rotation_vector(&Vec3::from(normal), &Vec3::new(cam[1], cam[2], cam[3]));
-        check(refine_6dof(&intr, &c, &start, &opts), &opts)?;
-        check(refine_4dof(&intr, &c, &k, &start, &opts), &opts)?;
+        check(resect(&intr, &c, Estimator::SixDof, Start::From(start), &opts), &opts)?;
+        check(resect(&intr, &c, Estimator::FourDof(k), Start::From(start), &opts), &opts)?;
     }
 
     /// Plausible geometry with wild pixels: either a typed error or a fit within the RMS limit.
@@ -74,9 +74,9 @@ proptest! {
         let c = Correspondences::new(&pts, &pxs);
         let opts = ResectOptions::with_sigma(0.05);
         let k = MirrorConstraint { normal_artefact: Vec3::new(0.0, 0.0, -1.0), normal_camera: Vec3::new(0.01, 0.0, -1.0), sigma_tilt_rad: 1e-4 };
-        check(resect_6dof(&cam, &c, &opts), &opts)?;
-        check(resect_4dof(&cam, &c, &k, &opts), &opts)?;
-        check(resect_soft(&cam, &c, &k, &opts), &opts)?;
+        check(resect(&cam, &c, Estimator::SixDof, Start::ClosedForm, &opts), &opts)?;
+        check(resect(&cam, &c, Estimator::FourDof(k), Start::ClosedForm, &opts), &opts)?;
+        check(resect(&cam, &c, Estimator::Soft(k), Start::ClosedForm, &opts), &opts)?;
     }
 }
 
@@ -93,32 +93,68 @@ fn typed_errors_for_named_bad_inputs() {
     };
     let e = |r: Result<Resection, ResectError>| r.expect_err("must fail");
     assert_eq!(
-        e(resect_6dof(&cam, &Correspondences::new(&pts, &pxs[..3]), &opts)),
+        e(resect(
+            &cam,
+            &Correspondences::new(&pts, &pxs[..3]),
+            Estimator::SixDof,
+            Start::ClosedForm,
+            &opts
+        )),
         ResectError::LengthMismatch { points: 4, pixels: 3 }
     );
     assert_eq!(
-        e(resect_6dof(&cam, &Correspondences::new(&pts[..3], &pxs[..3]), &opts)),
+        e(resect(
+            &cam,
+            &Correspondences::new(&pts[..3], &pxs[..3]),
+            Estimator::SixDof,
+            Start::ClosedForm,
+            &opts
+        )),
         ResectError::TooFewPoints { needed: 4, got: 3 }
     );
     let mut nan = pxs;
     nan[2][1] = f64::NAN;
     assert_eq!(
-        e(resect_6dof(&cam, &Correspondences::new(&pts, &nan), &opts)),
+        e(resect(
+            &cam,
+            &Correspondences::new(&pts, &nan),
+            Estimator::SixDof,
+            Start::ClosedForm,
+            &opts
+        )),
         ResectError::NonFinite
     );
     let line = [[0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [2.0, 2.0, 0.0], [3.0, 3.0, 0.0]];
     assert_eq!(
-        e(resect_6dof(&cam, &Correspondences::new(&line, &pxs), &opts)),
+        e(resect(
+            &cam,
+            &Correspondences::new(&line, &pxs),
+            Estimator::SixDof,
+            Start::ClosedForm,
+            &opts
+        )),
         ResectError::CollinearPoints
     );
     let same = [[1.0, 2.0, 3.0]; 4];
     assert_eq!(
-        e(resect_6dof(&cam, &Correspondences::new(&same, &pxs), &opts)),
+        e(resect(
+            &cam,
+            &Correspondences::new(&same, &pxs),
+            Estimator::SixDof,
+            Start::ClosedForm,
+            &opts
+        )),
         ResectError::CoincidentPoints
     );
     let px_same = [[500.0, 500.0]; 4];
     assert!(matches!(
-        e(resect_6dof(&cam, &Correspondences::new(&pts, &px_same), &opts)),
+        e(resect(
+            &cam,
+            &Correspondences::new(&pts, &px_same),
+            Estimator::SixDof,
+            Start::ClosedForm,
+            &opts
+        )),
         ResectError::DegenerateImage | ResectError::DegenerateGeometry | ResectError::BadFit { .. }
     ));
     let away = MirrorConstraint {
@@ -126,7 +162,13 @@ fn typed_errors_for_named_bad_inputs() {
         ..k
     };
     assert_eq!(
-        e(resect_4dof(&cam, &Correspondences::new(&pts, &pxs), &away, &opts)),
+        e(resect(
+            &cam,
+            &Correspondences::new(&pts, &pxs),
+            Estimator::FourDof(away),
+            Start::ClosedForm,
+            &opts
+        )),
         ResectError::MirrorFacesAway
     );
     let zero = MirrorConstraint {
@@ -134,7 +176,13 @@ fn typed_errors_for_named_bad_inputs() {
         ..k
     };
     assert_eq!(
-        e(resect_4dof(&cam, &Correspondences::new(&pts, &pxs), &zero, &opts)),
+        e(resect(
+            &cam,
+            &Correspondences::new(&pts, &pxs),
+            Estimator::FourDof(zero),
+            Start::ClosedForm,
+            &opts
+        )),
         ResectError::ZeroNormal
     );
     let neg = MirrorConstraint {
@@ -142,18 +190,36 @@ fn typed_errors_for_named_bad_inputs() {
         ..k
     };
     assert_eq!(
-        e(resect_soft(&cam, &Correspondences::new(&pts, &pxs), &neg, &opts)),
+        e(resect(
+            &cam,
+            &Correspondences::new(&pts, &pxs),
+            Estimator::Soft(neg),
+            Start::ClosedForm,
+            &opts
+        )),
         ResectError::InvalidSigma
     );
     let bad_cam = Intrinsics { fx: -1.0, ..cam };
     assert_eq!(
-        e(resect_6dof(&bad_cam, &Correspondences::new(&pts, &pxs), &opts)),
+        e(resect(
+            &bad_cam,
+            &Correspondences::new(&pts, &pxs),
+            Estimator::SixDof,
+            Start::ClosedForm,
+            &opts
+        )),
         ResectError::InvalidIntrinsics
     );
     // A mirror image of the board is what its back would show: with the measured normal facing
     // the camera no rigid pose produces it, so the fit must fail rather than return a pose.
     let mirrored = [[510.0, 500.0], [500.0, 500.0], [510.0, 510.0], [500.0, 510.0]];
-    let r = resect_4dof(&cam, &Correspondences::new(&pts, &mirrored), &k, &opts);
+    let r = resect(
+        &cam,
+        &Correspondences::new(&pts, &mirrored),
+        Estimator::FourDof(k),
+        Start::ClosedForm,
+        &opts,
+    );
     assert!(
         r.is_err(),
         "a mirrored image cannot be fitted with the mirror facing the camera: {r:?}"

@@ -104,9 +104,9 @@ fn sample_covariance_matches_reported_covariance() {
         };
         let c0 = Correspondences::new(&sc.pts, &exact);
         let reported: [(&str, Cov6, Cov6); 3] = {
-            let r6 = resect_6dof(&sc.cam, &c0, &opts).unwrap();
-            let r4 = resect_4dof(&sc.cam, &c0, &k_true, &opts).unwrap();
-            let rs = resect_soft(&sc.cam, &c0, &k_true, &opts).unwrap();
+            let r6 = resect(&sc.cam, &c0, Estimator::SixDof, Start::ClosedForm, &opts).unwrap();
+            let r4 = resect(&sc.cam, &c0, Estimator::FourDof(k_true), Start::ClosedForm, &opts).unwrap();
+            let rs = resect(&sc.cam, &c0, Estimator::Soft(k_true), Start::ClosedForm, &opts).unwrap();
             [
                 ("6dof", r6.covariance.frame_a, r6.covariance.frame_b),
                 ("4dof", r4.covariance.frame_a, r4.covariance.frame_b),
@@ -131,13 +131,13 @@ fn sample_covariance_matches_reported_covariance() {
             };
             let c = Correspondences::new(&sc.pts, &pixels);
             let sols = [
-                resect_6dof(&sc.cam, &c, &opts)
+                resect(&sc.cam, &c, Estimator::SixDof, Start::ClosedForm, &opts)
                     .unwrap_or_else(|e| panic!("{} 6dof: {e}", sc.name))
                     .pose,
-                resect_4dof(&sc.cam, &c, &k, &opts)
+                resect(&sc.cam, &c, Estimator::FourDof(k), Start::ClosedForm, &opts)
                     .unwrap_or_else(|e| panic!("{} 4dof: {e}", sc.name))
                     .pose,
-                resect_soft(&sc.cam, &c, &k, &opts)
+                resect(&sc.cam, &c, Estimator::Soft(k), Start::ClosedForm, &opts)
                     .unwrap_or_else(|e| panic!("{} soft: {e}", sc.name))
                     .pose,
             ];

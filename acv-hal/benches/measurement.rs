@@ -17,7 +17,7 @@ use acv_core::chessboard::{self, Board, Corner};
 use acv_core::image::ImageView;
 use acv_core::math::Vec3;
 use acv_core::nalgebra::Vector2;
-use acv_core::resection::{Correspondences, MirrorConstraint, ResectOptions, resect_4dof};
+use acv_core::resection::{Correspondences, Estimator, MirrorConstraint, ResectOptions, Start, resect};
 use acv_core::sequence::{Artefact, CornerStore, Instant, Measurement, Sequence, SequenceConfig, board_points_mm};
 use acv_core::spot::find_spot;
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -90,7 +90,16 @@ fn bench(c: &mut Criterion) {
         b.iter(|| chessboard::detect(black_box(&pg), board, &mut scratch, &mut corners).unwrap())
     });
     g.bench_function("part/resect_4dof", |b| {
-        b.iter(|| resect_4dof(&cam, &Correspondences::new(&points, black_box(&pixels)), &k, &opts).unwrap())
+        b.iter(|| {
+            resect(
+                &cam,
+                &Correspondences::new(&points, black_box(&pixels)),
+                Estimator::FourDof(k),
+                Start::ClosedForm,
+                &opts,
+            )
+            .unwrap()
+        })
     });
     g.finish();
 }

@@ -313,10 +313,11 @@ budget_trials = 0
     let (px, sigma) = acv_sim::mc::image::detect_corners(&model, &cfg.image, 1, 0).unwrap();
     let cam = model.cam;
     let c = acv_core::resection::Correspondences::new(&model.points_mm, &px);
-    let r = acv_core::resection::refine_6dof(
+    let r = acv_core::resection::resect(
         &cam,
         &c,
-        &model.pose,
+        acv_core::resection::Estimator::SixDof,
+        acv_core::resection::Start::From(model.pose),
         &acv_core::resection::ResectOptions::with_sigma(sigma),
     )
     .unwrap();

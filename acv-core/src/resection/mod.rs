@@ -1,41 +1,53 @@
 //! Space resection: the pose of the artefact from the pixels of its calibrated points.
 //!
-//! Three estimators share one residual model (reprojection error through the full camera
-//! model, whitened by `sigma_px`):
+//! One entry point, [`resect`], runs one of three estimators (the [`Estimator`], data rather
+//! than a choice of function) from a closed-form start or from a given pose ([`Start`]). They
+//! share one residual model (reprojection error through the full camera model, whitened by
+//! `sigma_px`), one file each:
 //!
-//! - [`resect_6dof`] — classic resection, all six DOF free. Planar artefacts start from both
-//!   IPPE solutions of the planar two-fold ambiguity; both are refined and the worse one's cost
-//!   is reported as the [`Resection::ambiguity_ratio`]. General point sets start from the DLT.
-//! - [`resect_4dof`] — the ACVISION method: the autocollimator measures the mirror normal
-//!   `n_c` in the camera frame, the artefact calibration gives it as `m_a` in the artefact frame,
-//!   so `R = R0 · Rot(m_a, φ)` with `R0 m_a = n_c`; only `φ` (the roll about the mirror normal)
-//!   and `t` are fitted. The linear start of [`init`] needs no planar disambiguation — the
-//!   measured normal has already chosen the solution.
-//! - [`resect_soft`] — all six DOF with a prior residual that pulls the predicted normal
-//!   `R m_a` towards `n_c`, weighted by the autocollimator's standard uncertainty; it tends to
-//!   the 4-DOF solution as that uncertainty goes to zero and to the 6-DOF one as it grows.
+//! - [`six_dof`] ([`Estimator::SixDof`]) — classic resection, all six DOF free. Planar
+//!   artefacts start from both IPPE solutions of the planar two-fold ambiguity; both are refined
+//!   and the worse one's cost is reported as the [`Resection::ambiguity_ratio`]. General point
+//!   sets start from the DLT.
+//! - [`four_dof`] ([`Estimator::FourDof`]) — the ACVISION method: the autocollimator measures
+//!   the mirror normal `n_c` in the camera frame, the artefact calibration gives it as `m_a` in
+//!   the artefact frame, so `R = R0 · Rot(m_a, φ)` with `R0 m_a = n_c`; only `φ` (the roll about
+//!   the mirror normal) and `t` are fitted. The linear start of [`init`] needs no planar
+//!   disambiguation — the measured normal has already chosen the solution.
+//! - [`soft`] ([`Estimator::Soft`]) — all six DOF with a prior residual that pulls the predicted
+//!   normal `R m_a` towards `n_c`, weighted by the autocollimator's standard uncertainty; it
+//!   tends to the 4-DOF solution as that uncertainty goes to zero and to the 6-DOF one as it
+//!   grows.
 //!
-//! Every estimator reports the pose covariance (see [`crate::uncertainty`]): `(JᵀJ)⁻¹` of the
-//! whitened problem, and for the 4-DOF solve also the part of the autocollimator's uncertainty
-//! that propagates through the fit, `S Σ_n Sᵀ` with `S = ∂pose/∂n_c` from the implicit-function
-//! theorem at the optimum.
+//! Every estimator reports the pose covariance ([`covariance`], see also
+//! [`crate::uncertainty`]): `(JᵀJ)⁻¹` of the whitened problem, and for the 4-DOF solve also the
+//! part of the autocollimator's uncertainty that propagates through the fit, `S Σ_n Sᵀ` with
+//! `S = ∂pose/∂n_c` from the implicit-function theorem at the optimum. The measured tilt enters
+//! as a [`MirrorConstraint`], built from the autocollimation reading by [`crate::fusion`].
 //!
 //! Success is never reported for a fit that is not one: the solver must meet a convergence test,
 //! every point must stay in front of the camera, and the RMS reprojection error must be within
 //! [`ResectOptions::max_rms_px`].
+//!
+//! The short names of the estimators (`"6dof"`, `"4dof"`, `"soft"`: [`Mode::name`],
+//! [`Mode::from_name`]) are the one table every report and command line uses.
 
+mod covariance;
+mod four_dof;
 mod init;
+mod six_dof;
+mod soft;
 mod sums;
 
-use nalgebra::{SMatrix, SVector, Vector2};
-
-use crate::camera::{Intrinsics, Lanes};
-use crate::lm::{self, Accumulator, InvalidState, LmOptions, Loss, Problem, Termination};
+use crate::camera::Intrinsics;
+use crate::lm::{self, Accumulator, InvalidState, LmOptions, Loss, Termination};
 use crate::math::{Mat3, Vec3, all_finite, norm3, sqrt, tangent_basis};
 use crate::pose::Pose;
-use crate::rotation::{angle_between, axis_angle, exp_so3, rotation_between};
-use crate::uncertainty::{Cov6, PoseCovariance};
-use sums::{Blocks, Columns, SplitBlocks};
+use crate::rotation::rotation_between;
+use crate::uncertainty::PoseCovariance;
+use sums::Blocks;
+
+pub use four_dof::constrained_rotation;
 
 /// Point correspondences: calibrated artefact points (mm) and their observed pixels, in the same
 /// order.
@@ -99,7 +111,8 @@ impl ResectOptions {
     }
 }
 
-/// Which estimator produced a [`Resection`].
+/// Which estimator, without its data: what a [`Resection`] reports, what a configuration or a
+/// command line chooses (by [`name`](Mode::name)).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Mode {
@@ -109,6 +122,102 @@ pub enum Mode {
     FourDof,
     /// 6-DOF with a weighted prior on the mirror normal.
     Soft,
+}
+
+impl Mode {
+    /// The three estimators in report order (6-DOF, 4-DOF, soft).
+    pub const ALL: [Mode; 3] = [Mode::SixDof, Mode::FourDof, Mode::Soft];
+
+    /// The short name used in every report, configuration and command line: `"6dof"`,
+    /// `"4dof"` or `"soft"`. The one table of these names, so that a parser and a printer
+    /// cannot disagree.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Mode::SixDof => "6dof",
+            Mode::FourDof => "4dof",
+            Mode::Soft => "soft",
+        }
+    }
+
+    /// The mode of a [`name`](Mode::name) (exact, lower case), `None` for anything else.
+    pub fn from_name(name: &str) -> Option<Mode> {
+        Mode::ALL.into_iter().find(|m| m.name() == name)
+    }
+
+    /// The estimator of this mode with the autocollimation constraint `k` (ignored by
+    /// [`Mode::SixDof`]): lets a caller that runs several modes on one reading build each.
+    pub const fn estimator(self, k: MirrorConstraint) -> Estimator {
+        match self {
+            Mode::SixDof => Estimator::SixDof,
+            Mode::FourDof => Estimator::FourDof(k),
+            Mode::Soft => Estimator::Soft(k),
+        }
+    }
+}
+
+impl core::fmt::Display for Mode {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The estimator [`resect`] runs, with the data it needs: the mode as a value, so that callers
+/// choose it by configuration instead of by calling one of several functions.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Estimator {
+    /// Classic 6-DOF resection (no autocollimation). Needs 4 points on a plane or 6 in space.
+    SixDof,
+    /// The 4-DOF resection of ACVISION: the tilt comes from the measured mirror normal, `φ` and
+    /// `t` from the pixels. Needs 3 points.
+    FourDof(MirrorConstraint),
+    /// 6-DOF resection with a prior on the mirror normal weighted by `sigma_tilt_rad`. With
+    /// `sigma_tilt_rad == 0` the prior is a hard constraint and the 4-DOF estimator is used
+    /// (the result still says [`Mode::Soft`]).
+    Soft(MirrorConstraint),
+}
+
+impl Estimator {
+    /// The mode (what the [`Resection`] will report).
+    pub const fn mode(&self) -> Mode {
+        match self {
+            Estimator::SixDof => Mode::SixDof,
+            Estimator::FourDof(_) => Mode::FourDof,
+            Estimator::Soft(_) => Mode::Soft,
+        }
+    }
+}
+
+/// Where the iteration of [`resect`] starts.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Start {
+    /// From the closed-form starts ([`init`]: IPPE or DLT for 6-DOF, the linear 4-DOF start for
+    /// the constrained estimators): a measurement from scratch.
+    ClosedForm,
+    /// From a given pose, no initialisation (tracking, benchmarks, Monte Carlo from the nominal
+    /// pose). The constrained estimators replace its tilt by the constraint's.
+    From(Pose),
+}
+
+/// Resect: the pose of the artefact from `c` through `camera`, by `estimator` from `start`.
+///
+/// The one entry point of the estimators; the inputs are validated (lengths, finiteness,
+/// sigmas, the constraint's normals, point count for the estimator and point set) and every
+/// failure is a [`ResectError`].
+pub fn resect(
+    camera: &Intrinsics,
+    c: &Correspondences<'_>,
+    estimator: Estimator,
+    start: Start,
+    opts: &ResectOptions,
+) -> Result<Resection, ResectError> {
+    match (estimator, start) {
+        (Estimator::SixDof, Start::ClosedForm) => six_dof::resect(camera, c, opts),
+        (Estimator::SixDof, Start::From(p)) => six_dof::refine(camera, c, &p, opts),
+        (Estimator::FourDof(k), Start::ClosedForm) => four_dof::resect(camera, c, &k, opts),
+        (Estimator::FourDof(k), Start::From(p)) => four_dof::refine(camera, c, &k, &p, opts),
+        (Estimator::Soft(k), Start::ClosedForm) => soft::resect(camera, c, &k, opts),
+        (Estimator::Soft(k), Start::From(p)) => soft::refine(camera, c, &k, &p, opts),
+    }
 }
 
 /// A successful resection.
@@ -219,75 +328,7 @@ impl core::fmt::Display for ResectError {
     }
 }
 
-/// The prior of the soft estimator: `r = (b1·(R m_a), b2·(R m_a)) / σ`.
-#[derive(Clone, Copy, Debug)]
-struct Prior {
-    m_a: Vec3,
-    b1: Vec3,
-    b2: Vec3,
-    inv_sigma: f64,
-}
-
-/// 6-DOF reprojection problem (optionally with the normal prior). State: the pose; step
-/// `(dt, δ)` applied as `t + dt`, `exp([δ]×) R`.
-struct SixDof<'a> {
-    cam: &'a Intrinsics,
-    c: Correspondences<'a>,
-    inv_sigma: f64,
-    prior: Option<Prior>,
-}
-
-impl Problem<6> for SixDof<'_> {
-    type State = Pose;
-
-    fn evaluate(&self, pose: &Pose, acc: &mut Accumulator<6>) -> Result<(), InvalidState> {
-        let w = self.inv_sigma;
-        let (points, pixels) = (self.c.points_mm, self.c.pixels);
-        let n = points.len().min(pixels.len());
-        if acc.want_jacobian() {
-            with_camera_model(self.cam, |cam| {
-                pixel_sums(&SixDofBlocks { cam, pose, w }, &self.c, acc, w)
-            })?;
-        } else {
-            for (p, q) in points[..n].iter().zip(&pixels[..n]) {
-                let uv = self
-                    .cam
-                    .project(&pose.transform(&Vec3::new(p[0], p[1], p[2])))
-                    .map_err(|_| InvalidState)?;
-                acc.push_residual(&(Vector2::new(uv.x - q[0], uv.y - q[1]) * w));
-            }
-        }
-        if let Some(pr) = &self.prior {
-            let v = pose.r * pr.m_a;
-            let r = Vector2::new(pr.b1.dot(&v), pr.b2.dot(&v)) * pr.inv_sigma;
-            if acc.want_jacobian() {
-                let mut j = SMatrix::<f64, 2, 6>::zeros();
-                let g1 = v.cross(&pr.b1) * pr.inv_sigma;
-                let g2 = v.cross(&pr.b2) * pr.inv_sigma;
-                for k in 0..3 {
-                    j[(0, 3 + k)] = g1[k];
-                    j[(1, 3 + k)] = g2[k];
-                }
-                acc.push(&r, &j);
-            } else {
-                acc.push_residual(&r);
-            }
-        }
-        Ok(())
-    }
-
-    fn retract(&self, pose: &Pose, d: &SVector<f64, 6>) -> Pose {
-        pose.perturbed(&Vec3::new(d[0], d[1], d[2]), &Vec3::new(d[3], d[4], d[5]))
-    }
-
-    fn step_size(&self, pose: &Pose, d: &SVector<f64, 6>) -> f64 {
-        relative_step(&pose.t_mm, d.fixed_rows::<3>(0).amax(), d.fixed_rows::<3>(3).amax())
-    }
-
-    fn jacobian_in_trials(&self) -> bool {
-        true
-    }
-}
+impl core::error::Error for ResectError {}
 
 /// Call `f` with the camera, or (where [`sums::SPECIALISE`]) with a copy in which the compiler
 /// sees that there is no tangential distortion (the same numbers), so that the loops in `f` are
@@ -323,156 +364,6 @@ fn pixel_sums<B: Blocks<N>, const N: usize>(
             .add_to(acc, w, true),
     }
     Ok(())
-}
-
-/// The pixel blocks of the 6-DOF problem at one pose.
-struct SixDofBlocks<'a> {
-    cam: &'a Intrinsics,
-    pose: &'a Pose,
-    w: f64,
-}
-
-impl Blocks<6> for SixDofBlocks<'_> {
-    #[inline(always)]
-    fn block<L: Lanes>(&self, x: [L; 3], q: [L; 2]) -> Option<([L; 2], Columns<L, 6>)> {
-        let p = self.cam.project_lanes(&self.pose.r, &self.pose.t_mm, x)?;
-        let w = L::splat(self.w);
-        let [g0, g1, g2] = p.g;
-        let [x0, x1, x2] = p.w;
-        // ∂X_c/∂δ = -[R X_a]×: the rotation part of each row is (R X_a) × (its g row).
-        let rot = |k: usize| {
-            [
-                x1 * g2[k] - x2 * g1[k],
-                x2 * g0[k] - x0 * g2[k],
-                x0 * g1[k] - x1 * g0[k],
-            ]
-        };
-        let (ru, rv) = (rot(0), rot(1));
-        let j = [g0, g1, g2, [ru[0], rv[0]], [ru[1], rv[1]], [ru[2], rv[2]]];
-        Some(([(p.uv[0] - q[0]) * w, (p.uv[1] - q[1]) * w], j))
-    }
-}
-
-/// 4-DOF problem: state `(φ, t)`, `R = R0 · Rot(m_a, φ)`; parameter order `tx, ty, tz, φ`.
-struct FourDof<'a> {
-    cam: &'a Intrinsics,
-    c: Correspondences<'a>,
-    inv_sigma: f64,
-    r0: Mat3,
-    m_a: Vec3,
-    n_c: Vec3,
-}
-
-impl FourDof<'_> {
-    fn pose(&self, s: &(f64, Vec3)) -> Pose {
-        Pose {
-            r: self.r0 * axis_angle(&self.m_a, s.0),
-            t_mm: s.1,
-        }
-    }
-}
-
-/// The pixel blocks of the 4-DOF problem at one pose (`n_c`: the roll axis in the camera
-/// frame).
-struct FourDofBlocks<'a> {
-    cam: &'a Intrinsics,
-    pose: &'a Pose,
-    n_c: Vec3,
-    w: f64,
-}
-
-/// `a × w` for a constant `a` and lanes `w`.
-#[inline(always)]
-fn cross_lanes<L: Lanes>(a: &Vec3, w: &[L; 3]) -> [L; 3] {
-    let s = L::splat;
-    [
-        s(a.y) * w[2] - s(a.z) * w[1],
-        s(a.z) * w[0] - s(a.x) * w[2],
-        s(a.x) * w[1] - s(a.y) * w[0],
-    ]
-}
-
-/// `g · c` for the columns `g` of `∂(u, v)/∂X_c`: the derivative of `[u, v]` along `c`.
-#[inline(always)]
-fn along<L: Lanes>(g: &[[L; 2]; 3], c: &[L; 3]) -> [L; 2] {
-    [
-        g[0][0] * c[0] + g[1][0] * c[1] + g[2][0] * c[2],
-        g[0][1] * c[0] + g[1][1] * c[1] + g[2][1] * c[2],
-    ]
-}
-
-impl Blocks<4> for FourDofBlocks<'_> {
-    #[inline(always)]
-    fn block<L: Lanes>(&self, x: [L; 3], q: [L; 2]) -> Option<([L; 2], Columns<L, 4>)> {
-        let p = self.cam.project_lanes(&self.pose.r, &self.pose.t_mm, x)?;
-        let w = L::splat(self.w);
-        // ∂/∂φ: a rotation about n_c in the camera frame moves X_c by n_c × R X_a.
-        let jphi = along(&p.g, &cross_lanes(&self.n_c, &p.w));
-        let j = [p.g[0], p.g[1], p.g[2], jphi];
-        Some(([(p.uv[0] - q[0]) * w, (p.uv[1] - q[1]) * w], j))
-    }
-}
-
-/// The 4-DOF Jacobian and the derivatives along the two tilt directions (rotations about `b1`,
-/// `b2`), for the covariance.
-struct TiltBlocks<'a> {
-    cam: &'a Intrinsics,
-    pose: &'a Pose,
-    axes: [Vec3; 3],
-}
-
-impl SplitBlocks<4, 2> for TiltBlocks<'_> {
-    #[inline(always)]
-    fn columns<L: Lanes>(&self, x: [L; 3]) -> Option<(Columns<L, 4>, Columns<L, 2>)> {
-        let p = self.cam.project_lanes(&self.pose.r, &self.pose.t_mm, x)?;
-        let [n, b1, b2] = &self.axes;
-        let j = [p.g[0], p.g[1], p.g[2], along(&p.g, &cross_lanes(n, &p.w))];
-        let je = [along(&p.g, &cross_lanes(b1, &p.w)), along(&p.g, &cross_lanes(b2, &p.w))];
-        Some((j, je))
-    }
-}
-
-impl Problem<4> for FourDof<'_> {
-    type State = (f64, Vec3);
-
-    fn evaluate(&self, s: &(f64, Vec3), acc: &mut Accumulator<4>) -> Result<(), InvalidState> {
-        let pose = self.pose(s);
-        let w = self.inv_sigma;
-        let (points, pixels) = (self.c.points_mm, self.c.pixels);
-        let len = points.len().min(pixels.len());
-        if acc.want_jacobian() {
-            with_camera_model(self.cam, |cam| {
-                let blocks = FourDofBlocks {
-                    cam,
-                    pose: &pose,
-                    n_c: self.n_c,
-                    w,
-                };
-                pixel_sums(&blocks, &self.c, acc, w)
-            })?;
-        } else {
-            for (p, q) in points[..len].iter().zip(&pixels[..len]) {
-                let uv = self
-                    .cam
-                    .project(&pose.transform(&Vec3::new(p[0], p[1], p[2])))
-                    .map_err(|_| InvalidState)?;
-                acc.push_residual(&(Vector2::new(uv.x - q[0], uv.y - q[1]) * w));
-            }
-        }
-        Ok(())
-    }
-
-    fn jacobian_in_trials(&self) -> bool {
-        true
-    }
-
-    fn retract(&self, s: &(f64, Vec3), d: &SVector<f64, 4>) -> (f64, Vec3) {
-        (s.0 + d[3], s.1 + Vec3::new(d[0], d[1], d[2]))
-    }
-
-    fn step_size(&self, s: &(f64, Vec3), d: &SVector<f64, 4>) -> f64 {
-        relative_step(&s.1, d.fixed_rows::<3>(0).amax(), crate::math::abs(d[3]))
-    }
 }
 
 /// Step size for the LM step test: translation relative to the distance, rotation in rad.
@@ -598,211 +489,6 @@ fn check_fit<S, const N: usize>(
     Ok((rms, chi2, normal))
 }
 
-fn invert_spd<const N: usize>(m: &SMatrix<f64, N, N>) -> Result<SMatrix<f64, N, N>, ResectError> {
-    // Jacobi-scaled inverse: robust to the mm/rad scale difference.
-    let mut d = SVector::<f64, N>::zeros();
-    for i in 0..N {
-        let v = m[(i, i)];
-        if !(v > 0.0) || !v.is_finite() {
-            return Err(ResectError::DegenerateGeometry);
-        }
-        d[i] = 1.0 / sqrt(v);
-    }
-    let s = SMatrix::<f64, N, N>::from_fn(|i, j| m[(i, j)] * d[i] * d[j]);
-    let ch = s.cholesky().ok_or(ResectError::DegenerateGeometry)?;
-    // Reject numerically singular systems: reciprocal condition of the scaled matrix.
-    let l = ch.l();
-    let mut lmin = f64::INFINITY;
-    let mut lmax = 0.0f64;
-    for i in 0..N {
-        let v = l[(i, i)];
-        lmin = lmin.min(v);
-        lmax = lmax.max(v);
-    }
-    if !(lmin > 1e-7 * lmax) {
-        return Err(ResectError::DegenerateGeometry);
-    }
-    let inv = ch.inverse();
-    Ok(SMatrix::<f64, N, N>::from_fn(|i, j| inv[(i, j)] * d[i] * d[j]))
-}
-
-/// Refine a 6-DOF pose (or soft, with `prior`) from `start` and package the result.
-fn finish_6dof(
-    cam: &Intrinsics,
-    c: Correspondences<'_>,
-    start: Pose,
-    opts: &ResectOptions,
-    prior: Option<Prior>,
-) -> Result<Resection, ResectError> {
-    let problem = SixDof {
-        cam,
-        c,
-        inv_sigma: 1.0 / opts.sigma_px,
-        prior,
-    };
-    let lmo = lm_options(opts);
-    let rep = lm::solve(&problem, start, &lmo);
-    let mut dof = 2 * c.len() - 6;
-    let mut prior_chi2 = 0.0;
-    if let Some(pr) = &prior {
-        let v = rep.state.r * pr.m_a;
-        let r = Vector2::new(pr.b1.dot(&v), pr.b2.dot(&v)) * pr.inv_sigma;
-        prior_chi2 = r.norm_squared();
-        dof += 2;
-    }
-    let (rms, chi2, normal) = check_fit(&rep, &rep.state, c.len(), prior_chi2, opts)?;
-    // The solver's normal equations are those at the final state.
-    let cov = invert_spd(normal.jtj())?;
-    Ok(Resection {
-        pose: rep.state,
-        mode: if prior.is_some() { Mode::Soft } else { Mode::SixDof },
-        rms_px: rms,
-        chi2,
-        dof,
-        iterations: rep.iterations,
-        termination: rep.termination,
-        ambiguity_ratio: None,
-        covariance: PoseCovariance::from_frame_a(cov, &rep.state),
-    })
-}
-
-/// Classic 6-DOF space resection (no autocollimation). Needs 4 points on a plane or 6 in space.
-pub fn resect_6dof(cam: &Intrinsics, c: &Correspondences<'_>, opts: &ResectOptions) -> Result<Resection, ResectError> {
-    validate_common(cam, c, opts)?;
-    if c.len() < 4 {
-        return Err(ResectError::TooFewPoints {
-            needed: 4,
-            got: c.len(),
-        });
-    }
-    match init::analyse(c)? {
-        init::Shape::Collinear => Err(ResectError::CollinearPoints),
-        init::Shape::General => {
-            if c.len() < 6 {
-                return Err(ResectError::TooFewPoints {
-                    needed: 6,
-                    got: c.len(),
-                });
-            }
-            let start = init::dlt_pose(cam, c)?;
-            finish_6dof(cam, *c, start, opts, None)
-        }
-        init::Shape::Planar { centroid, basis } => {
-            let starts = init::planar_candidates(cam, c, &centroid, &basis)?;
-            let a = finish_6dof(cam, *c, starts[0], opts, None);
-            let b = finish_6dof(cam, *c, starts[1], opts, None);
-            let (mut best, other) = match (a, b) {
-                (Ok(a), Ok(b)) => {
-                    if a.chi2 <= b.chi2 {
-                        (a, Some(b))
-                    } else {
-                        (b, Some(a))
-                    }
-                }
-                (Ok(a), Err(_)) => (a, None),
-                (Err(_), Ok(b)) => (b, None),
-                (Err(e), Err(_)) => return Err(e),
-            };
-            if let Some(o) = other {
-                let distinct = angle_between(&best.pose.r, &o.pose.r) > 1e-6
-                    || norm3(&(best.pose.t_mm - o.pose.t_mm)) > 1e-6 * norm3(&best.pose.t_mm);
-                if distinct {
-                    best.ambiguity_ratio = Some(o.chi2 / best.chi2.max(f64::MIN_POSITIVE));
-                }
-            }
-            Ok(best)
-        }
-    }
-}
-
-/// Refine a 6-DOF pose from a given start (no initialisation; for tracking and benchmarks).
-pub fn refine_6dof(
-    cam: &Intrinsics,
-    c: &Correspondences<'_>,
-    start: &Pose,
-    opts: &ResectOptions,
-) -> Result<Resection, ResectError> {
-    validate_common(cam, c, opts)?;
-    if c.len() < 4 {
-        return Err(ResectError::TooFewPoints {
-            needed: 4,
-            got: c.len(),
-        });
-    }
-    if !start.is_finite() {
-        return Err(ResectError::NonFinite);
-    }
-    finish_6dof(cam, *c, *start, opts, None)
-}
-
-fn finish_4dof(
-    cam: &Intrinsics,
-    c: Correspondences<'_>,
-    k: &Constraint,
-    start: (f64, Vec3),
-    opts: &ResectOptions,
-) -> Result<Resection, ResectError> {
-    let problem = FourDof {
-        cam,
-        c,
-        inv_sigma: 1.0 / opts.sigma_px,
-        r0: k.r0,
-        m_a: k.m_a,
-        n_c: k.n_c,
-    };
-    let lmo = lm_options(opts);
-    let rep = lm::solve(&problem, start, &lmo);
-    let pose = problem.pose(&rep.state);
-    let (rms, chi2, normal) = check_fit(&rep, &pose, c.len(), 0.0, opts)?;
-    // Normal equations of the 4-DOF fit and the cross term with the two tilt directions
-    // (δ = b1 ε1 + b2 ε2), both whitened and least squares, in one pass.
-    let w = 1.0 / opts.sigma_px;
-    // Least squares: the solver's JᵀJ at the final pose is the one. A robust fit's is weighted;
-    // the covariance uses the unweighted one.
-    let least_squares = lmo.loss == Loss::Squared;
-    let tilt = TiltBlocks {
-        cam,
-        pose: &pose,
-        axes: [k.n_c, k.b1, k.b2],
-    };
-    let sums = if least_squares {
-        sums::sum_split::<_, 4, 2, false>(&tilt, c.points_mm, w).map(|(x, _)| (x, *normal.jtj()))
-    } else {
-        sums::sum_split::<_, 4, 2, true>(&tilt, c.points_mm, w)
-    };
-    let (cross, n4) = sums.ok_or(ResectError::PointBehindCamera)?;
-    let s4 = invert_spd(&n4)?;
-    // Implicit function theorem: d(t, φ)/dε = -N⁻¹ Jᵀ J_ε.
-    let dx = -(s4 * cross);
-    // Map to the 6-DOF frame A: M (6×4) for the fitted part, S (6×2) for the tilt part.
-    let mut m = SMatrix::<f64, 6, 4>::zeros();
-    for a in 0..3 {
-        m[(a, a)] = 1.0;
-        m[(3 + a, 3)] = k.n_c[a];
-    }
-    let mut s = SMatrix::<f64, 6, 2>::zeros();
-    for col in 0..2 {
-        let b = if col == 0 { k.b1 } else { k.b2 };
-        for a in 0..3 {
-            s[(a, col)] = dx[(a, col)];
-            s[(3 + a, col)] = b[a] + k.n_c[a] * dx[(3, col)];
-        }
-    }
-    let cov: Cov6 = m * s4 * m.transpose() + (s * s.transpose()) * (k.sigma * k.sigma);
-    let cov = (cov + cov.transpose()) * 0.5;
-    Ok(Resection {
-        pose,
-        mode: Mode::FourDof,
-        rms_px: rms,
-        chi2,
-        dof: 2 * c.len() - 4,
-        iterations: rep.iterations,
-        termination: rep.termination,
-        ambiguity_ratio: None,
-        covariance: PoseCovariance::from_frame_a(cov, &pose),
-    })
-}
-
 fn validate_constrained(
     cam: &Intrinsics,
     c: &Correspondences<'_>,
@@ -820,111 +506,16 @@ fn validate_constrained(
     Ok(kk)
 }
 
-/// The 4-DOF resection of ACVISION: the tilt comes from the measured mirror normal, `φ` and
-/// `t` from the pixels. Needs 3 points.
-pub fn resect_4dof(
-    cam: &Intrinsics,
-    c: &Correspondences<'_>,
-    k: &MirrorConstraint,
-    opts: &ResectOptions,
-) -> Result<Resection, ResectError> {
-    let kk = validate_constrained(cam, c, k, opts)?;
-    // Coincident points are rejected here; a line of points still fixes φ unless it is
-    // parallel to the normal, which the covariance test of `finish_4dof` catches.
-    init::analyse(c)?;
-    let start = init::fourdof_start(cam, c, &kk.r0, &kk.m_a)?;
-    finish_4dof(cam, *c, &kk, start, opts)
-}
-
-/// The `φ` of the constrained pose closest to `start`: `R0ᵀ R_start` is projected on rotations
-/// about `m_a`.
-fn phi_from_pose(k: &Constraint, start: &Pose) -> f64 {
-    let q = k.r0.transpose() * start.r;
-    // For Rot(m, φ): the component of the rotation about m. Use a vector ⊥ m and see where it goes.
-    let (p1, p2) = tangent_basis(&k.m_a);
-    let img = q * p1;
-    crate::math::atan2(img.dot(&p2), img.dot(&p1))
-}
-
-/// Refine a 4-DOF pose from a start (its tilt is replaced by the constraint's).
-pub fn refine_4dof(
-    cam: &Intrinsics,
-    c: &Correspondences<'_>,
-    k: &MirrorConstraint,
-    start: &Pose,
-    opts: &ResectOptions,
-) -> Result<Resection, ResectError> {
-    let kk = validate_constrained(cam, c, k, opts)?;
-    if !start.is_finite() {
-        return Err(ResectError::NonFinite);
-    }
-    finish_4dof(cam, *c, &kk, (phi_from_pose(&kk, start), start.t_mm), opts)
-}
-
-/// 6-DOF resection with a prior on the mirror normal weighted by `sigma_tilt_rad`. With
-/// `sigma_tilt_rad == 0` the prior is a hard constraint and the 4-DOF estimator is used.
-pub fn resect_soft(
-    cam: &Intrinsics,
-    c: &Correspondences<'_>,
-    k: &MirrorConstraint,
-    opts: &ResectOptions,
-) -> Result<Resection, ResectError> {
-    let kk = validate_constrained(cam, c, k, opts)?;
-    let start = init::fourdof_start(cam, c, &kk.r0, &kk.m_a)?;
-    let hard = finish_4dof(cam, *c, &kk, start, opts)?;
-    if kk.sigma == 0.0 {
-        return Ok(Resection {
-            mode: Mode::Soft,
-            ..hard
-        });
-    }
-    let prior = Prior {
-        m_a: kk.m_a,
-        b1: kk.b1,
-        b2: kk.b2,
-        inv_sigma: 1.0 / kk.sigma,
-    };
-    finish_6dof(cam, *c, hard.pose, opts, Some(prior))
-}
-
-/// Refine a soft-constrained pose from a start.
-pub fn refine_soft(
-    cam: &Intrinsics,
-    c: &Correspondences<'_>,
-    k: &MirrorConstraint,
-    start: &Pose,
-    opts: &ResectOptions,
-) -> Result<Resection, ResectError> {
-    let kk = validate_constrained(cam, c, k, opts)?;
-    if !start.is_finite() {
-        return Err(ResectError::NonFinite);
-    }
-    if kk.sigma == 0.0 {
-        let r = finish_4dof(cam, *c, &kk, (phi_from_pose(&kk, start), start.t_mm), opts)?;
-        return Ok(Resection { mode: Mode::Soft, ..r });
-    }
-    let prior = Prior {
-        m_a: kk.m_a,
-        b1: kk.b1,
-        b2: kk.b2,
-        inv_sigma: 1.0 / kk.sigma,
-    };
-    finish_6dof(cam, *c, *start, opts, Some(prior))
-}
-
-/// Rotation taking `m_a` to `n_c` composed with a roll `φ` about `m_a` — the constrained
-/// rotation of the 4-DOF model, exposed for simulations and tests.
-pub fn constrained_rotation(m_a: &Vec3, n_c: &Vec3, phi_rad: f64) -> Option<Mat3> {
-    let r0 = rotation_between(m_a, n_c)?;
-    Some(r0 * exp_so3(&(m_a / norm3(m_a) * phi_rad)))
-}
-
 #[cfg(test)]
 mod tests {
     extern crate std;
 
+    use super::four_dof::FourDof;
+    use super::six_dof::SixDof;
     use super::*;
+    use crate::lm::Problem;
     use crate::rotation::from_euler_xyz;
+    use nalgebra::{SMatrix, Vector2};
     use std::vec::Vec;
 
     fn setup(n: usize) -> (Intrinsics, Vec<[f64; 3]>, Vec<[f64; 2]>, Pose) {

@@ -59,10 +59,7 @@ use crate::chessboard::{self, Board, ChessboardError, Corner, Detection};
 use crate::image::{ImageView, Pixel};
 use crate::math::{Vec3, all_finite, norm3, sqrt};
 use crate::pose::Pose;
-use crate::resection::{
-    Correspondences, MirrorConstraint, Mode, ResectError, ResectOptions, Resection, resect_4dof, resect_6dof,
-    resect_soft,
-};
+use crate::resection::{Correspondences, MirrorConstraint, Mode, ResectError, ResectOptions, Resection, Start, resect};
 use crate::spot::{Spot, SpotConfig, SpotError, find_spot};
 use crate::uncertainty::PoseCovariance;
 
@@ -1210,11 +1207,13 @@ impl<'s> Sequence<'s> {
             normal_camera: tilts.normal_camera,
             sigma_tilt_rad: tilts.sigma_used_rad,
         };
-        let r = match self.cfg.mode {
-            Mode::SixDof => resect_6dof(&self.cfg.camera, &c, &opts),
-            Mode::FourDof => resect_4dof(&self.cfg.camera, &c, &k, &opts),
-            Mode::Soft => resect_soft(&self.cfg.camera, &c, &k, &opts),
-        }
+        let r = resect(
+            &self.cfg.camera,
+            &c,
+            self.cfg.mode.estimator(k),
+            Start::ClosedForm,
+            &opts,
+        )
         .map_err(SequenceError::Resection)?;
         let m = Measurement {
             index: self.count,

@@ -46,7 +46,7 @@ use rayon::prelude::*;
 
 pub use config::{Level, SimConfig, Start, SweepParameter};
 pub use inputs::{Group, Model, Perturbation};
-pub use trial::{DOF_KEYS, OUTPUTS, Solver, output_index};
+pub use trial::{DOF_KEYS, OUTPUTS, output_index};
 
 /// Why a simulation could not be run. Every message is one line.
 #[derive(Debug, Clone, PartialEq)]

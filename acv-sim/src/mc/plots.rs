@@ -18,7 +18,8 @@ use plotters::style::FontStyle;
 use super::McError;
 use super::report::Report;
 use super::sweep::Sweep;
-use super::trial::{Solver, output_index};
+use super::trial::output_index;
+use acv_core::resection::Mode;
 
 static FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");
 static REGISTER: Once = Once::new();
@@ -74,12 +75,12 @@ pub fn plot_report(rep: &Report, dir: &Path) -> Result<Vec<PathBuf>, McError> {
     let mut written = Vec::new();
     save_both!(written, dir, "u_k2", (1400, 560), draw_u_k2, rep);
     save_both!(written, dir, "correlation_6dof", (1200, 580), draw_corr, rep);
-    for (s, solver) in Solver::ALL.iter().enumerate() {
+    for (s, solver) in Mode::ALL.iter().enumerate() {
         for (f, fk) in ["a", "b"].iter().enumerate() {
             save_both!(
                 written,
                 dir,
-                format!("hist_{}_{fk}", solver.key()),
+                format!("hist_{}_{fk}", solver.name()),
                 (1350, 760),
                 draw_hist,
                 rep,
@@ -151,7 +152,7 @@ fn draw_u_k2<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, rep: &Report) ->
             .axis_desc_style(("sans-serif", 16))
             .draw()
             .map_err(perr)?;
-        for (s, solver) in Solver::ALL.iter().enumerate() {
+        for (s, solver) in Mode::ALL.iter().enumerate() {
             let c = SOLVER_COLOURS[s];
             let bars = (0..6).map(|d| {
                 let x0 = d as f64 - 0.36 + 0.24 * s as f64;
@@ -161,7 +162,7 @@ fn draw_u_k2<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, rep: &Report) ->
             chart
                 .draw_series(bars)
                 .map_err(perr)?
-                .label(solver.key())
+                .label(solver.name())
                 .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 14, y + 6)], c.filled()));
             // GUM values as black ticks on the bars.
             let ticks = (0..6).map(|d| {
@@ -256,7 +257,7 @@ fn draw_hist<DB: DrawingBackend>(
 ) -> Result<(), McError> {
     let title = format!(
         "{} errors, frame {} ({} trials); line: GUM normal density",
-        Solver::ALL[s].key(),
+        Mode::ALL[s].name(),
         ["A", "B"][f],
         rep.mc.converged
     );

@@ -8,9 +8,10 @@ use super::budget::{McBudget, mc_budget};
 use super::config::{Level, SimConfig, Start};
 use super::gum::{GumResult, gum};
 use super::inputs::{Group, Model};
-use super::trial::{DOF_KEYS, Solver, output_index};
+use super::trial::{DOF_KEYS, output_index};
 use super::validate::{Validation, validate};
 use super::{McError, McResult, RunOptions, adaptive_options, correlation, monte_carlo};
+use acv_core::resection::Mode;
 
 /// What to run besides the config.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -146,8 +147,8 @@ impl Report {
         let mc = &self.mc;
         let per_solver = |f: &dyn Fn(usize) -> Value| {
             let mut m = Map::new();
-            for (s, solver) in Solver::ALL.iter().enumerate() {
-                m.insert(solver.key().into(), f(s));
+            for (s, solver) in Mode::ALL.iter().enumerate() {
+                m.insert(solver.name().into(), f(s));
             }
             Value::Object(m)
         };
@@ -306,8 +307,8 @@ impl Report {
                 let _ = write!(s, "{h:>21}");
             }
             let _ = writeln!(s);
-            for (si, solver) in Solver::ALL.iter().enumerate() {
-                let _ = write!(s, "{:<6}", solver.key());
+            for (si, solver) in Mode::ALL.iter().enumerate() {
+                let _ = write!(s, "{:<6}", solver.name());
                 for d in 0..6 {
                     let um = 2.0 * mc.stats[si][f].u[d];
                     let ug = 2.0 * self.gum.u(si, f, d);

@@ -11,39 +11,11 @@
 use acv_core::conventions::{ARCSEC_PER_RAD, UM_PER_MM};
 use acv_core::math::Vec3;
 use acv_core::pose::Pose;
-use acv_core::resection::{
-    Correspondences, MirrorConstraint, ResectError, ResectOptions, Resection, refine_4dof, refine_6dof, refine_soft,
-    resect_4dof, resect_6dof, resect_soft,
-};
+use acv_core::resection::{self, Correspondences, MirrorConstraint, Mode, ResectError, ResectOptions, Resection};
 use acv_core::rotation::log_so3;
 
 use super::config::Start;
 use super::inputs::{Model, Perturbation};
-
-/// The three estimators, in report order.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Solver {
-    /// Plain 6-DOF resection.
-    SixDof,
-    /// The paper's 4-DOF resection (tilt fixed by the autocollimator).
-    FourDof,
-    /// 6-DOF with the autocollimator as a weighted prior.
-    Soft,
-}
-
-impl Solver {
-    /// All three in report order.
-    pub const ALL: [Solver; 3] = [Solver::SixDof, Solver::FourDof, Solver::Soft];
-
-    /// Key in reports.
-    pub fn key(self) -> &'static str {
-        match self {
-            Solver::SixDof => "6dof",
-            Solver::FourDof => "4dof",
-            Solver::Soft => "soft",
-        }
-    }
-}
 
 /// Number of outputs per solver (frames A and B, six DOF each).
 pub const OUTPUTS_PER_SOLVER: usize = 12;
@@ -220,19 +192,11 @@ pub fn run_solvers(
         normal_camera: ac.normal_camera,
         sigma_tilt_rad: ac.sigma_tilt_rad,
     };
-    let start_pose = &model.pose;
-    match start {
-        Start::Nominal => [
-            refine_6dof(&cam, &c, start_pose, &opts),
-            refine_4dof(&cam, &c, &k, start_pose, &opts),
-            refine_soft(&cam, &c, &k, start_pose, &opts),
-        ],
-        Start::Scratch => [
-            resect_6dof(&cam, &c, &opts),
-            resect_4dof(&cam, &c, &k, &opts),
-            resect_soft(&cam, &c, &k, &opts),
-        ],
-    }
+    let start = match start {
+        Start::Nominal => resection::Start::From(model.pose),
+        Start::Scratch => resection::Start::ClosedForm,
+    };
+    Mode::ALL.map(|m| resection::resect(&cam, &c, m.estimator(k), start, &opts))
 }
 
 /// The point-level trial `trial`: draw the inputs of the `active` groups and solve.

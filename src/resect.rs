@@ -7,10 +7,9 @@
 
 use acv_core::camera::Intrinsics;
 use acv_core::conventions::ARCSEC_PER_RAD;
+use acv_core::fusion;
 use acv_core::math::Vec3;
-use acv_core::resection::{
-    Correspondences, Estimator, MirrorConstraint, ResectError, ResectOptions, Resection, Start, resect,
-};
+use acv_core::resection::{Correspondences, Estimator, ResectError, ResectOptions, Resection, Start, resect};
 use acv_core::uncertainty::{Cov6, correlation, standard_uncertainties};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
@@ -125,11 +124,11 @@ pub fn solve(case: &Case) -> Result<Resection, ResectCliError> {
     let estimator = match &case.constraint {
         None => Estimator::SixDof,
         Some(k) => {
-            let mc = MirrorConstraint {
-                normal_artefact: Vec3::from(k.mirror_normal_artefact),
-                normal_camera: Vec3::from(k.mirror_normal_camera),
-                sigma_tilt_rad: k.sigma_arcsec / ARCSEC_PER_RAD,
-            };
+            let mc = fusion::constraint(
+                Vec3::from(k.mirror_normal_artefact),
+                Vec3::from(k.mirror_normal_camera),
+                k.sigma_arcsec / ARCSEC_PER_RAD,
+            );
             match k.mode {
                 ConstraintMode::Hard => Estimator::FourDof(mc),
                 ConstraintMode::Soft => Estimator::Soft(mc),

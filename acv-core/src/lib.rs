@@ -24,9 +24,15 @@
 //! - [`spot`]: the autocollimation spot: detection, ML centre, its Cramér–Rao bound, tilts.
 //! - [`chessboard`]: chessboard corners: detection, labelling in the pinned board frame,
 //!   sub-pixel ML refinement and its Cramér–Rao bound.
-//! - [`resection`]: 6-DOF, 4-DOF (the paper's method) and soft-constrained space resection.
+//! - [`fusion`]: where the measured tilt enters the resection: tilts → [`resection::MirrorConstraint`]
+//!   (boresight, characterisation ⊕ statistics, interpolation in continuous mode).
+//! - [`resection`]: one entry point [`resection::resect`] for the 6-DOF, 4-DOF (the paper's
+//!   method) and soft-constrained estimators.
 //! - [`uncertainty`]: pose covariance in the two reporting frames, standard uncertainties,
 //!   correlation matrices.
+//! - [`time`]: [`time::Instant`] and [`time::Duration`] on the caller's monotonic clock.
+//! - [`sequence`]: the Sans-IO measurement sequence (autocollimation + photogrammetry frames).
+//! - [`relative`]: relative poses between measurements.
 #![no_std]
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
@@ -35,6 +41,7 @@ pub mod autocollimation;
 pub mod camera;
 pub mod chessboard;
 pub mod conventions;
+pub mod fusion;
 pub mod image;
 pub mod lm;
 pub mod math;
@@ -44,6 +51,7 @@ pub mod resection;
 pub mod rotation;
 pub mod sequence;
 pub mod spot;
+pub mod time;
 pub mod uncertainty;
 
 pub use nalgebra;

@@ -51,46 +51,19 @@
 //! }
 //! ```
 
-use nalgebra::Matrix2;
-
-use crate::autocollimation::{AutocollimationError, Autocollimator, normal_from_tilts};
+use crate::autocollimation::{AutocollimationError, Autocollimator};
 use crate::camera::Intrinsics;
 use crate::chessboard::{self, Board, ChessboardError, Corner, Detection};
+use crate::fusion::{self, TiltReading};
 use crate::image::{ImageView, Pixel};
-use crate::math::{Vec3, all_finite, norm3, sqrt};
+use crate::math::{Vec3, all_finite, norm3};
 use crate::pose::Pose;
-use crate::resection::{Correspondences, MirrorConstraint, Mode, ResectError, ResectOptions, Resection, Start, resect};
+use crate::resection::{Correspondences, Mode, ResectError, ResectOptions, Resection, Start, resect};
 use crate::spot::{Spot, SpotConfig, SpotError, find_spot};
 use crate::uncertainty::PoseCovariance;
 
-/// A point on the caller's monotonic clock, microseconds since an arbitrary origin. The machine
-/// only compares and adds instants; it never reads a clock. Frame timestamps must come from the
-/// same clock.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Default)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub struct Instant(u64);
-
-impl Instant {
-    /// The instant `us` microseconds after the clock's origin.
-    pub const fn from_micros(us: u64) -> Self {
-        Instant(us)
-    }
-
-    /// Microseconds since the clock's origin.
-    pub const fn as_micros(self) -> u64 {
-        self.0
-    }
-
-    /// `self + us` (saturating: a deadline far in the future stays in the future).
-    pub const fn add_micros(self, us: u64) -> Self {
-        Instant(self.0.saturating_add(us))
-    }
-
-    /// Microseconds from `earlier` to `self`, zero if `earlier` is later.
-    pub const fn micros_since(self, earlier: Instant) -> u64 {
-        self.0.saturating_sub(earlier.0)
-    }
-}
+pub use crate::fusion::Tilts;
+pub use crate::time::{Duration, Instant};
 
 /// The two optical channels of the instrument (one camera, two focus and LED states).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -480,28 +453,6 @@ pub struct UnexpectedInput;
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct LedFailure;
 
-/// The tilts used for a measurement.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Tilts {
-    /// Exact tilt about the channel's `+y`, rad (see [`crate::conventions`]).
-    pub theta_rad: f64,
-    /// Exact tilt about the channel's `-x`, rad.
-    pub psi_rad: f64,
-    /// Statistical standard uncertainty of `theta` from the spot centre(s), rad.
-    pub sigma_theta_rad: f64,
-    /// Statistical standard uncertainty of `psi`, rad.
-    pub sigma_psi_rad: f64,
-    /// Standard uncertainty per tilt given to the resection: the characterisation's
-    /// `sigma_tilt_rad` and the larger statistical one in quadrature, rad.
-    pub sigma_used_rad: f64,
-    /// Unit mirror normal in the camera frame (boresight applied).
-    pub normal_camera: Vec3,
-    /// The instant the tilts refer to (the photogrammetry frame's in continuous mode).
-    pub time: Instant,
-    /// True when interpolated between two autocollimation frames.
-    pub interpolated: bool,
-}
-
 /// One 6-DOF measurement.
 #[derive(Clone, Copy, Debug)]
 pub struct Measurement {
@@ -602,13 +553,10 @@ impl<const N: usize> CornerStore<N> {
     }
 }
 
-/// One autocollimation reading with its time.
+/// One autocollimation reading (tilts, covariance, time) with its spot.
 #[derive(Clone, Copy, Debug)]
 struct AcSample {
-    time: Instant,
-    theta: f64,
-    psi: f64,
-    cov: Matrix2<f64>,
+    reading: TiltReading,
     spot: Spot,
 }
 
@@ -1085,10 +1033,12 @@ impl<'s> Sequence<'s> {
             .mirror(&self.cfg.autocollimator)
             .map_err(SequenceError::Autocollimation)?;
         let sample = AcSample {
-            time: stamp,
-            theta: reading.theta_rad,
-            psi: reading.psi_rad,
-            cov: reading.tilt_covariance,
+            reading: TiltReading {
+                theta_rad: reading.theta_rad,
+                psi_rad: reading.psi_rad,
+                covariance: reading.tilt_covariance,
+                time: stamp,
+            },
             spot,
         };
         match self.cfg.run {
@@ -1098,8 +1048,12 @@ impl<'s> Sequence<'s> {
             }
             RunMode::Continuous => {
                 if let (Some(pg), Some(prev)) = (self.pg_pending.take(), self.ac_prev) {
-                    let tilts = self.interpolate(&prev, &sample, pg.time)?;
-                    self.measurement = Some(self.fuse(tilts, &sample.spot, pg, [prev.time, sample.time])?);
+                    let gap = Duration::from_micros(self.cfg.max_interpolation_gap_us);
+                    let at = fusion::interpolate(&prev.reading, &sample.reading, pg.time, gap)
+                        .map_err(|_| SequenceError::Interpolation)?;
+                    let tilts = self.tilts(&at, true);
+                    let ac_times = [prev.reading.time, sample.reading.time];
+                    self.measurement = Some(self.fuse(tilts, &sample.spot, pg, ac_times)?);
                 }
                 self.ac_prev = Some(sample);
                 self.start_led(Channel::Photogrammetry);
@@ -1142,8 +1096,8 @@ impl<'s> Sequence<'s> {
         match self.cfg.run {
             RunMode::Single => {
                 let ac = self.ac_prev.ok_or(SequenceError::Interpolation)?;
-                let tilts = self.tilts_of(&ac);
-                self.held = Some(self.fuse(tilts, &ac.spot, pg, [ac.time, ac.time])?);
+                let tilts = self.tilts(&ac.reading, false);
+                self.held = Some(self.fuse(tilts, &ac.spot, pg, [ac.reading.time, ac.reading.time])?);
                 self.end(Ending::Completed);
             }
             RunMode::Continuous => {
@@ -1154,42 +1108,9 @@ impl<'s> Sequence<'s> {
         Ok(())
     }
 
-    fn tilts_from(&self, theta: f64, psi: f64, cov: &Matrix2<f64>, time: Instant, interpolated: bool) -> Tilts {
-        let var = if cov[(0, 0)] > cov[(1, 1)] {
-            cov[(0, 0)]
-        } else {
-            cov[(1, 1)]
-        };
-        let var = if var.is_finite() && var > 0.0 { var } else { 0.0 };
-        let n_ch = normal_from_tilts(theta, psi);
-        Tilts {
-            theta_rad: theta,
-            psi_rad: psi,
-            sigma_theta_rad: sqrt(cov[(0, 0)].max(0.0)),
-            sigma_psi_rad: sqrt(cov[(1, 1)].max(0.0)),
-            sigma_used_rad: sqrt(self.cfg.sigma_tilt_rad * self.cfg.sigma_tilt_rad + var),
-            normal_camera: self.cfg.autocollimator.boresight * n_ch,
-            time,
-            interpolated,
-        }
-    }
-
-    fn tilts_of(&self, ac: &AcSample) -> Tilts {
-        self.tilts_from(ac.theta, ac.psi, &ac.cov, ac.time, false)
-    }
-
-    /// Tilts at `t` by linear interpolation between `a` and `b`; the statistical covariances
-    /// of the two independent readings combine with the weights squared.
-    fn interpolate(&self, a: &AcSample, b: &AcSample, t: Instant) -> Result<Tilts, SequenceError> {
-        let span = b.time.micros_since(a.time);
-        if b.time <= a.time || t < a.time || t > b.time || span > self.cfg.max_interpolation_gap_us {
-            return Err(SequenceError::Interpolation);
-        }
-        let w = t.micros_since(a.time) as f64 / span as f64;
-        let theta = a.theta + w * (b.theta - a.theta);
-        let psi = a.psi + w * (b.psi - a.psi);
-        let cov = a.cov * ((1.0 - w) * (1.0 - w)) + b.cov * (w * w);
-        Ok(self.tilts_from(theta, psi, &cov, t, true))
+    /// The tilts of `reading` through the configured channel and characterisation.
+    fn tilts(&self, reading: &TiltReading, interpolated: bool) -> Tilts {
+        Tilts::new(reading, &self.cfg.autocollimator, self.cfg.sigma_tilt_rad, interpolated)
     }
 
     fn fuse(
@@ -1202,11 +1123,7 @@ impl<'s> Sequence<'s> {
         let n = self.artefact.board.corners();
         let c = Correspondences::new(self.artefact.points_mm, &self.buf.pixels[..n]);
         let opts = ResectOptions::with_sigma(pg.sigma_px);
-        let k = MirrorConstraint {
-            normal_artefact: self.artefact.normal_artefact,
-            normal_camera: tilts.normal_camera,
-            sigma_tilt_rad: tilts.sigma_used_rad,
-        };
+        let k = tilts.constraint(self.artefact.normal_artefact);
         let r = resect(
             &self.cfg.camera,
             &c,
@@ -1233,13 +1150,6 @@ impl<'s> Sequence<'s> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn instants_saturate() {
-        let t = Instant::from_micros(u64::MAX - 1);
-        assert_eq!(t.add_micros(10).as_micros(), u64::MAX);
-        assert_eq!(Instant::from_micros(5).micros_since(Instant::from_micros(9)), 0);
-    }
 
     #[test]
     fn board_points_follow_the_pinned_frame() {

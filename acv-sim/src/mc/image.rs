@@ -8,10 +8,11 @@
 //! the characterisation error as a boresight the instrument does not know, and the calibration
 //! errors) with acv-sim's spot renderer (`[spot]` table: shape, flux, sensor), finds the spot
 //! with `acv_core::spot::find_spot` and reads the mirror with `Spot::mirror` through the
-//! **believed** channel, exactly as `acv_core::sequence` does: the normal is
-//! `boresight · normal_from_tilts(θ, ψ)` and the constraint's `sigma_tilt_rad` is
-//! `√(σ_char² + max(var θ, var ψ))` — the characterisation uncertainty the instrument is told
-//! (`Model::solver_sigma_tilt_rad`) and the spot's statistical one. The other input groups are
+//! **believed** channel, and turns the tilts into the constraint with `acv_core::fusion` (as
+//! `acv_core::sequence` does): the normal is `boresight · normal_from_tilts(θ, ψ)` and the
+//! constraint's `sigma_tilt_rad` is `√(σ_char² + max(var θ, var ψ))` — the characterisation
+//! uncertainty the instrument is told (`Model::solver_sigma_tilt_rad`) and the spot's
+//! statistical one. The other input groups are
 //! drawn as at the point level.
 //!
 //! Cost per trial (release, one core of the development machine): rendering a 2448×2048 frame
@@ -19,12 +20,13 @@
 //! is for small runs (tens to hundreds of trials) that check the point level's corner noise
 //! model; the pixel weight of the solvers is then the detector's own `rms_sigma_px`.
 
-use acv_core::autocollimation::{Autocollimator, normal_from_tilts};
+use acv_core::autocollimation::Autocollimator;
 use acv_core::chessboard::{Corner, detect, scratch_len};
+use acv_core::fusion::{TiltReading, Tilts};
 use acv_core::image::ImageView;
-use acv_core::math::Vec3;
 use acv_core::rotation::log_so3;
 use acv_core::spot::{Spot, SpotConfig, SpotModel, find_spot};
+use acv_core::time::Instant;
 
 use super::config::{ImageConfig, Start};
 use super::inputs::{Group, Model, Perturbation};
@@ -139,15 +141,17 @@ pub fn measure_spot(model: &Model, p: &Perturbation, seed: u64, trial: u64) -> O
     };
     let spot = find_spot(&view, &cfg).ok()?;
     let reading = spot.mirror(&model.channel).ok()?;
-    let cov = reading.tilt_covariance;
-    let var = cov[(0, 0)].max(cov[(1, 1)]);
-    let var = if var.is_finite() && var > 0.0 { var } else { 0.0 };
-    let sigma_char = model.solver_sigma_tilt_rad;
-    let n: Vec3 = model.channel.boresight * normal_from_tilts(reading.theta_rad, reading.psi_rad);
+    let tilt = TiltReading {
+        theta_rad: reading.theta_rad,
+        psi_rad: reading.psi_rad,
+        covariance: reading.tilt_covariance,
+        time: Instant::default(),
+    };
+    let tilts = Tilts::new(&tilt, &model.channel, model.solver_sigma_tilt_rad, false);
     Some(SpotReading {
         ac: AcInput {
-            normal_camera: n,
-            sigma_tilt_rad: (sigma_char * sigma_char + var).sqrt(),
+            normal_camera: tilts.normal_camera,
+            sigma_tilt_rad: tilts.sigma_used_rad,
         },
         spot,
         tilts_rad: [reading.theta_rad, reading.psi_rad],

@@ -9,9 +9,10 @@
 //! `tx, ty, tz, rx, ry, rz`.
 
 use acv_core::conventions::{ARCSEC_PER_RAD, UM_PER_MM};
+use acv_core::fusion;
 use acv_core::math::Vec3;
 use acv_core::pose::Pose;
-use acv_core::resection::{self, Correspondences, MirrorConstraint, Mode, ResectError, ResectOptions, Resection};
+use acv_core::resection::{self, Correspondences, Mode, ResectError, ResectOptions, Resection};
 use acv_core::rotation::log_so3;
 
 use super::config::Start;
@@ -187,11 +188,7 @@ pub fn run_solvers(
     let cam = model.believed_camera(p);
     let c = Correspondences::new(points, pixels);
     let opts = ResectOptions::with_sigma(sigma_px.unwrap_or(model.solver_sigma_px));
-    let k = MirrorConstraint {
-        normal_artefact: model.believed_mirror(p),
-        normal_camera: ac.normal_camera,
-        sigma_tilt_rad: ac.sigma_tilt_rad,
-    };
+    let k = fusion::constraint(model.believed_mirror(p), ac.normal_camera, ac.sigma_tilt_rad);
     let start = match start {
         Start::Nominal => resection::Start::From(model.pose),
         Start::Scratch => resection::Start::ClosedForm,

@@ -2,7 +2,7 @@
 //! frame, the README's main job.
 //!
 //! A thin loop: `system.toml` ([`acvision::config::SystemConfig`]) → the core's types → the
-//! Sans-IO sequence ([`acv_core::sequence::Sequence::measure_frames`]) → a report. The two files
+//! Sans-IO sequence ([`acv_core::sequence::measure_frames`]) → a report. The two files
 //! go through the very state machine the instrument runs (`acv_hal::Instrument` drives the
 //! same `Sequence` through the same `handle_frame` calls: spot → tilts → detection → fusion, the
 //! same error mapping); `measure_frames` answers the LED, focus and wait actions at once on a
@@ -304,8 +304,8 @@ fn run_sequence<P: acv_core::image::Pixel>(
     let mut scratch = vec![0.0f32; chessboard::scratch_len(pg.width(), pg.height())];
     let mut store = Box::<CornerStore<{ MAX_SIDE * MAX_SIDE }>>::default();
     let mut seq = Sequence::new(sc, artefact, store.buffers(&mut scratch)).map_err(MeasureError::SequenceConfig)?;
-    seq.measure_frames(Instant::from_micros(0), ac, pg)
-        .map_err(MeasureError::Sequence)
+    sequence::measure_frames(&mut seq, Instant::from_micros(0), ac, pg)
+        .map_err(|e| MeasureError::Sequence(e.sequence_error()))
 }
 
 /// The corner noise from the residuals of a fit: `σ² = Σ r² / dof`, with `Σ r² = 2N · rms²`

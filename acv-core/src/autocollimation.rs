@@ -47,6 +47,23 @@ pub enum AutocollimationError {
     OutOfRange,
 }
 
+impl core::fmt::Display for AutocollimationError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        use AutocollimationError::*;
+        f.write_str(match self {
+            NonFinite => "an autocollimation parameter or input is NaN or infinite",
+            NonPositiveFocal => "the autocollimation focal length must be > 0",
+            SingularCoupling => "the autocollimation coupling matrix is singular",
+            InvalidBoresight => "the boresight matrix is not a rotation",
+            ZeroNormal => "the mirror normal has zero length",
+            FacesAway => "the mirror normal faces away from the instrument",
+            OutOfRange => "the returned beam misses the lens (mirror tilt of 45° or more)",
+        })
+    }
+}
+
+impl core::error::Error for AutocollimationError {}
+
 /// Parameters of the autocollimation channel.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Autocollimator {

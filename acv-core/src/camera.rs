@@ -65,6 +65,19 @@ pub enum CameraError {
     UndistortFailed,
 }
 
+impl core::fmt::Display for CameraError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            CameraError::NonFinite => "a camera parameter or input is NaN or infinite",
+            CameraError::NonPositiveFocal => "a focal length is not > 0",
+            CameraError::BehindCamera => "the point is on or behind the camera",
+            CameraError::UndistortFailed => "the pixel lies outside the valid region of the distortion model",
+        })
+    }
+}
+
+impl core::error::Error for CameraError {}
+
 /// The pixel of a point and the Jacobians of the pixel with respect to the pose and the point.
 #[derive(Clone, Copy, Debug)]
 pub struct Projection {

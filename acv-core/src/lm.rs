@@ -130,6 +130,14 @@ impl Default for LmOptions {
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct InvalidState;
 
+impl core::fmt::Display for InvalidState {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("the problem cannot be evaluated at this state")
+    }
+}
+
+impl core::error::Error for InvalidState {}
+
 /// Streams residual blocks into the normal equations.
 #[derive(Clone, Copy, Debug)]
 pub struct Accumulator<const N: usize> {

@@ -65,6 +65,21 @@ pub enum RelativeError {
     GimbalLock,
 }
 
+impl core::fmt::Display for RelativeError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            RelativeError::NonFinite => "an input is NaN or infinite",
+            RelativeError::LengthMismatch => "the point lists differ in length",
+            RelativeError::TooFewPoints => "fewer than 3 points",
+            RelativeError::Degenerate => "the points are collinear or coincide",
+            RelativeError::InvalidSigma => "a standard uncertainty is not a positive finite number",
+            RelativeError::GimbalLock => "the rotation is at the Euler gimbal lock (|ry| = 90°)",
+        })
+    }
+}
+
+impl core::error::Error for RelativeError {}
+
 /// A relative transform `D = P0⁻¹ ∘ Pk` with its covariance.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Relative {

@@ -601,9 +601,7 @@ fn measure_frames_equals_the_driven_sequence() {
     let (_, ms, _) = drive(&mut seq, &frames, usize::MAX, Answer::Normal);
     let mut st = Store::new();
     let mut seq = st.sequence(config());
-    let m = seq
-        .measure_frames(Instant::from_micros(0), &view(&frames[0]), &view(&frames[1]))
-        .unwrap();
+    let m = measure_frames(&mut seq, Instant::from_micros(0), &view(&frames[0]), &view(&frames[1])).unwrap();
     assert_eq!(m.pose(), ms[0].pose());
     assert_eq!(m.tilts.theta_rad, ms[0].tilts.theta_rad);
     assert!(seq.is_finished());
@@ -611,9 +609,8 @@ fn measure_frames_equals_the_driven_sequence() {
     let mut seq = st.sequence(config());
     let dark = vec![100u16; W * H];
     assert_eq!(
-        seq.measure_frames(Instant::from_micros(0), &view(&dark), &view(&frames[1]))
-            .err(),
-        Some(SequenceError::NoSpot)
+        measure_frames(&mut seq, Instant::from_micros(0), &view(&dark), &view(&frames[1])).err(),
+        Some(OfflineError::Failed(SequenceError::NoSpot))
     );
     let mut cfg = config();
     cfg.run = RunMode::Continuous;
@@ -621,9 +618,8 @@ fn measure_frames_equals_the_driven_sequence() {
     let mut seq = st.sequence(cfg);
     // Continuous mode needs a third frame to bracket the board: none comes.
     assert_eq!(
-        seq.measure_frames(Instant::from_micros(0), &view(&frames[0]), &view(&frames[1]))
-            .err(),
-        Some(SequenceError::Stopped)
+        measure_frames(&mut seq, Instant::from_micros(0), &view(&frames[0]), &view(&frames[1])).err(),
+        Some(OfflineError::NoMeasurement)
     );
 }
 

@@ -18,7 +18,9 @@ use acv_core::image::ImageView;
 use acv_core::math::Vec3;
 use acv_core::nalgebra::Vector2;
 use acv_core::resection::{Correspondences, Estimator, MirrorConstraint, ResectOptions, Start, resect};
-use acv_core::sequence::{Artefact, CornerStore, Instant, Measurement, Sequence, SequenceConfig, board_points_mm};
+use acv_core::sequence::{
+    Artefact, CornerStore, Instant, Measurement, Sequence, SequenceConfig, board_points_mm, measure_frames,
+};
 use acv_core::spot::find_spot;
 use criterion::{Criterion, criterion_group, criterion_main};
 
@@ -40,8 +42,7 @@ fn measure(
     pg: &ImageView<'_, u16>,
 ) -> Measurement {
     let mut seq = Sequence::new(cfg, artefact, store.buffers(scratch)).expect("config");
-    seq.measure_frames(Instant::from_micros(0), ac, pg)
-        .expect("measurement")
+    measure_frames(&mut seq, Instant::from_micros(0), ac, pg).expect("measurement")
 }
 
 fn bench(c: &mut Criterion) {

@@ -17,7 +17,7 @@ use acv_core::chessboard::{self, Board, Corner};
 use acv_core::image::ImageView;
 use acv_core::math::Vec3;
 use acv_core::nalgebra::Vector2;
-use acv_core::sequence::{Artefact, CornerStore, Instant, Sequence, SequenceConfig, board_points_mm};
+use acv_core::sequence::{Artefact, CornerStore, Instant, Sequence, SequenceConfig, board_points_mm, measure_frames};
 
 fn main() {
     let mut args = std::env::args().skip(1);
@@ -53,8 +53,7 @@ fn main() {
         match stage.as_str() {
             "sequence" => {
                 let mut seq = Sequence::new(cfg, artefact, store.buffers(&mut scratch)).unwrap();
-                sink += seq
-                    .measure_frames(Instant::from_micros(0), &ac, &pg)
+                sink += measure_frames(&mut seq, Instant::from_micros(0), &ac, &pg)
                     .unwrap()
                     .pose()
                     .t_mm

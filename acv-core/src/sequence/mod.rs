@@ -62,8 +62,11 @@ use crate::resection::{Correspondences, Mode, ResectError, ResectOptions, Resect
 use crate::spot::{Spot, SpotConfig, SpotError, find_spot};
 use crate::uncertainty::PoseCovariance;
 
+mod offline;
+
 pub use crate::fusion::Tilts;
 pub use crate::time::{Duration, Instant};
+pub use offline::{OfflineError, measure_frames};
 
 /// The two optical channels of the instrument (one camera, two focus and LED states).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -442,16 +445,75 @@ impl core::fmt::Display for SequenceError {
 
 impl core::error::Error for SequenceError {}
 
+/// The part of the instrument a [`SequenceError`] comes from (in the spirit of
+/// embedded-hal's `ErrorKind`): what a caller branches on (retry the capture, re-aim the
+/// mirror, check the hardware) without matching every variant.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ErrorKind {
+    /// The autocollimation frame: no, lost, several or saturated spot, the spot finder, or a
+    /// spot that is no mirror normal.
+    Autocollimation,
+    /// The photogrammetry frame: no, ambiguous or partial board, the detector, its scratch.
+    Photogrammetry,
+    /// The fusion of the two: the tilt interpolation or the space resection.
+    Fusion,
+    /// The hardware: LED, focus or sensor fault, timeout, dropped or stale frame.
+    Hardware,
+    /// The caller stopped the sequence.
+    Stopped,
+}
+
+impl SequenceError {
+    /// Which part of the instrument failed.
+    pub const fn kind(&self) -> ErrorKind {
+        use SequenceError::*;
+        match self {
+            NoSpot | SpotLost | SeveralSpots { .. } | SpotSaturated { .. } | Spot(_) | Autocollimation(_) => {
+                ErrorKind::Autocollimation
+            }
+            BoardNotFound | BoardAmbiguous | BoardPartiallyVisible { .. } | Board(_) | ScratchTooSmall { .. } => {
+                ErrorKind::Photogrammetry
+            }
+            Resection(_) | Interpolation => ErrorKind::Fusion,
+            FocusNotSettled { .. }
+            | FocusFault { .. }
+            | FrameTimeout { .. }
+            | FrameDropped { .. }
+            | CaptureFault { .. }
+            | StaleFrame { .. }
+            | LedFault { .. } => ErrorKind::Hardware,
+            Stopped => ErrorKind::Stopped,
+        }
+    }
+}
+
 /// A `handle_*` call that does not answer the outstanding action (API misuse; the machine's
 /// state is unchanged).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct UnexpectedInput;
 
+impl core::fmt::Display for UnexpectedInput {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("the answer does not match the outstanding action")
+    }
+}
+
+impl core::error::Error for UnexpectedInput {}
+
 /// The LED driver reported that it could not switch the LED (answer to [`Action::Led`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct LedFailure;
+
+impl core::fmt::Display for LedFailure {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("the LED driver could not switch the LED")
+    }
+}
+
+impl core::error::Error for LedFailure {}
 
 /// One 6-DOF measurement.
 #[derive(Clone, Copy, Debug)]
@@ -591,6 +653,18 @@ enum Wait {
     },
 }
 
+/// Where the machine is in its life: every ending goes `Running → Ending → Finished`, the LED-off
+/// acknowledgement being the step from `Ending` to `Finished`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Phase {
+    /// Measuring.
+    Running,
+    /// The ending is decided; it is reported once the final LED-off is acknowledged.
+    Ending(Ending),
+    /// [`Event::Finished`] has been produced; nothing follows.
+    Finished,
+}
+
 /// The measurement sequence. See the [module documentation](self) for the protocol.
 #[derive(Debug)]
 pub struct Sequence<'s> {
@@ -599,9 +673,8 @@ pub struct Sequence<'s> {
     buf: Buffers<'s>,
     pending_action: Option<Action>,
     wait: Wait,
-    /// The ending, once decided; reported after the final LED acknowledgement.
-    ending: Option<Ending>,
-    finished: bool,
+    /// Running, ending (the final LED-off outstanding) or finished.
+    phase: Phase,
     measurement: Option<Measurement>,
     /// Single mode: the measurement, reported after the final LED-off.
     held: Option<Measurement>,
@@ -659,8 +732,7 @@ impl<'s> Sequence<'s> {
                 on: true,
                 next: Some(Channel::Autocollimation),
             },
-            ending: None,
-            finished: false,
+            phase: Phase::Running,
             measurement: None,
             held: None,
             end_event: None,
@@ -706,14 +778,14 @@ impl<'s> Sequence<'s> {
 
     /// True once [`Event::Finished`] has been produced.
     pub fn is_finished(&self) -> bool {
-        self.finished
+        matches!(self.phase, Phase::Finished)
     }
 
     /// End the sequence (continuous mode, or to abort): any outstanding action is abandoned, a
     /// frame handed in later is refused, and the LED is switched off before
     /// [`Ending::Stopped`] is reported. No effect once an ending is under way.
     pub fn stop(&mut self, _now: Instant) {
-        if self.ending.is_none() && !self.finished {
+        if self.phase == Phase::Running {
             self.end(Ending::Stopped);
         }
     }
@@ -721,21 +793,21 @@ impl<'s> Sequence<'s> {
     /// Answer to [`Action::Led`]: `Ok(())` once the LED output is set, `Err(LedFailure)` if the
     /// driver reported a fault.
     pub fn handle_led(&mut self, now: Instant, result: Result<(), LedFailure>) -> Result<(), UnexpectedInput> {
-        let Wait::Led { on, next } = self.wait else {
-            return Err(UnexpectedInput);
-        };
-        if self.pending_action.is_some() {
-            return Err(UnexpectedInput);
-        }
-        self.wait = Wait::Nothing;
+        let (on, next) = self.answer(|w| match w {
+            Wait::Led { on, next } => Some((on, next)),
+            _ => None,
+        })?;
         match (next, result) {
             (None, r) => {
                 // The final LED-off: report the ending (an LED fault only if nothing worse).
-                let mut ending = self.ending.take().unwrap_or(Ending::Stopped);
+                let mut ending = match self.phase {
+                    Phase::Ending(e) => e,
+                    Phase::Running | Phase::Finished => Ending::Stopped,
+                };
                 if r.is_err() && !matches!(ending, Ending::Failed(_)) {
                     ending = Ending::Failed(SequenceError::LedFault { on: false });
                 }
-                self.finished = true;
+                self.phase = Phase::Finished;
                 // Single mode: the measurement held back until the LED is off.
                 if let Some(m) = self.held.take() {
                     self.measurement = Some(m);
@@ -764,13 +836,10 @@ impl<'s> Sequence<'s> {
     /// Answer to [`Action::Focus`]: the actuator reports settled. Late (after `settle_by`) counts
     /// as not settled.
     pub fn handle_focus_settled(&mut self, now: Instant) -> Result<(), UnexpectedInput> {
-        let Wait::Focus { channel, deadline } = self.wait else {
-            return Err(UnexpectedInput);
-        };
-        if self.pending_action.is_some() {
-            return Err(UnexpectedInput);
-        }
-        self.wait = Wait::Nothing;
+        let (channel, deadline) = self.answer(|w| match w {
+            Wait::Focus { channel, deadline } => Some((channel, deadline)),
+            _ => None,
+        })?;
         if now > deadline {
             self.fail(SequenceError::FocusNotSettled {
                 target: channel.focus(),
@@ -783,13 +852,10 @@ impl<'s> Sequence<'s> {
 
     /// Answer to [`Action::Focus`]: the actuator reported a fault.
     pub fn handle_focus_error(&mut self, _now: Instant) -> Result<(), UnexpectedInput> {
-        let Wait::Focus { channel, .. } = self.wait else {
-            return Err(UnexpectedInput);
-        };
-        if self.pending_action.is_some() {
-            return Err(UnexpectedInput);
-        }
-        self.wait = Wait::Nothing;
+        let channel = self.answer(|w| match w {
+            Wait::Focus { channel, .. } => Some(channel),
+            _ => None,
+        })?;
         self.fail(SequenceError::FocusFault {
             target: channel.focus(),
         });
@@ -799,13 +865,10 @@ impl<'s> Sequence<'s> {
     /// Answer to [`Action::Capture`]: the sensor failed. `Dropped` is retried (with a new
     /// deadline) up to `max_dropped_frames` times.
     pub fn handle_capture_error(&mut self, now: Instant, failure: CaptureFailure) -> Result<(), UnexpectedInput> {
-        let Wait::Frame { channel, dropped, .. } = self.wait else {
-            return Err(UnexpectedInput);
-        };
-        if self.pending_action.is_some() {
-            return Err(UnexpectedInput);
-        }
-        self.wait = Wait::Nothing;
+        let (channel, dropped) = self.answer(|w| match w {
+            Wait::Frame { channel, dropped, .. } => Some((channel, dropped)),
+            _ => None,
+        })?;
         match failure {
             CaptureFailure::Timeout => self.fail(SequenceError::FrameTimeout { channel }),
             CaptureFailure::Fault => self.fail(SequenceError::CaptureFault { channel }),
@@ -858,19 +921,15 @@ impl<'s> Sequence<'s> {
         stamp: Instant,
         view: &ImageView<'_, P>,
     ) -> Result<(), UnexpectedInput> {
-        let Wait::Frame {
-            channel,
-            deadline,
-            earliest,
-            ..
-        } = self.wait
-        else {
-            return Err(UnexpectedInput);
-        };
-        if self.pending_action.is_some() {
-            return Err(UnexpectedInput);
-        }
-        self.wait = Wait::Nothing;
+        let (channel, deadline, earliest) = self.answer(|w| match w {
+            Wait::Frame {
+                channel,
+                deadline,
+                earliest,
+                ..
+            } => Some((channel, deadline, earliest)),
+            _ => None,
+        })?;
         if now > deadline {
             self.fail(SequenceError::FrameTimeout { channel });
             return Ok(());
@@ -889,75 +948,26 @@ impl<'s> Sequence<'s> {
         Ok(())
     }
 
-    /// Run a fresh single-mode sequence on two frames that were already taken with the right
-    /// LED and focus state (files, a recording): every LED, focus and wait action is answered
-    /// at once on a virtual clock starting at `start`, the first capture gets `ac`, the second
-    /// `pg`, each stamped at its request plus half its exposure. This is the whole of an
-    /// offline measurement (`acv measure --ac … --pg …`). A continuous-mode sequence is stopped
-    /// after its first measurement; a sequence already under way gives
-    /// [`SequenceError::Stopped`].
-    pub fn measure_frames<P: Pixel>(
-        &mut self,
-        start: Instant,
-        ac: &ImageView<'_, P>,
-        pg: &ImageView<'_, P>,
-    ) -> Result<Measurement, SequenceError> {
-        let mut now = start;
-        let mut captures = 0u32;
-        let mut result = None;
-        // Bounded: a single sequence takes 9 actions (plus retries, which never happen here).
-        for _ in 0..64 {
-            while let Some(ev) = self.poll_event() {
-                match ev {
-                    Event::Measurement(m) => {
-                        result = Some(m);
-                        self.stop(now);
-                    }
-                    Event::Finished(Ending::Failed(e)) => return Err(e),
-                    Event::Finished(_) => return result.ok_or(SequenceError::Stopped),
-                }
-            }
-            let answered = match self.poll_action() {
-                None => {
-                    self.stop(now);
-                    Ok(())
-                }
-                Some(Action::Led { .. }) => self.handle_led(now, Ok(())),
-                Some(Action::WaitUntil(t)) => {
-                    now = now.max(t);
-                    self.handle_timeout(now);
-                    Ok(())
-                }
-                Some(Action::Focus { .. }) => self.handle_focus_settled(now),
-                Some(Action::Capture { exposure_us, .. }) => {
-                    let stamp = now.add_micros(exposure_us as u64 / 2);
-                    now = now.add_micros(exposure_us as u64);
-                    captures += 1;
-                    match captures {
-                        1 => self.handle_frame(now, stamp, ac),
-                        2 => self.handle_frame(now, stamp, pg),
-                        _ => {
-                            self.stop(now);
-                            Ok(())
-                        }
-                    }
-                }
-            };
-            if answered.is_err() {
-                return Err(SequenceError::Stopped);
-            }
-        }
-        Err(SequenceError::Stopped)
-    }
-
     // --- internal transitions ------------------------------------------------------------
+
+    /// The one guard of every `handle_*` answer: the outstanding action must have been polled
+    /// and the machine must be waiting for this kind of answer (`accept` picks it out of the
+    /// wait state). Misuse leaves the state unchanged; an accepted answer clears the wait.
+    fn answer<T>(&mut self, accept: impl FnOnce(Wait) -> Option<T>) -> Result<T, UnexpectedInput> {
+        if self.pending_action.is_some() {
+            return Err(UnexpectedInput);
+        }
+        let t = accept(self.wait).ok_or(UnexpectedInput)?;
+        self.wait = Wait::Nothing;
+        Ok(t)
+    }
 
     fn fail(&mut self, e: SequenceError) {
         self.end(Ending::Failed(e));
     }
 
     fn end(&mut self, ending: Ending) {
-        self.ending = Some(ending);
+        self.phase = Phase::Ending(ending);
         self.pending_action = Some(Action::Led { on: false });
         self.wait = Wait::Led { on: false, next: None };
     }
@@ -1150,6 +1160,17 @@ impl<'s> Sequence<'s> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn error_kinds_name_the_failing_part() {
+        assert_eq!(SequenceError::SpotLost.kind(), ErrorKind::Autocollimation);
+        assert_eq!(SequenceError::BoardAmbiguous.kind(), ErrorKind::Photogrammetry);
+        assert_eq!(SequenceError::Interpolation.kind(), ErrorKind::Fusion);
+        assert_eq!(SequenceError::LedFault { on: false }.kind(), ErrorKind::Hardware);
+        assert_eq!(SequenceError::Stopped.kind(), ErrorKind::Stopped);
+        assert_eq!(OfflineError::NoMeasurement.kind(), ErrorKind::Stopped);
+        assert_eq!(OfflineError::NoMeasurement.sequence_error(), SequenceError::Stopped);
+    }
 
     #[test]
     fn board_points_follow_the_pinned_frame() {

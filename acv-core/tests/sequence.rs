@@ -208,9 +208,7 @@ fn drive(
                 Answer::FocusError => seq.handle_focus_error(now).unwrap(),
                 _ => seq.handle_focus_settled(now).unwrap(),
             },
-            Action::Capture {
-                deadline, exposure_us, ..
-            } => match ans {
+            Action::Capture { deadline, exposure, .. } => match ans {
                 Answer::CaptureTimeout => {
                     assert_eq!(seq.poll_timeout(), Some(deadline));
                     seq.handle_timeout(deadline);
@@ -220,7 +218,7 @@ fn drive(
                 _ => {
                     let stamp = match ans {
                         Answer::StaleFrame => now.as_micros() - 5000,
-                        _ => now.as_micros() + exposure_us as u64 / 2,
+                        _ => now.as_micros() + exposure.as_micros() / 2,
                     };
                     let arrive = match ans {
                         Answer::LateFrame => deadline.add_micros(1),
@@ -488,7 +486,7 @@ fn configuration_is_validated() {
     };
     let pts: &'static [[f64; 3]] = Box::leak(Box::new(st.points));
     let mut bad = config();
-    bad.capture_timeout_us = 0;
+    bad.capture_timeout = Duration::ZERO;
     assert_eq!(
         Sequence::new(bad, artefact(pts), st.corners.buffers(&mut st.scratch)).err(),
         Some(ConfigError::Timing)
@@ -630,7 +628,7 @@ fn continuous_mode_is_paced_to_the_period() {
     let frames = frames();
     let mut cfg = config();
     cfg.run = RunMode::Continuous;
-    cfg.period_us = 100_000;
+    cfg.period = Duration::from_micros(100_000);
     let mut st = Store::new();
     let mut seq = st.sequence(cfg);
     let (actions, ms, ending) = drive(&mut seq, &frames, 40, Answer::Stop);

@@ -4,7 +4,7 @@
 //! timestamps ([`crate::sensor::FrameInfo::timestamp`]) must be on the same clock. Waiting is
 //! `embedded_hal::delay::DelayNs`.
 
-use acv_core::sequence::Instant;
+use acv_core::time::Instant;
 
 /// A monotonic microsecond clock (a free-running timer, `CLOCK_MONOTONIC`). It never fails and
 /// never goes backwards.

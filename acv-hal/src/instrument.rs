@@ -164,9 +164,9 @@ where
                     }
                 }
             }
-            Action::Capture {
-                exposure_us, deadline, ..
-            } => {
+            Action::Capture { exposure, deadline, .. } => {
+                // The sequence checks that its exposures fit in `u32` µs.
+                let exposure_us = u32::try_from(exposure.as_micros()).unwrap_or(u32::MAX);
                 if let Err(e) = self.sensor.set_exposure_us(exposure_us) {
                     let _ = seq.handle_capture_error(self.clock.now(), failure(&e));
                     return;

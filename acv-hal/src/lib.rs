@@ -37,7 +37,7 @@ pub mod sensor;
 #[cfg(feature = "std")]
 pub mod doubles;
 
-pub use acv_core::sequence::Instant;
+pub use acv_core::time::{Duration, Instant};
 pub use clock::Monotonic;
 pub use focus::FocusActuator;
 pub use instrument::Instrument;

@@ -6,7 +6,7 @@
 //! frame's timestamp on the instrument's monotonic clock ([`crate::clock::Monotonic`]).
 
 use acv_core::image::Pixel;
-use acv_core::sequence::Instant;
+use acv_core::time::Instant;
 
 /// What went wrong, independent of the implementation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -8,6 +8,7 @@ use std::ops::ControlFlow;
 
 use acv_core::math::Vec3;
 use acv_core::sequence::{Channel, Ending, FocusTarget, RunMode, SequenceError};
+use acv_core::time::Duration;
 use acv_hal::doubles::SimClock;
 use acv_hal::doubles::fault::{FaultPlan, FocusFault, LedFault};
 use acv_hal::doubles::sim::{SimInstrument, SimSetup};
@@ -114,7 +115,7 @@ fn focus_that_never_settles() {
     let waited = sim.clock().instant().micros_since(t0);
     let cfg = config(&camera(4));
     assert!(
-        waited >= cfg.settle_timeout_us && waited < cfg.settle_timeout_us + 10_000,
+        waited >= cfg.settle_timeout.as_micros() && waited < cfg.settle_timeout.as_micros() + 10_000,
         "waited {waited} us"
     );
     assert!(sim.captures().is_empty());
@@ -270,7 +271,9 @@ fn ghost_gives_several_spots() {
 fn overexposed_spot_is_saturated() {
     let sim = sim_with(|_| {});
     let plan = FaultPlan::new();
-    let e = failed(ending_of(&sim, &plan, |c| c.exposure_ac_us *= 40));
+    let e = failed(ending_of(&sim, &plan, |c| {
+        c.exposure_ac = Duration::from_micros(c.exposure_ac.as_micros() * 40)
+    }));
     assert!(
         matches!(e, SequenceError::SpotSaturated { pixels } if pixels > 0),
         "{e:?}"
@@ -360,7 +363,7 @@ fn continuous_mode_interpolation_gap() {
     let sim = SimInstrument::new(setup(&cam, 5, [0.0; 3]), still(nominal_pose()), SimClock::new(0)).unwrap();
     let plan = FaultPlan::new();
     let mut cfg = continuous(&cam);
-    cfg.max_interpolation_gap_us = 10_000;
+    cfg.max_interpolation_gap = Duration::from_micros(10_000);
     let (ending, ms) = run(&sim, &plan, cfg, 100);
     assert_eq!(failed(ending), SequenceError::Interpolation);
     assert!(ms.is_empty());

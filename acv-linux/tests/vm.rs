@@ -588,7 +588,7 @@ fn instrument_runs_the_sequence_over_the_linux_parts() {
         Autocollimator::new(f_px, Vector2::new(cx, cy)),
         7.5 / 206_264.8,
     );
-    cfg.capture_timeout_us = 2_000_000;
+    cfg.capture_timeout = acv_core::time::Duration::from_micros(2_000_000);
     let mut scratch = vec![0.0f32; chessboard::scratch_len(W as usize, H as usize)];
     let mut corners = CornerStore::<54>::default();
     let artefact = Artefact {
@@ -633,13 +633,13 @@ fn instrument_runs_the_sequence_over_the_linux_parts() {
     let ending = inst.run(&mut seq, &mut frame, |_| std::ops::ControlFlow::Continue(()));
     assert_eq!(ending, Ending::Failed(SequenceError::NoSpot));
     assert_eq!(
-        inst.sensor.exposure_us(),
-        cfg.exposure_ac_us,
+        inst.sensor.exposure_us() as u64,
+        cfg.exposure_ac.as_micros(),
         "the autocollimation exposure was applied"
     );
     assert_eq!(
         inst.sensor.camera().controls().get(alpha.id).unwrap(),
-        (cfg.exposure_ac_us / 100) as i32
+        (cfg.exposure_ac.as_micros() / 100) as i32
     );
     assert!(frame.iter().all(|&p| p == 0), "the black frame was captured");
     assert!(!inst.led.is_set_high().unwrap());

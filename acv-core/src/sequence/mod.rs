@@ -20,8 +20,8 @@
 //! 3. After every `handle_*` call (and after [`Sequence::stop`]) the caller drains
 //!    [`Sequence::poll_event`]: [`Event::Measurement`]s and finally one [`Event::Finished`].
 //!
-//! Guarantees: every capture has a deadline (exposure plus `capture_timeout_us`) and every
-//! focus move a settle deadline (`settle_timeout_us`); a frame that arrives late, or whose
+//! Guarantees: every capture has a deadline (exposure plus `capture_timeout`) and every
+//! focus move a settle deadline (`settle_timeout`); a frame that arrives late, or whose
 //! timestamp says its exposure started before the capture was requested, is refused. **Every ending, failed or
 //! not, is preceded by an `Led { on: false }` action**, and [`Event::Finished`] is only reported
 //! once the caller has acknowledged it (if switching the LED off itself fails the ending still
@@ -42,7 +42,7 @@
 //!         Some(Action::Led { on }) => seq.handle_led(now(), set_led(on)),
 //!         Some(Action::Focus { target, settle_by }) => { move; poll is_settled until settle_by;
 //!             seq.handle_focus_settled(now()) or seq.handle_timeout(now()) }
-//!         Some(Action::Capture { exposure_us, deadline, .. }) => match capture() {
+//!         Some(Action::Capture { exposure, deadline, .. }) => match capture() {
 //!             Ok((stamp, view)) => seq.handle_frame(now(), stamp, &view),
 //!             Err(e) => seq.handle_capture_error(now(), e) },
 //!         Some(Action::WaitUntil(t)) => { sleep_until(t); seq.handle_timeout(now()) }
@@ -131,8 +131,9 @@ pub enum Action {
     Capture {
         /// Which channel the frame is for (LED and focus are already set).
         channel: Channel,
-        /// Exposure time, µs.
-        exposure_us: u32,
+        /// Exposure time (at most `u32::MAX` µs, checked by [`Sequence::new`], so that a
+        /// sensor taking `u32` microseconds can be given it).
+        exposure: Duration,
         /// The frame must have been handed over by then.
         deadline: Instant,
     },
@@ -213,24 +214,24 @@ pub struct SequenceConfig {
     pub sigma_px: Option<f64>,
     /// Spot finder settings.
     pub spot: SpotConfig,
-    /// Exposure of the autocollimation frame, µs.
-    pub exposure_ac_us: u32,
-    /// Exposure of the photogrammetry frame, µs.
-    pub exposure_pg_us: u32,
-    /// Time allowed for a frame beyond its exposure, µs (readout, transfer).
-    pub capture_timeout_us: u64,
-    /// Time allowed for a focus move to settle, µs.
-    pub settle_timeout_us: u64,
-    /// Wait after switching the LED before the next step, µs (rise and decay; 0: none).
-    pub led_settle_us: u64,
+    /// Exposure of the autocollimation frame (non-zero, at most `u32::MAX` µs).
+    pub exposure_ac: Duration,
+    /// Exposure of the photogrammetry frame (non-zero, at most `u32::MAX` µs).
+    pub exposure_pg: Duration,
+    /// Time allowed for a frame beyond its exposure (readout, transfer; non-zero).
+    pub capture_timeout: Duration,
+    /// Time allowed for a focus move to settle (non-zero).
+    pub settle_timeout: Duration,
+    /// Wait after switching the LED before the next step (rise and decay; zero: none).
+    pub led_settle: Duration,
     /// Dropped frames tolerated per capture before the sequence fails.
     pub max_dropped_frames: u8,
-    /// Continuous mode: least time between the starts of two autocollimation frames, µs
-    /// (0: as fast as the hardware goes).
-    pub period_us: u64,
-    /// Continuous mode: the bracketing autocollimation frames may be at most this far apart,
-    /// µs (linear interpolation over a longer gap is not trusted).
-    pub max_interpolation_gap_us: u64,
+    /// Continuous mode: least time between the starts of two autocollimation frames (zero: as
+    /// fast as the hardware goes).
+    pub period: Duration,
+    /// Continuous mode: the bracketing autocollimation frames may be at most this far apart
+    /// (linear interpolation over a longer gap is not trusted).
+    pub max_interpolation_gap: Duration,
 }
 
 impl SequenceConfig {
@@ -246,14 +247,14 @@ impl SequenceConfig {
             sigma_tilt_rad,
             sigma_px: None,
             spot: SpotConfig::default(),
-            exposure_ac_us: 1_000,
-            exposure_pg_us: 5_000,
-            capture_timeout_us: 100_000,
-            settle_timeout_us: 200_000,
-            led_settle_us: 1_000,
+            exposure_ac: Duration::from_millis(1),
+            exposure_pg: Duration::from_millis(5),
+            capture_timeout: Duration::from_millis(100),
+            settle_timeout: Duration::from_millis(200),
+            led_settle: Duration::from_millis(1),
             max_dropped_frames: 2,
-            period_us: 0,
-            max_interpolation_gap_us: 200_000,
+            period: Duration::ZERO,
+            max_interpolation_gap: Duration::from_millis(200),
         }
     }
 }
@@ -281,7 +282,7 @@ pub enum ConfigError {
     MirrorNormal,
     /// `sigma_tilt_rad` or `sigma_px` is negative, zero (`sigma_px`) or not finite.
     Sigma,
-    /// A timeout or an exposure is zero.
+    /// A timeout or an exposure is zero, or an exposure exceeds `u32::MAX` µs.
     Timing,
     /// The corner or pixel buffer holds fewer than `board.corners()` entries.
     BufferTooSmall {
@@ -395,7 +396,7 @@ pub enum SequenceError {
         on: bool,
     },
     /// Continuous mode: the photogrammetry timestamp is not between the bracketing
-    /// autocollimation timestamps, or these are more than `max_interpolation_gap_us` apart.
+    /// autocollimation timestamps, or these are more than `max_interpolation_gap` apart.
     Interpolation,
     /// The chessboard scratch buffer is too small for the frame.
     ScratchTooSmall {
@@ -713,10 +714,13 @@ impl<'s> Sequence<'s> {
         {
             return Err(ConfigError::Sigma);
         }
-        if cfg.exposure_ac_us == 0
-            || cfg.exposure_pg_us == 0
-            || cfg.capture_timeout_us == 0
-            || cfg.settle_timeout_us == 0
+        let max_exposure = Duration::from_micros(u32::MAX as u64);
+        if cfg.exposure_ac.is_zero()
+            || cfg.exposure_pg.is_zero()
+            || cfg.capture_timeout.is_zero()
+            || cfg.settle_timeout.is_zero()
+            || cfg.exposure_ac > max_exposure
+            || cfg.exposure_pg > max_exposure
         {
             return Err(ConfigError::Timing);
         }
@@ -821,8 +825,8 @@ impl<'s> Sequence<'s> {
                 if channel == Channel::Autocollimation {
                     self.cycle_start = Some(now);
                 }
-                if self.cfg.led_settle_us > 0 {
-                    let until = now.add_micros(self.cfg.led_settle_us);
+                if !self.cfg.led_settle.is_zero() {
+                    let until = now + self.cfg.led_settle;
                     self.pending_action = Some(Action::WaitUntil(until));
                     self.wait = Wait::LedSettle { until, channel };
                 } else {
@@ -981,7 +985,7 @@ impl<'s> Sequence<'s> {
     }
 
     fn start_focus(&mut self, now: Instant, channel: Channel) {
-        let settle_by = now.add_micros(self.cfg.settle_timeout_us);
+        let settle_by = now + self.cfg.settle_timeout;
         self.pending_action = Some(Action::Focus {
             target: channel.focus(),
             settle_by,
@@ -993,29 +997,29 @@ impl<'s> Sequence<'s> {
     }
 
     fn start_capture(&mut self, now: Instant, channel: Channel, dropped: u8) {
-        let exposure_us = match channel {
-            Channel::Autocollimation => self.cfg.exposure_ac_us,
-            Channel::Photogrammetry => self.cfg.exposure_pg_us,
+        let exposure = match channel {
+            Channel::Autocollimation => self.cfg.exposure_ac,
+            Channel::Photogrammetry => self.cfg.exposure_pg,
         };
-        let deadline = now.add_micros(exposure_us as u64 + self.cfg.capture_timeout_us);
+        let deadline = now + exposure.saturating_add(self.cfg.capture_timeout);
         self.pending_action = Some(Action::Capture {
             channel,
-            exposure_us,
+            exposure,
             deadline,
         });
         self.wait = Wait::Frame {
             channel,
             deadline,
-            earliest: now.add_micros(exposure_us as u64 / 2),
+            earliest: now + exposure.half(),
             dropped,
         };
     }
 
-    /// The next autocollimation frame, paced to `period_us`.
+    /// The next autocollimation frame, paced to `period`.
     fn next_ac(&mut self, now: Instant) {
-        let until = self.cycle_start.map(|s| s.add_micros(self.cfg.period_us));
+        let until = self.cycle_start.map(|s| s + self.cfg.period);
         match until {
-            Some(until) if self.cfg.period_us > 0 && until > now => {
+            Some(until) if !self.cfg.period.is_zero() && until > now => {
                 self.pending_action = Some(Action::WaitUntil(until));
                 self.wait = Wait::Pace {
                     until,
@@ -1058,7 +1062,7 @@ impl<'s> Sequence<'s> {
             }
             RunMode::Continuous => {
                 if let (Some(pg), Some(prev)) = (self.pg_pending.take(), self.ac_prev) {
-                    let gap = Duration::from_micros(self.cfg.max_interpolation_gap_us);
+                    let gap = self.cfg.max_interpolation_gap;
                     let at = fusion::interpolate(&prev.reading, &sample.reading, pg.time, gap)
                         .map_err(|_| SequenceError::Interpolation)?;
                     let tilts = self.tilts(&at, true);

@@ -94,9 +94,9 @@ pub fn measure_frames<P: Pixel>(
                 Ok(())
             }
             Some(Action::Focus { .. }) => seq.handle_focus_settled(now),
-            Some(Action::Capture { exposure_us, .. }) => {
-                let stamp = now.add_micros(exposure_us as u64 / 2);
-                now = now.add_micros(exposure_us as u64);
+            Some(Action::Capture { exposure, .. }) => {
+                let stamp = now + exposure.half();
+                now = now + exposure;
                 captures += 1;
                 match captures {
                     1 => seq.handle_frame(now, stamp, ac),

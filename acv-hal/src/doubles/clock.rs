@@ -1,7 +1,7 @@
 use std::cell::Cell;
 use std::rc::Rc;
 
-use acv_core::sequence::Instant;
+use acv_core::time::Instant;
 use embedded_hal::delay::DelayNs;
 
 use crate::clock::Monotonic;

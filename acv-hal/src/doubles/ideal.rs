@@ -3,7 +3,8 @@
 
 use std::convert::Infallible;
 
-use acv_core::sequence::{FocusTarget, Instant};
+use acv_core::sequence::FocusTarget;
+use acv_core::time::Instant;
 use embedded_hal::digital::{self, OutputPin};
 
 use super::SimClock;

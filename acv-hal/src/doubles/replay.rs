@@ -2,7 +2,7 @@
 
 use std::collections::VecDeque;
 
-use acv_core::sequence::Instant;
+use acv_core::time::Instant;
 
 use super::SimClock;
 use crate::sensor::{ErrorKind, ErrorType, FrameFormat, FrameInfo, ImageSensor};

@@ -60,7 +60,12 @@ pub fn setup(cam: &CameraSpec, seed: u64, boresight_err_rad: [f64; 3]) -> SimSet
     spot.autocollimator.boresight_rotation_vector_rad = boresight_err_rad;
     spot.spot_e = 100_000.0;
     let cfg = config(cam);
-    SimSetup::new(board, spot, cfg.exposure_ac_us, cfg.exposure_pg_us)
+    SimSetup::new(
+        board,
+        spot,
+        cfg.exposure_ac.as_micros() as u32,
+        cfg.exposure_pg.as_micros() as u32,
+    )
 }
 
 /// The configured instrument: ideal channel (focal = fx, zero at the centre), 4-DOF, single.

@@ -181,9 +181,11 @@ pub enum Level {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Start {
-    /// `refine_*` from the nominal pose (what a tracking instrument does; the fast path).
+    /// `resect` with `Start::From` the nominal pose (what a tracking instrument does; the fast
+    /// path).
     Nominal,
-    /// The full `resect_*` pipelines from scratch (homography/IPPE or the linear 4-DOF start).
+    /// `resect` with `Start::ClosedForm`: the full pipelines from scratch (homography/IPPE or the
+    /// linear 4-DOF start).
     Scratch,
 }
 

@@ -1,7 +1,7 @@
 //! The GUM uncertainty framework (JCGM 100, law of propagation of uncertainty) for the same
 //! measurement model as the Monte Carlo run: the sensitivity of every output to every input is
 //! the central difference of the **real estimators** (`trial::solve`, i.e. acv-core's
-//! `refine_*` / `resect_*`) with a step of one standard uncertainty of that input,
+//! `resection::resect`) with a step of one standard uncertainty of that input,
 //! `c_k = (y(x + u_k e_k) − y(x − u_k e_k)) / (2 u_k)`, and `Σ_y = Σ_k c_k c_kᵀ u_k²` (the inputs
 //! are independent). For a model linear over ±u_k the difference is exact; the estimators
 //! converge to about 1e-4 of their own noise, which bounds the error of each sensitivity.

@@ -3,6 +3,7 @@
 //! the autocollimator's uncertainty. A value whose geometry the instrument cannot see (corners
 //! outside the image) is reported with its reason instead of a number.
 
+use acv_core::resection::Mode;
 use serde_json::{Value, json};
 
 use super::config::{SimConfig, SweepParameter};
@@ -138,10 +139,15 @@ impl Sweep {
     /// ..}}, "gum_U_k2", "ratio_6dof_over_4dof": {"a": .., "b": ..}, "skipped"}]}}`.
     pub fn to_json(&self) -> Value {
         let frames = |u: &[[[f64; 6]; 2]; 3]| {
-            json!({
-                "a": {"6dof": dof_json(&u[0][0]), "4dof": dof_json(&u[1][0]), "soft": dof_json(&u[2][0])},
-                "b": {"6dof": dof_json(&u[0][1]), "4dof": dof_json(&u[1][1]), "soft": dof_json(&u[2][1])},
-            })
+            let frame = |f: usize| {
+                let by_mode = Mode::ALL.iter().enumerate();
+                Value::Object(
+                    by_mode
+                        .map(|(s, m)| (m.name().to_string(), dof_json(&u[s][f])))
+                        .collect(),
+                )
+            };
+            json!({"a": frame(0), "b": frame(1)})
         };
         let pts: Vec<Value> = self
             .points

@@ -5,21 +5,21 @@
 //! share one residual model (reprojection error through the full camera model, whitened by
 //! `sigma_px`), one file each:
 //!
-//! - [`six_dof`] ([`Estimator::SixDof`]) — classic resection, all six DOF free. Planar
+//! - `six_dof.rs` ([`Estimator::SixDof`]) — classic resection, all six DOF free. Planar
 //!   artefacts start from both IPPE solutions of the planar two-fold ambiguity; both are refined
 //!   and the worse one's cost is reported as the [`Resection::ambiguity_ratio`]. General point
 //!   sets start from the DLT.
-//! - [`four_dof`] ([`Estimator::FourDof`]) — the ACVISION method: the autocollimator measures
+//! - `four_dof.rs` ([`Estimator::FourDof`]) — the ACVISION method: the autocollimator measures
 //!   the mirror normal `n_c` in the camera frame, the artefact calibration gives it as `m_a` in
 //!   the artefact frame, so `R = R0 · Rot(m_a, φ)` with `R0 m_a = n_c`; only `φ` (the roll about
-//!   the mirror normal) and `t` are fitted. The linear start of [`init`] needs no planar
+//!   the mirror normal) and `t` are fitted. The linear start of `init.rs` needs no planar
 //!   disambiguation — the measured normal has already chosen the solution.
-//! - [`soft`] ([`Estimator::Soft`]) — all six DOF with a prior residual that pulls the predicted
+//! - `soft.rs` ([`Estimator::Soft`]) — all six DOF with a prior residual that pulls the predicted
 //!   normal `R m_a` towards `n_c`, weighted by the autocollimator's standard uncertainty; it
 //!   tends to the 4-DOF solution as that uncertainty goes to zero and to the 6-DOF one as it
 //!   grows.
 //!
-//! Every estimator reports the pose covariance ([`covariance`], see also
+//! Every estimator reports the pose covariance (`covariance.rs`, see also
 //! [`crate::uncertainty`]): `(JᵀJ)⁻¹` of the whitened problem, and for the 4-DOF solve also the
 //! part of the autocollimator's uncertainty that propagates through the fit, `S Σ_n Sᵀ` with
 //! `S = ∂pose/∂n_c` from the implicit-function theorem at the optimum. The measured tilt enters
@@ -190,7 +190,7 @@ impl Estimator {
 /// Where the iteration of [`resect`] starts.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Start {
-    /// From the closed-form starts ([`init`]: IPPE or DLT for 6-DOF, the linear 4-DOF start for
+    /// From the closed-form starts (`init.rs`: IPPE or DLT for 6-DOF, the linear 4-DOF start for
     /// the constrained estimators): a measurement from scratch.
     ClosedForm,
     /// From a given pose, no initialisation (tracking, benchmarks, Monte Carlo from the nominal

@@ -6,8 +6,8 @@
 //! with the [`Prior`].
 
 use super::{
-    Correspondences, MirrorConstraint, Mode, ResectError, ResectOptions, Resection, four_dof, init, six_dof,
-    validate_constrained,
+    Constraint, Correspondences, MirrorConstraint, Mode, ResectError, ResectOptions, Resection, four_dof, init,
+    six_dof, validate_constrained,
 };
 use crate::camera::Intrinsics;
 use crate::math::Vec3;
@@ -20,6 +20,18 @@ pub(super) struct Prior {
     pub(super) b1: Vec3,
     pub(super) b2: Vec3,
     pub(super) inv_sigma: f64,
+}
+
+impl Prior {
+    /// The prior of a prepared constraint with `sigma > 0`.
+    fn of(kk: &Constraint) -> Prior {
+        Prior {
+            m_a: kk.m_a,
+            b1: kk.b1,
+            b2: kk.b2,
+            inv_sigma: 1.0 / kk.sigma,
+        }
+    }
 }
 
 /// 6-DOF resection with a prior on the mirror normal weighted by `sigma_tilt_rad`, started from
@@ -40,12 +52,7 @@ pub(super) fn resect(
             ..hard
         });
     }
-    let prior = Prior {
-        m_a: kk.m_a,
-        b1: kk.b1,
-        b2: kk.b2,
-        inv_sigma: 1.0 / kk.sigma,
-    };
+    let prior = Prior::of(&kk);
     six_dof::finish(cam, *c, hard.pose, opts, Some(prior))
 }
 
@@ -65,11 +72,6 @@ pub(super) fn refine(
         let r = four_dof::finish(cam, *c, &kk, (four_dof::phi_from_pose(&kk, start), start.t_mm), opts)?;
         return Ok(Resection { mode: Mode::Soft, ..r });
     }
-    let prior = Prior {
-        m_a: kk.m_a,
-        b1: kk.b1,
-        b2: kk.b2,
-        inv_sigma: 1.0 / kk.sigma,
-    };
+    let prior = Prior::of(&kk);
     six_dof::finish(cam, *c, *start, opts, Some(prior))
 }

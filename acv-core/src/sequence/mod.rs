@@ -20,8 +20,8 @@
 //! 3. After every `handle_*` call (and after [`Sequence::stop`]) the caller drains
 //!    [`Sequence::poll_event`]: [`Event::Measurement`]s and finally one [`Event::Finished`].
 //!
-//! Guarantees: every capture has a deadline (exposure plus `capture_timeout_us`) and every
-//! focus move a settle deadline (`settle_timeout_us`); a frame that arrives late, or whose
+//! Guarantees: every capture has a deadline (exposure plus `capture_timeout`) and every
+//! focus move a settle deadline (`settle_timeout`); a frame that arrives late, or whose
 //! timestamp says its exposure started before the capture was requested, is refused. **Every ending, failed or
 //! not, is preceded by an `Led { on: false }` action**, and [`Event::Finished`] is only reported
 //! once the caller has acknowledged it (if switching the LED off itself fails the ending still
@@ -42,7 +42,7 @@
 //!         Some(Action::Led { on }) => seq.handle_led(now(), set_led(on)),
 //!         Some(Action::Focus { target, settle_by }) => { move; poll is_settled until settle_by;
 //!             seq.handle_focus_settled(now()) or seq.handle_timeout(now()) }
-//!         Some(Action::Capture { exposure_us, deadline, .. }) => match capture() {
+//!         Some(Action::Capture { exposure, deadline, .. }) => match capture() {
 //!             Ok((stamp, view)) => seq.handle_frame(now(), stamp, &view),
 //!             Err(e) => seq.handle_capture_error(now(), e) },
 //!         Some(Action::WaitUntil(t)) => { sleep_until(t); seq.handle_timeout(now()) }
@@ -51,49 +51,22 @@
 //! }
 //! ```
 
-use nalgebra::Matrix2;
-
-use crate::autocollimation::{AutocollimationError, Autocollimator, normal_from_tilts};
+use crate::autocollimation::{AutocollimationError, Autocollimator};
 use crate::camera::Intrinsics;
 use crate::chessboard::{self, Board, ChessboardError, Corner, Detection};
+use crate::fusion::{self, TiltReading};
 use crate::image::{ImageView, Pixel};
-use crate::math::{Vec3, all_finite, norm3, sqrt};
+use crate::math::{Vec3, all_finite, norm3};
 use crate::pose::Pose;
-use crate::resection::{
-    Correspondences, MirrorConstraint, Mode, ResectError, ResectOptions, Resection, resect_4dof, resect_6dof,
-    resect_soft,
-};
+use crate::resection::{Correspondences, Mode, ResectError, ResectOptions, Resection, Start, resect};
 use crate::spot::{Spot, SpotConfig, SpotError, find_spot};
 use crate::uncertainty::PoseCovariance;
 
-/// A point on the caller's monotonic clock, microseconds since an arbitrary origin. The machine
-/// only compares and adds instants; it never reads a clock. Frame timestamps must come from the
-/// same clock.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Default)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub struct Instant(u64);
+mod offline;
 
-impl Instant {
-    /// The instant `us` microseconds after the clock's origin.
-    pub const fn from_micros(us: u64) -> Self {
-        Instant(us)
-    }
-
-    /// Microseconds since the clock's origin.
-    pub const fn as_micros(self) -> u64 {
-        self.0
-    }
-
-    /// `self + us` (saturating: a deadline far in the future stays in the future).
-    pub const fn add_micros(self, us: u64) -> Self {
-        Instant(self.0.saturating_add(us))
-    }
-
-    /// Microseconds from `earlier` to `self`, zero if `earlier` is later.
-    pub const fn micros_since(self, earlier: Instant) -> u64 {
-        self.0.saturating_sub(earlier.0)
-    }
-}
+pub use crate::fusion::Tilts;
+pub use crate::time::{Duration, Instant};
+pub use offline::{OfflineError, measure_frames};
 
 /// The two optical channels of the instrument (one camera, two focus and LED states).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -158,8 +131,9 @@ pub enum Action {
     Capture {
         /// Which channel the frame is for (LED and focus are already set).
         channel: Channel,
-        /// Exposure time, µs.
-        exposure_us: u32,
+        /// Exposure time (at most `u32::MAX` µs, checked by [`Sequence::new`], so that a
+        /// sensor taking `u32` microseconds can be given it).
+        exposure: Duration,
         /// The frame must have been handed over by then.
         deadline: Instant,
     },
@@ -240,24 +214,24 @@ pub struct SequenceConfig {
     pub sigma_px: Option<f64>,
     /// Spot finder settings.
     pub spot: SpotConfig,
-    /// Exposure of the autocollimation frame, µs.
-    pub exposure_ac_us: u32,
-    /// Exposure of the photogrammetry frame, µs.
-    pub exposure_pg_us: u32,
-    /// Time allowed for a frame beyond its exposure, µs (readout, transfer).
-    pub capture_timeout_us: u64,
-    /// Time allowed for a focus move to settle, µs.
-    pub settle_timeout_us: u64,
-    /// Wait after switching the LED before the next step, µs (rise and decay; 0: none).
-    pub led_settle_us: u64,
+    /// Exposure of the autocollimation frame (non-zero, at most `u32::MAX` µs).
+    pub exposure_ac: Duration,
+    /// Exposure of the photogrammetry frame (non-zero, at most `u32::MAX` µs).
+    pub exposure_pg: Duration,
+    /// Time allowed for a frame beyond its exposure (readout, transfer; non-zero).
+    pub capture_timeout: Duration,
+    /// Time allowed for a focus move to settle (non-zero).
+    pub settle_timeout: Duration,
+    /// Wait after switching the LED before the next step (rise and decay; zero: none).
+    pub led_settle: Duration,
     /// Dropped frames tolerated per capture before the sequence fails.
     pub max_dropped_frames: u8,
-    /// Continuous mode: least time between the starts of two autocollimation frames, µs
-    /// (0: as fast as the hardware goes).
-    pub period_us: u64,
-    /// Continuous mode: the bracketing autocollimation frames may be at most this far apart,
-    /// µs (linear interpolation over a longer gap is not trusted).
-    pub max_interpolation_gap_us: u64,
+    /// Continuous mode: least time between the starts of two autocollimation frames (zero: as
+    /// fast as the hardware goes).
+    pub period: Duration,
+    /// Continuous mode: the bracketing autocollimation frames may be at most this far apart
+    /// (linear interpolation over a longer gap is not trusted).
+    pub max_interpolation_gap: Duration,
 }
 
 impl SequenceConfig {
@@ -273,14 +247,14 @@ impl SequenceConfig {
             sigma_tilt_rad,
             sigma_px: None,
             spot: SpotConfig::default(),
-            exposure_ac_us: 1_000,
-            exposure_pg_us: 5_000,
-            capture_timeout_us: 100_000,
-            settle_timeout_us: 200_000,
-            led_settle_us: 1_000,
+            exposure_ac: Duration::from_millis(1),
+            exposure_pg: Duration::from_millis(5),
+            capture_timeout: Duration::from_millis(100),
+            settle_timeout: Duration::from_millis(200),
+            led_settle: Duration::from_millis(1),
             max_dropped_frames: 2,
-            period_us: 0,
-            max_interpolation_gap_us: 200_000,
+            period: Duration::ZERO,
+            max_interpolation_gap: Duration::from_millis(200),
         }
     }
 }
@@ -308,7 +282,7 @@ pub enum ConfigError {
     MirrorNormal,
     /// `sigma_tilt_rad` or `sigma_px` is negative, zero (`sigma_px`) or not finite.
     Sigma,
-    /// A timeout or an exposure is zero.
+    /// A timeout or an exposure is zero, or an exposure exceeds `u32::MAX` µs.
     Timing,
     /// The corner or pixel buffer holds fewer than `board.corners()` entries.
     BufferTooSmall {
@@ -422,7 +396,7 @@ pub enum SequenceError {
         on: bool,
     },
     /// Continuous mode: the photogrammetry timestamp is not between the bracketing
-    /// autocollimation timestamps, or these are more than `max_interpolation_gap_us` apart.
+    /// autocollimation timestamps, or these are more than `max_interpolation_gap` apart.
     Interpolation,
     /// The chessboard scratch buffer is too small for the frame.
     ScratchTooSmall {
@@ -472,38 +446,75 @@ impl core::fmt::Display for SequenceError {
 
 impl core::error::Error for SequenceError {}
 
+/// The part of the instrument a [`SequenceError`] comes from (in the spirit of
+/// embedded-hal's `ErrorKind`): what a caller branches on (retry the capture, re-aim the
+/// mirror, check the hardware) without matching every variant.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ErrorKind {
+    /// The autocollimation frame: no, lost, several or saturated spot, the spot finder, or a
+    /// spot that is no mirror normal.
+    Autocollimation,
+    /// The photogrammetry frame: no, ambiguous or partial board, the detector, its scratch.
+    Photogrammetry,
+    /// The fusion of the two: the tilt interpolation or the space resection.
+    Fusion,
+    /// The hardware: LED, focus or sensor fault, timeout, dropped or stale frame.
+    Hardware,
+    /// The caller stopped the sequence.
+    Stopped,
+}
+
+impl SequenceError {
+    /// Which part of the instrument failed.
+    pub const fn kind(&self) -> ErrorKind {
+        use SequenceError::*;
+        match self {
+            NoSpot | SpotLost | SeveralSpots { .. } | SpotSaturated { .. } | Spot(_) | Autocollimation(_) => {
+                ErrorKind::Autocollimation
+            }
+            BoardNotFound | BoardAmbiguous | BoardPartiallyVisible { .. } | Board(_) | ScratchTooSmall { .. } => {
+                ErrorKind::Photogrammetry
+            }
+            Resection(_) | Interpolation => ErrorKind::Fusion,
+            FocusNotSettled { .. }
+            | FocusFault { .. }
+            | FrameTimeout { .. }
+            | FrameDropped { .. }
+            | CaptureFault { .. }
+            | StaleFrame { .. }
+            | LedFault { .. } => ErrorKind::Hardware,
+            Stopped => ErrorKind::Stopped,
+        }
+    }
+}
+
 /// A `handle_*` call that does not answer the outstanding action (API misuse; the machine's
 /// state is unchanged).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct UnexpectedInput;
 
+impl core::fmt::Display for UnexpectedInput {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("the answer does not match the outstanding action")
+    }
+}
+
+impl core::error::Error for UnexpectedInput {}
+
 /// The LED driver reported that it could not switch the LED (answer to [`Action::Led`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct LedFailure;
 
-/// The tilts used for a measurement.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Tilts {
-    /// Exact tilt about the channel's `+y`, rad (see [`crate::conventions`]).
-    pub theta_rad: f64,
-    /// Exact tilt about the channel's `-x`, rad.
-    pub psi_rad: f64,
-    /// Statistical standard uncertainty of `theta` from the spot centre(s), rad.
-    pub sigma_theta_rad: f64,
-    /// Statistical standard uncertainty of `psi`, rad.
-    pub sigma_psi_rad: f64,
-    /// Standard uncertainty per tilt given to the resection: the characterisation's
-    /// `sigma_tilt_rad` and the larger statistical one in quadrature, rad.
-    pub sigma_used_rad: f64,
-    /// Unit mirror normal in the camera frame (boresight applied).
-    pub normal_camera: Vec3,
-    /// The instant the tilts refer to (the photogrammetry frame's in continuous mode).
-    pub time: Instant,
-    /// True when interpolated between two autocollimation frames.
-    pub interpolated: bool,
+impl core::fmt::Display for LedFailure {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("the LED driver could not switch the LED")
+    }
 }
+
+impl core::error::Error for LedFailure {}
 
 /// One 6-DOF measurement.
 #[derive(Clone, Copy, Debug)]
@@ -605,13 +616,10 @@ impl<const N: usize> CornerStore<N> {
     }
 }
 
-/// One autocollimation reading with its time.
+/// One autocollimation reading (tilts, covariance, time) with its spot.
 #[derive(Clone, Copy, Debug)]
 struct AcSample {
-    time: Instant,
-    theta: f64,
-    psi: f64,
-    cov: Matrix2<f64>,
+    reading: TiltReading,
     spot: Spot,
 }
 
@@ -646,6 +654,18 @@ enum Wait {
     },
 }
 
+/// Where the machine is in its life: every ending goes `Running → Ending → Finished`, the LED-off
+/// acknowledgement being the step from `Ending` to `Finished`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Phase {
+    /// Measuring.
+    Running,
+    /// The ending is decided; it is reported once the final LED-off is acknowledged.
+    Ending(Ending),
+    /// [`Event::Finished`] has been produced; nothing follows.
+    Finished,
+}
+
 /// The measurement sequence. See the [module documentation](self) for the protocol.
 #[derive(Debug)]
 pub struct Sequence<'s> {
@@ -654,9 +674,8 @@ pub struct Sequence<'s> {
     buf: Buffers<'s>,
     pending_action: Option<Action>,
     wait: Wait,
-    /// The ending, once decided; reported after the final LED acknowledgement.
-    ending: Option<Ending>,
-    finished: bool,
+    /// Running, ending (the final LED-off outstanding) or finished.
+    phase: Phase,
     measurement: Option<Measurement>,
     /// Single mode: the measurement, reported after the final LED-off.
     held: Option<Measurement>,
@@ -695,10 +714,13 @@ impl<'s> Sequence<'s> {
         {
             return Err(ConfigError::Sigma);
         }
-        if cfg.exposure_ac_us == 0
-            || cfg.exposure_pg_us == 0
-            || cfg.capture_timeout_us == 0
-            || cfg.settle_timeout_us == 0
+        let max_exposure = Duration::from_micros(u32::MAX as u64);
+        if cfg.exposure_ac.is_zero()
+            || cfg.exposure_pg.is_zero()
+            || cfg.capture_timeout.is_zero()
+            || cfg.settle_timeout.is_zero()
+            || cfg.exposure_ac > max_exposure
+            || cfg.exposure_pg > max_exposure
         {
             return Err(ConfigError::Timing);
         }
@@ -714,8 +736,7 @@ impl<'s> Sequence<'s> {
                 on: true,
                 next: Some(Channel::Autocollimation),
             },
-            ending: None,
-            finished: false,
+            phase: Phase::Running,
             measurement: None,
             held: None,
             end_event: None,
@@ -761,14 +782,14 @@ impl<'s> Sequence<'s> {
 
     /// True once [`Event::Finished`] has been produced.
     pub fn is_finished(&self) -> bool {
-        self.finished
+        matches!(self.phase, Phase::Finished)
     }
 
     /// End the sequence (continuous mode, or to abort): any outstanding action is abandoned, a
     /// frame handed in later is refused, and the LED is switched off before
     /// [`Ending::Stopped`] is reported. No effect once an ending is under way.
     pub fn stop(&mut self, _now: Instant) {
-        if self.ending.is_none() && !self.finished {
+        if self.phase == Phase::Running {
             self.end(Ending::Stopped);
         }
     }
@@ -776,21 +797,21 @@ impl<'s> Sequence<'s> {
     /// Answer to [`Action::Led`]: `Ok(())` once the LED output is set, `Err(LedFailure)` if the
     /// driver reported a fault.
     pub fn handle_led(&mut self, now: Instant, result: Result<(), LedFailure>) -> Result<(), UnexpectedInput> {
-        let Wait::Led { on, next } = self.wait else {
-            return Err(UnexpectedInput);
-        };
-        if self.pending_action.is_some() {
-            return Err(UnexpectedInput);
-        }
-        self.wait = Wait::Nothing;
+        let (on, next) = self.answer(|w| match w {
+            Wait::Led { on, next } => Some((on, next)),
+            _ => None,
+        })?;
         match (next, result) {
             (None, r) => {
                 // The final LED-off: report the ending (an LED fault only if nothing worse).
-                let mut ending = self.ending.take().unwrap_or(Ending::Stopped);
+                let mut ending = match self.phase {
+                    Phase::Ending(e) => e,
+                    Phase::Running | Phase::Finished => Ending::Stopped,
+                };
                 if r.is_err() && !matches!(ending, Ending::Failed(_)) {
                     ending = Ending::Failed(SequenceError::LedFault { on: false });
                 }
-                self.finished = true;
+                self.phase = Phase::Finished;
                 // Single mode: the measurement held back until the LED is off.
                 if let Some(m) = self.held.take() {
                     self.measurement = Some(m);
@@ -804,8 +825,8 @@ impl<'s> Sequence<'s> {
                 if channel == Channel::Autocollimation {
                     self.cycle_start = Some(now);
                 }
-                if self.cfg.led_settle_us > 0 {
-                    let until = now.add_micros(self.cfg.led_settle_us);
+                if !self.cfg.led_settle.is_zero() {
+                    let until = now + self.cfg.led_settle;
                     self.pending_action = Some(Action::WaitUntil(until));
                     self.wait = Wait::LedSettle { until, channel };
                 } else {
@@ -819,13 +840,10 @@ impl<'s> Sequence<'s> {
     /// Answer to [`Action::Focus`]: the actuator reports settled. Late (after `settle_by`) counts
     /// as not settled.
     pub fn handle_focus_settled(&mut self, now: Instant) -> Result<(), UnexpectedInput> {
-        let Wait::Focus { channel, deadline } = self.wait else {
-            return Err(UnexpectedInput);
-        };
-        if self.pending_action.is_some() {
-            return Err(UnexpectedInput);
-        }
-        self.wait = Wait::Nothing;
+        let (channel, deadline) = self.answer(|w| match w {
+            Wait::Focus { channel, deadline } => Some((channel, deadline)),
+            _ => None,
+        })?;
         if now > deadline {
             self.fail(SequenceError::FocusNotSettled {
                 target: channel.focus(),
@@ -838,13 +856,10 @@ impl<'s> Sequence<'s> {
 
     /// Answer to [`Action::Focus`]: the actuator reported a fault.
     pub fn handle_focus_error(&mut self, _now: Instant) -> Result<(), UnexpectedInput> {
-        let Wait::Focus { channel, .. } = self.wait else {
-            return Err(UnexpectedInput);
-        };
-        if self.pending_action.is_some() {
-            return Err(UnexpectedInput);
-        }
-        self.wait = Wait::Nothing;
+        let channel = self.answer(|w| match w {
+            Wait::Focus { channel, .. } => Some(channel),
+            _ => None,
+        })?;
         self.fail(SequenceError::FocusFault {
             target: channel.focus(),
         });
@@ -854,13 +869,10 @@ impl<'s> Sequence<'s> {
     /// Answer to [`Action::Capture`]: the sensor failed. `Dropped` is retried (with a new
     /// deadline) up to `max_dropped_frames` times.
     pub fn handle_capture_error(&mut self, now: Instant, failure: CaptureFailure) -> Result<(), UnexpectedInput> {
-        let Wait::Frame { channel, dropped, .. } = self.wait else {
-            return Err(UnexpectedInput);
-        };
-        if self.pending_action.is_some() {
-            return Err(UnexpectedInput);
-        }
-        self.wait = Wait::Nothing;
+        let (channel, dropped) = self.answer(|w| match w {
+            Wait::Frame { channel, dropped, .. } => Some((channel, dropped)),
+            _ => None,
+        })?;
         match failure {
             CaptureFailure::Timeout => self.fail(SequenceError::FrameTimeout { channel }),
             CaptureFailure::Fault => self.fail(SequenceError::CaptureFault { channel }),
@@ -913,19 +925,15 @@ impl<'s> Sequence<'s> {
         stamp: Instant,
         view: &ImageView<'_, P>,
     ) -> Result<(), UnexpectedInput> {
-        let Wait::Frame {
-            channel,
-            deadline,
-            earliest,
-            ..
-        } = self.wait
-        else {
-            return Err(UnexpectedInput);
-        };
-        if self.pending_action.is_some() {
-            return Err(UnexpectedInput);
-        }
-        self.wait = Wait::Nothing;
+        let (channel, deadline, earliest) = self.answer(|w| match w {
+            Wait::Frame {
+                channel,
+                deadline,
+                earliest,
+                ..
+            } => Some((channel, deadline, earliest)),
+            _ => None,
+        })?;
         if now > deadline {
             self.fail(SequenceError::FrameTimeout { channel });
             return Ok(());
@@ -944,75 +952,26 @@ impl<'s> Sequence<'s> {
         Ok(())
     }
 
-    /// Run a fresh single-mode sequence on two frames that were already taken with the right
-    /// LED and focus state (files, a recording): every LED, focus and wait action is answered
-    /// at once on a virtual clock starting at `start`, the first capture gets `ac`, the second
-    /// `pg`, each stamped at its request plus half its exposure. This is the whole of an
-    /// offline measurement (`acv measure --ac … --pg …`). A continuous-mode sequence is stopped
-    /// after its first measurement; a sequence already under way gives
-    /// [`SequenceError::Stopped`].
-    pub fn measure_frames<P: Pixel>(
-        &mut self,
-        start: Instant,
-        ac: &ImageView<'_, P>,
-        pg: &ImageView<'_, P>,
-    ) -> Result<Measurement, SequenceError> {
-        let mut now = start;
-        let mut captures = 0u32;
-        let mut result = None;
-        // Bounded: a single sequence takes 9 actions (plus retries, which never happen here).
-        for _ in 0..64 {
-            while let Some(ev) = self.poll_event() {
-                match ev {
-                    Event::Measurement(m) => {
-                        result = Some(m);
-                        self.stop(now);
-                    }
-                    Event::Finished(Ending::Failed(e)) => return Err(e),
-                    Event::Finished(_) => return result.ok_or(SequenceError::Stopped),
-                }
-            }
-            let answered = match self.poll_action() {
-                None => {
-                    self.stop(now);
-                    Ok(())
-                }
-                Some(Action::Led { .. }) => self.handle_led(now, Ok(())),
-                Some(Action::WaitUntil(t)) => {
-                    now = now.max(t);
-                    self.handle_timeout(now);
-                    Ok(())
-                }
-                Some(Action::Focus { .. }) => self.handle_focus_settled(now),
-                Some(Action::Capture { exposure_us, .. }) => {
-                    let stamp = now.add_micros(exposure_us as u64 / 2);
-                    now = now.add_micros(exposure_us as u64);
-                    captures += 1;
-                    match captures {
-                        1 => self.handle_frame(now, stamp, ac),
-                        2 => self.handle_frame(now, stamp, pg),
-                        _ => {
-                            self.stop(now);
-                            Ok(())
-                        }
-                    }
-                }
-            };
-            if answered.is_err() {
-                return Err(SequenceError::Stopped);
-            }
-        }
-        Err(SequenceError::Stopped)
-    }
-
     // --- internal transitions ------------------------------------------------------------
+
+    /// The one guard of every `handle_*` answer: the outstanding action must have been polled
+    /// and the machine must be waiting for this kind of answer (`accept` picks it out of the
+    /// wait state). Misuse leaves the state unchanged; an accepted answer clears the wait.
+    fn answer<T>(&mut self, accept: impl FnOnce(Wait) -> Option<T>) -> Result<T, UnexpectedInput> {
+        if self.pending_action.is_some() {
+            return Err(UnexpectedInput);
+        }
+        let t = accept(self.wait).ok_or(UnexpectedInput)?;
+        self.wait = Wait::Nothing;
+        Ok(t)
+    }
 
     fn fail(&mut self, e: SequenceError) {
         self.end(Ending::Failed(e));
     }
 
     fn end(&mut self, ending: Ending) {
-        self.ending = Some(ending);
+        self.phase = Phase::Ending(ending);
         self.pending_action = Some(Action::Led { on: false });
         self.wait = Wait::Led { on: false, next: None };
     }
@@ -1026,7 +985,7 @@ impl<'s> Sequence<'s> {
     }
 
     fn start_focus(&mut self, now: Instant, channel: Channel) {
-        let settle_by = now.add_micros(self.cfg.settle_timeout_us);
+        let settle_by = now + self.cfg.settle_timeout;
         self.pending_action = Some(Action::Focus {
             target: channel.focus(),
             settle_by,
@@ -1038,29 +997,29 @@ impl<'s> Sequence<'s> {
     }
 
     fn start_capture(&mut self, now: Instant, channel: Channel, dropped: u8) {
-        let exposure_us = match channel {
-            Channel::Autocollimation => self.cfg.exposure_ac_us,
-            Channel::Photogrammetry => self.cfg.exposure_pg_us,
+        let exposure = match channel {
+            Channel::Autocollimation => self.cfg.exposure_ac,
+            Channel::Photogrammetry => self.cfg.exposure_pg,
         };
-        let deadline = now.add_micros(exposure_us as u64 + self.cfg.capture_timeout_us);
+        let deadline = now + exposure.saturating_add(self.cfg.capture_timeout);
         self.pending_action = Some(Action::Capture {
             channel,
-            exposure_us,
+            exposure,
             deadline,
         });
         self.wait = Wait::Frame {
             channel,
             deadline,
-            earliest: now.add_micros(exposure_us as u64 / 2),
+            earliest: now + exposure.half(),
             dropped,
         };
     }
 
-    /// The next autocollimation frame, paced to `period_us`.
+    /// The next autocollimation frame, paced to `period`.
     fn next_ac(&mut self, now: Instant) {
-        let until = self.cycle_start.map(|s| s.add_micros(self.cfg.period_us));
+        let until = self.cycle_start.map(|s| s + self.cfg.period);
         match until {
-            Some(until) if self.cfg.period_us > 0 && until > now => {
+            Some(until) if !self.cfg.period.is_zero() && until > now => {
                 self.pending_action = Some(Action::WaitUntil(until));
                 self.wait = Wait::Pace {
                     until,
@@ -1090,10 +1049,12 @@ impl<'s> Sequence<'s> {
             .reading(&spot.centre(), &spot.covariance())
             .map_err(SequenceError::Autocollimation)?;
         let sample = AcSample {
-            time: stamp,
-            theta: reading.theta_rad,
-            psi: reading.psi_rad,
-            cov: reading.tilt_covariance,
+            reading: TiltReading {
+                theta_rad: reading.theta_rad,
+                psi_rad: reading.psi_rad,
+                covariance: reading.tilt_covariance,
+                time: stamp,
+            },
             spot,
         };
         match self.cfg.run {
@@ -1103,8 +1064,12 @@ impl<'s> Sequence<'s> {
             }
             RunMode::Continuous => {
                 if let (Some(pg), Some(prev)) = (self.pg_pending.take(), self.ac_prev) {
-                    let tilts = self.interpolate(&prev, &sample, pg.time)?;
-                    self.measurement = Some(self.fuse(tilts, &sample.spot, pg, [prev.time, sample.time])?);
+                    let gap = self.cfg.max_interpolation_gap;
+                    let at = fusion::interpolate(&prev.reading, &sample.reading, pg.time, gap)
+                        .map_err(|_| SequenceError::Interpolation)?;
+                    let tilts = self.tilts(&at, true);
+                    let ac_times = [prev.reading.time, sample.reading.time];
+                    self.measurement = Some(self.fuse(tilts, &sample.spot, pg, ac_times)?);
                 }
                 self.ac_prev = Some(sample);
                 self.start_led(Channel::Photogrammetry);
@@ -1147,8 +1112,8 @@ impl<'s> Sequence<'s> {
         match self.cfg.run {
             RunMode::Single => {
                 let ac = self.ac_prev.ok_or(SequenceError::Interpolation)?;
-                let tilts = self.tilts_of(&ac);
-                self.held = Some(self.fuse(tilts, &ac.spot, pg, [ac.time, ac.time])?);
+                let tilts = self.tilts(&ac.reading, false);
+                self.held = Some(self.fuse(tilts, &ac.spot, pg, [ac.reading.time, ac.reading.time])?);
                 self.end(Ending::Completed);
             }
             RunMode::Continuous => {
@@ -1159,42 +1124,9 @@ impl<'s> Sequence<'s> {
         Ok(())
     }
 
-    fn tilts_from(&self, theta: f64, psi: f64, cov: &Matrix2<f64>, time: Instant, interpolated: bool) -> Tilts {
-        let var = if cov[(0, 0)] > cov[(1, 1)] {
-            cov[(0, 0)]
-        } else {
-            cov[(1, 1)]
-        };
-        let var = if var.is_finite() && var > 0.0 { var } else { 0.0 };
-        let n_ch = normal_from_tilts(theta, psi);
-        Tilts {
-            theta_rad: theta,
-            psi_rad: psi,
-            sigma_theta_rad: sqrt(cov[(0, 0)].max(0.0)),
-            sigma_psi_rad: sqrt(cov[(1, 1)].max(0.0)),
-            sigma_used_rad: sqrt(self.cfg.sigma_tilt_rad * self.cfg.sigma_tilt_rad + var),
-            normal_camera: self.cfg.autocollimator.boresight * n_ch,
-            time,
-            interpolated,
-        }
-    }
-
-    fn tilts_of(&self, ac: &AcSample) -> Tilts {
-        self.tilts_from(ac.theta, ac.psi, &ac.cov, ac.time, false)
-    }
-
-    /// Tilts at `t` by linear interpolation between `a` and `b`; the statistical covariances
-    /// of the two independent readings combine with the weights squared.
-    fn interpolate(&self, a: &AcSample, b: &AcSample, t: Instant) -> Result<Tilts, SequenceError> {
-        let span = b.time.micros_since(a.time);
-        if b.time <= a.time || t < a.time || t > b.time || span > self.cfg.max_interpolation_gap_us {
-            return Err(SequenceError::Interpolation);
-        }
-        let w = t.micros_since(a.time) as f64 / span as f64;
-        let theta = a.theta + w * (b.theta - a.theta);
-        let psi = a.psi + w * (b.psi - a.psi);
-        let cov = a.cov * ((1.0 - w) * (1.0 - w)) + b.cov * (w * w);
-        Ok(self.tilts_from(theta, psi, &cov, t, true))
+    /// The tilts of `reading` through the configured channel and characterisation.
+    fn tilts(&self, reading: &TiltReading, interpolated: bool) -> Tilts {
+        Tilts::new(reading, &self.cfg.autocollimator, self.cfg.sigma_tilt_rad, interpolated)
     }
 
     fn fuse(
@@ -1207,16 +1139,14 @@ impl<'s> Sequence<'s> {
         let n = self.artefact.board.corners();
         let c = Correspondences::new(self.artefact.points_mm, &self.buf.pixels[..n]);
         let opts = ResectOptions::with_sigma(pg.sigma_px);
-        let k = MirrorConstraint {
-            normal_artefact: self.artefact.normal_artefact,
-            normal_camera: tilts.normal_camera,
-            sigma_tilt_rad: tilts.sigma_used_rad,
-        };
-        let r = match self.cfg.mode {
-            Mode::SixDof => resect_6dof(&self.cfg.camera, &c, &opts),
-            Mode::FourDof => resect_4dof(&self.cfg.camera, &c, &k, &opts),
-            Mode::Soft => resect_soft(&self.cfg.camera, &c, &k, &opts),
-        }
+        let k = tilts.constraint(self.artefact.normal_artefact);
+        let r = resect(
+            &self.cfg.camera,
+            &c,
+            self.cfg.mode.estimator(k),
+            Start::ClosedForm,
+            &opts,
+        )
         .map_err(SequenceError::Resection)?;
         let m = Measurement {
             index: self.count,
@@ -1238,10 +1168,14 @@ mod tests {
     use super::*;
 
     #[test]
-    fn instants_saturate() {
-        let t = Instant::from_micros(u64::MAX - 1);
-        assert_eq!(t.add_micros(10).as_micros(), u64::MAX);
-        assert_eq!(Instant::from_micros(5).micros_since(Instant::from_micros(9)), 0);
+    fn error_kinds_name_the_failing_part() {
+        assert_eq!(SequenceError::SpotLost.kind(), ErrorKind::Autocollimation);
+        assert_eq!(SequenceError::BoardAmbiguous.kind(), ErrorKind::Photogrammetry);
+        assert_eq!(SequenceError::Interpolation.kind(), ErrorKind::Fusion);
+        assert_eq!(SequenceError::LedFault { on: false }.kind(), ErrorKind::Hardware);
+        assert_eq!(SequenceError::Stopped.kind(), ErrorKind::Stopped);
+        assert_eq!(OfflineError::NoMeasurement.kind(), ErrorKind::Stopped);
+        assert_eq!(OfflineError::NoMeasurement.sequence_error(), SequenceError::Stopped);
     }
 
     #[test]

@@ -51,16 +51,7 @@ use acv_core::uncertainty::Cov6;
 use serde_json::{Value, json};
 
 use crate::config::Nest;
-
-/// The degrees of freedom in report order with their value unit and their U unit.
-pub const DOFS: [(&str, &str, &str); 6] = [
-    ("tx", "mm", "um"),
-    ("ty", "mm", "um"),
-    ("tz", "mm", "um"),
-    ("rx", "arcsec", "arcsec"),
-    ("ry", "arcsec", "arcsec"),
-    ("rz", "arcsec", "arcsec"),
-];
+use crate::report::{DOFS, STD_KEYS};
 
 /// Why a comparison could not be made.
 #[derive(Debug, thiserror::Error)]
@@ -381,9 +372,8 @@ pub fn read_poses_json(text: &str) -> Result<Vec<PoseEntry>, CompareError> {
 }
 
 fn cov_from_std_corr(s: &Value, c: &Value, what: &str) -> Result<Cov6, CompareError> {
-    let keys = ["tx_um", "ty_um", "tz_um", "rx_arcsec", "ry_arcsec", "rz_arcsec"];
     let mut sd = [0.0; 6];
-    for (k, key) in keys.iter().enumerate() {
+    for (k, key) in STD_KEYS.iter().enumerate() {
         let v = json_f64(s.get(key).unwrap_or(&Value::Null), &format!("{what}.std_a.{key}"))?;
         sd[k] = if k < 3 { v / UM_PER_MM } else { v / ARCSEC_PER_RAD };
     }

@@ -1,16 +1,12 @@
-//! `acv` — the ACVISION host tool. Thin: argument parsing here, the work in the library.
+//! `acv` — the ACVISION host tool. Thin: argument parsing and printing here, every command in
+//! the `acvision` library.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-mod detect;
-mod frame_io;
-mod measure;
-mod render;
-mod simulate;
-mod spot;
+use acvision::{commands, detect, measure, render, simulate, spot};
 
 #[derive(Parser)]
 #[command(
@@ -122,14 +118,10 @@ enum CameraAction {
     },
 }
 
+/// Dispatch to the library; each command's error gets its one-line prefix.
 fn run(cli: Cli) -> Result<String, String> {
     match cli.command {
-        Command::Resect { case } => {
-            let text = std::fs::read_to_string(&case).map_err(|e| format!("cannot read {}: {e}", case.display()))?;
-            let c = acvision::resect::parse_case(&text).map_err(|e| e.to_string())?;
-            let r = acvision::resect::solve(&c).map_err(|e| e.to_string())?;
-            Ok(acvision::resect::result_json(&r).to_string())
-        }
+        Command::Resect { case } => commands::resect(&case),
         Command::Render { scene, out, truth } => render::run(&scene, &out, truth.as_deref())
             .map(|v| v.to_string())
             .map_err(|e| format!("render: {e}")),
@@ -139,75 +131,27 @@ fn run(cli: Cli) -> Result<String, String> {
         Command::Detect { image, board } => detect::run(&image, &board)
             .map(|v| v.to_string())
             .map_err(|e| format!("detect: {e}")),
-        Command::Config { file } => acvision::config::SystemConfig::load(&file)
-            .map(|c| c.summary_json().to_string())
-            .map_err(|e| format!("config: {e}")),
-        Command::Camera { action } => camera(action),
+        Command::Config { file } => commands::config(&file),
+        Command::Camera { action } => match action {
+            CameraAction::Import { file, format } => commands::camera_import(&file, format),
+            CameraAction::Export { config, format, name } => commands::camera_export(&config, format, &name),
+        },
         Command::Compare {
             acv,
             reference,
             ref_nests,
             config,
             json,
-        } => compare(
+        } => commands::compare(
             &acv,
             reference.as_deref(),
             ref_nests.as_deref(),
             config.as_deref(),
             json,
-        )
-        .map_err(|e| format!("compare: {e}")),
+        ),
         Command::Measure(args) => measure::run(&args).map_err(|e| format!("measure: {e}")),
         Command::Simulate(args) => simulate::run(&args).map_err(|e| format!("simulate: {e}")),
     }
-}
-
-fn camera(action: CameraAction) -> Result<String, String> {
-    use acvision::camera_files as cf;
-    match action {
-        CameraAction::Import { file, format } => cf::read_camera_file(&file, format)
-            .map(|c| cf::camera_section_toml(&c).trim_end().to_string())
-            .map_err(|e| format!("camera import: {e}")),
-        CameraAction::Export { config, format, name } => acvision::config::SystemConfig::load(&config)
-            .map(|s| cf::write_camera(&s.camera, format, &name).trim_end().to_string())
-            .map_err(|e| format!("camera export: {e}")),
-    }
-}
-
-fn compare(
-    acv: &std::path::Path,
-    reference: Option<&std::path::Path>,
-    ref_nests: Option<&std::path::Path>,
-    config: Option<&std::path::Path>,
-    json: bool,
-) -> Result<String, String> {
-    use acvision::compare as cmp;
-    let read = |p: &std::path::Path| std::fs::read_to_string(p).map_err(|e| format!("Io: {}: {e}", p.display()));
-    let text = read(acv)?;
-    let acv_rows = if acv.extension().is_some_and(|e| e == "json") {
-        cmp::relatives_from_poses(&cmp::read_poses_json(&text).map_err(|e| e.to_string())?)
-    } else {
-        cmp::read_relative_csv(&text, "acv")
-    }
-    .map_err(|e| e.to_string())?;
-    let ref_rows = match (reference, ref_nests, config) {
-        (Some(r), _, _) => cmp::read_relative_csv(&read(r)?, "ref").map_err(|e| e.to_string())?,
-        (None, Some(n), Some(c)) => {
-            let cfg = acvision::config::SystemConfig::load(c).map_err(|e| e.to_string())?;
-            if cfg.nests.is_empty() {
-                return Err(format!("Nests: {} has no [[artefact.nests]]", c.display()));
-            }
-            let readings = cmp::read_nests_csv(&read(n)?).map_err(|e| e.to_string())?;
-            cmp::reference_from_nests(&cfg.nests, &readings).map_err(|e| e.to_string())?
-        }
-        _ => return Err("give --ref, or --ref-nests with --config".into()),
-    };
-    let rows = cmp::compare(&acv_rows, &ref_rows).map_err(|e| e.to_string())?;
-    Ok(if json {
-        cmp::comparison_json(&rows).to_string()
-    } else {
-        cmp::comparison_csv(&rows).trim_end().to_string()
-    })
 }
 
 fn main() -> ExitCode {

@@ -1,7 +1,7 @@
 //! `acv measure`: one 6-DOF measurement from an autocollimation frame and a photogrammetry
 //! frame, the README's main job.
 //!
-//! A thin loop: `system.toml` ([`acvision::config::SystemConfig`]) → the core's types → the
+//! A thin loop: `system.toml` ([`crate::config::SystemConfig`]) → the core's types → the
 //! Sans-IO sequence ([`acv_core::sequence::Sequence::measure_frames`]) → a report. The two files
 //! go through the very state machine the instrument runs (`acv_hal::Instrument` drives the
 //! same `Sequence` through the same `handle_frame` calls: spot → tilts → detection → fusion, the
@@ -25,12 +25,11 @@ use acv_core::pose::Pose;
 use acv_core::resection::Mode;
 use acv_core::rotation::{euler_xyz, log_so3};
 use acv_core::sequence::{self, Artefact, CornerStore, Instant, Measurement, Sequence, SequenceConfig, SequenceError};
-use acv_core::uncertainty::{Cov6, standard_uncertainties};
-use acvision::config::{ConfigError, CornerNoise, SystemConfig};
-use acvision::resect::{correlation_json, std_json};
 use serde_json::{Value, json};
 
+use crate::config::{ConfigError, CornerNoise, SystemConfig};
 use crate::frame_io::{FrameError, LoadedFrame, Pixels};
+use crate::report::{correlation_json, keyed, std_json, u_k2};
 
 /// The demo's index file, relative to the repository root.
 pub const DEMO_INDEX: &str = "fixtures/measure/demo/demo.json";
@@ -140,13 +139,16 @@ fn widen(p: Pixels) -> Vec<u16> {
     }
 }
 
-/// Where `--config`/`--ac`/`--pg` came from.
-struct Inputs {
-    config: PathBuf,
-    ac: PathBuf,
-    pg: PathBuf,
+/// The files of one measurement: `--config`/`--ac`/`--pg`, or the demo's.
+pub struct Inputs {
+    /// The system configuration.
+    pub config: PathBuf,
+    /// The autocollimation frame.
+    pub ac: PathBuf,
+    /// The photogrammetry frame.
+    pub pg: PathBuf,
     /// The demo's truth file (demo only).
-    truth: Option<PathBuf>,
+    pub truth: Option<PathBuf>,
 }
 
 /// The truth of the demo scene (`truth.json`).
@@ -195,7 +197,9 @@ fn lexical_join(base: &Path, rel: &str) -> PathBuf {
     out.iter().collect()
 }
 
-fn demo_inputs() -> Result<Inputs, MeasureError> {
+/// The bundled demo's files, named by its index ([`demo_index`]): the frames and the truth
+/// are given relative to the index file.
+pub fn demo_inputs() -> Result<Inputs, MeasureError> {
     let index = demo_index()?;
     let text = std::fs::read_to_string(&index).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
     let v: Value = serde_json::from_str(&text).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
@@ -214,7 +218,8 @@ fn demo_inputs() -> Result<Inputs, MeasureError> {
     })
 }
 
-fn read_truth(path: &Path) -> Result<Truth, MeasureError> {
+/// Read a truth file (`R`, `t_mm`, `theta_arcsec`, `psi_arcsec`; acv-sim's truth keys).
+pub fn read_truth(path: &Path) -> Result<Truth, MeasureError> {
     let bad = |m: String| MeasureError::Demo(format!("{}: {m}", path.display()));
     let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
     let v: Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
@@ -386,6 +391,16 @@ pub fn measure(cfg: &SystemConfig, mode: Mode, ac_path: &Path, pg_path: &Path) -
     })
 }
 
+/// Measure the bundled demo scene in `mode`: the library form of `acv measure` without
+/// arguments, with the truth to compare against.
+pub fn measure_demo(mode: ModeArg) -> Result<(Outcome, Truth), MeasureError> {
+    let inputs = demo_inputs()?;
+    let cfg = SystemConfig::load(&inputs.config)?;
+    let truth = inputs.truth.as_deref().map(read_truth).transpose()?;
+    let truth = truth.ok_or_else(|| MeasureError::Demo("the demo index names no truth".into()))?;
+    Ok((measure(&cfg, mode.core(), &inputs.ac, &inputs.pg)?, truth))
+}
+
 /// Estimate − truth per DOF in frame A (`t` µm, small rotation `δ = log(R Rₜᵀ)` about the camera
 /// axes, arcsec) and frame B (camera centre µm, `ω = −Rₜᵀ δ` about the artefact axes, arcsec).
 pub fn pose_differences(est: &Pose, truth: &Pose) -> ([f64; 6], [f64; 6]) {
@@ -404,29 +419,6 @@ pub fn pose_differences(est: &Pose, truth: &Pose) -> ([f64; 6], [f64; 6]) {
     (a, b)
 }
 
-/// Standard uncertainties in report units, order tx, ty, tz (µm), rx, ry, rz (arcsec).
-fn std6(cov: &Cov6) -> [f64; 6] {
-    let s = standard_uncertainties(cov);
-    [
-        s.t_um[0],
-        s.t_um[1],
-        s.t_um[2],
-        s.r_arcsec[0],
-        s.r_arcsec[1],
-        s.r_arcsec[2],
-    ]
-}
-
-const STD_KEYS: [&str; 6] = ["tx_um", "ty_um", "tz_um", "rx_arcsec", "ry_arcsec", "rz_arcsec"];
-
-fn keyed(v: &[f64; 6]) -> Value {
-    let mut o = serde_json::Map::new();
-    for (k, x) in STD_KEYS.iter().zip(v) {
-        o.insert(k.to_string(), if x.is_finite() { json!(x) } else { Value::Null });
-    }
-    Value::Object(o)
-}
-
 fn mode_name(m: Mode) -> &'static str {
     match m {
         Mode::SixDof => "6dof",
@@ -438,10 +430,6 @@ fn mode_name(m: Mode) -> &'static str {
 fn euler_deg(r: &Mat3) -> [f64; 3] {
     let (rx, ry, rz) = euler_xyz(r);
     [rx.to_degrees(), ry.to_degrees(), rz.to_degrees()]
-}
-
-fn twice(v: [f64; 6]) -> [f64; 6] {
-    v.map(|x| 2.0 * x)
 }
 
 /// The `--json` object.
@@ -458,8 +446,8 @@ pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -
         "mode": mode_name(r.mode),
         "std_a": std_json(&cov.frame_a),
         "std_b": std_json(&cov.frame_b),
-        "u_k2_a": keyed(&twice(std6(&cov.frame_a))),
-        "u_k2_b": keyed(&twice(std6(&cov.frame_b))),
+        "u_k2_a": keyed(&u_k2(&cov.frame_a)),
+        "u_k2_b": keyed(&u_k2(&cov.frame_b)),
         "correlation_a": correlation_json(&cov.frame_a),
         "correlation_b": correlation_json(&cov.frame_b),
         "theta_arcsec": m.tilts.theta_rad * ARCSEC_PER_RAD,
@@ -496,8 +484,8 @@ pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -
     }
     if let Some(t) = truth {
         let (da, db) = pose_differences(pose, &t.pose);
-        let ua = twice(std6(&cov.frame_a));
-        let ub = twice(std6(&cov.frame_b));
+        let ua = u_k2(&cov.frame_a);
+        let ub = u_k2(&cov.frame_b);
         let ratio = |d: &[f64; 6], u: &[f64; 6]| -> [f64; 6] { std::array::from_fn(|k| d[k] / u[k]) };
         v["truth"] = json!({
             "R": (0..3).map(|i| (0..3).map(|j| t.pose.r[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
@@ -524,8 +512,8 @@ pub fn result_csv(o: &Outcome, position: Option<&str>) -> String {
     let p = m.pose();
     let e = euler_deg(&p.r);
     let mut f: Vec<f64> = vec![p.t_mm.x, p.t_mm.y, p.t_mm.z, e[0], e[1], e[2]];
-    f.extend(twice(std6(&m.covariance().frame_a)));
-    f.extend(twice(std6(&m.covariance().frame_b)));
+    f.extend(u_k2(&m.covariance().frame_a));
+    f.extend(u_k2(&m.covariance().frame_b));
     f.extend([
         m.tilts.theta_rad * ARCSEC_PER_RAD,
         m.tilts.psi_rad * ARCSEC_PER_RAD,
@@ -558,8 +546,8 @@ pub fn result_text(o: &Outcome, what: &str, truth: Option<&Truth>) -> String {
     let p = m.pose();
     let cov = m.covariance();
     let e = euler_deg(&p.r);
-    let ua = twice(std6(&cov.frame_a));
-    let ub = twice(std6(&cov.frame_b));
+    let ua = u_k2(&cov.frame_a);
+    let ub = u_k2(&cov.frame_b);
     let arc = ARCSEC_PER_RAD;
     let mut s = String::new();
     s += &format!("acv measure: {what}\n");

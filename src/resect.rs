@@ -3,18 +3,16 @@
 //! Input keys: `camera` (`fx, fy, cx, cy` required; `k1, k2, p1, p2, k3` default 0),
 //! `points_mm`, `pixels`, `sigma_px`, and `constraint` (`null` or
 //! `{"mode": "hard" | "soft", "mirror_normal_artefact", "mirror_normal_camera", "sigma_arcsec"}`).
-//! Unknown keys are rejected so that a typo cannot silently change a measurement.
+//! Unknown keys are rejected so that a typo cannot silently change a measurement. The result
+//! object is [`crate::report::resection_json`].
 
 use acv_core::camera::Intrinsics;
 use acv_core::conventions::ARCSEC_PER_RAD;
 use acv_core::math::Vec3;
 use acv_core::resection::{
-    Correspondences, MirrorConstraint, Mode, ResectError, ResectOptions, Resection, resect_4dof, resect_6dof,
-    resect_soft,
+    Correspondences, MirrorConstraint, ResectError, ResectOptions, Resection, resect_4dof, resect_6dof, resect_soft,
 };
-use acv_core::uncertainty::{Cov6, correlation, standard_uncertainties};
 use serde::{Deserialize, Serialize};
-use serde_json::{Value, json};
 
 /// Camera intrinsics as written in a case file (OpenCV names).
 #[derive(Clone, Copy, Debug, Deserialize, Serialize)]
@@ -138,52 +136,4 @@ pub fn solve(case: &Case) -> Result<Resection, ResectCliError> {
         }
     };
     r.map_err(ResectCliError::Resect)
-}
-
-fn num(x: f64) -> Value {
-    if x.is_finite() { json!(x) } else { Value::Null }
-}
-
-/// `{"tx_um", "ty_um", "tz_um", "rx_arcsec", "ry_arcsec", "rz_arcsec"}` of a covariance.
-pub fn std_json(cov: &Cov6) -> Value {
-    let s = standard_uncertainties(cov);
-    json!({
-        "tx_um": num(s.t_um[0]), "ty_um": num(s.t_um[1]), "tz_um": num(s.t_um[2]),
-        "rx_arcsec": num(s.r_arcsec[0]), "ry_arcsec": num(s.r_arcsec[1]), "rz_arcsec": num(s.r_arcsec[2]),
-    })
-}
-
-/// A 6×6 correlation matrix as nested arrays (undefined entries as `null`).
-pub fn correlation_json(cov: &Cov6) -> Value {
-    let c = correlation(cov);
-    Value::Array(
-        (0..6)
-            .map(|i| Value::Array((0..6).map(|j| num(c[(i, j)])).collect()))
-            .collect(),
-    )
-}
-
-/// The result object of the contract.
-pub fn result_json(r: &Resection) -> Value {
-    let rm = &r.pose.r;
-    let mode = match r.mode {
-        Mode::SixDof => "6dof",
-        Mode::FourDof => "4dof",
-        Mode::Soft => "soft",
-    };
-    json!({
-        "R": (0..3).map(|i| (0..3).map(|j| rm[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
-        "t_mm": [r.pose.t_mm.x, r.pose.t_mm.y, r.pose.t_mm.z],
-        "mode": mode,
-        "rms_px": r.rms_px,
-        "chi2": r.chi2,
-        "dof": r.dof,
-        "iterations": r.iterations,
-        "termination": format!("{:?}", r.termination),
-        "ambiguity_ratio": r.ambiguity_ratio.map(num).unwrap_or(Value::Null),
-        "std_a": std_json(&r.covariance.frame_a),
-        "std_b": std_json(&r.covariance.frame_b),
-        "correlation_a": correlation_json(&r.covariance.frame_a),
-        "correlation_b": correlation_json(&r.covariance.frame_b),
-    })
 }

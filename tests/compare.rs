@@ -24,6 +24,7 @@ use acv_core::spot::{SpotConfig, find_spot};
 use acv_core::uncertainty::Cov6;
 use acvision::compare::*;
 use acvision::config::{CornerNoise, SystemConfig};
+use acvision::report::DOFS;
 use serde_json::{Value, json};
 
 #[allow(dead_code)]

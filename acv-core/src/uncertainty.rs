@@ -34,6 +34,27 @@ pub struct PoseStd {
     pub r_arcsec: [f64; 3],
 }
 
+impl PoseStd {
+    /// The six values in report order `tx, ty, tz, rx, ry, rz` (µm, arc-seconds), the order of
+    /// every six-DOF report row.
+    pub fn to_array(&self) -> [f64; 6] {
+        [
+            self.t_um[0],
+            self.t_um[1],
+            self.t_um[2],
+            self.r_arcsec[0],
+            self.r_arcsec[1],
+            self.r_arcsec[2],
+        ]
+    }
+}
+
+/// The expanded uncertainty `U = k·u` per degree of freedom (GUM 6.2; the reports use `k = 2`).
+/// One definition, so that the host's reports and the Monte Carlo twin expand alike.
+pub fn expanded(u: [f64; 6], k: f64) -> [f64; 6] {
+    u.map(|x| k * x)
+}
+
 /// The Jacobian `∂(C, ω)/∂(t, δ)` taking a frame-A perturbation to frame B at `pose`.
 pub fn frame_b_jacobian(pose: &Pose) -> Cov6 {
     let rt: Mat3 = pose.r.transpose();

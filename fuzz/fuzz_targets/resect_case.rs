@@ -11,6 +11,6 @@ fuzz_target!(|data: &[u8]| {
     if let Ok(r) = acvision::resect::solve(&case) {
         assert!(r.pose.is_finite());
         assert!(r.termination.converged());
-        let _ = acvision::resect::result_json(&r).to_string();
+        let _ = acvision::report::resection_json(&r).to_string();
     }
 });

@@ -456,8 +456,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for p in positions() {
         let n = p.name.to_lowercase();
         let t0 = std::time::Instant::now();
-        acv_sim::save_frame(seq.join(format!("{n}-pg.png")), &acv_sim::render_board(&p.board)?)?;
-        acv_sim::save_frame(seq.join(format!("{n}-ac.png")), &acv_sim::render_spot(&p.spot)?)?;
+        acv_frames::save_frame(seq.join(format!("{n}-pg.png")), &acv_sim::render_board(&p.board)?)?;
+        acv_frames::save_frame(seq.join(format!("{n}-ac.png")), &acv_sim::render_spot(&p.spot)?)?;
         println!("{n}: {:.2} s", t0.elapsed().as_secs_f64());
     }
     Ok(())

@@ -391,7 +391,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 acv_sim::render_spot(s)?
             }
         };
-        acv_sim::save_frame(dir.join(c.image()), &frame)?;
+        acv_frames::save_frame(dir.join(c.image()), &frame)?;
         std::fs::write(dir.join(format!("{}.truth.json", c.name)), truth_text(c))?;
         println!("{:<18} {:>9.2} s  {}", c.image(), t0.elapsed().as_secs_f64(), c.about);
     }

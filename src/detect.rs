@@ -6,7 +6,7 @@ use acv_core::chessboard::{Board, ChessboardError, Corner, Detection, MAX_SIDE, 
 use acv_core::image::{ImageView, Pixel};
 use serde_json::{Value, json};
 
-use crate::frame_io::{FrameError, LoadedFrame};
+use acv_frames::{FrameError, read_frame};
 
 /// Why `acv detect` produced no corners. Each message starts with the typed error's name.
 #[derive(Debug, thiserror::Error)]
@@ -33,24 +33,28 @@ pub fn parse_board(s: &str) -> Result<Board, DetectCommandError> {
 
 type Found = Result<(Detection, Vec<Corner>), ChessboardError>;
 
-fn run_detector<P: Pixel>(img: &ImageView<'_, P>, board: Board) -> Result<Found, FrameError> {
+fn run_detector<P: Pixel>(img: &ImageView<'_, P>, board: Board) -> Found {
     let mut scratch = vec![0.0f32; scratch_len(img.width(), img.height())];
     // Sized without trusting the argument: an oversized board is refused by `detect` itself
     // (`InvalidBoard`) before it looks at `out`.
     let n = board.cols.min(MAX_SIDE) * board.rows.min(MAX_SIDE);
     let mut out = vec![Corner::default(); n.max(1)];
-    Ok(detect(img, board, &mut scratch, &mut out).map(|d| {
+    detect(img, board, &mut scratch, &mut out).map(|d| {
         out.truncate(d.count);
         (d, out)
-    }))
+    })
 }
 
 /// Run `acv detect` and return its JSON output.
 pub fn run(image: &Path, board: &str) -> Result<Value, DetectCommandError> {
     let board = parse_board(board)?;
-    let frame = LoadedFrame::read(image)?;
+    let frame = read_frame(image)?;
     let (det, corners) = frame
-        .with_view(|v| run_detector(v, board), |v| run_detector(v, board))?
+        .with_view(|v| run_detector(v, board), |v| run_detector(v, board))
+        .map_err(|source| FrameError::Image {
+            path: image.display().to_string(),
+            source,
+        })?
         .map_err(DetectCommandError::Chessboard)?;
     let corners: Vec<Value> = corners
         .iter()

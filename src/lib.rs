@@ -15,7 +15,6 @@ pub mod commands;
 pub mod compare;
 pub mod config;
 pub mod detect;
-pub mod frame_io;
 pub mod measure;
 pub mod render;
 pub mod report;

@@ -25,10 +25,10 @@ use acv_core::pose::Pose;
 use acv_core::resection::Mode;
 use acv_core::rotation::{euler_xyz, log_so3};
 use acv_core::sequence::{self, Artefact, CornerStore, Instant, Measurement, Sequence, SequenceConfig, SequenceError};
+use acv_frames::{Frame, FrameError, read_frame};
 use serde_json::{Value, json};
 
 use crate::config::{ConfigError, CornerNoise, SystemConfig};
-use crate::frame_io::{FrameError, LoadedFrame, Pixels};
 use crate::report::{correlation_json, keyed, std_json, u_k2};
 
 /// The demo's index file, relative to the repository root.
@@ -126,17 +126,10 @@ pub enum MeasureError {
 }
 
 /// The two frames with one pixel type (the sequence takes one). An 8-bit frame beside a deeper
-/// one is widened to `u16` keeping its 8 significant bits (so its saturation level stays 255).
+/// one stays `u16` keeping its 8 significant bits (so its saturation level stays 255).
 enum Frames {
     U8(Vec<u8>, Vec<u8>),
     U16(Vec<u16>, Vec<u16>),
-}
-
-fn widen(p: Pixels) -> Vec<u16> {
-    match p {
-        Pixels::U8(d) => d.into_iter().map(u16::from).collect(),
-        Pixels::U16(d) => d,
-    }
 }
 
 /// The files of one measurement: `--config`/`--ac`/`--pg`, or the demo's.
@@ -256,13 +249,13 @@ pub fn read_truth(path: &Path) -> Result<Truth, MeasureError> {
     })
 }
 
-fn load_frame(path: &Path, cfg: &SystemConfig) -> Result<LoadedFrame, MeasureError> {
-    let f = LoadedFrame::read(path)?;
-    if f.width != cfg.camera.width as usize || f.height != cfg.camera.height as usize {
+fn load_frame(path: &Path, cfg: &SystemConfig) -> Result<Frame, MeasureError> {
+    let f = read_frame(path)?;
+    if f.width != cfg.camera.width || f.height != cfg.camera.height {
         return Err(MeasureError::SizeMismatch {
-            name: f.name.clone(),
-            width: f.width,
-            height: f.height,
+            name: path.display().to_string(),
+            width: f.width as usize,
+            height: f.height as usize,
             expected_width: cfg.camera.width,
             expected_height: cfg.camera.height,
         });
@@ -351,12 +344,13 @@ fn measure_views<P: acv_core::image::Pixel>(
 pub fn measure(cfg: &SystemConfig, mode: Mode, ac_path: &Path, pg_path: &Path) -> Result<Outcome, MeasureError> {
     let ac = load_frame(ac_path, cfg)?;
     let pg = load_frame(pg_path, cfg)?;
-    let (w, h) = (ac.width, ac.height);
+    let (w, h) = (ac.width as usize, ac.height as usize);
     let (ac_bits, pg_bits) = (ac.bits, pg.bits);
-    let frames = match (ac.pixels, pg.pixels) {
-        (Pixels::U8(a), Pixels::U8(p)) => Frames::U8(a, p),
-        (a, p) => Frames::U16(widen(a), widen(p)),
+    let frames = match (ac.to_u8(), pg.to_u8()) {
+        (Some(a), Some(p)) => Frames::U8(a, p),
+        _ => Frames::U16(ac.data, pg.data),
     };
+    let (ac_name, pg_name) = (ac_path.display().to_string(), pg_path.display().to_string());
     let view_err = |name: &str| {
         let name = name.to_string();
         move |source| FrameError::Image {
@@ -368,19 +362,19 @@ pub fn measure(cfg: &SystemConfig, mode: Mode, ac_path: &Path, pg_path: &Path) -
         Frames::U8(a, p) => {
             let av = ImageView::packed(a, w, h)
                 .and_then(|v| v.with_bits(ac_bits))
-                .map_err(view_err(&ac.name))?;
+                .map_err(view_err(&ac_name))?;
             let pv = ImageView::packed(p, w, h)
                 .and_then(|v| v.with_bits(pg_bits))
-                .map_err(view_err(&pg.name))?;
+                .map_err(view_err(&pg_name))?;
             measure_views(cfg, mode, &av, &pv)?
         }
         Frames::U16(a, p) => {
             let av = ImageView::packed(a, w, h)
                 .and_then(|v| v.with_bits(ac_bits))
-                .map_err(view_err(&ac.name))?;
+                .map_err(view_err(&ac_name))?;
             let pv = ImageView::packed(p, w, h)
                 .and_then(|v| v.with_bits(pg_bits))
-                .map_err(view_err(&pg.name))?;
+                .map_err(view_err(&pg_name))?;
             measure_views(cfg, mode, &av, &pv)?
         }
     };

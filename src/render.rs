@@ -6,7 +6,8 @@
 
 use std::path::Path;
 
-use acv_sim::{BoardScene, Frame, SimError, SpotScene};
+use acv_frames::{Frame, FrameError};
+use acv_sim::{BoardScene, SimError, SpotScene};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
@@ -48,7 +49,7 @@ pub enum RenderCommandError {
     /// The output name ends neither in `.pgm` nor in `.png`.
     #[error("OutputFormat: {0} must end in .pgm or .png")]
     OutputFormat(String),
-    /// The renderer refused the scene or could not write a file.
+    /// The renderer refused the scene or could not encode the truth.
     #[error("{kind}: {source}")]
     Sim {
         /// The `SimError` variant.
@@ -56,6 +57,9 @@ pub enum RenderCommandError {
         /// The error.
         source: SimError,
     },
+    /// The frame could not be encoded.
+    #[error("Format: {0}")]
+    Frame(FrameError),
 }
 
 fn sim(e: SimError) -> RenderCommandError {
@@ -128,12 +132,9 @@ pub fn run(scene: &Path, out: &Path, truth: Option<&Path>) -> Result<Value, Rend
     })?;
     let s = parse_scene(&text)?;
     let (frame, truth_json) = render(&s).map_err(sim)?;
-    acv_sim::save_frame(out, &frame).map_err(|e| match e {
-        SimError::Io(source) => RenderCommandError::Write {
-            path: out.display().to_string(),
-            source,
-        },
-        other => sim(other),
+    acv_frames::save_frame(out, &frame).map_err(|e| match e {
+        FrameError::Write { path, source } => RenderCommandError::Write { path, source },
+        other => RenderCommandError::Frame(other),
     })?;
     if let Some(t) = truth {
         std::fs::write(t, truth_json).map_err(|source| RenderCommandError::Write {

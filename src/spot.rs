@@ -13,7 +13,7 @@ use acv_core::spot::{Spot, SpotConfig, find_spot};
 use serde::Deserialize;
 use serde_json::{Value, json};
 
-use crate::frame_io::{FrameError, LoadedFrame};
+use acv_frames::{FrameError, read_frame};
 
 /// The default focal length of the autocollimation channel: the instrument's 50 mm lens over
 /// 3.45 µm pixels, px.
@@ -150,23 +150,24 @@ fn settings(config: Option<&Path>, width: usize, height: usize) -> Result<Settin
     })
 }
 
-fn find<P: Pixel>(
-    img: &ImageView<'_, P>,
-    cfg: &SpotConfig,
-) -> Result<Result<Spot, acv_core::spot::SpotError>, FrameError> {
-    Ok(find_spot(img, cfg))
+fn find<P: Pixel>(img: &ImageView<'_, P>, cfg: &SpotConfig) -> Result<Spot, acv_core::spot::SpotError> {
+    find_spot(img, cfg)
 }
 
 /// Run `acv spot` and return its JSON output.
 pub fn run(image: &Path, config: Option<&Path>) -> Result<Value, SpotCommandError> {
-    let frame = LoadedFrame::read(image)?;
-    let s = settings(config, frame.width, frame.height)?;
+    let frame = read_frame(image)?;
+    let s = settings(config, frame.width as usize, frame.height as usize)?;
     s.ac.validate().map_err(SpotCommandError::Autocollimator)?;
     s.cfg
         .validate()
         .map_err(|_| SpotCommandError::Config("a finder setting is out of its documented range".into()))?;
     let spot = frame
-        .with_view(|v| find(v, &s.cfg), |v| find(v, &s.cfg))?
+        .with_view(|v| find(v, &s.cfg), |v| find(v, &s.cfg))
+        .map_err(|source| FrameError::Image {
+            path: image.display().to_string(),
+            source,
+        })?
         .map_err(SpotCommandError::Spot)?;
     let m = spot.mirror(&s.ac).map_err(SpotCommandError::Mirror)?;
     let (ux, uy) = spot.uncertainty_px();

@@ -62,12 +62,12 @@ fn expect_error(args: &[&str], needle: &str) -> String {
     err
 }
 
-fn decode(p: &Path) -> acv_sim::Frame {
+fn decode(p: &Path) -> acv_frames::Frame {
     let b = std::fs::read(p).unwrap();
     if b.starts_with(b"P5") {
-        acv_sim::decode_pgm(&b).unwrap()
+        acv_frames::decode_pgm(&b).unwrap()
     } else {
-        acv_sim::decode_png(&b).unwrap()
+        acv_frames::decode_png(&b).unwrap()
     }
 }
 

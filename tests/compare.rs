@@ -78,7 +78,7 @@ fn sequence_frames_reproduce_bit_for_bit() {
             (format!("{n}-pg.png"), acv_sim::render_board(&p.board).unwrap()),
             (format!("{n}-ac.png"), acv_sim::render_spot(&p.spot).unwrap()),
         ] {
-            let f = acv_sim::read_png(root().join("compare/sequence").join(&file)).unwrap();
+            let f = acv_frames::read_png(root().join("compare/sequence").join(&file)).unwrap();
             assert_eq!(
                 (f.width, f.height, f.bits),
                 (frame.width, frame.height, frame.bits),
@@ -313,9 +313,9 @@ fn malformed_inputs_are_typed_errors() {
 /// One position measured by the core directly (what `acv measure` will wire): spot → mirror
 /// normal → chessboard → 4-DOF resection.
 fn measure(cfg: &SystemConfig, ac: &Path, pg: &Path) -> (Pose, Cov6, f64) {
-    let spot_frame = acv_sim::read_png(ac).unwrap();
-    let board_frame = acv_sim::read_png(pg).unwrap();
-    let to8 = |f: &acv_sim::Frame| f.data.iter().map(|&v| v as u8).collect::<Vec<u8>>();
+    let spot_frame = acv_frames::read_png(ac).unwrap();
+    let board_frame = acv_frames::read_png(pg).unwrap();
+    let to8 = |f: &acv_frames::Frame| f.data.iter().map(|&v| v as u8).collect::<Vec<u8>>();
     let (w, h) = (spot_frame.width as usize, spot_frame.height as usize);
     let spot = if spot_frame.bits <= 8 {
         let px = to8(&spot_frame);

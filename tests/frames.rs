@@ -19,7 +19,8 @@ use acv_core::chessboard::{self, ChessboardError, Corner, Detection};
 use acv_core::image::ImageView;
 use acv_core::nalgebra::{Matrix2, Vector2};
 use acv_core::spot::{Spot, SpotConfig, SpotError, find_spot};
-use acv_sim::{BoardScene, BoardTruth, Frame, SpotScene, SpotTruth};
+use acv_frames::Frame;
+use acv_sim::{BoardScene, BoardTruth, SpotScene, SpotTruth};
 use serde_json::Value;
 
 #[allow(dead_code)]
@@ -39,8 +40,8 @@ fn read(name: &str) -> String {
 
 fn load_frame(p: &Path) -> Frame {
     let r = match p.extension().and_then(|e| e.to_str()) {
-        Some("png") => acv_sim::read_png(p),
-        Some("pgm") => acv_sim::read_pgm(p),
+        Some("png") => acv_frames::read_png(p),
+        Some("pgm") => acv_frames::read_pgm(p),
         _ => panic!("{}: unknown extension", p.display()),
     };
     r.unwrap_or_else(|e| panic!("{}: {e}", p.display()))

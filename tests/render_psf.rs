@@ -60,7 +60,7 @@ fn defocus_scene_renders_and_is_recorded() {
     // The file equals acv-sim's render of the same scene.
     let parsed: acv_sim::BoardScene = serde_json::from_value(scene["board"].clone()).unwrap();
     let want = acv_sim::render_board(&parsed).unwrap();
-    let got = acv_sim::read_pgm(&out).unwrap();
+    let got = acv_frames::read_pgm(&out).unwrap();
     assert_eq!(got.data, want.data);
     // An unknown key inside the PSF is refused.
     let bad = small_board(json!({"kind": "defocus", "radius_px": 1.5, "radius_mm": 2.0}));

@@ -22,11 +22,11 @@ use acv_core::sequence::{Artefact, CornerStore, Instant, Measurement, Sequence, 
 use acv_core::spot::find_spot;
 use criterion::{Criterion, criterion_group, criterion_main};
 
-fn load(name: &str) -> acv_sim::Frame {
+fn load(name: &str) -> acv_frames::Frame {
     let p = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../fixtures/frames")
         .join(name);
-    acv_sim::read_png(p).expect("fixture frame")
+    acv_frames::read_png(p).expect("fixture frame")
 }
 
 /// One single-mode measurement through the sequence ([`Sequence::measure_frames`]: every

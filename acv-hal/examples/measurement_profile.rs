@@ -24,8 +24,8 @@ fn main() {
     let stage = args.next().unwrap_or_else(|| "sequence".into());
     let n: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(1);
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/frames");
-    let acf = acv_sim::read_png(dir.join("spot-5m-full.png")).expect("fixture");
-    let pgf = acv_sim::read_png(dir.join("board-5m-full.png")).expect("fixture");
+    let acf = acv_frames::read_png(dir.join("spot-5m-full.png")).expect("fixture");
+    let pgf = acv_frames::read_png(dir.join("board-5m-full.png")).expect("fixture");
     let (w, h) = (pgf.width as usize, pgf.height as usize);
     let ac = ImageView::packed(&acf.data, w, h).unwrap().with_bits(acf.bits).unwrap();
     let pg = ImageView::packed(&pgf.data, w, h).unwrap().with_bits(pgf.bits).unwrap();

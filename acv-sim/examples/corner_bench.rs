@@ -7,6 +7,7 @@
 //! `cargo run --release -p acv-sim --example corner_bench -- OUT_DIR`
 use acv_core::chessboard::{Board as DBoard, Corner, detect, scratch_len};
 use acv_core::image::ImageView;
+use acv_frames::*;
 use acv_sim::*;
 use serde_json::json;
 

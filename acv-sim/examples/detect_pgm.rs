@@ -4,7 +4,7 @@
 //! `cargo run --release -p acv-sim --example detect_pgm -- COLSxROWS FILE.pgm ...`
 use acv_core::chessboard::{Board as DBoard, Corner, detect, scratch_len};
 use acv_core::image::ImageView;
-use acv_sim::read_pgm;
+use acv_frames::read_pgm;
 
 fn main() {
     let mut args = std::env::args().skip(1);

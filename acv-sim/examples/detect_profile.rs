@@ -11,6 +11,7 @@
 //! The difference between the counts of `N = 2` and `N = 1` is one detection.
 use acv_core::chessboard::{Board as DBoard, Corner, detect, scratch_len};
 use acv_core::image::ImageView;
+use acv_frames::*;
 use acv_sim::*;
 
 fn main() {

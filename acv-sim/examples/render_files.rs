@@ -1,6 +1,7 @@
 //! Render the instrument's photogrammetry and autocollimation frames with their truth:
 //! `cargo run --release -p acv-sim --example render_files -- OUT_DIR`.
-use acv_sim::{BoardScene, SpotScene, board_truth, render_board, render_spot, save_frame, spot_truth, write_json};
+use acv_frames::save_frame;
+use acv_sim::{BoardScene, SpotScene, board_truth, render_board, render_spot, spot_truth, write_json};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let dir = std::path::PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| ".".into()));

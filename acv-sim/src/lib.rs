@@ -10,15 +10,14 @@
 //!   [`Board`], optional [`Mirror`] and occluding [`Patch`]es, [`Blur`], [`Vignetting`],
 //!   [`Sensor`], seed) and [`SpotScene`] ([`AutocollimatorSpec`], mirror normal, [`SpotShape`],
 //!   background, extra spots, the same sensor model).
-//! - [`render_board`] / [`render_spot`] give a [`Frame`] (`width`, `height`, `bits`,
-//!   `data: Vec<u16>`); [`render_board_electrons`] / [`render_spot_electrons`] give the mean
+//! - [`render_board`] / [`render_spot`] give an [`acv_frames::Frame`] (`width`, `height`,
+//!   `bits`, `data: Vec<u16>`); [`render_board_electrons`] / [`render_spot_electrons`] give the mean
 //!   electron [`Image`] before the sensor, and [`expose`] applies the sensor.
 //! - [`board_truth`] / [`spot_truth`] give [`BoardTruth`] / [`SpotTruth`]: corners by the core's
 //!   `Intrinsics::project` (bit-identical), spot centre by `Autocollimator::spot_from_normal`.
-//! - Files: [`write_pgm`] / [`read_pgm`] (binary PGM, 8 bit or 16 bit with maxval `2^bits − 1`),
-//!   [`write_png`] / [`read_png`] (16-bit PNG with an `sBIT` chunk for 10/12 bit),
-//!   [`write_json`] for the truth ([`to_json`] for a string; floats round-trip exactly),
-//!   [`save_frame`] picks the format from the file extension.
+//! - Frame files are `acv-frames`' (`write_pgm` / `read_pgm`, `write_png` / `read_png`,
+//!   `save_frame` by extension, `read_frame` by magic bytes); the truth is written here by
+//!   [`write_json`] ([`to_json`] for a string; floats round-trip exactly).
 //!
 //! ```
 //! use acv_sim::{BoardScene, board_truth, render_board};
@@ -128,9 +127,10 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+use acv_frames::Frame;
+
 pub mod board;
 pub mod defocus;
-pub mod io;
 pub mod kernel;
 pub mod mc;
 pub mod scene;
@@ -139,28 +139,25 @@ pub mod spot;
 pub mod truth;
 
 pub use board::{board_pixel, board_pixel_defocus_reference, board_pixel_reference, render_board_electrons};
-pub use io::{
-    decode_pgm, decode_png, encode_pgm, encode_png, read_pgm, read_png, save_frame, to_json, write_json, write_pgm,
-    write_png,
-};
 pub use scene::{
     AutocollimatorSpec, Blur, Board, BoardScene, CameraSpec, ExtraSpot, Mirror, Patch, PoseSpec, Sensor, SpotScene,
     SpotShape, Vignetting,
 };
 pub use sensor::expose;
 pub use spot::{render_spot_electrons, spot_centre, spot_centre_crb};
-pub use truth::{BoardTruth, CornerTruth, PoseTruth, SpotTruth, board_truth, spot_truth};
+pub use truth::{BoardTruth, CornerTruth, PoseTruth, SpotTruth, board_truth, spot_truth, to_json, write_json};
 
-/// Why a scene could not be rendered or a file not read or written.
+/// Why a scene could not be rendered or its truth not written (frame files have their own
+/// error, `acv_frames::FrameError`).
 #[derive(Debug)]
 pub enum SimError {
     /// A scene parameter is out of range (the message says which).
     Invalid(&'static str),
     /// Part of the artefact is on or behind the camera's projection-centre plane.
     BehindCamera,
-    /// A file is not in the expected format (the message says how).
+    /// A value could not be encoded (the message says how).
     Format(&'static str),
-    /// Reading or writing a file failed.
+    /// Writing a truth file failed.
     Io(std::io::Error),
 }
 
@@ -176,51 +173,6 @@ impl std::fmt::Display for SimError {
 }
 
 impl std::error::Error for SimError {}
-
-/// A mono frame as a sensor delivers it: `data[y · width + x]`, every value `< 2^bits`.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Frame {
-    /// Width, px.
-    pub width: u32,
-    /// Height, px.
-    pub height: u32,
-    /// Bit depth (1..=16).
-    pub bits: u8,
-    /// Samples, row-major.
-    pub data: Vec<u16>,
-}
-
-impl Frame {
-    /// Sample at `(x, y)`.
-    pub fn get(&self, x: u32, y: u32) -> u16 {
-        self.data[(y * self.width + x) as usize]
-    }
-
-    /// Largest code, `2^bits − 1`.
-    pub fn max_value(&self) -> u16 {
-        ((1u32 << self.bits) - 1) as u16
-    }
-
-    /// Check size, depth and sample range.
-    pub fn validate(&self) -> Result<(), SimError> {
-        if !(1..=16).contains(&self.bits) {
-            return Err(SimError::Format("bits must be 1..=16"));
-        }
-        if self.width == 0 || self.height == 0 || self.data.len() != self.width as usize * self.height as usize {
-            return Err(SimError::Format("frame size does not match its data"));
-        }
-        let m = self.max_value();
-        if self.data.iter().any(|&v| v > m) {
-            return Err(SimError::Format("sample exceeds 2^bits - 1"));
-        }
-        Ok(())
-    }
-
-    /// The samples as bytes (8-bit frames only).
-    pub fn to_u8(&self) -> Option<Vec<u8>> {
-        (self.bits <= 8).then(|| self.data.iter().map(|&v| v as u8).collect())
-    }
-}
 
 /// A floating-point image (mean electrons before the sensor), row-major.
 #[derive(Clone, Debug, PartialEq)]

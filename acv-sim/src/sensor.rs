@@ -1,12 +1,13 @@
 //! The sensor model: shot noise, full well, read noise, gain, black level, quantisation.
 
+use acv_frames::Frame;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha12Rng;
 use rand_distr::{Distribution, Poisson, StandardNormal};
 use rayon::prelude::*;
 
 use crate::scene::Sensor;
-use crate::{Frame, Image, SimError};
+use crate::{Image, SimError};
 
 /// Noise stream of photogrammetry (board) frames.
 pub const STREAM_BOARD: u32 = 1;

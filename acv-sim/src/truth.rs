@@ -1,4 +1,7 @@
-//! The exact truth of a rendered frame.
+//! The exact truth of a rendered frame, and its JSON file.
+
+use std::io::Write;
+use std::path::Path;
 
 use acv_core::autocollimation::tilts_from_normal;
 use acv_core::math::Vec3;
@@ -161,4 +164,17 @@ pub fn spot_truth(scene: &SpotScene) -> Result<SpotTruth, SimError> {
         tilts_arcsec: [th * k, ps * k],
         spot_e_vignetted,
     })
+}
+
+/// Serialise a truth record (or any serde value) as pretty JSON. `f64` values are written with
+/// the shortest representation that reads back to the same bits.
+pub fn to_json<T: Serialize>(value: &T) -> Result<String, SimError> {
+    serde_json::to_string_pretty(value).map_err(|_| SimError::Format("JSON encoding failed"))
+}
+
+/// Write a truth record as pretty JSON (with a trailing newline).
+pub fn write_json<T: Serialize>(path: impl AsRef<Path>, value: &T) -> Result<(), SimError> {
+    let mut f = std::fs::File::create(path).map_err(SimError::Io)?;
+    f.write_all(to_json(value)?.as_bytes()).map_err(SimError::Io)?;
+    f.write_all(b"\n").map_err(SimError::Io)
 }

@@ -12,6 +12,7 @@
 use acv_core::chessboard::refine::{CornerModel, corner_crb_for_window, refine_corner};
 use acv_core::chessboard::{Board as DBoard, Corner, detect, scratch_len};
 use acv_core::image::ImageView;
+use acv_frames::*;
 use acv_sim::*;
 
 fn scene(tilt_deg: f64, blur: f64, shift_px: f64) -> BoardScene {

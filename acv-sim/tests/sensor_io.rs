@@ -1,8 +1,9 @@
 //! Reproducibility, the sensor model's bit depths, and the image files.
 
+use acv_frames::{decode_pgm, decode_png, encode_pgm, encode_png, read_pgm};
 use acv_sim::{
-    Blur, Board, BoardScene, CameraSpec, Frame, Image, PoseSpec, Sensor, SpotScene, decode_pgm, decode_png, encode_pgm,
-    encode_png, expose, read_pgm, render_board, render_board_electrons, render_spot,
+    Blur, Board, BoardScene, CameraSpec, Image, PoseSpec, Sensor, SpotScene, expose, render_board,
+    render_board_electrons, render_spot,
 };
 
 fn small_scene(seed: u64) -> BoardScene {
@@ -109,41 +110,10 @@ fn pgm_and_png_round_trip() {
     std::fs::create_dir_all(&dir).unwrap();
     let f = expose(&Sensor::typical(12), &e, 3, 1).unwrap();
     let path = dir.join("frame.pgm");
-    acv_sim::write_pgm(&path, &f).unwrap();
+    acv_frames::write_pgm(&path, &f).unwrap();
     assert_eq!(read_pgm(&path).unwrap(), f);
     let path = dir.join("frame.png");
-    acv_sim::write_png(&path, &f).unwrap();
-    assert_eq!(acv_sim::read_png(&path).unwrap(), f);
+    acv_frames::write_png(&path, &f).unwrap();
+    assert_eq!(acv_frames::read_png(&path).unwrap(), f);
     std::fs::remove_dir_all(&dir).unwrap();
-}
-
-#[test]
-fn pgm_reader_accepts_comments_and_rejects_garbage() {
-    let ok = b"P5 # a comment\n# another\n3 2\n# here too\n255\n\x00\x01\x02\x03\x04\xff";
-    let f = decode_pgm(ok).unwrap();
-    assert_eq!((f.width, f.height, f.bits), (3, 2, 8));
-    assert_eq!(f.data, vec![0, 1, 2, 3, 4, 255]);
-    let f = decode_pgm(b"P5\n2 1\n1000\n\x03\xe8\x00\x07").unwrap();
-    assert_eq!((f.bits, f.data.clone()), (10, vec![1000, 7]));
-    for bad in [
-        &b""[..],
-        b"P6\n1 1\n255\n\x00",
-        b"P5\n1 1\n255\n",
-        b"P5\n0 1\n255\n",
-        b"P5\n1 1\n0\n\x00",
-        b"P5\n1 1\n70000\n\x00\x00",
-        b"P5\n2 1\n1000\n\x03\xe9\x00\x07",
-        b"P5\n99999999999 1\n255\n",
-        b"P5\n1 1 255\n",
-    ] {
-        assert!(decode_pgm(bad).is_err(), "{:?}", String::from_utf8_lossy(bad));
-    }
-    assert!(decode_png(b"\x89PNG\r\n\x1a\nnope").is_err());
-    let bad = Frame {
-        width: 2,
-        height: 1,
-        bits: 8,
-        data: vec![1, 256],
-    };
-    assert!(encode_pgm(&bad).is_err());
 }

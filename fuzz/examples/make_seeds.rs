@@ -15,10 +15,8 @@ use std::path::Path;
 use acv_core::chessboard::{self, Board as CoreBoard, Corner};
 use acv_core::image::{Pixel, Roi};
 use acv_core::spot::{SpotConfig, find_spot};
-use acv_sim::{
-    Blur, Board, BoardScene, CameraSpec, Frame, PoseSpec, Sensor, SpotScene, encode_pgm, encode_png, render_board,
-    render_spot,
-};
+use acv_frames::{Frame, encode_pgm, encode_png};
+use acv_sim::{Blur, Board, BoardScene, CameraSpec, PoseSpec, Sensor, SpotScene, render_board, render_spot};
 use common::{Fill, FrameSpec, Sample};
 
 fn write(dir: &Path, name: &str, bytes: &[u8]) {

@@ -8,7 +8,7 @@
 mod common;
 
 use acv_core::image::{ImageError, ImageView, MAX_DIMENSION};
-use acv_sim::{Frame, decode_pgm, decode_png, encode_pgm, encode_png};
+use acv_frames::{Frame, decode_pgm, decode_png, encode_pgm, encode_png};
 use libfuzzer_sys::fuzz_target;
 
 /// Frames up to this many pixels are re-encoded (the round trip of a larger one costs more than

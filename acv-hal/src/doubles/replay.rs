@@ -7,30 +7,9 @@ use acv_core::sequence::Instant;
 use super::SimClock;
 use crate::sensor::{ErrorKind, ErrorType, FrameFormat, FrameInfo, ImageSensor};
 
-/// A recorded monochrome frame, row-major and packed.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct RecordedFrame {
-    /// Width, px.
-    pub width: u32,
-    /// Height, px.
-    pub height: u32,
-    /// Significant bits (1..=16).
-    pub bits: u8,
-    /// Pixels, `width · height`.
-    pub data: Vec<u16>,
-}
-
-#[cfg(feature = "sim")]
-impl From<acv_sim::Frame> for RecordedFrame {
-    fn from(f: acv_sim::Frame) -> Self {
-        RecordedFrame {
-            width: f.width,
-            height: f.height,
-            bits: f.bits,
-            data: f.data,
-        }
-    }
-}
+/// A recorded monochrome frame, row-major and packed: the project's one owned frame type,
+/// so that frames rendered by acv-sim or read from files replay without a conversion.
+pub type RecordedFrame = acv_frames::Frame;
 
 /// Replays frames in order, one per capture, on a [`SimClock`]: a capture takes the exposure
 /// plus `readout_us` of virtual time and is stamped at the middle of its exposure. When the
@@ -63,21 +42,14 @@ impl ReplaySensor {
         })
     }
 
-    /// Replay frames read from PGM or PNG files (acv-sim's decoders; the format is taken from
+    /// Replay frames read from PGM or PNG files (acv-frames' reader; the format is taken from
     /// the magic bytes).
-    #[cfg(feature = "sim")]
-    pub fn from_files<P: AsRef<std::path::Path>>(paths: &[P], clock: SimClock) -> Result<Self, acv_sim::SimError> {
-        let mut frames = Vec::new();
-        for p in paths {
-            let bytes = std::fs::read(p).map_err(acv_sim::SimError::Io)?;
-            let f = if bytes.starts_with(b"\x89PNG") {
-                acv_sim::decode_png(&bytes)?
-            } else {
-                acv_sim::decode_pgm(&bytes)?
-            };
-            frames.push(f.into());
-        }
-        Self::new(frames, clock).ok_or(acv_sim::SimError::Format("no frames to replay"))
+    pub fn from_files<P: AsRef<std::path::Path>>(paths: &[P], clock: SimClock) -> Result<Self, acv_frames::FrameError> {
+        let frames = paths
+            .iter()
+            .map(acv_frames::read_frame)
+            .collect::<Result<Vec<_>, _>>()?;
+        Self::new(frames, clock).ok_or(acv_frames::FrameError::Format("no frames to replay"))
     }
 
     /// Frames not yet replayed.

@@ -346,7 +346,7 @@ impl ImageSensor for SimSensor {
             },
             pose,
             mirror_normal_camera: n_c,
-            frame: keep.then(|| frame.into()),
+            frame: keep.then_some(frame),
         });
         let readout = w.setup.readout_us;
         w.clock.advance_us(exp + readout);

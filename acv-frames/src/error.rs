@@ -1,0 +1,73 @@
+//! The one error of frame files.
+
+use std::fmt;
+
+use acv_core::image::ImageError;
+
+/// Why a frame could not be encoded, decoded, read or written. The variants that name a file
+/// print as `Kind: file: why`, the form the host's one-line errors use.
+#[derive(Debug)]
+#[non_exhaustive]
+pub enum FrameError {
+    /// Bytes or a frame not in the expected format (the message says how): what the encoders
+    /// and decoders say, before any file is involved.
+    Format(&'static str),
+    /// A file could not be read.
+    Read {
+        /// The file.
+        path: String,
+        /// The operating system's error.
+        source: std::io::Error,
+    },
+    /// A file could not be written.
+    Write {
+        /// The file.
+        path: String,
+        /// The operating system's error.
+        source: std::io::Error,
+    },
+    /// Neither a binary PGM (`P5`) nor a PNG.
+    UnknownFormat {
+        /// The file.
+        path: String,
+    },
+    /// The file is a PGM or PNG but not a valid or supported one (truncated, not greyscale, …).
+    Decode {
+        /// The file.
+        path: String,
+        /// What the decoder said.
+        reason: &'static str,
+    },
+    /// The decoded frame does not fit the core's image view (for example wider than 32768 px).
+    Image {
+        /// The file.
+        path: String,
+        /// The core's error.
+        source: ImageError,
+    },
+}
+
+impl fmt::Display for FrameError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            FrameError::Format(m) => write!(f, "format error: {m}"),
+            FrameError::Read { path, source } => write!(f, "Io: cannot read {path}: {source}"),
+            FrameError::Write { path, source } => write!(f, "Io: cannot write {path}: {source}"),
+            FrameError::UnknownFormat { path } => {
+                write!(f, "UnknownFormat: {path} is neither a binary PGM (P5) nor a PNG")
+            }
+            FrameError::Decode { path, reason } => write!(f, "Decode: {path}: {reason}"),
+            FrameError::Image { path, source } => write!(f, "Image: {path}: {source}"),
+        }
+    }
+}
+
+impl std::error::Error for FrameError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            FrameError::Read { source, .. } | FrameError::Write { source, .. } => Some(source),
+            FrameError::Image { source, .. } => Some(source),
+            _ => None,
+        }
+    }
+}

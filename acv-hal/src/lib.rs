@@ -20,8 +20,8 @@
 //! action, performs it on the hardware and feeds the answer back.
 //!
 //! With the `std` feature the crate ships test doubles ([`doubles`]): a simulated clock, a
-//! replay sensor and a fault injector; with `sim` also the simulated instrument that renders
-//! frames with `acv-sim`. Without features the crate is `no_std` and builds for
+//! replay sensor (frame files through `acv-frames`) and a fault injector. The simulated
+//! instrument that renders frames is `acv_sim::instrument`, above this crate. Without features the crate is `no_std` and builds for
 //! `thumbv7em-none-eabihf`; `defmt` derives `defmt::Format` for the error kinds.
 //!
 //! This crate sits directly above `acv-core` and below `acv-linux`; it never imports anything

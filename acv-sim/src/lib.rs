@@ -131,6 +131,7 @@ use acv_frames::Frame;
 
 pub mod board;
 pub mod defocus;
+pub mod instrument;
 pub mod kernel;
 pub mod mc;
 pub mod scene;

@@ -18,7 +18,7 @@
 //! full sequence through the driver over the simulated instrument (4-DOF), then the same two
 //! frames are replayed through the sequence in 6-DOF and soft mode.
 
-mod common;
+mod instrument_common;
 
 use acv_core::conventions::ARCSEC_PER_RAD;
 use acv_core::resection::Mode;
@@ -28,8 +28,8 @@ use acv_hal::doubles::SimClock;
 use acv_hal::doubles::fault::FaultPlan;
 use acv_hal::doubles::ideal::{IdealFocus, IdealLed};
 use acv_hal::doubles::replay::{RecordedFrame, ReplaySensor};
-use acv_hal::doubles::sim::SimInstrument;
-use common::*;
+use acv_sim::instrument::SimInstrument;
+use instrument_common::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha12Rng;
 use rand_distr::{Distribution, Normal};

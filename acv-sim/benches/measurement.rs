@@ -5,7 +5,7 @@
 //! the 4-DOF resection on the detected corners. The frames are borrowed as views (a sensor
 //! driver hands the sequence its own buffer), so no copy is timed.
 //!
-//! Run: `cargo bench -p acv-hal --features sim --bench measurement`. Goal (issue 5): ≤ 15 ms.
+//! Run: `cargo bench -p acv-sim --bench measurement`. Goal (issue 5): ≤ 15 ms.
 #![allow(missing_docs)] // criterion_main! generates undocumented items
 
 use std::hint::black_box;

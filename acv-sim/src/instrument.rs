@@ -15,7 +15,11 @@
 //!
 //! Every capture takes its exposure plus the readout time on the shared [`SimClock`]; a focus
 //! move takes `focus_move_us` to settle (none when the lens is already there). The noise seed of capture `k` is `seed + k`, so a run is
-//! reproducible. The LED and focus parts never fail (wrap them in [`super::fault`] for that).
+//! reproducible. The LED and focus parts never fail (wrap them in [`acv_hal::doubles::fault`] for that).
+//!
+//! It lives in the simulator, not in `acv-hal`, so that the hardware seam stays below the
+//! renderer: `acv-hal` defines the traits and the hardware-free doubles, this module implements
+//! the traits with frames rendered here.
 
 use std::cell::RefCell;
 use std::convert::Infallible;
@@ -25,13 +29,13 @@ use acv_core::math::Vec3;
 use acv_core::pose::Pose;
 use acv_core::rotation::{exp_so3, log_so3};
 use acv_core::sequence::{FocusTarget, Instant};
-use acv_sim::{BoardScene, PoseSpec, SpotScene};
+use acv_frames::Frame;
+use acv_hal::doubles::SimClock;
+use acv_hal::focus::{self, FocusActuator};
+use acv_hal::sensor::{self, ErrorKind, FrameFormat, FrameInfo, ImageSensor};
 use embedded_hal::digital::{self, OutputPin};
 
-use super::SimClock;
-use super::replay::RecordedFrame;
-use crate::focus::{self, FocusActuator};
-use crate::sensor::{self, ErrorKind, FrameFormat, FrameInfo, ImageSensor};
+use crate::{BoardScene, PoseSpec, SpotScene};
 
 /// The artefact's motion: its pose (artefact → camera) at each instant.
 pub trait Trajectory {
@@ -141,7 +145,7 @@ pub struct CaptureRecord {
     /// The true mirror normal in the camera frame at the timestamp.
     pub mirror_normal_camera: Vec3,
     /// The frame (when [`SimInstrument::keep_frames`] is on).
-    pub frame: Option<RecordedFrame>,
+    pub frame: Option<Frame>,
 }
 
 struct World {
@@ -315,7 +319,7 @@ impl ImageSensor for SimSensor {
                 };
                 scene.exposure_e = s.board_e_per_us * exp as f64;
                 scene.seed = s.seed.wrapping_add(k);
-                acv_sim::render_board(&scene)
+                crate::render_board(&scene)
             }
             _ => {
                 let mut scene = s.spot.clone();
@@ -331,7 +335,7 @@ impl ImageSensor for SimSensor {
                     g.spot_e *= scale;
                 }
                 scene.seed = s.seed.wrapping_add(k);
-                acv_sim::render_spot(&scene)
+                crate::render_spot(&scene)
             }
         }
         .map_err(|_| ErrorKind::Other)?;

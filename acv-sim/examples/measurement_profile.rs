@@ -1,7 +1,7 @@
 //! Repeat one stage of a full-size measurement N times, for instruction counts under callgrind:
 //!
 //! ```sh
-//! cargo build --release -p acv-hal --features sim --example measurement_profile
+//! cargo build --release -p acv-sim --example measurement_profile
 //! for s in sequence detect spot; do for n in 1 3; do
 //!   valgrind --tool=callgrind --callgrind-out-file=/dev/null target/release/examples/measurement_profile $s $n 2>&1 | grep refs
 //! done; done

@@ -16,7 +16,7 @@ use acv_core::sequence::{
 use acv_hal::Instrument;
 use acv_hal::doubles::SimClock;
 use acv_hal::doubles::fault::{FaultPlan, FaultyFocus, FaultyLed, FaultySensor};
-use acv_hal::doubles::sim::{SimInstrument, SimSetup, Trajectory};
+use acv_sim::instrument::{SimInstrument, SimSetup, Trajectory};
 use acv_sim::{AutocollimatorSpec, BoardScene, CameraSpec, PoseSpec, SpotScene};
 
 /// The instrument's focal length at 3.45 µm pixels, px.
@@ -71,9 +71,9 @@ pub fn config(cam: &CameraSpec) -> SequenceConfig {
 
 /// The driver over the simulated instrument, every part behind the fault injector.
 pub type SimDriver = Instrument<
-    FaultySensor<acv_hal::doubles::sim::SimSensor>,
-    FaultyLed<acv_hal::doubles::sim::SimLed>,
-    FaultyFocus<acv_hal::doubles::sim::SimFocus>,
+    FaultySensor<acv_sim::instrument::SimSensor>,
+    FaultyLed<acv_sim::instrument::SimLed>,
+    FaultyFocus<acv_sim::instrument::SimFocus>,
     SimClock,
     SimClock,
 >;
@@ -179,5 +179,5 @@ pub fn rotvec_pose(rv: [f64; 3], t: [f64; 3]) -> Pose {
 }
 
 pub fn still(p: Pose) -> impl Trajectory {
-    acv_hal::doubles::sim::Still(p)
+    acv_sim::instrument::Still(p)
 }

@@ -2,7 +2,7 @@
 //! sequence, ends in its typed error, and the LED has been commanded off at every ending
 //! (and is dark, unless the fault is that it cannot be switched off).
 
-mod common;
+mod instrument_common;
 
 use std::ops::ControlFlow;
 
@@ -10,9 +10,9 @@ use acv_core::math::Vec3;
 use acv_core::sequence::{Channel, Ending, FocusTarget, RunMode, SequenceError};
 use acv_hal::doubles::SimClock;
 use acv_hal::doubles::fault::{FaultPlan, FocusFault, LedFault};
-use acv_hal::doubles::sim::{SimInstrument, SimSetup};
 use acv_sim::ExtraSpot;
-use common::*;
+use acv_sim::instrument::{SimInstrument, SimSetup};
+use instrument_common::*;
 
 fn nominal_pose() -> acv_core::pose::Pose {
     pose(5000.0, 0.003, -0.002, 0.4, 20.0, 10.0)

@@ -1,14 +1,14 @@
 //! The happy path over the simulated instrument: single and continuous measurements against the
 //! simulation's truth, and the full-size fixture pair through the replay sensor.
 
-mod common;
+mod instrument_common;
 
 use acv_core::math::Vec3;
 use acv_core::sequence::{Ending, RunMode};
 use acv_hal::doubles::SimClock;
 use acv_hal::doubles::fault::FaultPlan;
-use acv_hal::doubles::sim::SimInstrument;
-use common::*;
+use acv_sim::instrument::SimInstrument;
+use instrument_common::*;
 
 #[test]
 fn single_measurement_matches_the_truth() {
@@ -39,7 +39,7 @@ fn single_measurement_matches_the_truth() {
 
 #[test]
 fn continuous_mode_interpolates_the_tilt_of_a_moving_artefact() {
-    use acv_hal::doubles::sim::Uniform;
+    use acv_sim::instrument::Uniform;
     let cam = camera(4);
     // The artefact turns at 0.6°/s about the camera's y axis and drifts sideways: between two
     // autocollimation frames (about 40 ms apart) the tilt changes by about 90″.

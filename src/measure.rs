@@ -18,13 +18,14 @@
 use std::path::{Path, PathBuf};
 
 use acv_core::chessboard::{self, MAX_SIDE};
-use acv_core::conventions::{ARCSEC_PER_RAD, UM_PER_MM};
+use acv_core::conventions::ARCSEC_PER_RAD;
 use acv_core::image::ImageView;
 use acv_core::math::{Mat3, Vec3};
 use acv_core::pose::Pose;
 use acv_core::resection::Mode;
-use acv_core::rotation::{euler_xyz, log_so3};
+use acv_core::rotation::euler_xyz;
 use acv_core::sequence::{self, Artefact, CornerStore, Instant, Measurement, Sequence, SequenceConfig, SequenceError};
+use acv_core::uncertainty::{PoseDifference, pose_difference};
 use acv_frames::{Frame, FrameError, read_frame};
 use serde_json::{Value, json};
 
@@ -395,24 +396,6 @@ pub fn measure_demo(mode: ModeArg) -> Result<(Outcome, Truth), MeasureError> {
     Ok((measure(&cfg, mode.core(), &inputs.ac, &inputs.pg)?, truth))
 }
 
-/// Estimate − truth per DOF in frame A (`t` µm, small rotation `δ = log(R Rₜᵀ)` about the camera
-/// axes, arcsec) and frame B (camera centre µm, `ω = −Rₜᵀ δ` about the artefact axes, arcsec).
-pub fn pose_differences(est: &Pose, truth: &Pose) -> ([f64; 6], [f64; 6]) {
-    let d = log_so3(&(est.r * truth.r.transpose()));
-    let w = -(truth.r.transpose() * d);
-    let dt = est.t_mm - truth.t_mm;
-    let dc = est.camera_centre_mm() - truth.camera_centre_mm();
-    let mut a = [0.0; 6];
-    let mut b = [0.0; 6];
-    for k in 0..3 {
-        a[k] = dt[k] * UM_PER_MM;
-        a[k + 3] = d[k] * ARCSEC_PER_RAD;
-        b[k] = dc[k] * UM_PER_MM;
-        b[k + 3] = w[k] * ARCSEC_PER_RAD;
-    }
-    (a, b)
-}
-
 fn mode_name(m: Mode) -> &'static str {
     match m {
         Mode::SixDof => "6dof",
@@ -477,7 +460,10 @@ pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -
         v["position"] = json!(p);
     }
     if let Some(t) = truth {
-        let (da, db) = pose_differences(pose, &t.pose);
+        let PoseDifference {
+            frame_a: da,
+            frame_b: db,
+        } = pose_difference(pose, &t.pose);
         let ua = u_k2(&cov.frame_a);
         let ub = u_k2(&cov.frame_b);
         let ratio = |d: &[f64; 6], u: &[f64; 6]| -> [f64; 6] { std::array::from_fn(|k| d[k] / u[k]) };
@@ -586,7 +572,10 @@ pub fn result_text(o: &Outcome, what: &str, truth: Option<&Truth>) -> String {
         m.board.count, m.board.square_px, m.board.rms_sigma_px, m.board.decimation
     );
     if let Some(t) = truth {
-        let (da, db) = pose_differences(p, &t.pose);
+        let PoseDifference {
+            frame_a: da,
+            frame_b: db,
+        } = pose_difference(p, &t.pose);
         s += "\ndifference to the truth (estimate - truth)\n";
         s += "                             tx um      ty um      tz um  rx arcsec  ry arcsec  rz arcsec\n";
         s += &row("frame A", &da, [2, 3]);

@@ -9,7 +9,8 @@ use acv_core::conventions::{ARCSEC_PER_RAD, UM_PER_MM};
 use acv_core::math::{Mat3, Vec3};
 use acv_core::pose::Pose;
 use acv_core::rotation::log_so3;
-use acvision::measure::{ModeArg, measure_demo, pose_differences};
+use acv_core::uncertainty::pose_difference;
+use acvision::measure::{ModeArg, measure_demo};
 use acvision::report::{STD_KEYS, u_k2};
 use serde_json::Value;
 
@@ -71,7 +72,8 @@ fn demo_measured_by_the_library_is_within_u() {
     let cov = m.covariance();
     let (ua, ub) = (u_k2(&cov.frame_a), u_k2(&cov.frame_b));
     let (ea, eb) = errors(m.pose(), &t_pose);
-    let (da, db) = pose_differences(m.pose(), &t_pose);
+    let d = pose_difference(m.pose(), &t_pose);
+    let (da, db) = (d.frame_a, d.frame_b);
     for k in 0..6 {
         assert!(
             ea[k].abs() <= ua[k],

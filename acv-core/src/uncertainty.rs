@@ -20,6 +20,7 @@ use nalgebra::{SMatrix, SVector};
 use crate::conventions::{ARCSEC_PER_RAD, UM_PER_MM};
 use crate::math::{Mat3, skew, sqrt};
 use crate::pose::Pose;
+use crate::rotation::log_so3;
 
 /// 6×6 covariance, order `tx, ty, tz` (mm²) then `rx, ry, rz` (rad²).
 pub type Cov6 = SMatrix<f64, 6, 6>;
@@ -53,6 +54,37 @@ impl PoseStd {
 /// One definition, so that the host's reports and the Monte Carlo twin expand alike.
 pub fn expanded(u: [f64; 6], k: f64) -> [f64; 6] {
     u.map(|x| k * x)
+}
+
+/// An estimate − reference pose difference in the two reporting frames of
+/// [`crate::conventions`], in report units, each in the order `tx, ty, tz` (µm), `rx, ry, rz`
+/// (arc-seconds): the quantity whose spread the covariances of this module describe.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct PoseDifference {
+    /// Frame A: `t − t_ref` and the small rotation `δ = log(R R_refᵀ)` about the camera axes.
+    pub frame_a: [f64; 6],
+    /// Frame B: `C − C_ref` of the camera centres and `ω = −R_refᵀ δ` about the artefact axes.
+    pub frame_b: [f64; 6],
+}
+
+/// Estimate − reference in frames A and B (see [`PoseDifference`]). The one definition used by
+/// `acv measure` (difference to the truth) and the Monte Carlo twin (the error of every trial),
+/// so that the differences and the uncertainties they are judged against share their frames.
+pub fn pose_difference(est: &Pose, reference: &Pose) -> PoseDifference {
+    let d = log_so3(&(est.r * reference.r.transpose()));
+    let w = -(reference.r.transpose() * d);
+    let dt = est.t_mm - reference.t_mm;
+    let dc = est.camera_centre_mm() - reference.camera_centre_mm();
+    let mut a = [0.0; 6];
+    let mut b = [0.0; 6];
+    for k in 0..3 {
+        a[k] = dt[k] * UM_PER_MM;
+        a[k + 3] = d[k] * ARCSEC_PER_RAD;
+        b[k] = dc[k] * UM_PER_MM;
+        b[k + 3] = w[k] * ARCSEC_PER_RAD;
+    }
+    PoseDifference { frame_a: a, frame_b: b }
 }
 
 /// The Jacobian `∂(C, ω)/∂(t, δ)` taking a frame-A perturbation to frame B at `pose`.

@@ -42,6 +42,7 @@ pub mod trial;
 pub mod validate;
 
 use acv_core::resection::ResectError;
+use acv_core::uncertainty::expanded;
 use rayon::prelude::*;
 
 pub use config::{Level, SimConfig, Start, SweepParameter};
@@ -94,9 +95,9 @@ pub struct DofStats {
 }
 
 impl DofStats {
-    /// Expanded uncertainty `U = 2 u`.
+    /// Expanded uncertainty `U = 2 u` (the core's [`expanded`], as the host reports it).
     pub fn u_k2(&self) -> [f64; 6] {
-        self.u.map(|u| 2.0 * u)
+        expanded(self.u, 2.0)
     }
 }
 

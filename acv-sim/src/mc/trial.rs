@@ -8,14 +8,13 @@
 //! `acv_core::conventions`). Translations in µm, rotations in arcsec, order
 //! `tx, ty, tz, rx, ry, rz`.
 
-use acv_core::conventions::{ARCSEC_PER_RAD, UM_PER_MM};
 use acv_core::math::Vec3;
 use acv_core::pose::Pose;
 use acv_core::resection::{
     Correspondences, MirrorConstraint, ResectError, ResectOptions, Resection, refine_4dof, refine_6dof, refine_soft,
     resect_4dof, resect_6dof, resect_soft,
 };
-use acv_core::rotation::log_so3;
+use acv_core::uncertainty::pose_difference;
 
 use super::config::Start;
 use super::inputs::{Model, Perturbation};
@@ -74,27 +73,14 @@ impl TrialOutput {
     }
 }
 
-/// The errors of `est` against `truth` in frames A and B, report units.
+/// The errors of `est` against `truth` in frames A and B, report units: the core's
+/// [`pose_difference`] laid out as one trial output row (frame A, then frame B).
 pub fn pose_errors(est: &Pose, truth: &Pose) -> [f64; OUTPUTS_PER_SOLVER] {
-    let da = log_so3(&(est.r * truth.r.transpose()));
-    let dt = est.t_mm - truth.t_mm;
-    let db = log_so3(&(est.r.transpose() * truth.r));
-    let dc = est.camera_centre_mm() - truth.camera_centre_mm();
-    let (m, a) = (UM_PER_MM, ARCSEC_PER_RAD);
-    [
-        dt.x * m,
-        dt.y * m,
-        dt.z * m,
-        da.x * a,
-        da.y * a,
-        da.z * a,
-        dc.x * m,
-        dc.y * m,
-        dc.z * m,
-        db.x * a,
-        db.y * a,
-        db.z * a,
-    ]
+    let d = pose_difference(est, truth);
+    let mut e = [0.0; OUTPUTS_PER_SOLVER];
+    e[..6].copy_from_slice(&d.frame_a);
+    e[6..].copy_from_slice(&d.frame_b);
+    e
 }
 
 /// Reusable buffers of one worker.

@@ -4,7 +4,7 @@
 //!
 //! Bounds (fixed before looking, from the reported uncertainties):
 //! - Demo, 4-DOF, both frames: every DOF within its U (k = 2). The demo is one seeded draw, so
-//!   this is not a coverage test (that is `acv-hal/tests/coverage.rs`, 200 scenes): each DOF is
+//!   this is not a coverage test (that is `acv-sim/tests/coverage.rs`, 200 scenes): each DOF is
 //!   inside with probability 0.954 if U is right, and the draw is fixed, so the check is
 //!   deterministic for a given front end. A failure after a front-end change means the draw
 //!   moved by more than its U, which must be judged against the coverage test, not by widening

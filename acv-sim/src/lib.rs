@@ -15,6 +15,8 @@
 //!   electron [`Image`] before the sensor, and [`expose`] applies the sensor.
 //! - [`board_truth`] / [`spot_truth`] give [`BoardTruth`] / [`SpotTruth`]: corners by the core's
 //!   `Intrinsics::project` (bit-identical), spot centre by `Autocollimator::spot_from_normal`.
+//! - [`instrument`]: the simulated instrument, `acv-hal`'s sensor, LED and focus traits over
+//!   frames rendered here from the true LED and lens state (the instrument driver's tests).
 //! - Frame files are `acv-frames`' (`write_pgm` / `read_pgm`, `write_png` / `read_png`,
 //!   `save_frame` by extension, `read_frame` by magic bytes); the truth is written here by
 //!   [`write_json`] ([`to_json`] for a string; floats round-trip exactly).

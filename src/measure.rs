@@ -1,7 +1,7 @@
 //! `acv measure`: one 6-DOF measurement from an autocollimation frame and a photogrammetry
 //! frame, the README's main job.
 //!
-//! A thin loop: `system.toml` ([`acvision::config::SystemConfig`]) → the core's types → the
+//! A thin loop: `system.toml` ([`crate::config::SystemConfig`]) → the core's types → the
 //! Sans-IO sequence ([`acv_core::sequence::measure_frames`]) → a report. The two files
 //! go through the very state machine the instrument runs (`acv_hal::Instrument` drives the
 //! same `Sequence` through the same `handle_frame` calls: spot → tilts → detection → fusion, the
@@ -18,19 +18,19 @@
 use std::path::{Path, PathBuf};
 
 use acv_core::chessboard::{self, MAX_SIDE};
-use acv_core::conventions::{ARCSEC_PER_RAD, UM_PER_MM};
+use acv_core::conventions::ARCSEC_PER_RAD;
 use acv_core::image::ImageView;
 use acv_core::math::{Mat3, Vec3};
 use acv_core::pose::Pose;
 use acv_core::resection::Mode;
-use acv_core::rotation::{euler_xyz, log_so3};
+use acv_core::rotation::euler_xyz;
 use acv_core::sequence::{self, Artefact, CornerStore, Instant, Measurement, Sequence, SequenceConfig, SequenceError};
-use acv_core::uncertainty::{Cov6, standard_uncertainties};
-use acvision::config::{ConfigError, CornerNoise, SystemConfig};
-use acvision::resect::{correlation_json, std_json};
+use acv_core::uncertainty::{PoseDifference, pose_difference};
+use acv_frames::{Frame, FrameError, read_frame};
 use serde_json::{Value, json};
 
-use crate::frame_io::{FrameError, LoadedFrame, Pixels};
+use crate::config::{ConfigError, CornerNoise, SystemConfig};
+use crate::report::{correlation_json, keyed, std_json, u_k2};
 
 /// The demo's index file, relative to the repository root.
 pub const DEMO_INDEX: &str = "fixtures/measure/demo/demo.json";
@@ -50,7 +50,7 @@ pub struct Args {
     pub pg: Option<PathBuf>,
     /// Fusion: 4dof (the paper's: tilts fixed by the autocollimator), 6dof (tilts reported but
     /// not used) or soft (tilts as a prior).
-    #[arg(long, value_enum, default_value_t = ModeArg::FourDof)]
+    #[arg(long, value_enum, default_value_t = ModeArg::FOUR_DOF)]
     pub mode: ModeArg,
     /// One JSON object (the `acv resect` key conventions; usable in `acv compare`'s poses JSON).
     #[arg(long, conflicts_with = "csv")]
@@ -64,27 +64,32 @@ pub struct Args {
     pub position: Option<String>,
 }
 
-/// `--mode`.
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ModeArg {
-    /// The paper's 4-DOF resection.
-    #[value(name = "4dof")]
-    FourDof,
-    /// Plain 6-DOF resection.
-    #[value(name = "6dof")]
-    SixDof,
-    /// 6-DOF with the tilt prior.
-    #[value(name = "soft")]
-    Soft,
-}
+/// `--mode`: the core's [`Mode`] on the command line, with its names from [`Mode::name`] (the
+/// one name table), listed in the order the help has always shown them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ModeArg(pub Mode);
 
 impl ModeArg {
+    /// The paper's 4-DOF resection (the default).
+    pub const FOUR_DOF: ModeArg = ModeArg(Mode::FourDof);
+
     fn core(self) -> Mode {
-        match self {
-            ModeArg::FourDof => Mode::FourDof,
-            ModeArg::SixDof => Mode::SixDof,
-            ModeArg::Soft => Mode::Soft,
-        }
+        self.0
+    }
+}
+
+impl clap::ValueEnum for ModeArg {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[ModeArg(Mode::FourDof), ModeArg(Mode::SixDof), ModeArg(Mode::Soft)]
+    }
+
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        let help = match self.0 {
+            Mode::FourDof => "The paper's 4-DOF resection",
+            Mode::SixDof => "Plain 6-DOF resection",
+            Mode::Soft => "6-DOF with the tilt prior",
+        };
+        Some(clap::builder::PossibleValue::new(self.0.name()).help(help))
     }
 }
 
@@ -127,26 +132,22 @@ pub enum MeasureError {
 }
 
 /// The two frames with one pixel type (the sequence takes one). An 8-bit frame beside a deeper
-/// one is widened to `u16` keeping its 8 significant bits (so its saturation level stays 255).
+/// one stays `u16` keeping its 8 significant bits (so its saturation level stays 255).
 enum Frames {
     U8(Vec<u8>, Vec<u8>),
     U16(Vec<u16>, Vec<u16>),
 }
 
-fn widen(p: Pixels) -> Vec<u16> {
-    match p {
-        Pixels::U8(d) => d.into_iter().map(u16::from).collect(),
-        Pixels::U16(d) => d,
-    }
-}
-
-/// Where `--config`/`--ac`/`--pg` came from.
-struct Inputs {
-    config: PathBuf,
-    ac: PathBuf,
-    pg: PathBuf,
+/// The files of one measurement: `--config`/`--ac`/`--pg`, or the demo's.
+pub struct Inputs {
+    /// The system configuration.
+    pub config: PathBuf,
+    /// The autocollimation frame.
+    pub ac: PathBuf,
+    /// The photogrammetry frame.
+    pub pg: PathBuf,
     /// The demo's truth file (demo only).
-    truth: Option<PathBuf>,
+    pub truth: Option<PathBuf>,
 }
 
 /// The truth of the demo scene (`truth.json`).
@@ -195,7 +196,9 @@ fn lexical_join(base: &Path, rel: &str) -> PathBuf {
     out.iter().collect()
 }
 
-fn demo_inputs() -> Result<Inputs, MeasureError> {
+/// The bundled demo's files, named by its index ([`demo_index`]): the frames and the truth
+/// are given relative to the index file.
+pub fn demo_inputs() -> Result<Inputs, MeasureError> {
     let index = demo_index()?;
     let text = std::fs::read_to_string(&index).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
     let v: Value = serde_json::from_str(&text).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
@@ -214,7 +217,8 @@ fn demo_inputs() -> Result<Inputs, MeasureError> {
     })
 }
 
-fn read_truth(path: &Path) -> Result<Truth, MeasureError> {
+/// Read a truth file (`R`, `t_mm`, `theta_arcsec`, `psi_arcsec`; acv-sim's truth keys).
+pub fn read_truth(path: &Path) -> Result<Truth, MeasureError> {
     let bad = |m: String| MeasureError::Demo(format!("{}: {m}", path.display()));
     let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
     let v: Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
@@ -251,13 +255,13 @@ fn read_truth(path: &Path) -> Result<Truth, MeasureError> {
     })
 }
 
-fn load_frame(path: &Path, cfg: &SystemConfig) -> Result<LoadedFrame, MeasureError> {
-    let f = LoadedFrame::read(path)?;
-    if f.width != cfg.camera.width as usize || f.height != cfg.camera.height as usize {
+fn load_frame(path: &Path, cfg: &SystemConfig) -> Result<Frame, MeasureError> {
+    let f = read_frame(path)?;
+    if f.width != cfg.camera.width || f.height != cfg.camera.height {
         return Err(MeasureError::SizeMismatch {
-            name: f.name.clone(),
-            width: f.width,
-            height: f.height,
+            name: path.display().to_string(),
+            width: f.width as usize,
+            height: f.height as usize,
             expected_width: cfg.camera.width,
             expected_height: cfg.camera.height,
         });
@@ -346,12 +350,13 @@ fn measure_views<P: acv_core::image::Pixel>(
 pub fn measure(cfg: &SystemConfig, mode: Mode, ac_path: &Path, pg_path: &Path) -> Result<Outcome, MeasureError> {
     let ac = load_frame(ac_path, cfg)?;
     let pg = load_frame(pg_path, cfg)?;
-    let (w, h) = (ac.width, ac.height);
+    let (w, h) = (ac.width as usize, ac.height as usize);
     let (ac_bits, pg_bits) = (ac.bits, pg.bits);
-    let frames = match (ac.pixels, pg.pixels) {
-        (Pixels::U8(a), Pixels::U8(p)) => Frames::U8(a, p),
-        (a, p) => Frames::U16(widen(a), widen(p)),
+    let frames = match (ac.to_u8(), pg.to_u8()) {
+        (Some(a), Some(p)) => Frames::U8(a, p),
+        _ => Frames::U16(ac.data, pg.data),
     };
+    let (ac_name, pg_name) = (ac_path.display().to_string(), pg_path.display().to_string());
     let view_err = |name: &str| {
         let name = name.to_string();
         move |source| FrameError::Image {
@@ -363,19 +368,19 @@ pub fn measure(cfg: &SystemConfig, mode: Mode, ac_path: &Path, pg_path: &Path) -
         Frames::U8(a, p) => {
             let av = ImageView::packed(a, w, h)
                 .and_then(|v| v.with_bits(ac_bits))
-                .map_err(view_err(&ac.name))?;
+                .map_err(view_err(&ac_name))?;
             let pv = ImageView::packed(p, w, h)
                 .and_then(|v| v.with_bits(pg_bits))
-                .map_err(view_err(&pg.name))?;
+                .map_err(view_err(&pg_name))?;
             measure_views(cfg, mode, &av, &pv)?
         }
         Frames::U16(a, p) => {
             let av = ImageView::packed(a, w, h)
                 .and_then(|v| v.with_bits(ac_bits))
-                .map_err(view_err(&ac.name))?;
+                .map_err(view_err(&ac_name))?;
             let pv = ImageView::packed(p, w, h)
                 .and_then(|v| v.with_bits(pg_bits))
-                .map_err(view_err(&pg.name))?;
+                .map_err(view_err(&pg_name))?;
             measure_views(cfg, mode, &av, &pv)?
         }
     };
@@ -386,54 +391,19 @@ pub fn measure(cfg: &SystemConfig, mode: Mode, ac_path: &Path, pg_path: &Path) -
     })
 }
 
-/// Estimate − truth per DOF in frame A (`t` µm, small rotation `δ = log(R Rₜᵀ)` about the camera
-/// axes, arcsec) and frame B (camera centre µm, `ω = −Rₜᵀ δ` about the artefact axes, arcsec).
-pub fn pose_differences(est: &Pose, truth: &Pose) -> ([f64; 6], [f64; 6]) {
-    let d = log_so3(&(est.r * truth.r.transpose()));
-    let w = -(truth.r.transpose() * d);
-    let dt = est.t_mm - truth.t_mm;
-    let dc = est.camera_centre_mm() - truth.camera_centre_mm();
-    let mut a = [0.0; 6];
-    let mut b = [0.0; 6];
-    for k in 0..3 {
-        a[k] = dt[k] * UM_PER_MM;
-        a[k + 3] = d[k] * ARCSEC_PER_RAD;
-        b[k] = dc[k] * UM_PER_MM;
-        b[k + 3] = w[k] * ARCSEC_PER_RAD;
-    }
-    (a, b)
-}
-
-/// Standard uncertainties in report units, order tx, ty, tz (µm), rx, ry, rz (arcsec).
-fn std6(cov: &Cov6) -> [f64; 6] {
-    let s = standard_uncertainties(cov);
-    [
-        s.t_um[0],
-        s.t_um[1],
-        s.t_um[2],
-        s.r_arcsec[0],
-        s.r_arcsec[1],
-        s.r_arcsec[2],
-    ]
-}
-
-const STD_KEYS: [&str; 6] = ["tx_um", "ty_um", "tz_um", "rx_arcsec", "ry_arcsec", "rz_arcsec"];
-
-fn keyed(v: &[f64; 6]) -> Value {
-    let mut o = serde_json::Map::new();
-    for (k, x) in STD_KEYS.iter().zip(v) {
-        o.insert(k.to_string(), if x.is_finite() { json!(x) } else { Value::Null });
-    }
-    Value::Object(o)
+/// Measure the bundled demo scene in `mode`: the library form of `acv measure` without
+/// arguments, with the truth to compare against.
+pub fn measure_demo(mode: ModeArg) -> Result<(Outcome, Truth), MeasureError> {
+    let inputs = demo_inputs()?;
+    let cfg = SystemConfig::load(&inputs.config)?;
+    let truth = inputs.truth.as_deref().map(read_truth).transpose()?;
+    let truth = truth.ok_or_else(|| MeasureError::Demo("the demo index names no truth".into()))?;
+    Ok((measure(&cfg, mode.core(), &inputs.ac, &inputs.pg)?, truth))
 }
 
 fn euler_deg(r: &Mat3) -> [f64; 3] {
     let (rx, ry, rz) = euler_xyz(r);
     [rx.to_degrees(), ry.to_degrees(), rz.to_degrees()]
-}
-
-fn twice(v: [f64; 6]) -> [f64; 6] {
-    v.map(|x| 2.0 * x)
 }
 
 /// The `--json` object.
@@ -450,8 +420,8 @@ pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -
         "mode": r.mode.name(),
         "std_a": std_json(&cov.frame_a),
         "std_b": std_json(&cov.frame_b),
-        "u_k2_a": keyed(&twice(std6(&cov.frame_a))),
-        "u_k2_b": keyed(&twice(std6(&cov.frame_b))),
+        "u_k2_a": keyed(&u_k2(&cov.frame_a)),
+        "u_k2_b": keyed(&u_k2(&cov.frame_b)),
         "correlation_a": correlation_json(&cov.frame_a),
         "correlation_b": correlation_json(&cov.frame_b),
         "theta_arcsec": m.tilts.theta_rad * ARCSEC_PER_RAD,
@@ -487,9 +457,12 @@ pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -
         v["position"] = json!(p);
     }
     if let Some(t) = truth {
-        let (da, db) = pose_differences(pose, &t.pose);
-        let ua = twice(std6(&cov.frame_a));
-        let ub = twice(std6(&cov.frame_b));
+        let PoseDifference {
+            frame_a: da,
+            frame_b: db,
+        } = pose_difference(pose, &t.pose);
+        let ua = u_k2(&cov.frame_a);
+        let ub = u_k2(&cov.frame_b);
         let ratio = |d: &[f64; 6], u: &[f64; 6]| -> [f64; 6] { std::array::from_fn(|k| d[k] / u[k]) };
         v["truth"] = json!({
             "R": (0..3).map(|i| (0..3).map(|j| t.pose.r[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
@@ -516,8 +489,8 @@ pub fn result_csv(o: &Outcome, position: Option<&str>) -> String {
     let p = m.pose();
     let e = euler_deg(&p.r);
     let mut f: Vec<f64> = vec![p.t_mm.x, p.t_mm.y, p.t_mm.z, e[0], e[1], e[2]];
-    f.extend(twice(std6(&m.covariance().frame_a)));
-    f.extend(twice(std6(&m.covariance().frame_b)));
+    f.extend(u_k2(&m.covariance().frame_a));
+    f.extend(u_k2(&m.covariance().frame_b));
     f.extend([
         m.tilts.theta_rad * ARCSEC_PER_RAD,
         m.tilts.psi_rad * ARCSEC_PER_RAD,
@@ -550,8 +523,8 @@ pub fn result_text(o: &Outcome, what: &str, truth: Option<&Truth>) -> String {
     let p = m.pose();
     let cov = m.covariance();
     let e = euler_deg(&p.r);
-    let ua = twice(std6(&cov.frame_a));
-    let ub = twice(std6(&cov.frame_b));
+    let ua = u_k2(&cov.frame_a);
+    let ub = u_k2(&cov.frame_b);
     let arc = ARCSEC_PER_RAD;
     let mut s = String::new();
     s += &format!("acv measure: {what}\n");
@@ -596,7 +569,10 @@ pub fn result_text(o: &Outcome, what: &str, truth: Option<&Truth>) -> String {
         m.board.count, m.board.square_px, m.board.rms_sigma_px, m.board.decimation
     );
     if let Some(t) = truth {
-        let (da, db) = pose_differences(p, &t.pose);
+        let PoseDifference {
+            frame_a: da,
+            frame_b: db,
+        } = pose_difference(p, &t.pose);
         s += "\ndifference to the truth (estimate - truth)\n";
         s += "                             tx um      ty um      tz um  rx arcsec  ry arcsec  rz arcsec\n";
         s += &row("frame A", &da, [2, 3]);

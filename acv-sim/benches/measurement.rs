@@ -5,7 +5,7 @@
 //! the 4-DOF resection on the detected corners. The frames are borrowed as views (a sensor
 //! driver hands the sequence its own buffer), so no copy is timed.
 //!
-//! Run: `cargo bench -p acv-hal --features sim --bench measurement`. Goal (issue 5): ≤ 15 ms.
+//! Run: `cargo bench -p acv-sim --bench measurement`. Goal (issue 5): ≤ 15 ms.
 #![allow(missing_docs)] // criterion_main! generates undocumented items
 
 use std::hint::black_box;
@@ -24,11 +24,11 @@ use acv_core::sequence::{
 use acv_core::spot::find_spot;
 use criterion::{Criterion, criterion_group, criterion_main};
 
-fn load(name: &str) -> acv_sim::Frame {
+fn load(name: &str) -> acv_frames::Frame {
     let p = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../fixtures/frames")
         .join(name);
-    acv_sim::read_png(p).expect("fixture frame")
+    acv_frames::read_png(p).expect("fixture frame")
 }
 
 /// One single-mode measurement through the sequence ([`Sequence::measure_frames`]: every

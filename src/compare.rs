@@ -23,7 +23,7 @@
 //! **Poses JSON** (the ACVISION side as measured): an array with one object per position, first
 //! the reference position, each `{"position", "R" (3×3), "t_mm", "cov_a" (6×6, mm² / rad²)}` or,
 //! instead of `cov_a`, `acv resect`'s `"std_a"` (µm / arcsec) and `"correlation_a"` (nulls, for a
-//! zero variance, read as 0). The covariance is frame A (see the README's conventions).
+//! zero variance, read as 0). The covariance is frame A (see docs/conventions.md).
 //!
 //! **Nests CSV** (the tracker side as measured):
 //!

@@ -13,7 +13,7 @@
 //!   catch an error in the spot path that the loose U could hide.
 //! - Other modes: within 4 σ per DOF in both frames (P(|z| > 4) = 6e-5 per check, 24 checks).
 //! - Estimated corner noise: within 25 % of the detector's per-corner σ (the detector's σ is
-//!   right to 1 % on this frame, README table; the estimate's relative sd is 1/√(2·dof) = 7 %,
+//!   right to 1 % on this frame, docs/front-end.md; the estimate's relative sd is 1/√(2·dof) = 7 %,
 //!   so 25 % is 3.5 sd).
 //! - Sequence through `acv compare` against the tracker nests: E_n = |d| / √(U_acv² + U_ref²)
 //!   ≤ 1 is a 95 % statement per entry (k = 2). With 18 entries at most 3 may exceed 1
@@ -378,7 +378,7 @@ fn modes_differ_as_the_physics_says() {
     }
     let (four, six, soft) = (tilt_std[0], tilt_std[1], tilt_std[2]);
     // 6-DOF at σ = 0.002 px: the image alone gives the tilts to about 400″ × 0.002/0.05 = 16″
-    // for the README's 9×7 board (about 21″ for this 9×6 one), worse than the autocollimator's
+    // for docs/simulate.md's 9×7 board (about 21″ for this 9×6 one), worse than the autocollimator's
     // 7.5″; soft combines the two informations: below either.
     assert!(six.0 > 1.5 * four.0 && six.1 > 1.5 * four.1, "{six:?} vs {four:?}");
     for (s, a, b) in [(soft.0, four.0, six.0), (soft.1, four.1, six.1)] {

@@ -19,20 +19,23 @@
 //! - [`pose`]: the rigid transform `X_c = R X_a + t` between artefact and camera.
 //! - [`camera`]: OpenCV-compatible pinhole + Brown–Conrady model with analytic Jacobians.
 //! - [`lm`]: a fixed-size Levenberg–Marquardt solver (const generic parameter count).
-//! - [`autocollimation`]: returned-spot pixel ⟷ mirror normal, exact and small-angle.
+//! - [`autocollimation`]: the channel geometry: spot centre ⟷ mirror normal and tilts, exact and
+//!   small-angle ([`autocollimation::Autocollimator::reading`]).
 //! - [`image`]: borrowed 8/16-bit mono frames with row stride and regions of interest.
-//! - [`spot`]: the autocollimation spot: detection, ML centre, its Cramér–Rao bound, tilts.
+//! - [`spot`]: the autocollimation spot: detection, ML centre and its Cramér–Rao bound.
 //! - [`chessboard`]: chessboard corners: detection, labelling in the pinned board frame,
 //!   sub-pixel ML refinement and its Cramér–Rao bound.
 //! - [`fusion`]: where the measured tilt enters the resection: tilts → [`resection::MirrorConstraint`]
 //!   (boresight, characterisation ⊕ statistics, interpolation in continuous mode).
 //! - [`resection`]: one entry point [`resection::resect`] for the 6-DOF, 4-DOF (the paper's
 //!   method) and soft-constrained estimators.
-//! - [`uncertainty`]: pose covariance in the two reporting frames, standard uncertainties,
-//!   correlation matrices.
+//! - [`uncertainty`]: pose covariance in the two reporting frames, standard and expanded
+//!   uncertainties, correlation matrices, the pose difference in frames A and B.
 //! - [`time`]: [`time::Instant`] and [`time::Duration`] on the caller's monotonic clock.
 //! - [`sequence`]: the Sans-IO measurement sequence (autocollimation + photogrammetry frames).
-//! - [`relative`]: relative poses between measurements.
+//! - [`relative`]: relative poses between measurements and the rigid fit to a tracker.
+//!
+//! Where every concept lives, across the crates, is `docs/architecture.md`.
 #![no_std]
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]

@@ -31,7 +31,7 @@ fn load(name: &str) -> acv_frames::Frame {
     acv_frames::read_png(p).expect("fixture frame")
 }
 
-/// One single-mode measurement through the sequence ([`Sequence::measure_frames`]: every
+/// One single-mode measurement through the sequence ([`measure_frames`]: every
 /// action answered at once by perfect hardware).
 fn measure(
     cfg: SequenceConfig,

@@ -9,7 +9,7 @@
 //! shared over all the checks (Bonferroni). A reported U that is too small fails it. So that an
 //! inflated U fails too, the mean of the squared normalised errors `(e/σ)²` must lie within the
 //! two-sided `α` quantiles of `χ²(n)/n` (Wilson–Hilferty), widened by the 10 % by which the
-//! detector's corner sigma is known to be conservative (README: reported 1.08× the scatter).
+//! detector's corner sigma is known to be conservative (docs/front-end.md: reported 1.08× the scatter).
 //!
 //! The frames are rendered on the instrument's optics with a sensor of 1/4 the resolution
 //! (612×512 px of 13.8 µm, f = 3623 px) so the 200 trials take seconds (on all cores, one trial

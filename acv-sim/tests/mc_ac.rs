@@ -49,7 +49,7 @@ fn gi(g: Group) -> usize {
 /// order of the autocollimator's stated 3″ (U = 6″, k = 2) and the test can see both. (On the
 /// typical 8-bit sensor the same flux leaves the background noise below 1 DN, where the
 /// finder's reported σ is about 18 % above the scatter — a known limit of its noise estimate,
-/// see docs/readme-render.md — so this test uses 12 bits.)
+/// see docs/front-end.md — so this test uses 12 bits.)
 const SMALL: &str = r#"
 [camera]
 width_px = 480

@@ -3,7 +3,7 @@
 //! This is the crate's only `unsafe` code (the workspace denies it; it is allowed for this module
 //! alone). It is here because every V4L2 crate on crates.io either generates its bindings with
 //! bindgen at build time (a libclang dependency for every build of the workspace) or panics on
-//! driver values it does not know (see `docs/readme-linux.md`). The surface is small: plain-data
+//! driver values it does not know (see `docs/linux.md`). The surface is small: plain-data
 //! `#[repr(C)]` structures laid out as in `<linux/videodev2.h>` (sizes and field offsets are
 //! checked at compile time against the kernel header's, and the ioctl request numbers, which
 //! encode the sizes, by a unit test against the header's values), ioctls that the kernel

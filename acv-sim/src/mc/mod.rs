@@ -14,7 +14,7 @@
 //! - [`image`]: the image level: render the trial's photogrammetry frame with acv-sim's
 //!   renderer and detect its corners with `acv_core::chessboard::detect`, and render its
 //!   autocollimation spot frame through the trial's true channel and measure it with
-//!   `acv_core::spot::find_spot` and `Spot::mirror` (as `acv_core::sequence` does).
+//!   `acv_core::spot::find_spot` and `Autocollimator::reading` (as `acv_core::sequence` does).
 //! - [`adaptive`]: JCGM 101 §7.7 intervals, §7.9 adaptive procedure.
 //! - [`gum`]: the GUM law of propagation with sensitivities of the same estimators (central
 //!   differences with respect to every input), and the core's own covariance.

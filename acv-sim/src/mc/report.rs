@@ -142,7 +142,7 @@ fn diag_sqrt(c: &[[f64; 6]; 6]) -> [f64; 6] {
 }
 
 impl Report {
-    /// The `--json` document (see the README section of issue 4 for every key).
+    /// The `--json` document (docs/simulate.md lists every key).
     pub fn to_json(&self) -> Value {
         let mc = &self.mc;
         let per_solver = |f: &dyn Fn(usize) -> Value| {

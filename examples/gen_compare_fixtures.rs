@@ -159,7 +159,7 @@ pub fn motion(row: &RelativeRow) -> Pose {
 /// The sequence's camera: the instrument's lens and pixel on a 1280×1024 sensor.
 pub fn sequence_camera() -> CameraSpec {
     let mut c = CameraSpec::pinhole(1280, 1024, 50.0 / 3.45e-3);
-    c.k1 = -0.08;
+    c.intrinsics.k1 = -0.08;
     c
 }
 
@@ -226,7 +226,7 @@ pub fn positions() -> Vec<Position> {
             let cam = sequence_camera();
             let normal = board.mirror_normal_camera().expect("the board has a mirror");
             let spot = SpotScene {
-                autocollimator: AutocollimatorSpec::new(cam.fx, [cam.cx, cam.cy]),
+                autocollimator: AutocollimatorSpec::new(cam.intrinsics.fx, [cam.intrinsics.cx, cam.intrinsics.cy]),
                 camera: cam,
                 mirror_normal_camera: normal,
                 spot_e: 100_000.0,
@@ -296,11 +296,12 @@ pub fn truth_relative(pos: &[Position]) -> Vec<RelativeRow> {
 
 /// A system file for a camera and a spot channel.
 pub fn system_file(cam: &CameraSpec, ac: &AutocollimatorSpec, with_nests: bool) -> SystemFile {
-    let c = acvision::config::camera_from_parts(
+    let k = &cam.intrinsics;
+    let c = acvision::camera_files::camera_from_parts(
         cam.width,
         cam.height,
-        [cam.fx, cam.fy, cam.cx, cam.cy],
-        [cam.k1, cam.k2, cam.p1, cam.p2, cam.k3],
+        [k.fx, k.fy, k.cx, k.cy],
+        [k.k1, k.k2, k.p1, k.p2, k.k3],
     )
     .expect("a valid camera");
     SystemFile {

@@ -103,7 +103,7 @@ fn rotation(tilt_x_deg: f64, tilt_y_deg: f64, roll_deg: f64) -> [f64; 3] {
 /// The small-frame camera: 800×600 px, f = 1600 px, mild barrel distortion.
 fn small_camera() -> CameraSpec {
     let mut c = CameraSpec::pinhole(800, 600, 1600.0);
-    c.k1 = -0.05;
+    c.intrinsics.k1 = -0.05;
     c
 }
 
@@ -125,7 +125,7 @@ fn small_board(z_mm: f64, rotation_vector_rad: [f64; 3], seed: u64) -> BoardScen
 fn small_spot(normal: [f64; 3], seed: u64) -> SpotScene {
     let camera = CameraSpec::pinhole(640, 480, 1600.0);
     SpotScene {
-        autocollimator: AutocollimatorSpec::new(camera.fx, [camera.cx, camera.cy]),
+        autocollimator: AutocollimatorSpec::new(camera.intrinsics.fx, [camera.intrinsics.cx, camera.intrinsics.cy]),
         camera,
         mirror_normal_camera: normal,
         spot: SpotShape::Gaussian { sigma_px: 1.5 },
@@ -153,7 +153,7 @@ pub fn cases() -> Vec<Case> {
     // (30 mm squares) at 5 m with the paper's tilts (3′, −2′) and a 2° roll; the spot is the
     // return from the artefact's mirror (parallel to the board) at that pose.
     let mut board = BoardScene::instrument_5m();
-    board.camera.k1 = -0.08;
+    board.camera.intrinsics.k1 = -0.08;
     board.pose = PoseSpec {
         rotation_vector_rad: rotation(3.0 / 60.0, -2.0 / 60.0, 2.0),
         translation_mm: [12.0, -8.0, 5000.0],

@@ -1,5 +1,8 @@
-//! Camera files in the two formats calibrations usually come in, read into and written from the
-//! `[camera]` section of `system.toml`:
+//! Camera files in the two formats calibrations usually come in: converters between them and
+//! the core's one camera type, [`acv_core::camera::Camera`] (what `system.toml`'s `camera.file`
+//! and `acv camera import/export` use). This module depends only on the core type and its own
+//! errors; `config` builds on it (the inline `[camera]` values are checked by the same
+//! [`camera_from_parts`]), never the other way round.
 //!
 //! - **OpenCV FileStorage YAML** (`cv::FileStorage`, what `calibrateCamera` tools save):
 //!   `image_width`, `image_height`, `camera_matrix` and `distortion_coefficients` as
@@ -24,7 +27,8 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use yaml_rust2::{Yaml, YamlLoader};
 
-use crate::config::{Camera, ConfigError, camera_from_parts, distortion_from_opencv};
+pub use acv_core::camera::Camera;
+use acv_core::camera::Intrinsics;
 
 /// Which camera file format.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -58,10 +62,119 @@ pub enum CameraFileError {
     Invalid(String),
     /// The values are not a valid camera.
     #[error("Camera: {0}")]
-    Camera(Box<ConfigError>),
+    Camera(CameraValueError),
     /// The format could not be told from the keys.
     #[error("UnknownFormat: neither OpenCV (camera_matrix with dt) nor ROS (camera_name, distortion_model) keys")]
     UnknownFormat,
+}
+
+/// Why camera values (sizes, `fx, fy, cx, cy`, a distortion vector) are not a valid camera. The
+/// checks every camera source shares (camera files and `system.toml`'s inline `[camera]`); the
+/// messages name the key as `system.toml` writes it, and read exactly as the matching
+/// [`crate::config::ConfigError`] variants, into which they convert.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum CameraValueError {
+    /// A number is NaN or infinite.
+    #[error("NonFinite: {key} is NaN or infinite")]
+    NonFinite {
+        /// The key.
+        key: &'static str,
+    },
+    /// A value that must be strictly positive is not.
+    #[error("NotPositive: {key} must be > 0 (got {value})")]
+    NotPositive {
+        /// The key.
+        key: &'static str,
+        /// The value.
+        value: f64,
+    },
+    /// The distortion vector has an unsupported length or non-zero terms the core cannot model.
+    #[error("Distortion: {0}")]
+    Distortion(String),
+}
+
+fn finite(key: &'static str, v: f64) -> Result<f64, CameraValueError> {
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(CameraValueError::NonFinite { key })
+    }
+}
+
+fn positive(key: &'static str, v: f64) -> Result<f64, CameraValueError> {
+    finite(key, v)?;
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        Err(CameraValueError::NotPositive { key, value: v })
+    }
+}
+
+/// `[k1, k2, p1, p2, k3]` from an OpenCV distortion vector: 4 entries (`k3 = 0`) or 5; OpenCV's
+/// longer vectors (8, 12, 14) only when every coefficient past `k3` is exactly 0 (the core has
+/// no rational or thin-prism model, and dropping a non-zero term would silently change every
+/// pixel).
+pub fn distortion_from_opencv(d: &[f64]) -> Result<[f64; 5], CameraValueError> {
+    if let Some(k) = d.iter().position(|v| !v.is_finite()) {
+        return Err(CameraValueError::Distortion(format!(
+            "coefficient {k} is NaN or infinite"
+        )));
+    }
+    match d.len() {
+        4 => Ok([d[0], d[1], d[2], d[3], 0.0]),
+        5 => Ok([d[0], d[1], d[2], d[3], d[4]]),
+        8 | 12 | 14 => {
+            if let Some(k) = d[5..].iter().position(|v| *v != 0.0) {
+                Err(CameraValueError::Distortion(format!(
+                    "coefficient {} is {} but only k1, k2, p1, p2, k3 are modelled",
+                    k + 5,
+                    d[k + 5]
+                )))
+            } else {
+                Ok([d[0], d[1], d[2], d[3], d[4]])
+            }
+        }
+        n => Err(CameraValueError::Distortion(format!(
+            "{n} coefficients; expected 4 or 5 (k1, k2, p1, p2[, k3])"
+        ))),
+    }
+}
+
+/// A validated [`Camera`] from sizes, `[fx, fy, cx, cy]` and `[k1, k2, p1, p2, k3]`: sizes and
+/// focal lengths > 0, every number finite.
+pub fn camera_from_parts(width: u32, height: u32, k: [f64; 4], d: [f64; 5]) -> Result<Camera, CameraValueError> {
+    if width == 0 {
+        return Err(CameraValueError::NotPositive {
+            key: "camera.width",
+            value: 0.0,
+        });
+    }
+    if height == 0 {
+        return Err(CameraValueError::NotPositive {
+            key: "camera.height",
+            value: 0.0,
+        });
+    }
+    positive("camera.fx", k[0])?;
+    positive("camera.fy", k[1])?;
+    finite("camera.cx", k[2])?;
+    finite("camera.cy", k[3])?;
+    distortion_from_opencv(&d)?;
+    Ok(Camera {
+        width,
+        height,
+        intrinsics: Intrinsics {
+            fx: k[0],
+            fy: k[1],
+            cx: k[2],
+            cy: k[3],
+            k1: d[0],
+            k2: d[1],
+            p1: d[2],
+            p2: d[3],
+            k3: d[4],
+        },
+    })
 }
 
 fn invalid(s: impl Into<String>) -> CameraFileError {
@@ -145,8 +258,8 @@ fn camera_from(width: u32, height: u32, k: &[f64], d: &[f64]) -> Result<Camera, 
             "camera_matrix must be [fx 0 cx; 0 fy cy; 0 0 1] (the model has no skew)",
         ));
     }
-    let d = distortion_from_opencv(d).map_err(|e| CameraFileError::Camera(Box::new(e)))?;
-    camera_from_parts(width, height, [k[0], k[4], k[2], k[5]], d).map_err(|e| CameraFileError::Camera(Box::new(e)))
+    let d = distortion_from_opencv(d).map_err(CameraFileError::Camera)?;
+    camera_from_parts(width, height, [k[0], k[4], k[2], k[5]], d).map_err(CameraFileError::Camera)
 }
 
 /// Read an OpenCV FileStorage camera file's text.
@@ -296,16 +409,4 @@ pub fn write_camera(c: &Camera, format: CameraFormat, camera_name: &str) -> Stri
         CameraFormat::Opencv => write_opencv(c),
         CameraFormat::Ros => write_ros(c, camera_name),
     }
-}
-
-/// The `[camera]` section of `system.toml` for a camera, as TOML text.
-pub fn camera_section_toml(c: &Camera) -> String {
-    #[derive(Serialize)]
-    struct Wrap {
-        camera: crate::config::CameraSection,
-    }
-    toml::to_string(&Wrap {
-        camera: crate::config::CameraSection::from_camera(c),
-    })
-    .expect("a camera section always serialises")
 }

@@ -57,7 +57,6 @@
 use std::path::{Path, PathBuf};
 
 use acv_core::autocollimation::{AutocollimationError, Autocollimator};
-use acv_core::camera::Intrinsics;
 use acv_core::chessboard::{Board, MAX_SIDE};
 use acv_core::conventions::ARCSEC_PER_RAD;
 use acv_core::math::Vec3;
@@ -65,7 +64,10 @@ use acv_core::nalgebra::{Matrix2, Vector2};
 use acv_core::rotation::exp_so3;
 use serde::{Deserialize, Serialize};
 
-use crate::camera_files::{self, CameraFileError, CameraFormat};
+pub use crate::camera_files::Camera;
+use crate::camera_files::{
+    self, CameraFileError, CameraFormat, CameraValueError, camera_from_parts, distortion_from_opencv,
+};
 
 /// Largest accepted deviation of `|mirror_normal|` from 1 before it is normalised.
 pub const NORMAL_TOLERANCE: f64 = 1e-3;
@@ -129,7 +131,9 @@ pub enum ConfigError {
     CameraFile(#[from] CameraFileError),
 }
 
-/// The `[camera]` section as written.
+/// The `[camera]` section as written: the converter between `system.toml`'s camera keys (all
+/// optional, the distortion as OpenCV's `dist = [...]` vector, or a `file` reference) and the
+/// core's [`Camera`] ([`CameraSection::from_camera`], [`CameraSection::inline_camera`]).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraSection {
@@ -252,17 +256,6 @@ pub enum CornerNoise {
     Estimate,
 }
 
-/// The photogrammetry camera in the core's terms.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Camera {
-    /// Image width, px.
-    pub width: u32,
-    /// Image height, px.
-    pub height: u32,
-    /// The core's intrinsics.
-    pub intrinsics: Intrinsics,
-}
-
 /// A reference nest in the artefact frame.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Nest {
@@ -310,28 +303,13 @@ fn positive(key: &'static str, v: f64) -> Result<f64, ConfigError> {
     }
 }
 
-/// `[k1, k2, p1, p2, k3]` from an OpenCV distortion vector (see the module docs for the rules).
-pub fn distortion_from_opencv(d: &[f64]) -> Result<[f64; 5], ConfigError> {
-    if let Some(k) = d.iter().position(|v| !v.is_finite()) {
-        return Err(ConfigError::Distortion(format!("coefficient {k} is NaN or infinite")));
-    }
-    match d.len() {
-        4 => Ok([d[0], d[1], d[2], d[3], 0.0]),
-        5 => Ok([d[0], d[1], d[2], d[3], d[4]]),
-        8 | 12 | 14 => {
-            if let Some(k) = d[5..].iter().position(|v| *v != 0.0) {
-                Err(ConfigError::Distortion(format!(
-                    "coefficient {} is {} but only k1, k2, p1, p2, k3 are modelled",
-                    k + 5,
-                    d[k + 5]
-                )))
-            } else {
-                Ok([d[0], d[1], d[2], d[3], d[4]])
-            }
+impl From<CameraValueError> for ConfigError {
+    fn from(e: CameraValueError) -> Self {
+        match e {
+            CameraValueError::NonFinite { key } => ConfigError::NonFinite { key },
+            CameraValueError::NotPositive { key, value } => ConfigError::NotPositive { key, value },
+            CameraValueError::Distortion(m) => ConfigError::Distortion(m),
         }
-        n => Err(ConfigError::Distortion(format!(
-            "{n} coefficients; expected 4 or 5 (k1, k2, p1, p2[, k3])"
-        ))),
     }
 }
 
@@ -372,7 +350,7 @@ impl CameraSection {
                 .as_deref()
                 .ok_or_else(|| ConfigError::Definition("camera.dist is missing (or give camera.file)".into()))?,
         )?;
-        camera_from_parts(width, height, [fx, fy, cx, cy], d)
+        Ok(camera_from_parts(width, height, [fx, fy, cx, cy], d)?)
     }
 
     fn resolve(&self, base: &Path) -> Result<Camera, ConfigError> {
@@ -403,40 +381,17 @@ impl CameraSection {
     }
 }
 
-/// A validated [`Camera`] from sizes, `[fx, fy, cx, cy]` and `[k1, k2, p1, p2, k3]`.
-pub fn camera_from_parts(width: u32, height: u32, k: [f64; 4], d: [f64; 5]) -> Result<Camera, ConfigError> {
-    if width == 0 {
-        return Err(ConfigError::NotPositive {
-            key: "camera.width",
-            value: 0.0,
-        });
+/// The `[camera]` section of `system.toml` for a camera, as TOML text (what `acv camera import`
+/// prints).
+pub fn camera_section_toml(c: &Camera) -> String {
+    #[derive(Serialize)]
+    struct Wrap {
+        camera: CameraSection,
     }
-    if height == 0 {
-        return Err(ConfigError::NotPositive {
-            key: "camera.height",
-            value: 0.0,
-        });
-    }
-    positive("camera.fx", k[0])?;
-    positive("camera.fy", k[1])?;
-    finite("camera.cx", k[2])?;
-    finite("camera.cy", k[3])?;
-    distortion_from_opencv(&d)?;
-    Ok(Camera {
-        width,
-        height,
-        intrinsics: Intrinsics {
-            fx: k[0],
-            fy: k[1],
-            cx: k[2],
-            cy: k[3],
-            k1: d[0],
-            k2: d[1],
-            p1: d[2],
-            p2: d[3],
-            k3: d[4],
-        },
+    toml::to_string(&Wrap {
+        camera: CameraSection::from_camera(c),
     })
+    .expect("a camera section always serialises")
 }
 
 /// Read a points file for a `cols × rows` board (see the module docs for the format).

@@ -166,7 +166,7 @@ fn camera(action: CameraAction) -> Result<String, String> {
     use acvision::camera_files as cf;
     match action {
         CameraAction::Import { file, format } => cf::read_camera_file(&file, format)
-            .map(|c| cf::camera_section_toml(&c).trim_end().to_string())
+            .map(|c| acvision::config::camera_section_toml(&c).trim_end().to_string())
             .map_err(|e| format!("camera import: {e}")),
         CameraAction::Export { config, format, name } => acvision::config::SystemConfig::load(&config)
             .map(|s| cf::write_camera(&s.camera, format, &name).trim_end().to_string())

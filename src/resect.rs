@@ -16,51 +16,6 @@ use acv_core::uncertainty::{Cov6, correlation, standard_uncertainties};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
-/// Camera intrinsics as written in a case file (OpenCV names).
-#[derive(Clone, Copy, Debug, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct CameraJson {
-    /// Focal length along u, px.
-    pub fx: f64,
-    /// Focal length along v, px.
-    pub fy: f64,
-    /// Principal point u, px.
-    pub cx: f64,
-    /// Principal point v, px.
-    pub cy: f64,
-    /// Radial r².
-    #[serde(default)]
-    pub k1: f64,
-    /// Radial r⁴.
-    #[serde(default)]
-    pub k2: f64,
-    /// Tangential p1.
-    #[serde(default)]
-    pub p1: f64,
-    /// Tangential p2.
-    #[serde(default)]
-    pub p2: f64,
-    /// Radial r⁶.
-    #[serde(default)]
-    pub k3: f64,
-}
-
-impl From<CameraJson> for Intrinsics {
-    fn from(c: CameraJson) -> Self {
-        Intrinsics {
-            fx: c.fx,
-            fy: c.fy,
-            cx: c.cx,
-            cy: c.cy,
-            k1: c.k1,
-            k2: c.k2,
-            p1: c.p1,
-            p2: c.p2,
-            k3: c.k3,
-        }
-    }
-}
-
 /// Hard (4-DOF) or soft (weighted prior) use of the autocollimation normal.
 #[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
 #[serde(rename_all = "lowercase")]
@@ -89,8 +44,9 @@ pub struct ConstraintJson {
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Case {
-    /// Camera intrinsics.
-    pub camera: CameraJson,
+    /// Camera intrinsics: the core's [`Intrinsics`] in its `serde` form (OpenCV names; `fx, fy,
+    /// cx, cy` required, the distortion terms default to 0, unknown keys refused).
+    pub camera: Intrinsics,
     /// Artefact points, mm.
     pub points_mm: Vec<[f64; 3]>,
     /// Observed pixels, px.
@@ -120,7 +76,7 @@ pub fn parse_case(text: &str) -> Result<Case, ResectCliError> {
 
 /// Run the estimator the case asks for.
 pub fn solve(case: &Case) -> Result<Resection, ResectCliError> {
-    let cam: Intrinsics = case.camera.into();
+    let cam = case.camera;
     let c = Correspondences::new(&case.points_mm, &case.pixels);
     let opts = ResectOptions::with_sigma(case.sigma_px);
     let r = match &case.constraint {

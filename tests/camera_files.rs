@@ -4,11 +4,11 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use acv_core::camera::Camera;
 use acvision::camera_files::{
-    CameraFormat, camera_section_toml, detect_format, parse_camera, parse_opencv, parse_ros, read_camera_file,
-    write_opencv, write_ros,
+    CameraFormat, detect_format, parse_camera, parse_opencv, parse_ros, read_camera_file, write_opencv, write_ros,
 };
-use acvision::config::Camera;
+use acvision::config::camera_section_toml;
 
 fn data(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -18,7 +18,7 @@ fn data(name: &str) -> PathBuf {
 
 /// The camera of every file in tests/data/camera (see its README).
 fn expected() -> Camera {
-    acvision::config::camera_from_parts(
+    acvision::camera_files::camera_from_parts(
         2448,
         2048,
         [14492.75, 14480.25, 1223.5, 1021.75],

@@ -80,8 +80,8 @@ fn airy_spot_renders_and_the_airy_model_fits_it() {
     let mut s = acv_sim::SpotScene::instrument([0.0004, -0.0003, -1.0]);
     s.camera.width = 160;
     s.camera.height = 120;
-    s.camera.cx = 79.5;
-    s.camera.cy = 59.5;
+    s.camera.intrinsics.cx = 79.5;
+    s.camera.intrinsics.cy = 59.5;
     s.autocollimator.zero_px = [79.5, 59.5];
     s.spot = acv_sim::SpotShape::airy_from_optics(0.633, 8.0, 3.45, 24.0);
     s.spot_e = 20_000.0;

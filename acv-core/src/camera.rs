@@ -27,8 +27,17 @@ pub const N_INTRINSICS: usize = 9;
 
 /// Camera intrinsics with OpenCV's names and meaning (focal lengths and principal point in
 /// pixels, distortion coefficients dimensionless).
+///
+/// With the `serde` feature it reads and writes as the flat map of these nine keys, the
+/// distortion terms defaulting to 0 and unknown keys refused (the `camera` object of an
+/// `acv resect` case file).
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields)
+)]
 pub struct Intrinsics {
     /// Focal length along `u`, px.
     pub fx: f64,
@@ -39,15 +48,139 @@ pub struct Intrinsics {
     /// Principal point `v`, px.
     pub cy: f64,
     /// Radial distortion, `r²` term.
+    #[cfg_attr(feature = "serde", serde(default))]
     pub k1: f64,
     /// Radial distortion, `r⁴` term.
+    #[cfg_attr(feature = "serde", serde(default))]
     pub k2: f64,
     /// Tangential distortion (OpenCV `p1`).
+    #[cfg_attr(feature = "serde", serde(default))]
     pub p1: f64,
     /// Tangential distortion (OpenCV `p2`).
+    #[cfg_attr(feature = "serde", serde(default))]
     pub p2: f64,
     /// Radial distortion, `r⁶` term.
+    #[cfg_attr(feature = "serde", serde(default))]
     pub k3: f64,
+}
+
+/// A camera: its image size and its projection model. The one camera type of the project:
+/// the host's `system.toml` and camera files, the simulator's scenes and the Monte Carlo twin
+/// all convert their own file shapes into it at the edge, so "which camera" is never answered
+/// in two places.
+///
+/// With the `serde` feature it reads and writes as one flat map, `width`, `height` and the
+/// nine [`Intrinsics`] keys (distortion terms default to 0; unknown keys are ignored, as the
+/// simulator's scene files always did), which is the `camera` object of a scene file.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(from = "wire::CameraWire", into = "wire::CameraWire")
+)]
+pub struct Camera {
+    /// Image width, px.
+    pub width: u32,
+    /// Image height, px.
+    pub height: u32,
+    /// The projection model.
+    pub intrinsics: Intrinsics,
+}
+
+impl Camera {
+    /// A camera of this image size and projection model.
+    pub fn new(width: u32, height: u32, intrinsics: Intrinsics) -> Self {
+        Camera {
+            width,
+            height,
+            intrinsics,
+        }
+    }
+
+    /// A distortion-free camera with square pixels and the principal point at the image centre
+    /// (`((width - 1) / 2, (height - 1) / 2)`, the pixel-centre convention of
+    /// [`crate::conventions`]).
+    pub fn pinhole(width: u32, height: u32, f_px: f64) -> Self {
+        Camera {
+            width,
+            height,
+            intrinsics: Intrinsics::pinhole(f_px, (width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0),
+        }
+    }
+
+    /// The instrument's nominal camera: 2448×2048 px of 3.45 µm behind a 50 mm lens
+    /// (f = 14 492.75 px), principal point at the centre, no distortion. The default of the
+    /// simulator's scenes and the Monte Carlo studies.
+    pub fn instrument() -> Self {
+        Self::pinhole(2448, 2048, 50.0 / 3.45e-3)
+    }
+}
+
+/// The flat serde shape of [`Camera`] (converter only: the files write the intrinsics beside the
+/// size, not nested). A private struct because `#[serde(flatten)]` needs an allocator.
+#[cfg(feature = "serde")]
+mod wire {
+    use super::{Camera, Intrinsics};
+
+    #[derive(Clone, serde::Serialize, serde::Deserialize)]
+    pub(super) struct CameraWire {
+        width: u32,
+        height: u32,
+        fx: f64,
+        fy: f64,
+        cx: f64,
+        cy: f64,
+        #[serde(default)]
+        k1: f64,
+        #[serde(default)]
+        k2: f64,
+        #[serde(default)]
+        p1: f64,
+        #[serde(default)]
+        p2: f64,
+        #[serde(default)]
+        k3: f64,
+    }
+
+    impl From<CameraWire> for Camera {
+        fn from(c: CameraWire) -> Self {
+            Camera {
+                width: c.width,
+                height: c.height,
+                intrinsics: Intrinsics {
+                    fx: c.fx,
+                    fy: c.fy,
+                    cx: c.cx,
+                    cy: c.cy,
+                    k1: c.k1,
+                    k2: c.k2,
+                    p1: c.p1,
+                    p2: c.p2,
+                    k3: c.k3,
+                },
+            }
+        }
+    }
+
+    impl From<Camera> for CameraWire {
+        fn from(c: Camera) -> Self {
+            let k = c.intrinsics;
+            CameraWire {
+                width: c.width,
+                height: c.height,
+                fx: k.fx,
+                fy: k.fy,
+                cx: k.cx,
+                cy: k.cy,
+                k1: k.k1,
+                k2: k.k2,
+                p1: k.p1,
+                p2: k.p2,
+                k3: k.k3,
+            }
+        }
+    }
 }
 
 /// Why a camera operation could not be carried out.

@@ -107,7 +107,7 @@ fn full_size_fixture_pair_through_the_replay_sensor() {
     let cam = &truth.scene.camera;
     let ac_spec = &spot_truth.scene.autocollimator;
     let ac = Autocollimator::new(ac_spec.focal_px, Vector2::new(ac_spec.zero_px[0], ac_spec.zero_px[1]));
-    let mut cfg = SequenceConfig::new(cam.intrinsics(), ac, SIGMA_TILT_ARCSEC / 206264.806);
+    let mut cfg = SequenceConfig::new(cam.intrinsics, ac, SIGMA_TILT_ARCSEC / 206264.806);
     cfg.spot.gain_dn_per_e = Some(spot_truth.scene.sensor.gain_dn_per_e);
     let clock = SimClock::new(0);
     let sensor = ReplaySensor::from_files(

@@ -252,7 +252,7 @@ fn mirror_out_of_range_gives_no_spot() {
 #[test]
 fn ghost_gives_several_spots() {
     let sim = sim_with(|s| {
-        let (cx, cy) = (s.spot.camera.cx, s.spot.camera.cy);
+        let (cx, cy) = (s.spot.camera.intrinsics.cx, s.spot.camera.intrinsics.cy);
         s.spot.extra_spots.push(ExtraSpot {
             centre_px: [cx + 60.0, cy - 40.0],
             spot_e: 0.8 * s.spot.spot_e,

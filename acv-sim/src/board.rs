@@ -182,7 +182,7 @@ impl BoardRenderer {
     /// Renderer with a given quadrature (for the convergence tests).
     pub(crate) fn with_quadrature(scene: &BoardScene, q: Quadrature) -> Result<Self, SimError> {
         scene.validate()?;
-        let intr = scene.camera.intrinsics();
+        let intr = scene.camera.intrinsics;
         let pose = scene.pose.pose();
         let (panel_sigmas, gl_points, fixed) = match q {
             Quadrature::Adaptive {

@@ -25,8 +25,8 @@
 //! let mut scene = BoardScene::instrument_5m(); // 2448×2048, f = 50 mm, 9×6 board at 5 m
 //! scene.camera.width = 320; // (a small crop keeps the doctest fast)
 //! scene.camera.height = 240;
-//! scene.camera.cx = 159.5;
-//! scene.camera.cy = 119.5;
+//! scene.camera.intrinsics.cx = 159.5;
+//! scene.camera.intrinsics.cy = 119.5;
 //! let frame = render_board(&scene).unwrap();
 //! let truth = board_truth(&scene).unwrap();
 //! assert_eq!(frame.bits, 12);

@@ -2,7 +2,7 @@
 //! written back verbatim into the truth JSON).
 
 use acv_core::autocollimation::Autocollimator;
-use acv_core::camera::Intrinsics;
+use acv_core::camera::Camera;
 use acv_core::math::{Mat3, Vec3};
 use acv_core::nalgebra::{Matrix2, Vector2};
 use acv_core::pose::Pose;
@@ -11,95 +11,20 @@ use serde::{Deserialize, Serialize};
 
 use crate::SimError;
 
-/// The camera: sensor size and the core's OpenCV-compatible intrinsics (pixel centres at integer
-/// coordinates, see `acv_core::conventions`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CameraSpec {
-    /// Image width, px.
-    pub width: u32,
-    /// Image height, px.
-    pub height: u32,
-    /// Focal length along `u`, px.
-    pub fx: f64,
-    /// Focal length along `v`, px.
-    pub fy: f64,
-    /// Principal point `u`, px.
-    pub cx: f64,
-    /// Principal point `v`, px.
-    pub cy: f64,
-    /// Radial distortion `k1`.
-    #[serde(default)]
-    pub k1: f64,
-    /// Radial distortion `k2`.
-    #[serde(default)]
-    pub k2: f64,
-    /// Tangential distortion `p1`.
-    #[serde(default)]
-    pub p1: f64,
-    /// Tangential distortion `p2`.
-    #[serde(default)]
-    pub p2: f64,
-    /// Radial distortion `k3`.
-    #[serde(default)]
-    pub k3: f64,
-}
+/// The camera of a scene: the core's [`Camera`] (sensor size and OpenCV-compatible intrinsics,
+/// pixel centres at integer coordinates, see `acv_core::conventions`). In a scene file it is
+/// the flat object `{width, height, fx, fy, cx, cy, k1, k2, p1, p2, k3}` (distortion terms
+/// default to 0), which is the core type's `serde` form.
+pub type CameraSpec = Camera;
 
-impl CameraSpec {
-    /// A distortion-free camera with square pixels and the principal point at the image centre.
-    pub fn pinhole(width: u32, height: u32, f_px: f64) -> Self {
-        Self::from_intrinsics(
-            width,
-            height,
-            &Intrinsics::pinhole(f_px, (width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0),
-        )
+/// Check a scene's camera: an image size the renderer handles and valid intrinsics.
+pub(crate) fn validate_camera(c: &Camera) -> Result<(), SimError> {
+    if c.width == 0 || c.height == 0 || c.width > 65_536 || c.height > 65_536 {
+        return Err(SimError::Invalid("image size must be 1..=65536 px per side"));
     }
-
-    /// The instrument's camera: 2448×2048 px of 3.45 µm behind a 50 mm lens (f = 14 492.75 px),
-    /// principal point at the centre, no distortion.
-    pub fn instrument() -> Self {
-        Self::pinhole(2448, 2048, 50.0 / 3.45e-3)
-    }
-
-    /// From the core's intrinsics.
-    pub fn from_intrinsics(width: u32, height: u32, k: &Intrinsics) -> Self {
-        CameraSpec {
-            width,
-            height,
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
-            k1: k.k1,
-            k2: k.k2,
-            p1: k.p1,
-            p2: k.p2,
-            k3: k.k3,
-        }
-    }
-
-    /// The core's intrinsics.
-    pub fn intrinsics(&self) -> Intrinsics {
-        Intrinsics {
-            fx: self.fx,
-            fy: self.fy,
-            cx: self.cx,
-            cy: self.cy,
-            k1: self.k1,
-            k2: self.k2,
-            p1: self.p1,
-            p2: self.p2,
-            k3: self.k3,
-        }
-    }
-
-    pub(crate) fn validate(&self) -> Result<(), SimError> {
-        if self.width == 0 || self.height == 0 || self.width > 65_536 || self.height > 65_536 {
-            return Err(SimError::Invalid("image size must be 1..=65536 px per side"));
-        }
-        self.intrinsics()
-            .validate()
-            .map_err(|_| SimError::Invalid("intrinsics must be finite with positive focal lengths"))
-    }
+    c.intrinsics
+        .validate()
+        .map_err(|_| SimError::Invalid("intrinsics must be finite with positive focal lengths"))
 }
 
 /// A pose `X_c = R X_a + t` as a rotation vector (rad) and a translation (mm).
@@ -355,8 +280,8 @@ impl Vignetting {
     /// The factor and its gradient `(∂v/∂u, ∂v/∂v)` at pixel `(u, v)`.
     pub fn factor(&self, cam: &CameraSpec, u: f64, v: f64) -> (f64, [f64; 2]) {
         let h = 0.5 * ((cam.width as f64).powi(2) + (cam.height as f64).powi(2)).sqrt();
-        let (dx, dy) = (u - cam.cx, v - cam.cy);
-        let (nx, ny) = (dx / cam.fx, dy / cam.fy);
+        let (dx, dy) = (u - cam.intrinsics.cx, v - cam.intrinsics.cy);
+        let (nx, ny) = (dx / cam.intrinsics.fx, dy / cam.intrinsics.fy);
         let t2 = nx * nx + ny * ny;
         // c(θ)^p = (1 + tan²θ)^(−p/2)
         let base = 1.0 + t2;
@@ -368,10 +293,10 @@ impl Vignetting {
         let dpoly = self.a2 + 2.0 * self.a4 * r2; // ∂/∂(r2)
         let lin = 1.0 + self.gradient[0] * rx + self.gradient[1] * ry;
         let f = cosp * poly * lin;
-        let du = dcos * 2.0 * nx / cam.fx * poly * lin
+        let du = dcos * 2.0 * nx / cam.intrinsics.fx * poly * lin
             + cosp * dpoly * 2.0 * rx / h * lin
             + cosp * poly * self.gradient[0] / h;
-        let dv = dcos * 2.0 * ny / cam.fy * poly * lin
+        let dv = dcos * 2.0 * ny / cam.intrinsics.fy * poly * lin
             + cosp * dpoly * 2.0 * ry / h * lin
             + cosp * poly * self.gradient[1] / h;
         (f, [du, dv])
@@ -538,7 +463,7 @@ impl BoardScene {
     }
 
     pub(crate) fn validate(&self) -> Result<(), SimError> {
-        self.camera.validate()?;
+        validate_camera(&self.camera)?;
         let p = &self.pose;
         if !(p
             .rotation_vector_rad
@@ -707,7 +632,7 @@ impl SpotScene {
     pub fn instrument(mirror_normal_camera: [f64; 3]) -> Self {
         let camera = CameraSpec::instrument();
         SpotScene {
-            autocollimator: AutocollimatorSpec::new(camera.fx, [camera.cx, camera.cy]),
+            autocollimator: AutocollimatorSpec::new(camera.intrinsics.fx, [camera.intrinsics.cx, camera.intrinsics.cy]),
             camera,
             mirror_normal_camera,
             spot: SpotShape::Gaussian { sigma_px: 1.5 },
@@ -721,7 +646,7 @@ impl SpotScene {
     }
 
     pub(crate) fn validate(&self) -> Result<(), SimError> {
-        self.camera.validate()?;
+        validate_camera(&self.camera)?;
         if !self.mirror_normal_camera.iter().all(|v| v.is_finite()) {
             return Err(SimError::Invalid("mirror normal must be finite"));
         }

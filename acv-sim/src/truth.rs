@@ -86,7 +86,7 @@ fn m3(m: &acv_core::math::Mat3) -> [[f64; 3]; 3] {
 pub fn board_truth(scene: &BoardScene) -> Result<BoardTruth, SimError> {
     scene.validate()?;
     let pose = scene.pose.pose();
-    let intr = scene.camera.intrinsics();
+    let intr = scene.camera.intrinsics;
     let b = &scene.board;
     let mut covers: Vec<[f64; 4]> = Vec::new();
     if let Some(p) = scene.mirror.as_ref().and_then(|m| m.patch.as_ref()) {

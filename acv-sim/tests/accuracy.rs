@@ -112,9 +112,9 @@ fn axis_aligned_board_matches_closed_form_product() {
     };
     let board = Board::new(5, 4, 10.0);
     for sigma in [0.0, 0.03, 0.12, 0.35, 0.8, 2.0] {
-        let s = scene_base(cam.clone(), pose.clone(), board.clone(), sigma);
+        let s = scene_base(cam, pose.clone(), board.clone(), sigma);
         let img = render_board_electrons(&s).unwrap();
-        let (f, cx, cy) = (cam.fx, cam.cx, cam.cy);
+        let (f, cx, cy) = (cam.intrinsics.fx, cam.intrinsics.cx, cam.intrinsics.cy);
         let t = pose.translation_mm;
         let rs: Vec<([f64; 4], f64)> = rects(&board, s.background)
             .into_iter()
@@ -190,10 +190,10 @@ fn box_only_render_equals_exact_polygon_clipping() {
         translation_mm: [1.7, 0.9, 650.0],
     };
     let board = Board::new(4, 3, 12.0);
-    let s = scene_base(cam.clone(), pose.clone(), board.clone(), 0.0);
+    let s = scene_base(cam, pose.clone(), board.clone(), 0.0);
     let img = render_board_electrons(&s).unwrap();
     let p = pose.pose();
-    let k = cam.intrinsics();
+    let k = cam.intrinsics;
     let quads: Vec<(Vec<[f64; 2]>, f64)> = rects(&board, s.background)
         .into_iter()
         .map(|(r, w)| {
@@ -234,7 +234,7 @@ fn tilted_edges_match_straight_edge_profile() {
     let board = Board::new(3, 2, 24.0);
     let rule = gl(24);
     for sigma in [0.25, 0.7, 1.6] {
-        let s = scene_base(cam.clone(), pose.clone(), board.clone(), sigma);
+        let s = scene_base(cam, pose.clone(), board.clone(), sigma);
         let img = render_board_electrons(&s).unwrap();
         let truth = board_truth(&s).unwrap();
         let c = |i: u32, j: u32| {
@@ -269,7 +269,7 @@ fn tilted_edges_match_straight_edge_profile() {
             let ctr = board.corner_mm(p_sq as i64, q_sq as i64);
             let inside = [ctr[0] - 0.5 * board.square_mm, ctr[1] - 0.5 * board.square_mm];
             let pi = cam
-                .intrinsics()
+                .intrinsics
                 .project(&pose.pose().transform(&Vec3::new(inside[0], inside[1], 0.0)))
                 .unwrap();
             let side = ((pi.x - a[0]) * n[0] + (pi.y - a[1]) * n[1]).signum();
@@ -316,13 +316,13 @@ fn tilted_edges_match_straight_edge_profile() {
 
 fn distorted_scene(sigma: f64) -> BoardScene {
     let mut cam = CameraSpec::pinhole(300, 240, 700.0);
-    cam.cx = 151.3;
-    cam.cy = 118.6;
-    cam.k1 = -0.28;
-    cam.k2 = 0.11;
-    cam.p1 = 0.0012;
-    cam.p2 = -0.0009;
-    cam.k3 = -0.02;
+    cam.intrinsics.cx = 151.3;
+    cam.intrinsics.cy = 118.6;
+    cam.intrinsics.k1 = -0.28;
+    cam.intrinsics.k2 = 0.11;
+    cam.intrinsics.p1 = 0.0012;
+    cam.intrinsics.p2 = -0.0009;
+    cam.intrinsics.k3 = -0.02;
     let pose = PoseSpec {
         rotation_vector_rad: [0.75, -0.3, 0.5],
         translation_mm: [4.0, -3.0, 260.0],
@@ -393,10 +393,10 @@ fn vignetting_gradient_is_integrated_with_the_psf() {
     let board = Board::new(4, 3, 10.0);
     let rule = gl(16);
     for sigma in [0.8, 1.7] {
-        let mut s = scene_base(cam.clone(), pose.clone(), board.clone(), sigma);
+        let mut s = scene_base(cam, pose.clone(), board.clone(), sigma);
         s.vignetting.gradient = [0.6, -0.45];
         let img = render_board_electrons(&s).unwrap();
-        let (f, cx, cy) = (cam.fx, cam.cx, cam.cy);
+        let (f, cx, cy) = (cam.intrinsics.fx, cam.intrinsics.cx, cam.intrinsics.cy);
         let t = pose.translation_mm;
         let h = 0.5 * ((cam.width as f64).powi(2) + (cam.height as f64).powi(2)).sqrt();
         let (gu, gv) = (0.6 / h, -0.45 / h);
@@ -469,7 +469,7 @@ fn patches_overwrite_the_board_and_partial_views_render() {
         rotation_vector_rad: [0.0; 3],
         translation_mm: [40.0, 0.0, 600.0],
     };
-    let mut s = scene_base(cam.clone(), pose, Board::new(7, 5, 10.0), 0.7);
+    let mut s = scene_base(cam, pose, Board::new(7, 5, 10.0), 0.7);
     s.mirror = Some(acv_sim::Mirror {
         normal_a: [0.0, 0.0, -1.0],
         patch: Some(acv_sim::Patch {
@@ -486,8 +486,8 @@ fn patches_overwrite_the_board_and_partial_views_render() {
     let img = render_board_electrons(&s).unwrap();
     let t = board_truth(&s).unwrap();
     let px = |x: f64, y: f64| {
-        let u = 1500.0 * (x + 40.0) / 600.0 + cam.cx;
-        let v = 1500.0 * y / 600.0 + cam.cy;
+        let u = 1500.0 * (x + 40.0) / 600.0 + cam.intrinsics.cx;
+        let v = 1500.0 * y / 600.0 + cam.intrinsics.cy;
         img.get(u.round() as u32, v.round() as u32)
     };
     // Well inside the mirror patch (and not under the occluder): its level.

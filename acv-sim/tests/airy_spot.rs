@@ -17,8 +17,8 @@ fn scene(shape: SpotShape, phase: (f64, f64)) -> SpotScene {
     let mut s = SpotScene::instrument([0.0, 0.0, -1.0]);
     s.camera.width = 96;
     s.camera.height = 96;
-    s.camera.cx = 47.5;
-    s.camera.cy = 47.5;
+    s.camera.intrinsics.cx = 47.5;
+    s.camera.intrinsics.cy = 47.5;
     s.autocollimator.zero_px = [47.0 + phase.0, 47.0 + phase.1];
     s.spot = shape;
     // 20 000 e⁻: the Airy peak (F k²/4π = 7 300 e⁻ at r₀ = 1.79 px) stays below full well.

@@ -135,8 +135,8 @@ fn defocused_spot_matches_a_polar_reference_and_keeps_the_light() {
     let mut s = SpotScene::instrument([0.002, -0.0015, -1.0]);
     s.camera.width = 64;
     s.camera.height = 64;
-    s.camera.cx = 31.5;
-    s.camera.cy = 31.5;
+    s.camera.intrinsics.cx = 31.5;
+    s.camera.intrinsics.cy = 31.5;
     s.autocollimator.zero_px = [31.5, 31.5];
     s.autocollimator.focal_px = 800.0;
     s.background_e = 0.0;

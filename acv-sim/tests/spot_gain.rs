@@ -51,8 +51,8 @@ fn scene_with(phase: (f64, f64), spot_e: f64, background_e: f64, sensor: Sensor)
     // robust background noise rises by about 1.8× the bright fraction of the view).
     s.camera.width = 160;
     s.camera.height = 150;
-    s.camera.cx = 79.5;
-    s.camera.cy = 74.5;
+    s.camera.intrinsics.cx = 79.5;
+    s.camera.intrinsics.cy = 74.5;
     s.spot = SpotShape::Gaussian { sigma_px: 1.5 };
     s.spot_e = spot_e;
     s.background_e = background_e;

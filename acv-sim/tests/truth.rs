@@ -154,7 +154,7 @@ fn corners_from_edge_intensities_match_truth() {
     let board = Board::new(4, 3, 22.0);
     let rule = gl(24);
     for sigma in [0.3, 0.9] {
-        let s = noiseless(cam.clone(), pose.clone(), board.clone(), sigma);
+        let s = noiseless(cam, pose.clone(), board.clone(), sigma);
         let img = render_board_electrons(&s).unwrap();
         let t = board_truth(&s).unwrap();
         let mut worst: f64 = 0.0;
@@ -182,10 +182,10 @@ fn edge_crossings_follow_the_distorted_truth_curve() {
     // segment, a curve. Every intensity-derived edge point must lie on that curve (projected
     // with the core) within 0.002 px, measured along the local normal.
     let mut cam = CameraSpec::pinhole(420, 340, 900.0);
-    cam.k1 = -0.3;
-    cam.k2 = 0.1;
-    cam.p1 = 0.001;
-    cam.p2 = -0.0015;
+    cam.intrinsics.k1 = -0.3;
+    cam.intrinsics.k2 = 0.1;
+    cam.intrinsics.p1 = 0.001;
+    cam.intrinsics.p2 = -0.0015;
     let pose = PoseSpec {
         rotation_vector_rad: [0.45, 0.3, -0.2],
         translation_mm: [3.0, 2.0, 330.0],
@@ -193,10 +193,10 @@ fn edge_crossings_follow_the_distorted_truth_curve() {
     let board = Board::new(4, 3, 16.0);
     let rule = gl(24);
     let sigma = 0.7;
-    let s = noiseless(cam.clone(), pose.clone(), board.clone(), sigma);
+    let s = noiseless(cam, pose.clone(), board.clone(), sigma);
     let img = render_board_electrons(&s).unwrap();
     let t = board_truth(&s).unwrap();
-    let k = cam.intrinsics();
+    let k = cam.intrinsics;
     let p = pose.pose();
     let proj = |x: f64, y: f64| {
         let q = k.project(&p.transform(&Vec3::new(x, y, 0.0))).unwrap();
@@ -242,7 +242,7 @@ fn edge_crossings_follow_the_distorted_truth_curve() {
 fn truth_record_holds_core_projections_and_round_trips() {
     let mut s = BoardScene::instrument_5m();
     s.pose.rotation_vector_rad = [0.02, -0.3, 0.1];
-    s.camera.k1 = -0.05;
+    s.camera.intrinsics.k1 = -0.05;
     s.occluders.push(acv_sim::Patch {
         centre_mm: [0.0, 0.0],
         size_mm: [5.0, 5.0],
@@ -250,7 +250,7 @@ fn truth_record_holds_core_projections_and_round_trips() {
     });
     let t = board_truth(&s).unwrap();
     assert_eq!(t.corners.len(), 54);
-    let k = s.camera.intrinsics();
+    let k = s.camera.intrinsics;
     let p = s.pose.pose();
     for c in &t.corners {
         let x = (c.i as f64 - 4.0) * 30.0;

@@ -31,7 +31,7 @@ pub const SQUARE_MM: f64 = 30.0;
 pub fn camera(scale: u32) -> CameraSpec {
     let (w, h) = (2448 / scale, 2048 / scale);
     let mut c = CameraSpec::pinhole(w, h, F_FULL_PX / scale as f64);
-    c.k1 = -0.05;
+    c.intrinsics.k1 = -0.05;
     c
 }
 
@@ -49,14 +49,14 @@ pub fn pose(z_mm: f64, rx: f64, ry: f64, rz: f64, x_mm: f64, y_mm: f64) -> Pose 
 /// by `boresight_err_rad` (rotation vector).
 pub fn setup(cam: &CameraSpec, seed: u64, boresight_err_rad: [f64; 3]) -> SimSetup {
     let mut board = BoardScene::new(
-        cam.clone(),
+        *cam,
         PoseSpec::facing(5000.0),
         acv_sim::Board::new(BOARD.cols as u32, BOARD.rows as u32, SQUARE_MM),
     );
     board.seed = seed;
     let mut spot = SpotScene::instrument([0.0, 0.0, -1.0]);
-    spot.camera = cam.clone();
-    spot.autocollimator = AutocollimatorSpec::new(cam.fx, [cam.cx, cam.cy]);
+    spot.camera = *cam;
+    spot.autocollimator = AutocollimatorSpec::new(cam.intrinsics.fx, [cam.intrinsics.cx, cam.intrinsics.cy]);
     spot.autocollimator.boresight_rotation_vector_rad = boresight_err_rad;
     spot.spot_e = 100_000.0;
     let cfg = config(cam);
@@ -65,8 +65,8 @@ pub fn setup(cam: &CameraSpec, seed: u64, boresight_err_rad: [f64; 3]) -> SimSet
 
 /// The configured instrument: ideal channel (focal = fx, zero at the centre), 4-DOF, single.
 pub fn config(cam: &CameraSpec) -> SequenceConfig {
-    let ac = Autocollimator::new(cam.fx, Vector2::new(cam.cx, cam.cy));
-    SequenceConfig::new(cam.intrinsics(), ac, SIGMA_TILT_ARCSEC / ARCSEC_PER_RAD)
+    let ac = Autocollimator::new(cam.intrinsics.fx, Vector2::new(cam.intrinsics.cx, cam.intrinsics.cy));
+    SequenceConfig::new(cam.intrinsics, ac, SIGMA_TILT_ARCSEC / ARCSEC_PER_RAD)
 }
 
 /// The driver over the simulated instrument, every part behind the fault injector.

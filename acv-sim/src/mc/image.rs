@@ -42,11 +42,7 @@ pub fn scene(model: &Model, img: &ImageConfig, seed: u64, trial: u64) -> BoardSc
         translation_mm: [model.pose.t_mm.x, model.pose.t_mm.y, model.pose.t_mm.z],
     };
     let board = Board::new(model.board.cols as u32, model.board.rows as u32, model.square_mm);
-    let mut sc = BoardScene::new(
-        CameraSpec::from_intrinsics(model.width_px, model.height_px, &model.cam),
-        pose,
-        board,
-    );
+    let mut sc = BoardScene::new(CameraSpec::new(model.width_px, model.height_px, model.cam), pose, board);
     sc.mirror = Some(Mirror {
         normal_a: [model.m_a.x, model.m_a.y, model.m_a.z],
         patch: None,
@@ -86,7 +82,7 @@ pub fn spot_scene(model: &Model, ch: &Autocollimator, seed: u64, trial: u64) -> 
         ..Sensor::typical(sp.bits())
     };
     SpotScene {
-        camera: CameraSpec::from_intrinsics(model.width_px, model.height_px, &model.cam),
+        camera: CameraSpec::new(model.width_px, model.height_px, model.cam),
         autocollimator: AutocollimatorSpec {
             focal_px: ch.focal_px,
             zero_px: [ch.zero_px.x, ch.zero_px.y],

@@ -7,6 +7,7 @@
 //! autocollimator and the CMM calibration of the artefact as expanded uncertainties (k = 2), so
 //! those two keys take them the way they are quoted.
 
+use acv_core::camera::{Camera, Intrinsics};
 use serde::{Deserialize, Serialize};
 
 use super::McError;
@@ -40,7 +41,9 @@ pub struct SimConfig {
     pub sweep: Option<SweepConfig>,
 }
 
-/// Camera geometry and nominal intrinsics (OpenCV names, px).
+/// Camera geometry and nominal intrinsics (OpenCV names, px) as the sim TOML writes them: the
+/// converter between its `[camera]` keys (`width_px`, `height_px`, `pixel_um` beside the
+/// intrinsics) and the core's [`Camera`] ([`CameraConfig::camera`], [`CameraConfig::from_camera`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraConfig {
@@ -74,6 +77,47 @@ pub struct CameraConfig {
     /// Radial `k3`.
     #[serde(default)]
     pub k3: f64,
+}
+
+impl CameraConfig {
+    /// The core's camera.
+    pub fn camera(&self) -> Camera {
+        Camera::new(
+            self.width_px,
+            self.height_px,
+            Intrinsics {
+                fx: self.fx,
+                fy: self.fy,
+                cx: self.cx,
+                cy: self.cy,
+                k1: self.k1,
+                k2: self.k2,
+                p1: self.p1,
+                p2: self.p2,
+                k3: self.k3,
+            },
+        )
+    }
+
+    /// The section of a core camera and an optional pixel pitch, µm (the system.toml form of a
+    /// study reads its camera this way).
+    pub fn from_camera(c: &Camera, pixel_um: Option<f64>) -> Self {
+        let k = &c.intrinsics;
+        CameraConfig {
+            width_px: c.width,
+            height_px: c.height,
+            pixel_um,
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+            k1: k.k1,
+            k2: k.k2,
+            p1: k.p1,
+            p2: k.p2,
+            k3: k.k3,
+        }
+    }
 }
 
 /// The artefact: a chessboard of `cols × rows` inner corners in the pinned board frame

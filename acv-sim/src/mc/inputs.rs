@@ -190,17 +190,7 @@ impl Model {
     /// image, the mirror facing the camera.
     pub fn new(cfg: &SimConfig) -> Result<Self, McError> {
         let c = &cfg.camera;
-        let cam = Intrinsics {
-            fx: c.fx,
-            fy: c.fy,
-            cx: c.cx,
-            cy: c.cy,
-            k1: c.k1,
-            k2: c.k2,
-            p1: c.p1,
-            p2: c.p2,
-            k3: c.k3,
-        };
+        let cam = c.camera().intrinsics;
         let a = &cfg.artefact;
         let board = Board::new(a.cols, a.rows);
         let points_mm: Vec<[f64; 3]> = (0..a.rows)

@@ -331,6 +331,7 @@ pub fn system_file(cam: &CameraSpec, ac: &AutocollimatorSpec, with_nests: bool) 
         noise: NoiseSection {
             sigma_px: SigmaPxSection::Value(SIGMA_PX),
         },
+        spot: None,
     }
 }
 

@@ -31,6 +31,11 @@
 //!
 //! [noise]
 //! sigma_px = 0.05                # or "estimate" (from the resection residuals)
+//!
+//! [spot]                         # optional: the spot finder (acv_core::spot::SpotConfig)
+//! gain_dn_per_e = 0.378          # every key optional, omitted ones keep the core's default:
+//! # saturation_dn, threshold_sigmas, min_contrast_dn, ambiguity_ratio, min_pixels,
+//! # window_sigmas, row_step, max_reduced_chi2, model = "gaussian" | "airy"
 //! ```
 //!
 //! Every key is checked: unknown keys are refused (a typo must not silently change a
@@ -62,6 +67,7 @@ use acv_core::conventions::ARCSEC_PER_RAD;
 use acv_core::math::Vec3;
 use acv_core::nalgebra::{Matrix2, Vector2};
 use acv_core::rotation::exp_so3;
+use acv_core::spot::{SpotConfig, SpotModel};
 use serde::{Deserialize, Serialize};
 
 pub use crate::camera_files::Camera;
@@ -126,6 +132,9 @@ pub enum ConfigError {
     /// The nests are not usable for a best fit.
     #[error("Nests: {0}")]
     Nests(String),
+    /// A spot finder setting (`[spot]`) is out of its documented range.
+    #[error("Spot: {0}")]
+    Spot(String),
     /// The camera file could not be imported.
     #[error("CameraFile: {0}")]
     CameraFile(#[from] CameraFileError),
@@ -233,6 +242,82 @@ pub struct NoiseSection {
     pub sigma_px: SigmaPxSection,
 }
 
+/// The spot model named in a config file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelName {
+    /// [`acv_core::spot::SpotModel::Gaussian`].
+    Gaussian,
+    /// [`acv_core::spot::SpotModel::Airy`].
+    Airy,
+}
+
+impl From<ModelName> for SpotModel {
+    fn from(m: ModelName) -> Self {
+        match m {
+            ModelName::Gaussian => SpotModel::Gaussian,
+            ModelName::Airy => SpotModel::Airy,
+        }
+    }
+}
+
+/// The optional `[spot]` section as written: the spot finder's settings
+/// ([`acv_core::spot::SpotConfig`]); every omitted key keeps the core's default, so a file
+/// without the section uses [`SpotConfig::default`].
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpotSection {
+    /// Conversion gain, DN per electron (omitted: estimated from the spot).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gain_dn_per_e: Option<f64>,
+    /// Saturation level, DN (omitted: `2^bits − 1` of the frame).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub saturation_dn: Option<u32>,
+    /// Detection threshold in units of the measured background noise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub threshold_sigmas: Option<f64>,
+    /// Minimum threshold above the background, DN.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_contrast_dn: Option<f64>,
+    /// Fraction of the spot's flux that makes a second region a rival.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ambiguity_ratio: Option<f64>,
+    /// Minimum above-threshold pixels of a spot.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_pixels: Option<u32>,
+    /// Half-width of the fit window in spot widths.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub window_sigmas: Option<f64>,
+    /// Row step of the coarse search.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub row_step: Option<usize>,
+    /// Largest accepted reduced χ² of the fit (omitted: any).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_reduced_chi2: Option<f64>,
+    /// Spot model of the final fit: `"gaussian"` (default) or `"airy"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<ModelName>,
+}
+
+impl SpotSection {
+    /// The finder settings: the given values over [`SpotConfig::default`] (not yet validated).
+    pub fn spot_config(&self) -> SpotConfig {
+        let d = SpotConfig::default();
+        SpotConfig {
+            threshold_sigmas: self.threshold_sigmas.unwrap_or(d.threshold_sigmas),
+            min_contrast_dn: self.min_contrast_dn.unwrap_or(d.min_contrast_dn),
+            row_step: self.row_step.unwrap_or(d.row_step),
+            ambiguity_ratio: self.ambiguity_ratio.unwrap_or(d.ambiguity_ratio),
+            min_pixels: self.min_pixels.unwrap_or(d.min_pixels),
+            window_sigmas: self.window_sigmas.unwrap_or(d.window_sigmas),
+            saturation_dn: self.saturation_dn.or(d.saturation_dn),
+            gain_dn_per_e: self.gain_dn_per_e.or(d.gain_dn_per_e),
+            max_reduced_chi2: self.max_reduced_chi2.unwrap_or(d.max_reduced_chi2),
+            model: self.model.map_or(d.model, SpotModel::from),
+        }
+    }
+}
+
 /// The whole file as written (what [`SystemFile::to_toml`] writes back).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -245,6 +330,9 @@ pub struct SystemFile {
     pub artefact: ArtefactSection,
     /// Corner noise.
     pub noise: NoiseSection,
+    /// The spot finder's settings (optional: the core's defaults).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spot: Option<SpotSection>,
 }
 
 /// How the corner noise is known.
@@ -284,6 +372,8 @@ pub struct SystemConfig {
     pub nests: Vec<Nest>,
     /// Corner noise.
     pub noise: CornerNoise,
+    /// The spot finder's settings (validated).
+    pub spot: SpotConfig,
 }
 
 fn finite(key: &'static str, v: f64) -> Result<f64, ConfigError> {
@@ -650,6 +740,10 @@ impl SystemFile {
                 )));
             }
         };
+        let spot = self.spot.as_ref().map(SpotSection::spot_config).unwrap_or_default();
+        spot.validate().map_err(|_| {
+            ConfigError::Spot("a finder setting is out of its documented range (see acv_core::spot::SpotConfig)".into())
+        })?;
         Ok(SystemConfig {
             camera,
             autocollimator: ac,
@@ -659,6 +753,7 @@ impl SystemFile {
             mirror_normal_artefact,
             nests,
             noise,
+            spot,
         })
     }
 }

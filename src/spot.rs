@@ -1,5 +1,10 @@
 //! `acv spot IMAGE [--config FILE]`: find the autocollimation spot, measure its centre and turn
-//! it into the mirror normal and tilts (see the README for the formats).
+//! it into the mirror normal and tilts (see docs/front-end.md for the formats).
+//!
+//! The configuration is the instrument's `system.toml` (its `[autocollimator]` channel and the
+//! optional `[spot]` finder settings; the file is validated whole, as every command does). A
+//! file whose name ends in `.json` is read as the older spot-only JSON instead
+//! ([`SpotFileConfig`]), a documented import that gives the same settings and output.
 
 use std::path::Path;
 
@@ -10,6 +15,7 @@ use acv_core::math::Vec3;
 use acv_core::nalgebra::{Matrix2, Vector2};
 use acv_core::rotation::exp_so3;
 use acv_core::spot::{Spot, SpotConfig, find_spot};
+use acvision::config::{ModelName, SpotSection, SystemConfig};
 use serde::Deserialize;
 use serde_json::{Value, json};
 
@@ -19,9 +25,11 @@ use crate::frame_io::{FrameError, LoadedFrame};
 /// 3.45 µm pixels, px.
 pub const DEFAULT_FOCAL_PX: f64 = 50.0 / 3.45e-3;
 
-/// The `--config` file (JSON; unknown keys are rejected). `focal_px` and `zero_px` are
-/// required; everything else defaults to the core's [`SpotConfig::default`] and an
-/// uncharacterised channel (identity coupling, no boresight rotation).
+/// The spot-only JSON `--config` file, a documented import (unknown keys are rejected):
+/// `system.toml`'s `[autocollimator]` channel keys and `[spot]` finder keys in one object.
+/// `focal_px` and `zero_px` are required; everything else defaults to the core's
+/// [`SpotConfig::default`] and an uncharacterised channel (identity coupling, no boresight
+/// rotation). The converter into the core's types is [`SpotFileConfig::settings`].
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SpotFileConfig {
@@ -67,14 +75,31 @@ pub struct SpotFileConfig {
     pub model: Option<ModelName>,
 }
 
-/// The spot model named in a config file.
-#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
-#[serde(rename_all = "snake_case")]
-pub enum ModelName {
-    /// [`acv_core::spot::SpotModel::Gaussian`].
-    Gaussian,
-    /// [`acv_core::spot::SpotModel::Airy`].
-    Airy,
+impl SpotFileConfig {
+    /// The channel (not yet validated) and the finder settings, the finder keys read exactly as
+    /// `system.toml`'s `[spot]` section.
+    pub fn settings(&self) -> (Autocollimator, SpotConfig) {
+        let mut ac = Autocollimator::new(self.focal_px, Vector2::new(self.zero_px[0], self.zero_px[1]));
+        if let Some(m) = self.coupling {
+            ac.coupling = Matrix2::new(m[0][0], m[0][1], m[1][0], m[1][1]);
+        }
+        if let Some(r) = self.boresight_rotation_vector_rad {
+            ac.boresight = exp_so3(&Vec3::from(r));
+        }
+        let finder = SpotSection {
+            gain_dn_per_e: self.gain_dn_per_e,
+            saturation_dn: self.saturation_dn,
+            threshold_sigmas: self.threshold_sigmas,
+            min_contrast_dn: self.min_contrast_dn,
+            ambiguity_ratio: self.ambiguity_ratio,
+            min_pixels: self.min_pixels,
+            window_sigmas: self.window_sigmas,
+            row_step: self.row_step,
+            max_reduced_chi2: self.max_reduced_chi2,
+            model: self.model,
+        };
+        (ac, finder.spot_config())
+    }
 }
 
 /// Why `acv spot` produced no reading. Each message starts with the typed error's name.
@@ -115,37 +140,22 @@ fn settings(config: Option<&Path>, width: usize, height: usize) -> Result<Settin
             source: "default",
         });
     };
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| SpotCommandError::Config(format!("cannot read {}: {e}", path.display())))?;
-    let c: SpotFileConfig =
-        serde_json::from_str(&text).map_err(|e| SpotCommandError::Config(format!("{}: {e}", path.display())))?;
-    let mut ac = Autocollimator::new(c.focal_px, Vector2::new(c.zero_px[0], c.zero_px[1]));
-    if let Some(m) = c.coupling {
-        ac.coupling = Matrix2::new(m[0][0], m[0][1], m[1][0], m[1][1]);
+    if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| SpotCommandError::Config(format!("cannot read {}: {e}", path.display())))?;
+        let c: SpotFileConfig =
+            serde_json::from_str(&text).map_err(|e| SpotCommandError::Config(format!("{}: {e}", path.display())))?;
+        let (ac, cfg) = c.settings();
+        return Ok(Settings {
+            ac,
+            cfg,
+            source: "config",
+        });
     }
-    if let Some(r) = c.boresight_rotation_vector_rad {
-        ac.boresight = exp_so3(&Vec3::from(r));
-    }
-    let d = SpotConfig::default();
-    let cfg = SpotConfig {
-        threshold_sigmas: c.threshold_sigmas.unwrap_or(d.threshold_sigmas),
-        min_contrast_dn: c.min_contrast_dn.unwrap_or(d.min_contrast_dn),
-        row_step: c.row_step.unwrap_or(d.row_step),
-        ambiguity_ratio: c.ambiguity_ratio.unwrap_or(d.ambiguity_ratio),
-        min_pixels: c.min_pixels.unwrap_or(d.min_pixels),
-        window_sigmas: c.window_sigmas.unwrap_or(d.window_sigmas),
-        saturation_dn: c.saturation_dn.or(d.saturation_dn),
-        gain_dn_per_e: c.gain_dn_per_e.or(d.gain_dn_per_e),
-        max_reduced_chi2: c.max_reduced_chi2.unwrap_or(d.max_reduced_chi2),
-        model: match c.model {
-            Some(ModelName::Airy) => acv_core::spot::SpotModel::Airy,
-            Some(ModelName::Gaussian) => acv_core::spot::SpotModel::Gaussian,
-            None => d.model,
-        },
-    };
+    let sys = SystemConfig::load(path).map_err(|e| SpotCommandError::Config(format!("{}: {e}", path.display())))?;
     Ok(Settings {
-        ac,
-        cfg,
+        ac: sys.autocollimator,
+        cfg: sys.spot,
         source: "config",
     })
 }

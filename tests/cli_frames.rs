@@ -219,6 +219,37 @@ fn spot_on_every_spot_fixture() {
     }
 }
 
+/// `acv spot --config` takes the instrument's `system.toml` (its `[autocollimator]` and `[spot]`
+/// sections) and the spot-only JSON as an import: on every committed spot frame the two forms
+/// of the same settings give byte-identical output (or the same error).
+#[test]
+fn spot_reads_system_toml_and_the_json_import_alike() {
+    let dir = fixtures();
+    for c in generator::cases().iter().filter(|c| matches!(c.scene, Scene::Spot(_))) {
+        let img = dir.join(c.image());
+        let json = dir.join(format!("{}.config.json", c.name));
+        let toml = dir.join(format!("{}.system.toml", c.name));
+        let a = acv(&["spot", s(&img), "--config", s(&json)]);
+        let b = acv(&["spot", s(&img), "--config", s(&toml)]);
+        assert_eq!(a, b, "{}: system.toml and JSON differ", c.name);
+        assert_eq!(a.0, matches!(c.expect, Expect::Spot), "{}: {}", c.name, a.2);
+    }
+    // The system.toml is validated whole, and a bad [spot] setting is refused.
+    let t = tmp();
+    let text = std::fs::read_to_string(dir.join("spot-small.system.toml")).unwrap();
+    let img = dir.join("spot-small.pgm");
+    let bad = t.join("bad-spot.system.toml");
+    std::fs::write(&bad, text.replace("[spot]\n", "[spot]\nrow_step = 0\n")).unwrap();
+    let e = expect_error(&["spot", s(&img), "--config", s(&bad)], "Config");
+    assert!(e.contains("Spot: a finder setting"), "{e}");
+    std::fs::write(&bad, text.replace("[spot]\n", "[spot]\ngain = 1.0\n")).unwrap();
+    let e = expect_error(&["spot", s(&img), "--config", s(&bad)], "Config");
+    assert!(e.contains("unknown field"), "{e}");
+    std::fs::write(&bad, text.replace("sigma_arcsec = 7.5", "sigma_arcsec = 0.0")).unwrap();
+    expect_error(&["spot", s(&img), "--config", s(&bad)], "NotPositive");
+    expect_error(&["spot", s(&img), "--config", s(&t.join("none.toml"))], "Config");
+}
+
 #[test]
 fn errors_are_one_line_and_typed() {
     let dir = fixtures();

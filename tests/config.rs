@@ -407,3 +407,29 @@ fn cli_prints_the_validated_config_or_one_line() {
         assert!(ok, "{f}: {err}");
     }
 }
+
+/// The optional `[spot]` section: the finder settings over the core's defaults, validated, and
+/// written back as given; without it the core's defaults.
+#[test]
+fn spot_section_sets_the_finder_over_the_defaults() {
+    use acv_core::spot::{SpotConfig, SpotModel};
+    assert_eq!(load(GOOD).unwrap().spot, SpotConfig::default());
+    let text = format!("{GOOD}\n[spot]\ngain_dn_per_e = 0.25\nrow_step = 1\nmodel = \"airy\"\n");
+    let c = load(&text).unwrap();
+    let want = SpotConfig {
+        gain_dn_per_e: Some(0.25),
+        row_step: 1,
+        model: SpotModel::Airy,
+        ..SpotConfig::default()
+    };
+    assert_eq!(c.spot, want);
+    let f = SystemFile::parse(&text).unwrap();
+    assert_eq!(SystemFile::parse(&f.to_toml()).unwrap(), f);
+    let e = load(&format!("{GOOD}\n[spot]\nwindow_sigmas = 20.0\n")).unwrap_err();
+    assert!(matches!(e, ConfigError::Spot(_)), "{e}");
+    let e = load(&format!("{GOOD}\n[spot]\nthreshold = 5.0\n")).unwrap_err();
+    assert!(
+        matches!(e, ConfigError::Syntax(_)) && e.to_string().contains("unknown field"),
+        "{e}"
+    );
+}

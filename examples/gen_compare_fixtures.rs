@@ -332,6 +332,7 @@ pub fn system_file(cam: &CameraSpec, ac: &AutocollimatorSpec, with_nests: bool) 
             sigma_px: SigmaPxSection::Value(SIGMA_PX),
         },
         spot: None,
+        simulate: None,
     }
 }
 

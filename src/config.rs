@@ -68,6 +68,10 @@ use acv_core::math::Vec3;
 use acv_core::nalgebra::{Matrix2, Vector2};
 use acv_core::rotation::exp_so3;
 use acv_core::spot::{SpotConfig, SpotModel};
+use acv_sim::mc::config::{
+    ArtefactConfig, CameraConfig, ImageConfig, McConfig, PoseConfig, SimConfig, SpotTableConfig, SweepConfig,
+    UncertaintyConfig,
+};
 use serde::{Deserialize, Serialize};
 
 pub use crate::camera_files::Camera;
@@ -173,6 +177,10 @@ pub struct CameraSection {
     /// The camera file's format (detected from its keys when omitted).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub format: Option<CameraFormat>,
+    /// Pixel pitch, µm (optional, also beside `file`: only the focal-length sweep of
+    /// `acv simulate` needs it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pixel_um: Option<f64>,
 }
 
 /// The `[autocollimator]` section as written.
@@ -318,6 +326,36 @@ impl SpotSection {
     }
 }
 
+/// The optional `[simulate]` section as written: the settings of a Monte Carlo study of this
+/// instrument (`acv simulate --config system.toml`), the sub-tables of the sim TOML
+/// (`acv_sim::mc::config`, same keys and defaults) under `simulate.`. What the instrument
+/// already states is taken from its own sections and may not be repeated here: the camera from
+/// `[camera]` (plus its `pixel_um`), the board and mirror from `[artefact]`, the channel's focal
+/// length and zero from `[autocollimator]`, the corner noise from `[noise]` and the
+/// autocollimation uncertainty from `autocollimator.sigma_arcsec` (the study's
+/// `autocollimation_U_k2_arcsec` is twice it). [`SystemFile::sim_config`] is the converter.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimulateSection {
+    /// The nominal (true) pose of the artefact.
+    pub pose: PoseConfig,
+    /// The input uncertainties besides the corner noise and the autocollimation uncertainty.
+    #[serde(default)]
+    pub uncertainty: UncertaintyConfig,
+    /// Monte Carlo settings.
+    #[serde(default)]
+    pub mc: McConfig,
+    /// Rendering settings of the image level.
+    #[serde(default)]
+    pub image: ImageConfig,
+    /// The spot frame of the image level (without the channel's focal length and zero).
+    #[serde(default)]
+    pub spot: SpotTableConfig,
+    /// An optional sweep.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sweep: Option<SweepConfig>,
+}
+
 /// The whole file as written (what [`SystemFile::to_toml`] writes back).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -333,6 +371,9 @@ pub struct SystemFile {
     /// The spot finder's settings (optional: the core's defaults).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub spot: Option<SpotSection>,
+    /// A Monte Carlo study of this instrument (optional; only `acv simulate` reads it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub simulate: Option<SimulateSection>,
 }
 
 /// How the corner noise is known.
@@ -417,6 +458,7 @@ impl CameraSection {
             dist: Some(vec![k.k1, k.k2, k.p1, k.p2, k.k3]),
             file: None,
             format: None,
+            pixel_um: None,
         }
     }
 
@@ -754,6 +796,83 @@ impl SystemFile {
             nests,
             noise,
             spot,
+        })
+    }
+}
+
+impl SystemFile {
+    /// The Monte Carlo study of the `[simulate]` section in the twin's terms: the instrument's
+    /// parameters from their own sections (validated by [`SystemFile::resolve`] first), the
+    /// study's settings from `[simulate.*]`. The result is what the sim TOML with the same
+    /// values parses to, so both forms run the identical study.
+    pub fn sim_config(&self, base: &Path) -> Result<SimConfig, ConfigError> {
+        let sys = self.resolve(base)?;
+        let Some(sim) = &self.simulate else {
+            return Err(ConfigError::Definition(
+                "acv simulate needs a [simulate] section (at least [simulate.pose])".into(),
+            ));
+        };
+        let given_elsewhere = |key: &str, from: &str| {
+            ConfigError::Definition(format!("simulate.{key} is given by {from}: leave it out here"))
+        };
+        if sim.uncertainty.corner_sigma_px != 0.0 {
+            return Err(given_elsewhere("uncertainty.corner_sigma_px", "noise.sigma_px"));
+        }
+        if sim.uncertainty.autocollimation_u_k2_arcsec != 0.0 {
+            return Err(given_elsewhere(
+                "uncertainty.autocollimation_U_k2_arcsec",
+                "autocollimator.sigma_arcsec",
+            ));
+        }
+        if sim.spot.focal_px.is_some() {
+            return Err(given_elsewhere("spot.focal_px", "autocollimator.focal_px"));
+        }
+        if sim.spot.zero_px.is_some() {
+            return Err(given_elsewhere("spot.zero_px", "autocollimator.zero_px"));
+        }
+        let ac = &sys.autocollimator;
+        if ac.coupling != Matrix2::identity() || ac.boresight != acv_core::math::Mat3::identity() {
+            return Err(ConfigError::Definition(
+                "acv simulate models the channel by its focal length and zero only: leave autocollimator.coupling and boresight_rotation_vector_rad out (or at identity)".into(),
+            ));
+        }
+        let corner_sigma_px = match sys.noise {
+            CornerNoise::SigmaPx(s) => s,
+            CornerNoise::Estimate => {
+                return Err(ConfigError::Definition(
+                    "acv simulate needs a number for noise.sigma_px, not \"estimate\"".into(),
+                ));
+            }
+        };
+        let art = &self.artefact;
+        let Some(square_mm) = art.square_mm else {
+            return Err(ConfigError::Definition(
+                "acv simulate needs artefact.square_mm: the twin simulates a nominal board".into(),
+            ));
+        };
+        if let Some(p) = self.camera.pixel_um {
+            positive("camera.pixel_um", p)?;
+        }
+        let mut uncertainty = sim.uncertainty.clone();
+        uncertainty.corner_sigma_px = corner_sigma_px;
+        uncertainty.autocollimation_u_k2_arcsec = 2.0 * self.autocollimator.sigma_arcsec;
+        let mut spot = sim.spot.clone();
+        spot.focal_px = Some(ac.focal_px);
+        spot.zero_px = Some([ac.zero_px.x, ac.zero_px.y]);
+        Ok(SimConfig {
+            camera: CameraConfig::from_camera(&sys.camera, self.camera.pixel_um),
+            artefact: ArtefactConfig {
+                cols: art.cols as usize,
+                rows: art.rows as usize,
+                square_mm,
+                mirror_normal: art.mirror_normal,
+            },
+            pose: sim.pose.clone(),
+            uncertainty,
+            mc: sim.mc.clone(),
+            image: sim.image.clone(),
+            spot,
+            sweep: sim.sweep.clone(),
         })
     }
 }

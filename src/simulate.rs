@@ -1,17 +1,25 @@
 //! `acv simulate`: the Monte Carlo digital twin (acv-sim's `mc` module) on a TOML config.
 //! The table (or with `--json` the JSON document) goes to stdout, the progress bar to stderr
 //! (only when stderr is a terminal), figures to `--plots DIR`.
+//!
+//! The config is the instrument's `system.toml` with a `[simulate]` section (see
+//! `acvision::config::SimulateSection`), or, as a documented import, the twin's own sim TOML
+//! (`fixtures/sim/*.toml`, `acv_sim::mc::config`). They are told apart by content: a file
+//! with an `[autocollimator]`, `[noise]` or `[simulate]` table is a `system.toml`; anything
+//! else is read as a sim TOML (with that format's messages).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use acv_sim::mc::config::{Level, SimConfig, SweepParameter};
 use acv_sim::mc::{McError, plots, report, sweep};
+use acvision::config::SystemFile;
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// Arguments of `acv simulate`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The simulation config (TOML; see the README and fixtures/sim/).
+    /// The study: a system.toml with a [simulate] section, or a sim TOML (see docs/simulate.md
+    /// and fixtures/sim/).
     #[arg(long, value_name = "FILE")]
     config: PathBuf,
     /// A fixed number of trials instead of the adaptive JCGM 101 procedure.
@@ -65,9 +73,33 @@ fn bar(total: Option<u64>) -> ProgressBar {
     pb
 }
 
+/// True when the text is a `system.toml` (it has one of the tables a sim TOML never has).
+fn is_system_toml(text: &str) -> bool {
+    text.parse::<toml::Table>().is_ok_and(|t| {
+        ["autocollimator", "noise", "simulate"]
+            .iter()
+            .any(|k| t.contains_key(*k))
+    })
+}
+
+/// The study of a config file in either form (see the module docs).
+pub fn load(path: &Path) -> Result<SimConfig, McError> {
+    let text =
+        std::fs::read_to_string(path).map_err(|e| McError::Io(format!("cannot read {}: {e}", path.display())))?;
+    if !is_system_toml(&text) {
+        return SimConfig::from_toml(&text);
+    }
+    let base = path.parent().unwrap_or(Path::new("."));
+    let cfg = SystemFile::parse(&text)
+        .and_then(|f| f.sim_config(base))
+        .map_err(|e| McError::Config(e.to_string()))?;
+    cfg.validate()?;
+    Ok(cfg)
+}
+
 /// Run the command; the text for stdout.
 pub fn run(a: &Args) -> Result<String, McError> {
-    let cfg = SimConfig::load(&a.config)?;
+    let cfg = load(&a.config)?;
     let cfg = report::apply(
         &cfg,
         &report::Overrides {

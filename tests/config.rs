@@ -433,3 +433,22 @@ fn spot_section_sets_the_finder_over_the_defaults() {
         "{e}"
     );
 }
+
+/// A system.toml with a `[simulate]` study (fixtures/sim/paper-5m.system.toml) round-trips
+/// through TOML, and its study is the sim TOML's (fixtures/sim/paper-5m.toml) field for field.
+#[test]
+fn simulate_section_round_trips_and_converts_to_the_sim_config() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("fixtures/sim/paper-5m.system.toml")).unwrap();
+    let f = SystemFile::parse(&text).unwrap();
+    assert_eq!(SystemFile::parse(&f.to_toml()).unwrap(), f);
+    let mut from_system = f.sim_config(root).unwrap();
+    let sim = acv_sim::mc::config::SimConfig::load(&root.join("fixtures/sim/paper-5m.toml")).unwrap();
+    // The one stated difference: system.toml always names the channel's focal length and zero
+    // (the sim TOML's defaults are the camera's fx and principal point, the same numbers here).
+    assert_eq!(from_system.spot.focal_px, Some(sim.camera.fx));
+    assert_eq!(from_system.spot.zero_px, Some([sim.camera.cx, sim.camera.cy]));
+    from_system.spot.focal_px = None;
+    from_system.spot.zero_px = None;
+    assert_eq!(from_system, sim);
+}

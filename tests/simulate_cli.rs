@@ -227,3 +227,58 @@ fn image_level_small_scene() {
     let u = v["gum"]["frames"]["a"]["4dof"]["u"]["rx_arcsec"].as_f64().unwrap();
     assert!(u > 3.2 && u < 5.0, "GUM 4-DOF rx u {u}");
 }
+
+/// One configuration: the system.toml form of the paper's study (the instrument's sections plus
+/// `[simulate]`) and the sim TOML import give the identical JSON, and the text table too; what
+/// the instrument's sections state may not be repeated under `[simulate]`.
+#[test]
+fn system_toml_and_the_sim_toml_import_give_the_identical_study() {
+    let sys = root().join("fixtures/sim/paper-5m.system.toml");
+    let sys = sys.to_str().unwrap();
+    let sim = fixture();
+    for extra in [&["--json"][..], &[]] {
+        let mut a = vec!["simulate", "--config", &sim, "--trials", "2000"];
+        a.extend_from_slice(extra);
+        let mut b = vec!["simulate", "--config", sys, "--trials", "2000"];
+        b.extend_from_slice(extra);
+        let (ok_a, out_a, err_a) = acv(&a);
+        let (ok_b, out_b, err_b) = acv(&b);
+        assert!(ok_a && ok_b, "{err_a}{err_b}");
+        assert_eq!(out_a, out_b);
+    }
+    let text = std::fs::read_to_string(sys).unwrap();
+    let bad = temp("repeated.system.toml");
+    for (from, to, needle) in [
+        (
+            "[simulate.mc]",
+            "[simulate.uncertainty]\ncorner_sigma_px = 0.05\n\n[simulate.mc]",
+            "noise.sigma_px",
+        ),
+        (
+            "[simulate.mc]",
+            "[simulate.spot]\nfocal_px = 1.0\n\n[simulate.mc]",
+            "autocollimator.focal_px",
+        ),
+        (
+            "[simulate.mc]",
+            "[simulate.typo]\nx = 1\n\n[simulate.mc]",
+            "unknown field",
+        ),
+        ("seed = 1\nn_dig = 2", "n_dig = 9", "mc.n_dig"),
+        ("sigma_px = 0.05 ", "sigma_px = \"estimate\" ", "estimate"),
+    ] {
+        assert!(text.contains(from), "{from}");
+        std::fs::write(&bad, text.replacen(from, to, 1)).unwrap();
+        let (ok, _, err) = acv(&["simulate", "--config", bad.to_str().unwrap(), "--trials", "2000"]);
+        assert!(
+            !ok && err.contains(needle) && err.trim_end().lines().count() == 1,
+            "{needle}: {err}"
+        );
+    }
+    // A system.toml without [simulate] says what is missing.
+    let plain = text.split("[simulate.pose]").next().unwrap();
+    std::fs::write(&bad, plain).unwrap();
+    let (ok, _, err) = acv(&["simulate", "--config", bad.to_str().unwrap()]);
+    assert!(!ok && err.contains("[simulate]"), "{err}");
+    let _ = std::fs::remove_file(&bad);
+}

@@ -301,6 +301,7 @@ fn run_sequence<P: acv_core::image::Pixel>(
     let mut sc = SequenceConfig::new(cfg.camera.intrinsics, cfg.autocollimator, cfg.sigma_tilt_rad);
     sc.mode = mode;
     sc.sigma_px = sigma_px;
+    sc.spot = cfg.spot;
     let mut scratch = vec![0.0f32; chessboard::scratch_len(pg.width(), pg.height())];
     let mut store = Box::<CornerStore<{ MAX_SIDE * MAX_SIDE }>>::default();
     let mut seq = Sequence::new(sc, artefact, store.buffers(&mut scratch)).map_err(MeasureError::SequenceConfig)?;

@@ -36,7 +36,16 @@
 //! gain_dn_per_e = 0.378          # every key optional, omitted ones keep the core's default:
 //! # saturation_dn, threshold_sigmas, min_contrast_dn, ambiguity_ratio, min_pixels,
 //! # window_sigmas, row_step, max_reduced_chi2, model = "gaussian" | "airy"
+//!
+//! [simulate.pose]                # optional: a Monte Carlo study (acv simulate), see
+//! t_mm = [0.0, 0.0, 5000.0]      # SimulateSection; also [simulate.uncertainty], .mc, .image,
+//! euler_xyz_arcsec = [0.0, 0.0, 0.0]   # .spot, .sweep (the sim TOML's tables)
 //! ```
+//!
+//! This is the one configuration of the instrument: `acv measure`, `compare`, `camera export`,
+//! `config`, `spot --config` and `simulate --config` all read it. The camera is the core's one
+//! [`Camera`] type; [`CameraSection`] is the converter from the `[camera]` keys, and the camera
+//! files are read by [`crate::camera_files`], on which this module builds.
 //!
 //! Every key is checked: unknown keys are refused (a typo must not silently change a
 //! measurement), and every value is validated with a typed [`ConfigError`]:

@@ -18,8 +18,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 /// Arguments of `acv simulate`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The study: a system.toml with a [simulate] section, or a sim TOML (see docs/simulate.md
-    /// and fixtures/sim/).
+    /// The study: the instrument's system.toml with a simulate section, or a sim TOML (see
+    /// docs/simulate.md and fixtures/sim/).
     #[arg(long, value_name = "FILE")]
     config: PathBuf,
     /// A fixed number of trials instead of the adaptive JCGM 101 procedure.

@@ -27,7 +27,7 @@ pub fn config(file: &Path) -> Result<String, String> {
 /// `acv camera import FILE [--format F]`: the `[camera]` section (TOML) of a camera file.
 pub fn camera_import(file: &Path, format: Option<CameraFormat>) -> Result<String, String> {
     cf::read_camera_file(file, format)
-        .map(|c| cf::camera_section_toml(&c).trim_end().to_string())
+        .map(|c| crate::config::camera_section_toml(&c).trim_end().to_string())
         .map_err(|e| format!("camera import: {e}"))
 }
 

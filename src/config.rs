@@ -31,7 +31,21 @@
 //!
 //! [noise]
 //! sigma_px = 0.05                # or "estimate" (from the resection residuals)
+//!
+//! [spot]                         # optional: the spot finder (acv_core::spot::SpotConfig)
+//! gain_dn_per_e = 0.378          # every key optional, omitted ones keep the core's default:
+//! # saturation_dn, threshold_sigmas, min_contrast_dn, ambiguity_ratio, min_pixels,
+//! # window_sigmas, row_step, max_reduced_chi2, model = "gaussian" | "airy"
+//!
+//! [simulate.pose]                # optional: a Monte Carlo study (acv simulate), see
+//! t_mm = [0.0, 0.0, 5000.0]      # SimulateSection; also [simulate.uncertainty], .mc, .image,
+//! euler_xyz_arcsec = [0.0, 0.0, 0.0]   # .spot, .sweep (the sim TOML's tables)
 //! ```
+//!
+//! This is the one configuration of the instrument: `acv measure`, `compare`, `camera export`,
+//! `config`, `spot --config` and `simulate --config` all read it. The camera is the core's one
+//! [`Camera`] type; [`CameraSection`] is the converter from the `[camera]` keys, and the camera
+//! files are read by [`crate::camera_files`], on which this module builds.
 //!
 //! Every key is checked: unknown keys are refused (a typo must not silently change a
 //! measurement), and every value is validated with a typed [`ConfigError`]:
@@ -57,15 +71,22 @@
 use std::path::{Path, PathBuf};
 
 use acv_core::autocollimation::{AutocollimationError, Autocollimator};
-use acv_core::camera::Intrinsics;
 use acv_core::chessboard::{Board, MAX_SIDE};
 use acv_core::conventions::ARCSEC_PER_RAD;
 use acv_core::math::Vec3;
 use acv_core::nalgebra::{Matrix2, Vector2};
 use acv_core::rotation::exp_so3;
+use acv_core::spot::{SpotConfig, SpotModel};
+use acv_sim::mc::config::{
+    ArtefactConfig, CameraConfig, ImageConfig, McConfig, PoseConfig, SimConfig, SpotTableConfig, SweepConfig,
+    UncertaintyConfig,
+};
 use serde::{Deserialize, Serialize};
 
-use crate::camera_files::{self, CameraFileError, CameraFormat};
+pub use crate::camera_files::Camera;
+use crate::camera_files::{
+    self, CameraFileError, CameraFormat, CameraValueError, camera_from_parts, distortion_from_opencv,
+};
 
 /// Largest accepted deviation of `|mirror_normal|` from 1 before it is normalised.
 pub const NORMAL_TOLERANCE: f64 = 1e-3;
@@ -124,12 +145,17 @@ pub enum ConfigError {
     /// The nests are not usable for a best fit.
     #[error("Nests: {0}")]
     Nests(String),
+    /// A spot finder setting (`[spot]`) is out of its documented range.
+    #[error("Spot: {0}")]
+    Spot(String),
     /// The camera file could not be imported.
     #[error("CameraFile: {0}")]
     CameraFile(#[from] CameraFileError),
 }
 
-/// The `[camera]` section as written.
+/// The `[camera]` section as written: the converter between `system.toml`'s camera keys (all
+/// optional, the distortion as OpenCV's `dist = [...]` vector, or a `file` reference) and the
+/// core's [`Camera`] ([`CameraSection::from_camera`], [`CameraSection::inline_camera`]).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraSection {
@@ -160,6 +186,10 @@ pub struct CameraSection {
     /// The camera file's format (detected from its keys when omitted).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub format: Option<CameraFormat>,
+    /// Pixel pitch, µm (optional, also beside `file`: only the focal-length sweep of
+    /// `acv simulate` needs it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pixel_um: Option<f64>,
 }
 
 /// The `[autocollimator]` section as written.
@@ -229,6 +259,112 @@ pub struct NoiseSection {
     pub sigma_px: SigmaPxSection,
 }
 
+/// The spot model named in a config file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelName {
+    /// [`acv_core::spot::SpotModel::Gaussian`].
+    Gaussian,
+    /// [`acv_core::spot::SpotModel::Airy`].
+    Airy,
+}
+
+impl From<ModelName> for SpotModel {
+    fn from(m: ModelName) -> Self {
+        match m {
+            ModelName::Gaussian => SpotModel::Gaussian,
+            ModelName::Airy => SpotModel::Airy,
+        }
+    }
+}
+
+/// The optional `[spot]` section as written: the spot finder's settings
+/// ([`acv_core::spot::SpotConfig`]); every omitted key keeps the core's default, so a file
+/// without the section uses [`SpotConfig::default`].
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpotSection {
+    /// Conversion gain, DN per electron (omitted: estimated from the spot).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gain_dn_per_e: Option<f64>,
+    /// Saturation level, DN (omitted: `2^bits − 1` of the frame).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub saturation_dn: Option<u32>,
+    /// Detection threshold in units of the measured background noise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub threshold_sigmas: Option<f64>,
+    /// Minimum threshold above the background, DN.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_contrast_dn: Option<f64>,
+    /// Fraction of the spot's flux that makes a second region a rival.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ambiguity_ratio: Option<f64>,
+    /// Minimum above-threshold pixels of a spot.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_pixels: Option<u32>,
+    /// Half-width of the fit window in spot widths.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub window_sigmas: Option<f64>,
+    /// Row step of the coarse search.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub row_step: Option<usize>,
+    /// Largest accepted reduced χ² of the fit (omitted: any).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_reduced_chi2: Option<f64>,
+    /// Spot model of the final fit: `"gaussian"` (default) or `"airy"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<ModelName>,
+}
+
+impl SpotSection {
+    /// The finder settings: the given values over [`SpotConfig::default`] (not yet validated).
+    pub fn spot_config(&self) -> SpotConfig {
+        let d = SpotConfig::default();
+        SpotConfig {
+            threshold_sigmas: self.threshold_sigmas.unwrap_or(d.threshold_sigmas),
+            min_contrast_dn: self.min_contrast_dn.unwrap_or(d.min_contrast_dn),
+            row_step: self.row_step.unwrap_or(d.row_step),
+            ambiguity_ratio: self.ambiguity_ratio.unwrap_or(d.ambiguity_ratio),
+            min_pixels: self.min_pixels.unwrap_or(d.min_pixels),
+            window_sigmas: self.window_sigmas.unwrap_or(d.window_sigmas),
+            saturation_dn: self.saturation_dn.or(d.saturation_dn),
+            gain_dn_per_e: self.gain_dn_per_e.or(d.gain_dn_per_e),
+            max_reduced_chi2: self.max_reduced_chi2.unwrap_or(d.max_reduced_chi2),
+            model: self.model.map_or(d.model, SpotModel::from),
+        }
+    }
+}
+
+/// The optional `[simulate]` section as written: the settings of a Monte Carlo study of this
+/// instrument (`acv simulate --config system.toml`), the sub-tables of the sim TOML
+/// (`acv_sim::mc::config`, same keys and defaults) under `simulate.`. What the instrument
+/// already states is taken from its own sections and may not be repeated here: the camera from
+/// `[camera]` (plus its `pixel_um`), the board and mirror from `[artefact]`, the channel's focal
+/// length and zero from `[autocollimator]`, the corner noise from `[noise]` and the
+/// autocollimation uncertainty from `autocollimator.sigma_arcsec` (the study's
+/// `autocollimation_U_k2_arcsec` is twice it). [`SystemFile::sim_config`] is the converter.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimulateSection {
+    /// The nominal (true) pose of the artefact.
+    pub pose: PoseConfig,
+    /// The input uncertainties besides the corner noise and the autocollimation uncertainty.
+    #[serde(default)]
+    pub uncertainty: UncertaintyConfig,
+    /// Monte Carlo settings.
+    #[serde(default)]
+    pub mc: McConfig,
+    /// Rendering settings of the image level.
+    #[serde(default)]
+    pub image: ImageConfig,
+    /// The spot frame of the image level (without the channel's focal length and zero).
+    #[serde(default)]
+    pub spot: SpotTableConfig,
+    /// An optional sweep.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sweep: Option<SweepConfig>,
+}
+
 /// The whole file as written (what [`SystemFile::to_toml`] writes back).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -241,6 +377,12 @@ pub struct SystemFile {
     pub artefact: ArtefactSection,
     /// Corner noise.
     pub noise: NoiseSection,
+    /// The spot finder's settings (optional: the core's defaults).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spot: Option<SpotSection>,
+    /// A Monte Carlo study of this instrument (optional; only `acv simulate` reads it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub simulate: Option<SimulateSection>,
 }
 
 /// How the corner noise is known.
@@ -250,17 +392,6 @@ pub enum CornerNoise {
     SigmaPx(f64),
     /// Estimate it from the resection residuals (`rms_px` with the fit's degrees of freedom).
     Estimate,
-}
-
-/// The photogrammetry camera in the core's terms.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Camera {
-    /// Image width, px.
-    pub width: u32,
-    /// Image height, px.
-    pub height: u32,
-    /// The core's intrinsics.
-    pub intrinsics: Intrinsics,
 }
 
 /// A reference nest in the artefact frame.
@@ -291,6 +422,8 @@ pub struct SystemConfig {
     pub nests: Vec<Nest>,
     /// Corner noise.
     pub noise: CornerNoise,
+    /// The spot finder's settings (validated).
+    pub spot: SpotConfig,
 }
 
 fn finite(key: &'static str, v: f64) -> Result<f64, ConfigError> {
@@ -310,28 +443,13 @@ fn positive(key: &'static str, v: f64) -> Result<f64, ConfigError> {
     }
 }
 
-/// `[k1, k2, p1, p2, k3]` from an OpenCV distortion vector (see the module docs for the rules).
-pub fn distortion_from_opencv(d: &[f64]) -> Result<[f64; 5], ConfigError> {
-    if let Some(k) = d.iter().position(|v| !v.is_finite()) {
-        return Err(ConfigError::Distortion(format!("coefficient {k} is NaN or infinite")));
-    }
-    match d.len() {
-        4 => Ok([d[0], d[1], d[2], d[3], 0.0]),
-        5 => Ok([d[0], d[1], d[2], d[3], d[4]]),
-        8 | 12 | 14 => {
-            if let Some(k) = d[5..].iter().position(|v| *v != 0.0) {
-                Err(ConfigError::Distortion(format!(
-                    "coefficient {} is {} but only k1, k2, p1, p2, k3 are modelled",
-                    k + 5,
-                    d[k + 5]
-                )))
-            } else {
-                Ok([d[0], d[1], d[2], d[3], d[4]])
-            }
+impl From<CameraValueError> for ConfigError {
+    fn from(e: CameraValueError) -> Self {
+        match e {
+            CameraValueError::NonFinite { key } => ConfigError::NonFinite { key },
+            CameraValueError::NotPositive { key, value } => ConfigError::NotPositive { key, value },
+            CameraValueError::Distortion(m) => ConfigError::Distortion(m),
         }
-        n => Err(ConfigError::Distortion(format!(
-            "{n} coefficients; expected 4 or 5 (k1, k2, p1, p2[, k3])"
-        ))),
     }
 }
 
@@ -349,6 +467,7 @@ impl CameraSection {
             dist: Some(vec![k.k1, k.k2, k.p1, k.p2, k.k3]),
             file: None,
             format: None,
+            pixel_um: None,
         }
     }
 
@@ -372,7 +491,7 @@ impl CameraSection {
                 .as_deref()
                 .ok_or_else(|| ConfigError::Definition("camera.dist is missing (or give camera.file)".into()))?,
         )?;
-        camera_from_parts(width, height, [fx, fy, cx, cy], d)
+        Ok(camera_from_parts(width, height, [fx, fy, cx, cy], d)?)
     }
 
     fn resolve(&self, base: &Path) -> Result<Camera, ConfigError> {
@@ -403,40 +522,17 @@ impl CameraSection {
     }
 }
 
-/// A validated [`Camera`] from sizes, `[fx, fy, cx, cy]` and `[k1, k2, p1, p2, k3]`.
-pub fn camera_from_parts(width: u32, height: u32, k: [f64; 4], d: [f64; 5]) -> Result<Camera, ConfigError> {
-    if width == 0 {
-        return Err(ConfigError::NotPositive {
-            key: "camera.width",
-            value: 0.0,
-        });
+/// The `[camera]` section of `system.toml` for a camera, as TOML text (what `acv camera import`
+/// prints).
+pub fn camera_section_toml(c: &Camera) -> String {
+    #[derive(Serialize)]
+    struct Wrap {
+        camera: CameraSection,
     }
-    if height == 0 {
-        return Err(ConfigError::NotPositive {
-            key: "camera.height",
-            value: 0.0,
-        });
-    }
-    positive("camera.fx", k[0])?;
-    positive("camera.fy", k[1])?;
-    finite("camera.cx", k[2])?;
-    finite("camera.cy", k[3])?;
-    distortion_from_opencv(&d)?;
-    Ok(Camera {
-        width,
-        height,
-        intrinsics: Intrinsics {
-            fx: k[0],
-            fy: k[1],
-            cx: k[2],
-            cy: k[3],
-            k1: d[0],
-            k2: d[1],
-            p1: d[2],
-            p2: d[3],
-            k3: d[4],
-        },
+    toml::to_string(&Wrap {
+        camera: CameraSection::from_camera(c),
     })
+    .expect("a camera section always serialises")
 }
 
 /// Read a points file for a `cols × rows` board (see the module docs for the format).
@@ -695,6 +791,10 @@ impl SystemFile {
                 )));
             }
         };
+        let spot = self.spot.as_ref().map(SpotSection::spot_config).unwrap_or_default();
+        spot.validate().map_err(|_| {
+            ConfigError::Spot("a finder setting is out of its documented range (see acv_core::spot::SpotConfig)".into())
+        })?;
         Ok(SystemConfig {
             camera,
             autocollimator: ac,
@@ -704,6 +804,84 @@ impl SystemFile {
             mirror_normal_artefact,
             nests,
             noise,
+            spot,
+        })
+    }
+}
+
+impl SystemFile {
+    /// The Monte Carlo study of the `[simulate]` section in the twin's terms: the instrument's
+    /// parameters from their own sections (validated by [`SystemFile::resolve`] first), the
+    /// study's settings from `[simulate.*]`. The result is what the sim TOML with the same
+    /// values parses to, so both forms run the identical study.
+    pub fn sim_config(&self, base: &Path) -> Result<SimConfig, ConfigError> {
+        let sys = self.resolve(base)?;
+        let Some(sim) = &self.simulate else {
+            return Err(ConfigError::Definition(
+                "acv simulate needs a [simulate] section (at least [simulate.pose])".into(),
+            ));
+        };
+        let given_elsewhere = |key: &str, from: &str| {
+            ConfigError::Definition(format!("simulate.{key} is given by {from}: leave it out here"))
+        };
+        if sim.uncertainty.corner_sigma_px != 0.0 {
+            return Err(given_elsewhere("uncertainty.corner_sigma_px", "noise.sigma_px"));
+        }
+        if sim.uncertainty.autocollimation_u_k2_arcsec != 0.0 {
+            return Err(given_elsewhere(
+                "uncertainty.autocollimation_U_k2_arcsec",
+                "autocollimator.sigma_arcsec",
+            ));
+        }
+        if sim.spot.focal_px.is_some() {
+            return Err(given_elsewhere("spot.focal_px", "autocollimator.focal_px"));
+        }
+        if sim.spot.zero_px.is_some() {
+            return Err(given_elsewhere("spot.zero_px", "autocollimator.zero_px"));
+        }
+        let ac = &sys.autocollimator;
+        if ac.coupling != Matrix2::identity() || ac.boresight != acv_core::math::Mat3::identity() {
+            return Err(ConfigError::Definition(
+                "acv simulate models the channel by its focal length and zero only: leave autocollimator.coupling and boresight_rotation_vector_rad out (or at identity)".into(),
+            ));
+        }
+        let corner_sigma_px = match sys.noise {
+            CornerNoise::SigmaPx(s) => s,
+            CornerNoise::Estimate => {
+                return Err(ConfigError::Definition(
+                    "acv simulate needs a number for noise.sigma_px, not \"estimate\"".into(),
+                ));
+            }
+        };
+        let art = &self.artefact;
+        let Some(square_mm) = art.square_mm else {
+            return Err(ConfigError::Definition(
+                "acv simulate needs artefact.square_mm: the twin simulates a nominal board".into(),
+            ));
+        };
+        if let Some(p) = self.camera.pixel_um {
+            positive("camera.pixel_um", p)?;
+        }
+        let mut uncertainty = sim.uncertainty.clone();
+        uncertainty.corner_sigma_px = corner_sigma_px;
+        uncertainty.autocollimation_u_k2_arcsec = 2.0 * self.autocollimator.sigma_arcsec;
+        let mut spot = sim.spot.clone();
+        spot.focal_px = Some(ac.focal_px);
+        spot.zero_px = Some([ac.zero_px.x, ac.zero_px.y]);
+        Ok(SimConfig {
+            camera: CameraConfig::from_camera(&sys.camera, self.camera.pixel_um),
+            artefact: ArtefactConfig {
+                cols: art.cols as usize,
+                rows: art.rows as usize,
+                square_mm,
+                mirror_normal: art.mirror_normal,
+            },
+            pose: sim.pose.clone(),
+            uncertainty,
+            mc: sim.mc.clone(),
+            image: sim.image.clone(),
+            spot,
+            sweep: sim.sweep.clone(),
         })
     }
 }

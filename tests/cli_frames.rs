@@ -8,7 +8,7 @@ use std::process::Command;
 use serde_json::Value;
 
 #[allow(dead_code)]
-#[path = "../examples/gen_frames.rs"]
+#[path = "../tools/gen/gen_frames.rs"]
 mod generator;
 
 use generator::{Expect, Scene};

@@ -28,7 +28,7 @@ use acvision::report::DOFS;
 use serde_json::{Value, json};
 
 #[allow(dead_code)]
-#[path = "../examples/gen_compare_fixtures.rs"]
+#[path = "../tools/gen/gen_compare_fixtures.rs"]
 mod generator;
 
 fn root() -> PathBuf {
@@ -56,7 +56,7 @@ fn fx(rel: &str) -> String {
 #[test]
 fn fixtures_match_their_generator() {
     for (rel, text) in generator::text_files() {
-        assert_eq!(read(&rel), text, "{rel} drifted from examples/gen_compare_fixtures.rs");
+        assert_eq!(read(&rel), text, "{rel} drifted from tools/gen/gen_compare_fixtures.rs");
     }
     // The demo's scenes are exactly those of the committed instrument frames it measures.
     let (board, spot) = generator::demo_scenes();

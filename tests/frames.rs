@@ -24,7 +24,7 @@ use acv_sim::{BoardScene, BoardTruth, SpotScene, SpotTruth};
 use serde_json::Value;
 
 #[allow(dead_code)]
-#[path = "../examples/gen_frames.rs"]
+#[path = "../tools/gen/gen_frames.rs"]
 mod generator;
 
 use generator::{Case, Expect, Scene};

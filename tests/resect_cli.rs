@@ -6,7 +6,7 @@ use std::process::Command;
 
 use serde_json::Value;
 
-#[path = "../examples/gen_resect_cases.rs"]
+#[path = "../tools/gen/gen_resect_cases.rs"]
 mod generator;
 
 fn root() -> PathBuf {

@@ -1,5 +1,5 @@
 //! The benchmark scenario of the paper, generated deterministically. Shared by
-//! `benches/resection.rs` and `examples/time_resect.rs` (included with `#[path]`), so the
+//! `benches/resection.rs` and `tools/profile/time_resect.rs` (included with `#[path]`), so the
 //! criterion numbers, the timing example and the OpenCV comparison all solve the same problem.
 //!
 //! - Camera 2448 × 2048 px, `fx = fy = 14492.75`, `cx = 1223.5`, `cy = 1023.5`, `k1 = -0.08`.

@@ -4,7 +4,7 @@
 //! [`model`](super::model) defines the model, `μ = m + g·p + a E(d₁/s) E(d₂/s)`, and computes
 //! it exactly in `f64` for the Cramér–Rao bound. The fit evaluates it about ten thousand times per
 //! corner, where `f64` and `libm`'s `erf` and `exp` cost hundreds of instructions a pixel (counted
-//! with `acv-sim/examples/detect_profile` under callgrind; the numbers are in
+//! with `tools/profile/detect_profile.rs` under callgrind; the numbers are in
 //! `docs/notes/chessboard-speed.md`). Here:
 //!
 //! - **Runs**: the pixels a fit uses (a square window, and in it the band around either edge) are

@@ -51,7 +51,7 @@ pub enum SpotModel {
     /// centre, flux, first-zero radius `r₀`, background), integrated over each pixel by 4 × 4 Gauss–Legendre points
     /// (accurate to ~1e-5 of the peak for r₀ ≥ 1.5 px), fitted after the Gaussian fit and
     /// started from it over a window of at least `± 3 r₀`. An order of magnitude dearer than the
-    /// Gaussian fit (`acv-sim/examples/spot_cost.rs` under callgrind; numbers in
+    /// Gaussian fit (`tools/profile/spot_cost.rs` under callgrind; numbers in
     /// `docs/front-end.md`).
     Airy,
 }

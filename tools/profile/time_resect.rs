@@ -1,6 +1,6 @@
 //! Time our resections on the paper's scenario and print everything as one JSON object on
 //! stdout: the camera, the 63 points and their noisy pixels, the truth, the refinement start,
-//! and for each estimator the median time per solve and the pose it found. `bench/opencv_pnp.py`
+//! and for each estimator the median time per solve and the pose it found. `tools/opencv/opencv_pnp.py`
 //! reads this and times OpenCV's `solvePnP` on exactly the same data.
 //!
 //! ```text
@@ -22,7 +22,7 @@ use acv_core::rotation::angle_between;
 use serde_json::{Value, json};
 
 #[allow(dead_code)]
-#[path = "../benches/common/scenario.rs"]
+#[path = "../../benches/common/scenario.rs"]
 mod scenario;
 
 fn pose_json(p: &Pose) -> Value {

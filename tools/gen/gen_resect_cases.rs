@@ -1,6 +1,6 @@
 //! Regenerates the `acv resect` fixture cases in `fixtures/resect/` from their seeds:
 //! `cargo run --example gen_resect_cases`. The committed files are checked against this
-//! generator by `tests/resect_fixtures.rs`, so the fixtures can never drift from their truth.
+//! generator by `tests/resect_cli.rs`, so the fixtures can never drift from their truth.
 
 use acv_core::camera::Intrinsics;
 use acv_core::conventions::ARCSEC_PER_RAD;

@@ -1,14 +1,14 @@
 #!/usr/bin/env python3
 """Chessboard corners: ACVISION against OpenCV on the same rendered frames, in the same run.
 
-Renders (or reuses) the frames of `acv-sim/examples/corner_bench.rs`, times OpenCV's
+Renders (or reuses) the frames of `tools/profile/corner_bench.rs`, times OpenCV's
 findChessboardCornersSB (with and without CALIB_CB_ACCURACY) and findChessboardCorners +
 cornerSubPix on each, and prints one markdown table: time per frame, RMS error against the
 renderer's exact truth, bias, amplitude of the phase-periodic error (error against the corner's
 sub-pixel phase, first harmonic), and the depth bias at 5 m that the apparent pattern scale
 implies (dZ = -Z (s - 1) for a similarity fit of the detected to the true corners).
 
-usage: python3 bench/opencv_chessboard.py [--dir DIR] [--no-render]
+usage: python3 tools/opencv/opencv_chessboard.py [--dir DIR] [--no-render]
 """
 import argparse, json, math, os, subprocess, sys, time
 

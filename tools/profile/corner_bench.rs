@@ -2,7 +2,7 @@
 //! 30 mm squares at 5 m, typical 8-bit sensor with shot and read noise, blur 0.8 px) at ten
 //! sub-pixel shifts, runs ACVISION's detector on each (best of 5 timings) and writes
 //! `frameNN.pgm`, `frameNN.truth.json` and `ours.json` into the output folder for
-//! `bench/opencv_chessboard.py`.
+//! `tools/opencv/opencv_chessboard.py`.
 //!
 //! `cargo run --release -p acv-sim --example corner_bench -- OUT_DIR`
 use acv_core::chessboard::{Board as DBoard, Corner, detect, scratch_len};

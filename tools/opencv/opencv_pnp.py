@@ -10,7 +10,7 @@ scratch like solvePnP), and the pose difference to our 6-DOF pose and to the tru
 
 Usage (from anywhere; the repository root is found from this file's location):
 
-    python3 bench/opencv_pnp.py [--batches 201] [--batch-ms 2] [--json FILE]
+    python3 tools/opencv/opencv_pnp.py [--batches 201] [--batch-ms 2] [--json FILE]
 
 `--json FILE` reads a saved `time_resect` output instead of running cargo (then "the same run"
 no longer holds for the timings). CARGO_TARGET_DIR is honoured as usual.

@@ -3,9 +3,11 @@
 //! in `tests/frames.rs`), and one-line typed errors with a non-zero exit on every failure.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use serde_json::Value;
+
+mod common;
+use common::acv;
 
 #[allow(dead_code)]
 #[path = "../tools/gen/gen_frames.rs"]
@@ -21,18 +23,6 @@ fn tmp() -> PathBuf {
     let d = std::env::temp_dir().join(format!("acv-cli-frames-{}", std::process::id()));
     std::fs::create_dir_all(&d).unwrap();
     d
-}
-
-fn acv(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_acv"))
-        .args(args)
-        .output()
-        .expect("run acv");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
 }
 
 fn s(p: &Path) -> &str {

@@ -23,11 +23,13 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use acv_core::conventions::{ARCSEC_PER_RAD, UM_PER_MM};
 use acv_core::math::{Mat3, Vec3};
 use acv_core::pose::Pose;
-use acv_core::rotation::{euler_xyz, log_so3};
+use acv_core::rotation::euler_xyz;
 use serde_json::Value;
+
+mod common;
+use common::pose_errors as errors;
 
 const KEYS6: [&str; 6] = ["tx_um", "ty_um", "tz_um", "rx_arcsec", "ry_arcsec", "rz_arcsec"];
 
@@ -88,32 +90,6 @@ fn pose_of(v: &Value) -> Pose {
 
 fn std6(v: &Value) -> [f64; 6] {
     std::array::from_fn(|k| v[KEYS6[k]].as_f64().unwrap())
-}
-
-/// Estimate − truth in frame A (µm, arcsec about the camera axes) and frame B (camera centre
-/// µm, arcsec about the artefact axes), computed here independently of the tool.
-fn errors(est: &Pose, truth: &Pose) -> ([f64; 6], [f64; 6]) {
-    let d = log_so3(&(est.r * truth.r.transpose()));
-    let w = -(truth.r.transpose() * d);
-    let dt = (est.t_mm - truth.t_mm) * UM_PER_MM;
-    let dc = (est.camera_centre_mm() - truth.camera_centre_mm()) * UM_PER_MM;
-    let a = [
-        dt.x,
-        dt.y,
-        dt.z,
-        d.x * ARCSEC_PER_RAD,
-        d.y * ARCSEC_PER_RAD,
-        d.z * ARCSEC_PER_RAD,
-    ];
-    let b = [
-        dc.x,
-        dc.y,
-        dc.z,
-        w.x * ARCSEC_PER_RAD,
-        w.y * ARCSEC_PER_RAD,
-        w.z * ARCSEC_PER_RAD,
-    ];
-    (a, b)
 }
 
 fn demo_truth() -> (Pose, f64, f64) {

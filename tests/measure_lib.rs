@@ -5,40 +5,16 @@
 
 use std::path::Path;
 
-use acv_core::conventions::{ARCSEC_PER_RAD, UM_PER_MM};
+use acv_core::conventions::ARCSEC_PER_RAD;
 use acv_core::math::{Mat3, Vec3};
 use acv_core::pose::Pose;
-use acv_core::rotation::log_so3;
 use acv_core::uncertainty::pose_difference;
 use acvision::measure::{ModeArg, measure_demo};
 use acvision::report::{STD_KEYS, u_k2};
 use serde_json::Value;
 
-/// Estimate − truth in frame A and frame B, computed here independently of the library (as in
-/// `tests/measure_cli.rs`).
-fn errors(est: &Pose, truth: &Pose) -> ([f64; 6], [f64; 6]) {
-    let d = log_so3(&(est.r * truth.r.transpose()));
-    let w = -(truth.r.transpose() * d);
-    let dt = (est.t_mm - truth.t_mm) * UM_PER_MM;
-    let dc = (est.camera_centre_mm() - truth.camera_centre_mm()) * UM_PER_MM;
-    let a = [
-        dt.x,
-        dt.y,
-        dt.z,
-        d.x * ARCSEC_PER_RAD,
-        d.y * ARCSEC_PER_RAD,
-        d.z * ARCSEC_PER_RAD,
-    ];
-    let b = [
-        dc.x,
-        dc.y,
-        dc.z,
-        w.x * ARCSEC_PER_RAD,
-        w.y * ARCSEC_PER_RAD,
-        w.z * ARCSEC_PER_RAD,
-    ];
-    (a, b)
-}
+mod common;
+use common::pose_errors as errors;
 
 /// The truth file read here, not by the library's reader.
 fn truth_file() -> (Pose, f64, f64) {

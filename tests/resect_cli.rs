@@ -2,27 +2,17 @@
 //! and the typed errors on bad input.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use serde_json::Value;
+
+mod common;
+use common::acv;
 
 #[path = "../tools/gen/gen_resect_cases.rs"]
 mod generator;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn acv(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_acv"))
-        .args(args)
-        .output()
-        .expect("run acv");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
 }
 
 fn resect_file(p: &Path) -> Value {

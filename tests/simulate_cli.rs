@@ -2,24 +2,14 @@
 //! the inputs, figures, sweeps, determinism and the one-line typed errors.
 
 use std::path::PathBuf;
-use std::process::Command;
 
 use serde_json::Value;
 
+mod common;
+use common::acv;
+
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn acv(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_acv"))
-        .args(args)
-        .output()
-        .expect("run acv");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
 }
 
 fn fixture() -> String {

@@ -1,0 +1,50 @@
+//! Helpers shared by the end-to-end tests of `acv` (each test file is its own crate and uses
+//! only some of them).
+#![allow(dead_code)]
+
+use std::process::Command;
+
+use acv_core::conventions::{ARCSEC_PER_RAD, UM_PER_MM};
+use acv_core::pose::Pose;
+use acv_core::rotation::log_so3;
+
+/// Run the `acv` binary built for this test: (success, stdout, stderr).
+pub fn acv(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_acv"))
+        .args(args)
+        .output()
+        .expect("run acv");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
+}
+
+/// Estimate − truth in frame A (µm, arcsec about the camera axes) and frame B (camera centre
+/// µm, arcsec about the artefact axes), written out here from docs/conventions.md, independently
+/// of `acv_core::uncertainty::pose_difference`, so that the tests check the tool against the
+/// conventions rather than against itself.
+pub fn pose_errors(est: &Pose, truth: &Pose) -> ([f64; 6], [f64; 6]) {
+    let d = log_so3(&(est.r * truth.r.transpose()));
+    let w = -(truth.r.transpose() * d);
+    let dt = (est.t_mm - truth.t_mm) * UM_PER_MM;
+    let dc = (est.camera_centre_mm() - truth.camera_centre_mm()) * UM_PER_MM;
+    let a = [
+        dt.x,
+        dt.y,
+        dt.z,
+        d.x * ARCSEC_PER_RAD,
+        d.y * ARCSEC_PER_RAD,
+        d.z * ARCSEC_PER_RAD,
+    ];
+    let b = [
+        dc.x,
+        dc.y,
+        dc.z,
+        w.x * ARCSEC_PER_RAD,
+        w.y * ARCSEC_PER_RAD,
+        w.z * ARCSEC_PER_RAD,
+    ];
+    (a, b)
+}

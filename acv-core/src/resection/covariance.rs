@@ -7,8 +7,7 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::four_dof::{along, cross_lanes};
-use super::sums::{self, Columns, SplitBlocks};
+use super::sums::{self, Columns, SplitBlocks, along, cross_lanes};
 use super::{Constraint, ResectError};
 use crate::camera::{Intrinsics, Lanes};
 use crate::lm::Accumulator;

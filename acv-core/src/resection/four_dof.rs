@@ -10,7 +10,7 @@
 use nalgebra::{SVector, Vector2};
 
 use super::covariance;
-use super::sums::{Blocks, Columns};
+use super::sums::{Blocks, Columns, along, cross_lanes};
 use super::{
     Constraint, Correspondences, MirrorConstraint, Mode, ResectError, ResectOptions, Resection, check_fit, init,
     lm_options, pixel_sums, relative_step, validate_constrained, with_camera_model,
@@ -49,26 +49,6 @@ struct FourDofBlocks<'a> {
     pose: &'a Pose,
     n_c: Vec3,
     w: f64,
-}
-
-/// `a × w` for a constant `a` and lanes `w`.
-#[inline(always)]
-pub(super) fn cross_lanes<L: Lanes>(a: &Vec3, w: &[L; 3]) -> [L; 3] {
-    let s = L::splat;
-    [
-        s(a.y) * w[2] - s(a.z) * w[1],
-        s(a.z) * w[0] - s(a.x) * w[2],
-        s(a.x) * w[1] - s(a.y) * w[0],
-    ]
-}
-
-/// `g · c` for the columns `g` of `∂(u, v)/∂X_c`: the derivative of `[u, v]` along `c`.
-#[inline(always)]
-pub(super) fn along<L: Lanes>(g: &[[L; 2]; 3], c: &[L; 3]) -> [L; 2] {
-    [
-        g[0][0] * c[0] + g[1][0] * c[1] + g[2][0] * c[2],
-        g[0][1] * c[0] + g[1][1] * c[1] + g[2][1] * c[2],
-    ]
 }
 
 impl Blocks<4> for FourDofBlocks<'_> {

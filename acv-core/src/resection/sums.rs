@@ -12,6 +12,7 @@ use nalgebra::{SMatrix, SVector};
 
 use crate::camera::{F2, Lanes};
 use crate::lm::{Accumulator, Loss};
+use crate::math::Vec3;
 
 /// Whether the hot loops are compiled for speed (points in pairs of SIMD lanes, specialised
 /// copies for the common distortion model and for full chunks) rather than size. Bare-metal
@@ -330,6 +331,29 @@ fn sum_split_as<B: SplitBlocks<N, E>, const N: usize, const E: usize, const WITH
         ((e.h[a][b] + o.h[a][b]) + last.h[a][b]) * w2
     });
     Some((cross, h))
+}
+
+// The Jacobian columns of a rotation about a fixed axis, on lanes (the 4-DOF problem and its
+// covariance share them).
+
+/// `a × w` for a constant `a` and lanes `w`.
+#[inline(always)]
+pub(super) fn cross_lanes<L: Lanes>(a: &Vec3, w: &[L; 3]) -> [L; 3] {
+    let s = L::splat;
+    [
+        s(a.y) * w[2] - s(a.z) * w[1],
+        s(a.z) * w[0] - s(a.x) * w[2],
+        s(a.x) * w[1] - s(a.y) * w[0],
+    ]
+}
+
+/// `g · c` for the columns `g` of `∂(u, v)/∂X_c`: the derivative of `[u, v]` along `c`.
+#[inline(always)]
+pub(super) fn along<L: Lanes>(g: &[[L; 2]; 3], c: &[L; 3]) -> [L; 2] {
+    [
+        g[0][0] * c[0] + g[1][0] * c[1] + g[2][0] * c[2],
+        g[0][1] * c[0] + g[1][1] * c[1] + g[2][1] * c[2],
+    ]
 }
 
 #[cfg(test)]

@@ -154,6 +154,18 @@ pub enum CaptureFailure {
     Fault,
 }
 
+impl core::fmt::Display for CaptureFailure {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            CaptureFailure::Timeout => "the sensor gave up waiting for the frame",
+            CaptureFailure::Dropped => "the frame was lost",
+            CaptureFailure::Fault => "the sensor or its driver failed",
+        })
+    }
+}
+
+impl core::error::Error for CaptureFailure {}
+
 /// Single measurement or continuous alternation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]

@@ -87,20 +87,18 @@ pub struct RelativeRow {
 }
 
 impl RelativeRow {
-    /// From the core's report form: U = 2 √(diagonal).
+    /// From the core's report form: U (k = 2) of the diagonal through [`crate::report::u_k2`]
+    /// (a negative or NaN variance gives a NaN U, never 0).
     pub fn from_report(position: &str, r: &RelativeReport) -> Self {
         let mut value = [0.0; 6];
-        let mut u = [0.0; 6];
         for k in 0..3 {
             value[k] = r.t_mm[k];
             value[k + 3] = r.euler_rad[k] * ARCSEC_PER_RAD;
-            u[k] = 2.0 * r.cov[(k, k)].max(0.0).sqrt() * UM_PER_MM;
-            u[k + 3] = 2.0 * r.cov[(k + 3, k + 3)].max(0.0).sqrt() * ARCSEC_PER_RAD;
         }
         RelativeRow {
             position: position.to_string(),
             value,
-            u_k2: u,
+            u_k2: crate::report::u_k2(&r.cov),
         }
     }
 }

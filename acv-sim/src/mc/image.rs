@@ -15,10 +15,11 @@
 //! statistical one. The other input groups are
 //! drawn as at the point level.
 //!
-//! Cost per trial (release, one core of the development machine): rendering a 2448×2048 frame
-//! with a 0.8 px PSF takes about 0.6–1.0 s and the detection about 0.1 s, so the image level
-//! is for small runs (tens to hundreds of trials) that check the point level's corner noise
-//! model; the pixel weight of the solvers is then the detector's own `rms_sigma_px`.
+//! A trial renders a full frame, which costs orders of magnitude more than a point-level trial
+//! (measured by `tools/profile/render_speed.rs` and `cargo bench -p acv-sim --bench mc`; numbers
+//! in docs/simulate.md), so the image level is for small runs (tens to hundreds of trials) that
+//! check the point level's corner noise model; the pixel weight of the solvers is then the
+//! detector's own `rms_sigma_px`.
 
 use acv_core::autocollimation::Autocollimator;
 use acv_core::chessboard::{Corner, detect, scratch_len};

@@ -26,17 +26,28 @@ pub enum FrameError {
         /// The operating system's error.
         source: std::io::Error,
     },
-    /// Neither a binary PGM (`P5`) nor a PNG.
+    /// None of the formats read: binary PGM (`P5`), PNG, JPEG, TIFF.
     UnknownFormat {
         /// The file.
         path: String,
     },
-    /// The file is a PGM or PNG but not a valid or supported one (truncated, not greyscale, …).
+    /// The file is a PGM, PNG, JPEG or TIFF but not a valid or supported one (truncated, not greyscale, …).
     Decode {
         /// The file.
         path: String,
         /// What the decoder said.
         reason: &'static str,
+    },
+    /// The header declares a size the core cannot take (zero, a side over
+    /// [`acv_core::image::MAX_DIMENSION`], or more than [`crate::size::MAX_PIXELS`] pixels):
+    /// refused before decoding, naming the size. `path` is empty when no file is involved.
+    Size {
+        /// The file (empty from the byte decoders).
+        path: String,
+        /// Declared width, px.
+        width: u32,
+        /// Declared height, px.
+        height: u32,
     },
     /// The decoded frame does not fit the core's image view (for example wider than 32768 px).
     Image {
@@ -54,8 +65,14 @@ impl fmt::Display for FrameError {
             FrameError::Read { path, source } => write!(f, "Io: cannot read {path}: {source}"),
             FrameError::Write { path, source } => write!(f, "Io: cannot write {path}: {source}"),
             FrameError::UnknownFormat { path } => {
-                write!(f, "UnknownFormat: {path} is neither a binary PGM (P5) nor a PNG")
+                write!(f, "UnknownFormat: {path} is not a binary PGM (P5), PNG, JPEG or TIFF")
             }
+            FrameError::Size { path, width, height } => write!(
+                f,
+                "Size: {path}: {width}x{height} px is outside the core's limits (1..={} px a side, at most {} px)",
+                acv_core::image::MAX_DIMENSION,
+                crate::size::MAX_PIXELS
+            ),
             FrameError::Decode { path, reason } => write!(f, "Decode: {path}: {reason}"),
             FrameError::Image { path, source } => write!(f, "Image: {path}: {source}"),
         }

@@ -2,10 +2,14 @@
 
 use std::path::Path;
 
-use crate::{Frame, FrameError, decode_pgm, decode_png, encode_pgm, encode_png};
+use crate::{Frame, FrameError, decode_jpeg, decode_pgm, decode_png, decode_tiff, encode_pgm, encode_png};
 
 /// The PNG signature.
 const PNG_MAGIC: &[u8; 8] = b"\x89PNG\r\n\x1a\n";
+/// The JPEG start-of-image marker followed by the first marker's `FF`.
+const JPEG_MAGIC: &[u8; 3] = b"\xff\xd8\xff";
+/// TIFF headers, little- and big-endian (classic TIFF; BigTIFF uses 43 instead of 42).
+const TIFF_MAGICS: [&[u8; 4]; 4] = [b"II*\0", b"MM\0*", b"II+\0", b"MM\0+"];
 
 fn name(path: &Path) -> String {
     path.display().to_string()
@@ -25,7 +29,7 @@ fn write(path: &Path, bytes: &[u8]) -> Result<(), FrameError> {
     })
 }
 
-/// Decode PGM or PNG bytes by their magic number, never by a file name; `name` only labels
+/// Decode PGM, PNG, JPEG or TIFF bytes by their magic number, never by a file name; `name` only labels
 /// the errors. The frame is checked against the core's views, so that every later
 /// [`Frame::view`] succeeds.
 pub fn decode_frame(bytes: &[u8], name: &str) -> Result<Frame, FrameError> {
@@ -34,6 +38,10 @@ pub fn decode_frame(bytes: &[u8], name: &str) -> Result<Frame, FrameError> {
         decode_pgm(bytes)
     } else if bytes.starts_with(PNG_MAGIC) {
         decode_png(bytes)
+    } else if bytes.starts_with(JPEG_MAGIC) {
+        decode_jpeg(bytes)
+    } else if TIFF_MAGICS.iter().any(|m| bytes.starts_with(*m)) {
+        decode_tiff(bytes)
     } else {
         return Err(FrameError::UnknownFormat { path });
     };
@@ -41,9 +49,16 @@ pub fn decode_frame(bytes: &[u8], name: &str) -> Result<Frame, FrameError> {
         FrameError::Format(m) => m,
         _ => "unexpected decoder error",
     };
-    let frame = decoded.map_err(|e| FrameError::Decode {
-        path: path.clone(),
-        reason: reason(e),
+    let frame = decoded.map_err(|e| match e {
+        FrameError::Size { width, height, .. } => FrameError::Size {
+            path: path.clone(),
+            width,
+            height,
+        },
+        e => FrameError::Decode {
+            path: path.clone(),
+            reason: reason(e),
+        },
     })?;
     // A frame whose data does not match its header would be a decoder bug; refuse it anyway.
     frame.validate().map_err(|e| FrameError::Decode {
@@ -54,7 +69,7 @@ pub fn decode_frame(bytes: &[u8], name: &str) -> Result<Frame, FrameError> {
     Ok(frame)
 }
 
-/// Read a PGM or PNG file (told apart by its magic bytes).
+/// Read a PGM, PNG, JPEG or TIFF file (told apart by its magic bytes, never by its name).
 pub fn read_frame(path: impl AsRef<Path>) -> Result<Frame, FrameError> {
     let p = path.as_ref();
     decode_frame(&read(p)?, &name(p))

@@ -48,7 +48,7 @@ fn files_are_told_apart_by_their_bytes_and_errors_name_the_file() {
     assert!(matches!(e, FrameError::UnknownFormat { .. }), "{e:?}");
     assert_eq!(
         e.to_string(),
-        "UnknownFormat: x.gif is neither a binary PGM (P5) nor a PNG"
+        "UnknownFormat: x.gif is not a binary PGM (P5), PNG, JPEG or TIFF"
     );
     let e = decode_frame(b"P5\n1 1\n255\n", "t.pgm").unwrap_err();
     assert_eq!(e.to_string(), "Decode: t.pgm: PGM pixel data truncated");

@@ -9,7 +9,7 @@ writes per image whether SB found the board and its corners in OpenCV's order, t
 tests/data/real_sets/sb_corners.json.
 
     pip install opencv-python-headless
-    python3 tools/opencv/real_sets.py            # from the repository root (about 2 min)
+    python3 tools/opencv/real_sets.py            # from the repository root (about 6 min)
 """
 import json
 import os

@@ -488,3 +488,44 @@ fn degraded_photos() {
         );
     }
 }
+
+/// `acv detect` reads a real JPEG photograph, and the same pixels written as an 8-bit grey TIFF
+/// give the same corners, bit for bit: the command reads frames only through
+/// `acv_frames::read_frame`, whatever the container.
+#[test]
+fn acv_detect_reads_jpeg_and_tiff() {
+    let Some(root) = data_root() else {
+        eprintln!("SKIPPED: ../shared/data not present (the photographs are not shipped)");
+        return;
+    };
+    let jpg = root.join("real-chessboards/left01.jpg");
+    let frame = read_frame(&jpg).unwrap();
+    let tif = std::env::temp_dir().join(format!("acv-real-sets-{}.tif", std::process::id()));
+    {
+        let mut file = std::fs::File::create(&tif).unwrap();
+        tiff::encoder::TiffEncoder::new(&mut file)
+            .unwrap()
+            .write_image::<tiff::encoder::colortype::Gray8>(frame.width, frame.height, &frame.to_u8().unwrap())
+            .unwrap();
+    }
+    let detect_json = |p: &Path| -> serde_json::Value {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_acv"))
+            .args(["detect", p.to_str().unwrap(), "--board", "7x7"])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "acv detect {}: {}",
+            p.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let (a, b) = (detect_json(&jpg), detect_json(&tif));
+    std::fs::remove_file(&tif).unwrap();
+    assert_eq!(a["count"], 49);
+    assert_eq!(
+        a["corners"], b["corners"],
+        "JPEG and TIFF of the same pixels give other corners"
+    );
+}

@@ -46,13 +46,17 @@ fn finds_all_49_corners_in_all_nine_photographs() {
             Ok(det) => {
                 found += 1;
                 println!(
-                    "{}: {} corners, square {:.1} px, rms sigma {:.4} px, ambiguous {}",
+                    "{}: {} corners, square {:.1} px, rms sigma {:.4} px, ambiguous {}, flagged {}",
                     p.display(),
                     det.count,
                     det.square_px,
                     det.rms_sigma_px,
-                    det.ambiguous
+                    det.ambiguous,
+                    det.flagged
                 );
+                for c in out.iter().filter(|c| !c.quality.is_clean()) {
+                    println!("  flagged ({}, {}): {:?}", c.i, c.j, c.quality);
+                }
                 assert_eq!(det.count, 49);
                 // 7x7 is square with cols + rows even: the labelling cannot be unique.
                 assert!(det.ambiguous);

@@ -26,7 +26,13 @@
 //!    Fisher information evaluated at the truth is the Cramér–Rao bound ([`corner_crb`]).
 //!    The first of the two passes runs on the working image of step 1; the pixel loop is `f32`
 //!    SIMD (`fastfit`). The model and
-//!    its pixel window live in `model`, which both the exact and the SIMD path use.
+//!    its pixel window live in `model`, which both the exact and the SIMD path use. A corner
+//!    whose fit fails is not a failed detection: it falls back to the lattice (step 5).
+//! 5. `verify` — every corner is checked against its own fit (residuals against the board's
+//!    noise), against the local homography of its neighbours (position and edge directions) and
+//!    against its label's polarity; a corner that fails keeps its place in the output but is
+//!    flagged in [`Corner::quality`] with the reason and its `sigma_px` says how far it can be
+//!    off. Never a wrong corner in silence.
 //!
 //! No heap: the caller passes a scratch buffer of [`scratch_len`] `f32`s and an output slice of at
 //! least `cols · rows` [`Corner`]s.
@@ -37,11 +43,14 @@ pub(crate) mod grid;
 pub(crate) mod identify;
 pub(crate) mod model;
 pub(crate) mod refine;
+pub(crate) mod verify;
 
 // The refinement stage's model, single-corner fit and Cramér–Rao bound are stable building blocks:
 // the simulator's corner-accuracy tests compare the fit with the bound on rendered corners.
 pub use model::{CornerModel, Window};
 pub use refine::{CornerFit, RefineFailure, corner_crb, corner_crb_for_window, refine_corner};
+// The verification's verdict travels with every corner.
+pub use verify::{CornerQuality, FALSE_ALARM};
 
 use crate::image::{ImageView, Pixel};
 
@@ -103,6 +112,10 @@ pub struct Corner {
     pub sigma_px: f64,
     /// Half-width of the refinement window chosen from the local square size, px.
     pub half_window_px: u16,
+    /// What the verification found (no flag set: the corner passed every test). A flagged
+    /// corner is still reported, with `sigma_px` raised to cover how far it can be off; a caller
+    /// that wants only verified corners drops those with `!quality.is_clean()`.
+    pub quality: CornerQuality,
 }
 
 /// What a successful detection reports besides the corners.
@@ -120,6 +133,9 @@ pub struct Detection {
     pub rms_sigma_px: f64,
     /// Decimation factor used for the search.
     pub decimation: usize,
+    /// Corners the verification flagged (see [`Corner::quality`]); they are included in
+    /// `count` and in `rms_sigma_px` with their raised sigma.
+    pub flagged: usize,
 }
 
 /// Why no board was reported.
@@ -259,5 +275,15 @@ pub fn detect<P: Pixel>(
     let lattice = grid::grow(&cands, &resp_view, board, grid_buf)?;
     let labelled = identify::label(&lattice, board, &small_view)?;
     let det = refine::refine_all(img, Some(&small_view), &labelled, board, out)?;
-    Ok(Detection { decimation: d, ..det })
+    let n = board.corners();
+    let corners = out.get_mut(..n).unwrap_or_default();
+    let flagged =
+        verify::verify(corners, board).map_err(|(i, j, reason)| ChessboardError::RefinementFailed { i, j, reason })?;
+    let var: f64 = corners.iter().map(|c| c.sigma_px * c.sigma_px).sum();
+    Ok(Detection {
+        decimation: d,
+        flagged,
+        rms_sigma_px: crate::math::sqrt(var / n as f64),
+        ..det
+    })
 }

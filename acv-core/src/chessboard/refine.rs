@@ -38,6 +38,7 @@ use super::candidates::Small;
 use super::fastfit::{self, Runs, Source};
 use super::identify::Labelling;
 use super::model::{CornerModel, Window};
+use super::verify::CornerQuality;
 use super::{Board, ChessboardError, Corner, Detection};
 use crate::image::{ImageView, Pixel};
 use crate::lm::{self, Accumulator, InvalidState, Problem};
@@ -157,6 +158,8 @@ pub struct CornerFit {
     pub noise: f64,
     /// Standard uncertainty of the contrast `a`, grey levels.
     pub sigma_a: f64,
+    /// Standard uncertainties of the edge directions `θ₁`, `θ₂`, rad.
+    pub sigma_theta: [f64; 2],
     /// Pixels used.
     pub pixels: usize,
     /// Half-width of the window, px.
@@ -350,11 +353,13 @@ fn fit_once<S: Source>(
         return Err(RefineFailure::Singular);
     }
     let va = (cov[(6, 6)] * noise2).max(0.0);
+    let vt = [(cov[(2, 2)] * noise2).max(0.0), (cov[(3, 3)] * noise2).max(0.0)];
     Ok(CornerFit {
         model,
         sigma_xy: [sqrt(vx), sqrt(vy)],
         noise: sqrt(noise2),
         sigma_a: sqrt(va),
+        sigma_theta: [sqrt(vt[0]), sqrt(vt[1])],
         pixels: n,
         half_window_px: win.half as u16,
     })
@@ -605,31 +610,53 @@ pub fn refine_all<P: Pixel>(
                 gy: 0.0,
             };
             // A corner that was only predicted (no candidate) and does not fit is hidden: the
-            // board is partly visible. A detected corner that does not fit is a failed fit.
-            let fit = refine_corner_from(img, small, start, step).map_err(|reason| {
-                if l.predicted {
-                    ChessboardError::PartiallyVisible {
-                        found: lab.detected(),
-                        expected: board.corners(),
-                    }
-                } else {
-                    ChessboardError::RefinementFailed {
+            // board is partly visible. A detected corner that does not fit falls back to the
+            // lattice prediction of its neighbours (see `verify`), flagged; it is refused there
+            // with this failure when too few neighbours remain to predict it.
+            let corner = match refine_corner_from(img, small, start, step) {
+                Ok(fit) => {
+                    let sigma = sqrt(0.5 * (fit.sigma_xy[0] * fit.sigma_xy[0] + fit.sigma_xy[1] * fit.sigma_xy[1]));
+                    Corner {
                         i: i as u16,
                         j: j as u16,
-                        reason,
+                        x: fit.model.cx,
+                        y: fit.model.cy,
+                        sigma_px: sigma,
+                        half_window_px: fit.half_window_px,
+                        quality: CornerQuality {
+                            noise2: (fit.noise * fit.noise) as f32,
+                            dof: fit.pixels.saturating_sub(9) as u32,
+                            theta: [fit.model.theta1 as f32, fit.model.theta2 as f32],
+                            sigma_theta: [fit.sigma_theta[0] as f32, fit.sigma_theta[1] as f32],
+                            polarity: if fit.model.a < 0.0 { -1 } else { 1 },
+                            ..CornerQuality::default()
+                        },
                     }
                 }
-            })?;
-            let sigma = sqrt(0.5 * (fit.sigma_xy[0] * fit.sigma_xy[0] + fit.sigma_xy[1] * fit.sigma_xy[1]));
-            if let Some(o) = out.get_mut(k) {
-                *o = Corner {
+                Err(_) if l.predicted => {
+                    return Err(ChessboardError::PartiallyVisible {
+                        found: lab.detected(),
+                        expected: board.corners(),
+                    });
+                }
+                Err(reason) => Corner {
                     i: i as u16,
                     j: j as u16,
-                    x: fit.model.cx,
-                    y: fit.model.cy,
-                    sigma_px: sigma,
-                    half_window_px: fit.half_window_px,
-                };
+                    x: start.cx,
+                    y: start.cy,
+                    // Until `verify` places it: the search's resolution, half a step.
+                    sigma_px: 0.5 * step,
+                    half_window_px: window_half_width(step) as u16,
+                    quality: CornerQuality {
+                        flags: CornerQuality::FALLBACK,
+                        failure: Some(reason),
+                        ..CornerQuality::default()
+                    },
+                },
+            };
+            let sigma = corner.sigma_px;
+            if let Some(o) = out.get_mut(k) {
+                *o = corner;
             }
             if k * SAMPLES / board.corners() >= ns
                 && let Some(s) = steps.get_mut(ns)
@@ -675,6 +702,7 @@ pub fn refine_all<P: Pixel>(
         square_px,
         rms_sigma_px: sqrt(sum_var / n as f64),
         decimation: 1,
+        flagged: 0,
     })
 }
 

@@ -25,9 +25,11 @@
 //!    extrapolation: inside, on an edge, at a corner of the board) before it is
 //!    compared with the `1 − α` quantile `−2 ln α`. The worst failing corner is flagged
 //!    ([`CornerQuality::OFF_LATTICE`]) and left out of its neighbours' predictions, and the test is
-//!    repeated (at most [`MAX_ROUNDS`] rounds) so that one bad corner does not condemn its
-//!    neighbours. A flagged corner's `sigma_px` becomes `√(σ² + r²/2 + σ²_pred)`: its distance
-//!    `r` from the prediction is then within 2.1 of its sigma. The fitted edge directions are
+//!    repeated (at most [`MAX_ROUNDS`] rounds); a corner flagged while a worse neighbour still
+//!    spoiled its prediction is then cleared if it passes against the verified neighbours, so that
+//!    one bad corner does not condemn its neighbours. A flagged corner's `sigma_px` (whichever test flagged it) becomes
+//!    `√(σ² + r²/2 + σ²_pred)`: its distance `r` from the prediction is then within 2.1 of its
+//!    sigma. The fitted edge directions are
 //!    compared with the homography's lattice lines through the corner in the same way (two
 //!    angles, chi-square with 2 degrees of freedom, robust board scale:
 //!    [`CornerQuality::EDGE_DIRECTION`]).
@@ -78,6 +80,9 @@ pub struct CornerQuality {
     pub(crate) sigma_theta: [f32; 2],
     pub(crate) polarity: i8,
     pub(crate) edge_stat: f32,
+    // Squared distance from the lattice prediction and the prediction's scaled variance, px².
+    pub(crate) resid2: f32,
+    pub(crate) pred_var: f32,
     pub(crate) failure: Option<RefineFailure>,
 }
 
@@ -308,6 +313,25 @@ pub fn verify(corners: &mut [Corner], board: Board) -> Result<usize, (u16, u16, 
             None => break,
         }
     }
+    // A corner flagged while a worse neighbour still spoiled its prediction (extrapolation
+    // amplifies a bad neighbour) is cleared when it passes against the verified neighbours.
+    for _ in 0..MAX_ROUNDS {
+        let mut cleared = false;
+        for k in 0..n {
+            let Some(c) = corners.get(k) else { continue };
+            if !c.quality.has(CornerQuality::OFF_LATTICE) {
+                continue;
+            }
+            let pass = lattice_stat(corners, board, k, exclude).is_some_and(|(t, _)| t / scale_of(c) <= CHI2_2_ALPHA);
+            if pass && let Some(c) = corners.get_mut(k) {
+                c.quality.flags &= !CornerQuality::OFF_LATTICE;
+                cleared = true;
+            }
+        }
+        if !cleared {
+            break;
+        }
+    }
     // Final statistics against the verified neighbours; sigma of flagged corners; fallbacks
     // placed at their prediction.
     let mut dir_stats = [0.0f64; SAMPLES];
@@ -335,11 +359,12 @@ pub fn verify(corners: &mut [Corner], board: Board) -> Result<usize, (u16, u16, 
             c.quality.lattice_sigmas = 0.0;
             continue;
         }
-        if c.quality.has(CornerQuality::OFF_LATTICE) || t / scale > CHI2_2_ALPHA {
+        if t / scale > CHI2_2_ALPHA {
             c.quality.flags |= CornerQuality::OFF_LATTICE;
-            let (dx, dy) = (c.x - p.x, c.y - p.y);
-            c.sigma_px = sqrt(c.sigma_px * c.sigma_px + 0.5 * (dx * dx + dy * dy) + scale * p.var);
         }
+        let (dx, dy) = (c.x - p.x, c.y - p.y);
+        c.quality.resid2 = (dx * dx + dy * dy) as f32;
+        c.quality.pred_var = (scale * p.var) as f32;
         // Edge directions against the lattice lines (θ₁ follows `i`, θ₂ follows `j`).
         let q = &c.quality;
         let mut e = 0.0;
@@ -383,6 +408,12 @@ pub fn verify(corners: &mut [Corner], board: Board) -> Result<usize, (u16, u16, 
         }
         if !c.quality.is_clean() {
             flagged += 1;
+            if !c.quality.has(CornerQuality::FALLBACK) {
+                // Whatever the reason, a flagged corner's sigma covers its distance from the
+                // lattice prediction (a disturbed fit's error is a bias its residuals do not show).
+                let q = &c.quality;
+                c.sigma_px = sqrt(c.sigma_px * c.sigma_px + 0.5 * q.resid2 as f64 + q.pred_var as f64);
+            }
         }
     }
     Ok(flagged)

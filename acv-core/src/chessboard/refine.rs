@@ -639,20 +639,18 @@ pub fn refine_all<P: Pixel>(
                         expected: board.corners(),
                     });
                 }
-                Err(reason) => Corner {
-                    i: i as u16,
-                    j: j as u16,
-                    x: start.cx,
-                    y: start.cy,
-                    // Until `verify` places it: the search's resolution, half a step.
-                    sigma_px: 0.5 * step,
-                    half_window_px: window_half_width(step) as u16,
-                    quality: CornerQuality {
-                        flags: CornerQuality::FALLBACK,
-                        failure: Some(reason),
-                        ..CornerQuality::default()
-                    },
-                },
+                // A corner whose fit fails is refused, not placed at its neighbours' prediction:
+                // on a curved board (fisheye, curled paper) the lattice prediction is off by
+                // pixels while its sigma says tenths (measured by tests/real_sets.rs), which would
+                // be a confident wrong corner. `CornerQuality::FALLBACK` stays reserved for a
+                // fallback that can say how far it may be off.
+                Err(reason) => {
+                    return Err(ChessboardError::RefinementFailed {
+                        i: i as u16,
+                        j: j as u16,
+                        reason,
+                    });
+                }
             };
             let sigma = corner.sigma_px;
             if let Some(o) = out.get_mut(k) {

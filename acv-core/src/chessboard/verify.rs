@@ -1,8 +1,10 @@
 //! Verification of the refined corners: every corner is checked against its own fit, against
 //! the lattice of its neighbours and against its neighbours' labels, and a corner that fails is
 //! flagged with the reason in [`CornerQuality`] and its `sigma_px` raised to say how far it can be
-//! off. Nothing here moves a corner that passes; a corner whose fit failed (a fallback, see
-//! [`CornerQuality::FALLBACK`]) is placed where its neighbours' lattice predicts it.
+//! off. Nothing here moves a corner that passes. [`CornerQuality::FALLBACK`] marks a corner
+//! whose fit failed and that was placed at its neighbours' lattice prediction; the refinement
+//! stage refuses such a detection today instead (the prediction's sigma does not cover the
+//! curvature of a real board), so the flag is not set.
 //!
 //! The three tests, each at the false-alarm rate [`FALSE_ALARM`] per corner:
 //!
@@ -96,8 +98,9 @@ impl CornerQuality {
     pub const EDGE_DIRECTION: u8 = 4;
     /// The junction's polarity disagrees with its label's parity.
     pub const LABEL: u8 = 8;
-    /// The model fit failed; the corner is the neighbours' lattice prediction and its sigma that
-    /// prediction's uncertainty.
+    /// The model fit failed and the corner is its neighbours' lattice prediction. Not set by
+    /// [`super::detect`] today (a failed fit refuses the detection, see the module docs); kept
+    /// so that a fallback with an honest sigma can be added without changing the flag set.
     pub const FALLBACK: u8 = 16;
 
     /// True when no test failed.

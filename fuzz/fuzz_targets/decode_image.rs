@@ -1,5 +1,5 @@
-//! Arbitrary bytes as an image file for the PGM and PNG readers of `acv-sim` (what `acv spot` and
-//! `acv detect` read). Checks: no panic; an accepted file is a valid frame (size matches the
+//! Arbitrary bytes as an image file for the PGM, PNG, JPEG and TIFF readers of `acv-frames` (what
+//! every command that reads a frame uses). Checks: no panic; an accepted file is a valid frame (size matches the
 //! samples, every sample below `2^bits`) that makes a valid `acv-core` view with its bit depth
 //! (or is refused as too large), and survives encoding and decoding again, in both formats,
 //! unchanged.
@@ -8,7 +8,7 @@
 mod common;
 
 use acv_core::image::{ImageError, ImageView, MAX_DIMENSION};
-use acv_frames::{Frame, decode_pgm, decode_png, encode_pgm, encode_png};
+use acv_frames::{Frame, decode_jpeg, decode_pgm, decode_png, decode_tiff, encode_pgm, encode_png};
 use libfuzzer_sys::fuzz_target;
 
 /// Frames up to this many pixels are re-encoded (the round trip of a larger one costs more than
@@ -54,6 +54,14 @@ fuzz_target!(|data: &[u8]| {
         return;
     }
     if let Ok(f) = decode_png(data) {
+        check(&f);
+    }
+    // JPEG and TIFF: sizes are checked from the header before decoding (at most 2^28 px, within
+    // libFuzzer's default memory limit), so every input is fuzzed.
+    if let Ok(f) = decode_jpeg(data) {
+        check(&f);
+    }
+    if let Ok(f) = decode_tiff(data) {
         check(&f);
     }
 });

@@ -9,11 +9,16 @@ use crate::camera_files::{self as cf, CameraFormat};
 use crate::compare as cmp;
 use crate::config::SystemConfig;
 
-/// `acv resect CASE`: the result object of the case (see [`crate::resect`]).
-pub fn resect(case: &Path) -> Result<String, String> {
+/// `acv resect CASE [--keep-inconsistent]`: the result object of the case (see
+/// [`crate::resect`]). An inconsistent result is an error naming the failing test unless
+/// `keep_inconsistent`.
+pub fn resect(case: &Path, keep_inconsistent: bool) -> Result<String, String> {
     let text = std::fs::read_to_string(case).map_err(|e| format!("cannot read {}: {e}", case.display()))?;
     let c = crate::resect::parse_case(&text).map_err(|e| e.to_string())?;
     let r = crate::resect::solve(&c).map_err(|e| e.to_string())?;
+    r.verdict
+        .enforce(keep_inconsistent)
+        .map_err(|m| crate::resect::ResectCliError::Inconsistent(m).to_string())?;
     Ok(crate::report::resection_json(&r).to_string())
 }
 
@@ -47,8 +52,9 @@ pub fn compare(
     ref_nests: Option<&Path>,
     config: Option<&Path>,
     json: bool,
+    keep_inconsistent: bool,
 ) -> Result<String, String> {
-    compare_inner(acv, reference, ref_nests, config, json).map_err(|e| format!("compare: {e}"))
+    compare_inner(acv, reference, ref_nests, config, json, keep_inconsistent).map_err(|e| format!("compare: {e}"))
 }
 
 fn compare_inner(
@@ -57,6 +63,7 @@ fn compare_inner(
     ref_nests: Option<&Path>,
     config: Option<&Path>,
     json: bool,
+    keep_inconsistent: bool,
 ) -> Result<String, String> {
     let read = |p: &Path| std::fs::read_to_string(p).map_err(|e| format!("Io: {}: {e}", p.display()));
     let text = read(acv)?;
@@ -66,6 +73,7 @@ fn compare_inner(
         cmp::read_relative_csv(&text, "acv")
     }
     .map_err(|e| e.to_string())?;
+    let mut verdict = None;
     let ref_rows = match (reference, ref_nests, config) {
         (Some(r), _, _) => cmp::read_relative_csv(&read(r)?, "ref").map_err(|e| e.to_string())?,
         (None, Some(n), Some(c)) => {
@@ -74,13 +82,23 @@ fn compare_inner(
                 return Err(format!("Nests: {} has no [[artefact.nests]]", c.display()));
             }
             let readings = cmp::read_nests_csv(&read(n)?).map_err(|e| e.to_string())?;
-            cmp::reference_from_nests(&cfg.nests, &readings).map_err(|e| e.to_string())?
+            let rows = cmp::reference_from_nests(&cfg.nests, &readings).map_err(|e| e.to_string())?;
+            let checks = cmp::nest_checks(&cfg.nests, &readings, acv_core::consistency::DEFAULT_ALPHA)
+                .map_err(|e| e.to_string())?;
+            let v = cmp::nests_verdict(&checks);
+            v.enforce(keep_inconsistent)?;
+            verdict = Some(v);
+            rows
         }
         _ => return Err("give --ref, or --ref-nests with --config".into()),
     };
     let rows = cmp::compare(&acv_rows, &ref_rows).map_err(|e| e.to_string())?;
     Ok(if json {
-        cmp::comparison_json(&rows).to_string()
+        let mut v = cmp::comparison_json(&rows);
+        if let Some(verdict) = &verdict {
+            v["consistency"] = verdict.json();
+        }
+        v.to_string()
     } else {
         cmp::comparison_csv(&rows).trim_end().to_string()
     })

@@ -50,8 +50,10 @@ use acv_core::relative::{RelativeError, RelativeReport, RigidFit, fit_rigid, rel
 use acv_core::uncertainty::Cov6;
 use serde_json::{Value, json};
 
+use acv_core::consistency::{Chi2Test, DEFAULT_ALPHA};
+
 use crate::config::Nest;
-use crate::report::{DOFS, STD_KEYS};
+use crate::report::{DOFS, NamedTest, STD_KEYS, TestKind, Verdict};
 
 /// Why a comparison could not be made.
 #[derive(Debug, thiserror::Error)]
@@ -516,6 +518,147 @@ pub fn fit_positions(nests: &[Nest], readings: &[NestReading]) -> Result<Vec<(St
         out.push((p, fit));
     }
     Ok(out)
+}
+
+/// The consistency of one position's rigid fit of the nests: its χ² on `3N − 6` degrees of
+/// freedom, the worst nest, and whether a swap of two labels explains a failure.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NestCheck {
+    /// Position label.
+    pub position: String,
+    /// `χ² = Σ |y − R x − t|² / σ²` of the fit and its p-value.
+    pub test: Chi2Test,
+    /// The nest with the largest normalised residual.
+    pub worst_nest: String,
+    /// Its residual vector's length over its σ.
+    pub worst_sigmas: f64,
+    /// Its residual vector, µm (tracker frame).
+    pub worst_residual_um: [f64; 3],
+    /// When the fit fails: the two nests whose labels, swapped, make it pass (the labels are
+    /// then most likely swapped in the nests file).
+    pub swapped: Option<(String, String)>,
+}
+
+/// The rigid fit of `x` → `y` with `s` and the index and normalised length of the worst residual.
+fn fit_with_worst(
+    x: &[[f64; 3]],
+    y: &[[f64; 3]],
+    s: &[f64],
+) -> Result<(RigidFit, usize, f64, [f64; 3]), RelativeError> {
+    let fit = fit_rigid(x, y, s)?;
+    let mut worst = (0, -1.0, [0.0; 3]);
+    for (i, ((xi, yi), si)) in x.iter().zip(y).zip(s).enumerate() {
+        let e = Vec3::from(*yi) - fit.pose.transform(&Vec3::from(*xi));
+        let d = e.norm() / si;
+        if d > worst.1 {
+            worst = (i, d, [e.x * UM_PER_MM, e.y * UM_PER_MM, e.z * UM_PER_MM]);
+        }
+    }
+    Ok((fit, worst.0, worst.1, worst.2))
+}
+
+/// Check every position's rigid fit of the nests at significance `alpha` (see [`NestCheck`]):
+/// a nest reading off by more than its U, or two swapped labels, fail it.
+pub fn nest_checks(nests: &[Nest], readings: &[NestReading], alpha: f64) -> Result<Vec<NestCheck>, CompareError> {
+    let mut positions: Vec<String> = Vec::new();
+    for r in readings {
+        if !positions.contains(&r.position) {
+            positions.push(r.position.clone());
+        }
+    }
+    let mut out = Vec::new();
+    for p in positions {
+        let (mut x, mut y, mut s, mut names) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for r in readings.iter().filter(|r| r.position == p) {
+            let n = nests.iter().find(|n| n.name == r.nest).ok_or_else(|| {
+                CompareError::Nests(format!("position {p:?}: nest {:?} is not in the config", r.nest))
+            })?;
+            x.push(n.xyz_mm);
+            y.push(r.xyz_mm);
+            s.push(0.5 * r.u_um / UM_PER_MM);
+            names.push(r.nest.clone());
+        }
+        let err = |error| CompareError::Relative {
+            position: p.clone(),
+            error,
+        };
+        let (fit, wi, wd, we) = fit_with_worst(&x, &y, &s).map_err(err)?;
+        let dof = (3 * x.len()).saturating_sub(6);
+        let test = Chi2Test::new(fit.chi2, dof);
+        let mut swapped = None;
+        if !test.passes(alpha) {
+            'search: for i in 0..x.len() {
+                for j in i + 1..x.len() {
+                    let mut ys = y.clone();
+                    ys.swap(i, j);
+                    let mut ss = s.clone();
+                    ss.swap(i, j);
+                    if let Ok(f) = fit_rigid(&x, &ys, &ss)
+                        && Chi2Test::new(f.chi2, dof).passes(alpha)
+                    {
+                        swapped = Some((names[i].clone(), names[j].clone()));
+                        break 'search;
+                    }
+                }
+            }
+        }
+        out.push(NestCheck {
+            position: p,
+            test,
+            worst_nest: names[wi].clone(),
+            worst_sigmas: wd,
+            worst_residual_um: we,
+            swapped,
+        });
+    }
+    Ok(out)
+}
+
+/// The verdict of the tracker's nest fits: one test per position (systematic: a nest error or
+/// a label is a bias, no scaling of U covers it); the top-level χ² is their sum.
+pub fn nests_verdict(checks: &[NestCheck]) -> Verdict {
+    let (chi2, dof) = checks
+        .iter()
+        .fold((0.0, 0), |(c, d), k| (c + k.test.chi2, d + k.test.dof));
+    let mut tests = vec![NamedTest {
+        name: "nests".into(),
+        kind: TestKind::Systematic,
+        test: Chi2Test::new(chi2, dof),
+        summary: "all positions' rigid fits of the tracker nests together".into(),
+        detail: json!({}),
+    }];
+    for k in checks {
+        let labels = match &k.swapped {
+            Some((a, b)) => format!("swapped {a} <-> {b}"),
+            None if k.test.passes(DEFAULT_ALPHA) => "ok".into(),
+            None => "no swap of two labels explains the fit".into(),
+        };
+        tests.push(NamedTest {
+            name: format!("nests:{}", k.position),
+            kind: TestKind::Systematic,
+            test: k.test,
+            summary: format!(
+                "position {:?}: worst nest {} at {:.1} sigma ({:.1}, {:.1}, {:.1}) um; labels: {labels}",
+                k.position,
+                k.worst_nest,
+                k.worst_sigmas,
+                k.worst_residual_um[0],
+                k.worst_residual_um[1],
+                k.worst_residual_um[2]
+            ),
+            detail: json!({
+                "position": k.position,
+                "worst_nest": k.worst_nest,
+                "worst_sigmas": crate::report::num(k.worst_sigmas),
+                "worst_residual_um": k.worst_residual_um.map(crate::report::num),
+                "labels": labels,
+            }),
+        });
+    }
+    Verdict {
+        alpha: DEFAULT_ALPHA,
+        tests,
+    }
 }
 
 /// Reference relative transforms from tracker nest readings.

@@ -1,4 +1,9 @@
 //! `acv detect IMAGE --board COLSxROWS`: find, label and refine the chessboard's inner corners.
+//!
+//! Every corner carries the verification's verdict: `quality_flags` (the names of
+//! [`acv_core::chessboard::CornerQuality`]'s bits, empty for a clean corner; a flagged corner's
+//! `sigma_px` is raised to cover how far it can be off), its fit's `reduced_chi2` and its
+//! distance from the lattice prediction `lattice_sigmas`; `flagged` counts the flagged ones.
 
 use std::path::Path;
 
@@ -7,6 +12,8 @@ use acv_core::image::{ImageView, Pixel};
 use serde_json::{Value, json};
 
 use acv_frames::{FrameError, read_frame};
+
+use crate::report::flag_names;
 
 /// Why `acv detect` produced no corners. Each message starts with the typed error's name.
 #[derive(Debug, thiserror::Error)]
@@ -58,7 +65,14 @@ pub fn run(image: &Path, board: &str) -> Result<Value, DetectCommandError> {
         .map_err(DetectCommandError::Chessboard)?;
     let corners: Vec<Value> = corners
         .iter()
-        .map(|c| json!({"i": c.i, "j": c.j, "x": c.x, "y": c.y, "sigma_px": c.sigma_px}))
+        .map(|c| {
+            json!({
+                "i": c.i, "j": c.j, "x": c.x, "y": c.y, "sigma_px": c.sigma_px,
+                "quality_flags": flag_names(c.quality.flags),
+                "reduced_chi2": c.quality.reduced_chi2,
+                "lattice_sigmas": c.quality.lattice_sigmas,
+            })
+        })
         .collect();
     Ok(json!({
         "board": {"cols": board.cols, "rows": board.rows},
@@ -68,5 +82,6 @@ pub fn run(image: &Path, board: &str) -> Result<Value, DetectCommandError> {
         "square_px": det.square_px,
         "rms_sigma_px": det.rms_sigma_px,
         "decimation": det.decimation,
+        "flagged": det.flagged,
     }))
 }

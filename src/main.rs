@@ -25,6 +25,10 @@ enum Command {
     Resect {
         /// The case file.
         case: PathBuf,
+        /// Report an inconsistent result (its "consistency" says which test failed) instead of
+        /// failing.
+        #[arg(long)]
+        keep_inconsistent: bool,
     },
     /// Render an acv-sim scene ({"board": ...} or {"spot": ...}) to a PGM or PNG frame.
     Render {
@@ -86,6 +90,10 @@ enum Command {
         /// JSON instead of CSV.
         #[arg(long)]
         json: bool,
+        /// Report (in the JSON's "consistency") a tracker nest fit that fails its test instead
+        /// of failing.
+        #[arg(long)]
+        keep_inconsistent: bool,
     },
     /// Measure the 6-DOF pose from an autocollimation and a photogrammetry frame (no arguments:
     /// the bundled demo scene, compared with its truth).
@@ -121,7 +129,10 @@ enum CameraAction {
 /// Dispatch to the library; each command's error gets its one-line prefix.
 fn run(cli: Cli) -> Result<String, String> {
     match cli.command {
-        Command::Resect { case } => commands::resect(&case),
+        Command::Resect {
+            case,
+            keep_inconsistent,
+        } => commands::resect(&case, keep_inconsistent),
         Command::Render { scene, out, truth } => render::run(&scene, &out, truth.as_deref())
             .map(|v| v.to_string())
             .map_err(|e| format!("render: {e}")),
@@ -142,12 +153,14 @@ fn run(cli: Cli) -> Result<String, String> {
             ref_nests,
             config,
             json,
+            keep_inconsistent,
         } => commands::compare(
             &acv,
             reference.as_deref(),
             ref_nests.as_deref(),
             config.as_deref(),
             json,
+            keep_inconsistent,
         ),
         Command::Measure(args) => measure::run(&args).map_err(|e| format!("measure: {e}")),
         Command::Simulate(args) => simulate::run(&args).map_err(|e| format!("simulate: {e}")),

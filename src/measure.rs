@@ -17,12 +17,12 @@
 
 use std::path::{Path, PathBuf};
 
-use acv_core::chessboard::{self, MAX_SIDE};
+use acv_core::chessboard::{self, Corner, MAX_SIDE};
 use acv_core::conventions::ARCSEC_PER_RAD;
 use acv_core::image::ImageView;
 use acv_core::math::{Mat3, Vec3};
 use acv_core::pose::Pose;
-use acv_core::resection::Mode;
+use acv_core::resection::{CornerStatus, Mode};
 use acv_core::rotation::euler_xyz;
 use acv_core::sequence::{self, Artefact, CornerStore, Instant, Measurement, Sequence, SequenceConfig, SequenceError};
 use acv_core::uncertainty::{PoseDifference, pose_difference};
@@ -30,7 +30,7 @@ use acv_frames::{Frame, FrameError, read_frame};
 use serde_json::{Value, json};
 
 use crate::config::{ConfigError, CornerNoise, SystemConfig};
-use crate::report::{correlation_json, keyed, std_json, u_k2};
+use crate::report::{Verdict, corner_status_json, correlation_json, keyed, screening_json, std_json, u_k2};
 
 /// The demo's index file, relative to the repository root.
 pub const DEMO_INDEX: &str = "fixtures/measure/demo/demo.json";
@@ -62,6 +62,10 @@ pub struct Args {
     /// outputs of several positions form `acv compare`'s poses JSON.
     #[arg(long, value_name = "LABEL")]
     pub position: Option<String>,
+    /// Report a result that fails its consistency tests (with its "consistency" and U scaled by
+    /// the Birge ratio where that is honest) instead of failing.
+    #[arg(long)]
+    pub keep_inconsistent: bool,
 }
 
 /// `--mode`: the core's [`Mode`] on the command line, with its names from [`Mode::name`] (the
@@ -129,6 +133,10 @@ pub enum MeasureError {
     /// The noise estimate from the residuals is not usable (no degrees of freedom, or zero).
     #[error("NoiseEstimate: {0}")]
     NoiseEstimate(String),
+    /// The result contradicts its model: the message names the failing test and its numbers
+    /// ([`Verdict::message`]); `--keep-inconsistent` reports it instead.
+    #[error("{0}")]
+    Inconsistent(String),
 }
 
 /// The two frames with one pixel type (the sequence takes one). An 8-bit frame beside a deeper
@@ -286,6 +294,19 @@ pub struct Outcome {
     pub noise: NoiseSource,
     /// Tilt characterisation, arcsec.
     pub sigma_tilt_arcsec: f64,
+    /// The detected corners (row-major `(j, i)`), with the detector's quality.
+    pub corners: Vec<Corner>,
+    /// The resection's screening outcome per corner, in the same order.
+    pub status: Vec<CornerStatus>,
+    /// The consistency tests of the result.
+    pub verdict: Verdict,
+}
+
+/// One run of the sequence: the measurement and the per-corner records.
+struct Run {
+    m: Measurement,
+    corners: Vec<Corner>,
+    status: Vec<CornerStatus>,
 }
 
 /// Run the sequence once on the two frames with corner noise `sigma_px` (`None`: the
@@ -296,7 +317,7 @@ fn run_sequence<P: acv_core::image::Pixel>(
     sigma_px: Option<f64>,
     ac: &ImageView<'_, P>,
     pg: &ImageView<'_, P>,
-) -> Result<Measurement, MeasureError> {
+) -> Result<Run, MeasureError> {
     let artefact = Artefact {
         board: cfg.board,
         points_mm: &cfg.points_mm,
@@ -309,15 +330,22 @@ fn run_sequence<P: acv_core::image::Pixel>(
     let mut scratch = vec![0.0f32; chessboard::scratch_len(pg.width(), pg.height())];
     let mut store = Box::<CornerStore<{ MAX_SIDE * MAX_SIDE }>>::default();
     let mut seq = Sequence::new(sc, artefact, store.buffers(&mut scratch)).map_err(MeasureError::SequenceConfig)?;
-    sequence::measure_frames(&mut seq, Instant::from_micros(0), ac, pg)
-        .map_err(|e| MeasureError::Sequence(e.sequence_error()))
+    let m = sequence::measure_frames(&mut seq, Instant::from_micros(0), ac, pg)
+        .map_err(|e| MeasureError::Sequence(e.sequence_error()))?;
+    drop(seq);
+    let n = cfg.board.corners();
+    Ok(Run {
+        m,
+        corners: store.corners()[..n].to_vec(),
+        status: store.status()[..n].to_vec(),
+    })
 }
 
 /// The corner noise from the residuals of a fit: `σ² = Σ r² / dof`, with `Σ r² = 2N · rms²`
 /// and the fit's degrees of freedom (`2N − 6`, `2N − 4`; soft: `2N + 2 − 6`, its two prior
 /// residuals counted).
 pub fn sigma_from_residuals(m: &Measurement) -> Result<f64, MeasureError> {
-    let n2 = 2.0 * m.board.count as f64;
+    let n2 = 2.0 * m.screening.used as f64;
     let dof = m.resection.dof as f64;
     let s = (n2 * m.resection.rms_px * m.resection.rms_px / dof).sqrt();
     if dof < 1.0 || !s.is_finite() || s <= 0.0 {
@@ -334,14 +362,14 @@ fn measure_views<P: acv_core::image::Pixel>(
     mode: Mode,
     ac: &ImageView<'_, P>,
     pg: &ImageView<'_, P>,
-) -> Result<(Measurement, NoiseSource), MeasureError> {
+) -> Result<(Run, NoiseSource), MeasureError> {
     match cfg.noise {
         CornerNoise::SigmaPx(s) => Ok((run_sequence(cfg, mode, Some(s), ac, pg)?, NoiseSource::Config)),
         CornerNoise::Estimate => {
             // Two passes: the pose of 6-DOF and 4-DOF does not depend on the weight, but the
             // covariance's image part and the soft fusion's balance do.
             let first = run_sequence(cfg, mode, None, ac, pg)?;
-            let s = sigma_from_residuals(&first)?;
+            let s = sigma_from_residuals(&first.m)?;
             Ok((run_sequence(cfg, mode, Some(s), ac, pg)?, NoiseSource::Estimate))
         }
     }
@@ -365,7 +393,7 @@ pub fn measure(cfg: &SystemConfig, mode: Mode, ac_path: &Path, pg_path: &Path) -
             source,
         }
     };
-    let (m, noise) = match &frames {
+    let (run, noise) = match &frames {
         Frames::U8(a, p) => {
             let av = ImageView::packed(a, w, h)
                 .and_then(|v| v.with_bits(ac_bits))
@@ -385,10 +413,14 @@ pub fn measure(cfg: &SystemConfig, mode: Mode, ac_path: &Path, pg_path: &Path) -
             measure_views(cfg, mode, &av, &pv)?
         }
     };
+    let m = run.m;
     Ok(Outcome {
         m,
         noise,
         sigma_tilt_arcsec: cfg.sigma_tilt_arcsec(),
+        corners: run.corners,
+        status: run.status,
+        verdict: Verdict::new(m.fit_test, m.agreement),
     })
 }
 
@@ -411,7 +443,8 @@ fn euler_deg(r: &Mat3) -> [f64; 3] {
 pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -> Value {
     let m = &o.m;
     let r = &m.resection;
-    let cov = m.covariance();
+    let cov = scaled_covariance(o);
+    let cov = &cov;
     let s = &m.spot;
     let pose = m.pose();
     let mut v = json!({
@@ -451,8 +484,12 @@ pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -
             "board": {
                 "corners": m.board.count, "square_px": m.board.square_px,
                 "rms_sigma_px": m.board.rms_sigma_px, "decimation": m.board.decimation,
+                "flagged": m.board.flagged,
             },
         },
+        "screening": screening_json(&m.screening),
+        "corners": corners_json(o),
+        "consistency": o.verdict.json(),
     });
     if let Some(p) = position {
         v["position"] = json!(p);
@@ -478,11 +515,40 @@ pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -
     v
 }
 
+/// The pose covariance as reported: scaled by the verdict's factor ([`Verdict::u_scale`]; 1
+/// unless the result is inconsistent and kept).
+pub fn scaled_covariance(o: &Outcome) -> acv_core::uncertainty::PoseCovariance {
+    let (k, _) = o.verdict.u_scale();
+    let c = o.m.covariance();
+    acv_core::uncertainty::PoseCovariance {
+        frame_a: c.frame_a * (k * k),
+        frame_b: c.frame_b * (k * k),
+    }
+}
+
+/// Every corner: its label, position, the detector's sigma and flags, and the screening's
+/// outcome (residual, sigma used, weight, used, rejected with the reason).
+pub fn corners_json(o: &Outcome) -> Vec<Value> {
+    o.corners
+        .iter()
+        .zip(&o.status)
+        .map(|(c, s)| {
+            let mut v = corner_status_json(s, c.quality.flags);
+            v["i"] = json!(c.i);
+            v["j"] = json!(c.j);
+            v["x"] = json!(c.x);
+            v["y"] = json!(c.y);
+            v["sigma_px"] = json!(c.sigma_px);
+            v
+        })
+        .collect()
+}
+
 /// The `--csv` header.
 pub const CSV_HEADER: &str = "position,mode,tx_mm,ty_mm,tz_mm,rx_deg,ry_deg,rz_deg,\
 u_a_tx_um,u_a_ty_um,u_a_tz_um,u_a_rx_arcsec,u_a_ry_arcsec,u_a_rz_arcsec,\
 u_b_tx_um,u_b_ty_um,u_b_tz_um,u_b_rx_arcsec,u_b_ry_arcsec,u_b_rz_arcsec,\
-theta_arcsec,psi_arcsec,rms_px,sigma_px,corners,spot_snr";
+theta_arcsec,psi_arcsec,rms_px,sigma_px,corners,spot_snr,rejected,verdict";
 
 /// The `--csv` output: the header and one row (U at k = 2; floats round-trip exactly).
 pub fn result_csv(o: &Outcome, position: Option<&str>) -> String {
@@ -490,8 +556,9 @@ pub fn result_csv(o: &Outcome, position: Option<&str>) -> String {
     let p = m.pose();
     let e = euler_deg(&p.r);
     let mut f: Vec<f64> = vec![p.t_mm.x, p.t_mm.y, p.t_mm.z, e[0], e[1], e[2]];
-    f.extend(u_k2(&m.covariance().frame_a));
-    f.extend(u_k2(&m.covariance().frame_b));
+    let cov = scaled_covariance(o);
+    f.extend(u_k2(&cov.frame_a));
+    f.extend(u_k2(&cov.frame_b));
     f.extend([
         m.tilts.theta_rad * ARCSEC_PER_RAD,
         m.tilts.psi_rad * ARCSEC_PER_RAD,
@@ -500,12 +567,14 @@ pub fn result_csv(o: &Outcome, position: Option<&str>) -> String {
     ]);
     let nums: Vec<String> = f.iter().map(|x| format!("{x:?}")).collect();
     format!(
-        "{CSV_HEADER}\n{},{},{},{},{:?}",
+        "{CSV_HEADER}\n{},{},{},{},{:?},{},{}",
         position.unwrap_or(""),
         m.mode().name(),
         nums.join(","),
         m.board.count,
-        m.spot.snr
+        m.spot.snr,
+        m.screening.rejected,
+        if o.verdict.ok() { "ok" } else { "inconsistent" }
     )
 }
 
@@ -522,7 +591,7 @@ fn row(label: &str, v: &[f64; 6], prec: [usize; 2]) -> String {
 pub fn result_text(o: &Outcome, what: &str, truth: Option<&Truth>) -> String {
     let m = &o.m;
     let p = m.pose();
-    let cov = m.covariance();
+    let cov = scaled_covariance(o);
     let e = euler_deg(&p.r);
     let ua = u_k2(&cov.frame_a);
     let ub = u_k2(&cov.frame_b);
@@ -569,6 +638,35 @@ pub fn result_text(o: &Outcome, what: &str, truth: Option<&Truth>) -> String {
         "         board: {} corners, square {:.1} px, RMS corner sigma {:.5} px, decimation {}\n",
         m.board.count, m.board.square_px, m.board.rms_sigma_px, m.board.decimation
     );
+    let sc = &m.screening;
+    s += &format!(
+        "         corners: {} used, {} rejected (limit {:.2} sigma, worst kept {:.2} sigma), {} flagged by the detector, {} down-weighted, robust scale {:.2}{}\n",
+        sc.used,
+        sc.rejected,
+        sc.limit_sigmas,
+        sc.worst_sigmas,
+        m.board.flagged,
+        sc.down_weighted,
+        sc.robust_scale,
+        if sc.screened {
+            ""
+        } else {
+            " (no rejection tried: the bulk disagrees with the noise model)"
+        }
+    );
+    for (c, st) in o.corners.iter().zip(&o.status).filter(|(_, st)| !st.used()) {
+        s += &format!(
+            "         rejected ({}, {}): residual ({:+.3}, {:+.3}) px = {:.1} sigma ({})\n",
+            c.i,
+            c.j,
+            st.residual_px[0],
+            st.residual_px[1],
+            st.normalised,
+            st.rejected.map(|r| r.name()).unwrap_or("")
+        );
+    }
+    s += &o.verdict.text();
+    s += "\n";
     if let Some(t) = truth {
         let PoseDifference {
             frame_a: da,
@@ -607,6 +705,9 @@ pub fn run(args: &Args) -> Result<String, MeasureError> {
     let cfg = SystemConfig::load(&inputs.config)?;
     let truth = inputs.truth.as_deref().map(read_truth).transpose()?;
     let o = measure(&cfg, args.mode.core(), &inputs.ac, &inputs.pg)?;
+    o.verdict
+        .enforce(args.keep_inconsistent)
+        .map_err(MeasureError::Inconsistent)?;
     let position = args.position.as_deref();
     Ok(if args.json {
         result_json(&o, position, truth.as_ref()).to_string()

@@ -7,9 +7,14 @@
 //! (`acv compare` takes the poses JSON that `acv measure --json` writes), so their keys and
 //! units must agree; defining them here once keeps them agreeing.
 
-use acv_core::resection::Resection;
+use acv_core::chessboard::CornerQuality;
+use acv_core::consistency::{Chi2Test, DEFAULT_ALPHA, TiltAgreement};
+use acv_core::conventions::ARCSEC_PER_RAD;
+use acv_core::resection::{CornerStatus, Screening};
 use acv_core::uncertainty::{Cov6, correlation, expanded, standard_uncertainties};
 use serde_json::{Value, json};
+
+use crate::resect::Solved;
 
 /// The degrees of freedom in report order with their value unit and their U unit (`tx`, `ty`,
 /// `tz` in mm with U in µm; `rx`, `ry`, `rz` in arc-seconds).
@@ -71,10 +76,26 @@ pub fn correlation_json(cov: &Cov6) -> Value {
     )
 }
 
-/// The result object of the `acv resect` contract.
-pub fn resection_json(r: &Resection) -> Value {
+/// The result object of the `acv resect` contract, U (`std_a`, `std_b`) scaled as the verdict
+/// says ([`Verdict::u_scale`]).
+pub fn resection_json(solved: &Solved) -> Value {
+    let r = &solved.resection;
     let rm = &r.pose.r;
     let mode = r.mode.name();
+    let (scale, _) = solved.verdict.u_scale();
+    let cov_a = r.covariance.frame_a * (scale * scale);
+    let cov_b = r.covariance.frame_b * (scale * scale);
+    let corners: Vec<Value> = solved
+        .status
+        .iter()
+        .zip(&solved.flags)
+        .enumerate()
+        .map(|(k, (s, f))| {
+            let mut v = corner_status_json(s, *f);
+            v["index"] = json!(k);
+            v
+        })
+        .collect();
     json!({
         "R": (0..3).map(|i| (0..3).map(|j| rm[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
         "t_mm": [r.pose.t_mm.x, r.pose.t_mm.y, r.pose.t_mm.z],
@@ -85,9 +106,253 @@ pub fn resection_json(r: &Resection) -> Value {
         "iterations": r.iterations,
         "termination": format!("{:?}", r.termination),
         "ambiguity_ratio": r.ambiguity_ratio.map(num).unwrap_or(Value::Null),
-        "std_a": std_json(&r.covariance.frame_a),
-        "std_b": std_json(&r.covariance.frame_b),
+        "std_a": std_json(&cov_a),
+        "std_b": std_json(&cov_b),
         "correlation_a": correlation_json(&r.covariance.frame_a),
         "correlation_b": correlation_json(&r.covariance.frame_b),
+        "screening": screening_json(&solved.screening),
+        "corners": corners,
+        "consistency": solved.verdict.json(),
     })
+}
+
+/// The names of the detector's quality bits ([`CornerQuality`]), in bit order: what
+/// `quality_flags` lists.
+pub const QUALITY_FLAGS: [(u8, &str); 5] = [
+    (CornerQuality::FIT_MISMATCH, "fit_mismatch"),
+    (CornerQuality::OFF_LATTICE, "off_lattice"),
+    (CornerQuality::EDGE_DIRECTION, "edge_direction"),
+    (CornerQuality::LABEL, "label"),
+    (CornerQuality::FALLBACK, "fallback"),
+];
+
+/// The names of the bits set in `flags` (unknown bits as `"bit<k>"`).
+pub fn flag_names(flags: u8) -> Vec<String> {
+    (0..8)
+        .filter(|k| flags & (1 << k) != 0)
+        .map(|k| {
+            QUALITY_FLAGS
+                .iter()
+                .find(|(b, _)| *b == 1 << k)
+                .map(|(_, n)| n.to_string())
+                .unwrap_or_else(|| format!("bit{k}"))
+        })
+        .collect()
+}
+
+/// One corner's screening outcome with the detector's flags: residual (observed −
+/// reprojected, px), the sigma and relative weight it entered with, the test value in sigmas,
+/// whether it was used and why not.
+pub fn corner_status_json(s: &CornerStatus, flags: u8) -> Value {
+    json!({
+        "residual_px": [num(s.residual_px[0]), num(s.residual_px[1])],
+        "sigma_used_px": num(s.sigma_px),
+        "weight": num(s.weight),
+        "normalised_sigmas": num(s.normalised),
+        "used": s.used(),
+        "rejected": s.rejected.map(|r| json!(r.name())).unwrap_or(Value::Null),
+        "quality_flags": flag_names(flags),
+    })
+}
+
+/// The screening summary.
+pub fn screening_json(s: &Screening) -> Value {
+    json!({
+        "used": s.used,
+        "rejected": s.rejected,
+        "excluded": s.excluded,
+        "down_weighted": s.down_weighted,
+        "limit_sigmas": num(s.limit_sigmas),
+        "worst_sigmas": num(s.worst_sigmas),
+        "robust_scale": num(s.robust_scale),
+        "screened": s.screened,
+    })
+}
+
+/// Whether a failed test can be explained by random noise larger than declared (then U scaled
+/// by the Birge ratio is honest) or points at a systematic error (then no scaling is).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TestKind {
+    /// A fit's χ² against its degrees of freedom.
+    Fit,
+    /// A disagreement between two independent instruments or with a calibration: a bias.
+    Systematic,
+}
+
+/// One named test of a verdict.
+#[derive(Clone, Debug)]
+pub struct NamedTest {
+    /// Its key in `consistency.tests`.
+    pub name: String,
+    /// Random or systematic.
+    pub kind: TestKind,
+    /// The statistic.
+    pub test: Chi2Test,
+    /// What the message says besides the statistic (`"image tilt 720 arcsec from the measured
+    /// one"`).
+    pub summary: String,
+    /// Extra keys of its JSON object.
+    pub detail: Value,
+}
+
+/// The consistency verdict of a result: its tests at significance `alpha` each. See
+/// [`acv_core::consistency`] for the statistics.
+#[derive(Clone, Debug)]
+pub struct Verdict {
+    /// Significance of each test.
+    pub alpha: f64,
+    /// The tests; the first is the one the top-level `chi2`, `dof`, `p_value` report.
+    pub tests: Vec<NamedTest>,
+}
+
+impl Verdict {
+    /// The verdict of a resection: the fit's χ² test and, when there is a measured tilt, the
+    /// agreement of the image's own tilt with it.
+    pub fn new(fit: Chi2Test, agreement: Option<TiltAgreement>) -> Verdict {
+        let mut tests = vec![NamedTest {
+            name: "fit".into(),
+            kind: TestKind::Fit,
+            test: fit,
+            summary: format!("Birge ratio {:.3}", fit.birge_ratio()),
+            detail: json!({"birge_ratio": num(fit.birge_ratio())}),
+        }];
+        if let Some(a) = agreement {
+            let arc = ARCSEC_PER_RAD;
+            tests.push(NamedTest {
+                name: "tilt_agreement".into(),
+                kind: TestKind::Systematic,
+                test: a.test,
+                summary: format!(
+                    "the image's own tilt is {:.1} arcsec from the measured one (sigma image {:.2} / {:.2}, measured {:.2} arcsec)",
+                    a.angle_rad * arc,
+                    a.sigma_image_rad[0] * arc,
+                    a.sigma_image_rad[1] * arc,
+                    a.sigma_measured_rad * arc
+                ),
+                detail: json!({
+                    "diff_arcsec": [num(a.diff_rad[0] * arc), num(a.diff_rad[1] * arc)],
+                    "angle_arcsec": num(a.angle_rad * arc),
+                    "sigma_image_arcsec": [num(a.sigma_image_rad[0] * arc), num(a.sigma_image_rad[1] * arc)],
+                    "sigma_measured_arcsec": num(a.sigma_measured_rad * arc),
+                }),
+            });
+        }
+        Verdict {
+            alpha: DEFAULT_ALPHA,
+            tests,
+        }
+    }
+
+    /// The tests that fail.
+    pub fn failures(&self) -> impl Iterator<Item = &NamedTest> {
+        self.tests.iter().filter(|t| !t.test.passes(self.alpha))
+    }
+
+    /// True when every test passes.
+    pub fn ok(&self) -> bool {
+        self.failures().next().is_none()
+    }
+
+    /// The factor U is reported with and why: the Birge ratio when only fit tests fail (the
+    /// excess is then explained by noise larger than declared, and U scaled by it is honest),
+    /// else 1 (consistent, or a systematic disagreement that no scaling of U covers).
+    pub fn u_scale(&self) -> (f64, &'static str) {
+        let mut failing = self.failures().peekable();
+        if failing.peek().is_none() {
+            return (1.0, "consistent: U as computed");
+        }
+        if self.failures().any(|t| t.kind == TestKind::Systematic) {
+            return (
+                1.0,
+                "U not scaled: a systematic disagreement is not covered by scaling U; the result is not valid within U",
+            );
+        }
+        let b = self
+            .failures()
+            .map(|t| t.test.birge_ratio())
+            .fold(1.0f64, |a, x| if x.is_finite() { a.max(x) } else { a });
+        (
+            b,
+            "U scaled by the Birge ratio sqrt(chi2/dof): honest only if the excess is random noise larger than declared",
+        )
+    }
+
+    /// The one-line message of an inconsistent result: every failing test with its numbers.
+    pub fn message(&self) -> String {
+        let parts: Vec<String> = self
+            .failures()
+            .map(|t| {
+                format!(
+                    "{}: chi2 {:.4} on {} dof, p = {:.3e} < {} ({})",
+                    t.name, t.test.chi2, t.test.dof, t.test.p_value, self.alpha, t.summary
+                )
+            })
+            .collect();
+        format!("Inconsistent: {} (--keep-inconsistent reports it)", parts.join("; "))
+    }
+
+    /// `Err(message)` for an inconsistent result unless `keep`.
+    pub fn enforce(&self, keep: bool) -> Result<(), String> {
+        if keep || self.ok() { Ok(()) } else { Err(self.message()) }
+    }
+
+    /// `{"chi2", "dof", "p_value", "alpha", "tests": {...}, "verdict", "u_scale", "u_scale_note"}`.
+    pub fn json(&self) -> Value {
+        let mut tests = serde_json::Map::new();
+        for t in &self.tests {
+            let mut o = json!({
+                "chi2": num(t.test.chi2),
+                "dof": t.test.dof,
+                "p_value": num(t.test.p_value),
+                "pass": t.test.passes(self.alpha),
+            });
+            if let (Value::Object(o), Value::Object(d)) = (&mut o, &t.detail) {
+                for (k, v) in d {
+                    o.insert(k.clone(), v.clone());
+                }
+            }
+            tests.insert(t.name.clone(), o);
+        }
+        let first = self.tests.first().map(|t| t.test);
+        let (scale, note) = self.u_scale();
+        json!({
+            "chi2": first.map(|t| num(t.chi2)).unwrap_or(Value::Null),
+            "dof": first.map(|t| json!(t.dof)).unwrap_or(Value::Null),
+            "p_value": first.map(|t| num(t.p_value)).unwrap_or(Value::Null),
+            "alpha": self.alpha,
+            "tests": tests,
+            "verdict": if self.ok() { "ok" } else { "inconsistent" },
+            "u_scale": num(scale),
+            "u_scale_note": note,
+        })
+    }
+
+    /// One line for the text reports: `consistency: ok (fit chi2 … p …; tilt_agreement …)`.
+    pub fn text(&self) -> String {
+        let parts: Vec<String> = self
+            .tests
+            .iter()
+            .map(|t| {
+                format!(
+                    "{} chi2 {:.2}/{} p {:.3}",
+                    t.name, t.test.chi2, t.test.dof, t.test.p_value
+                )
+            })
+            .collect();
+        let (scale, note) = self.u_scale();
+        let mut s = format!(
+            "consistency: {} ({}; alpha {} per test)",
+            if self.ok() { "ok" } else { "INCONSISTENT" },
+            parts.join("; "),
+            self.alpha
+        );
+        if !self.ok() {
+            s += &format!(
+                "
+  {}; {note} (x{scale:.3})",
+                self.message()
+            );
+        }
+        s
+    }
 }

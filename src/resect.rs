@@ -2,16 +2,26 @@
 //!
 //! Input keys: `camera` (`fx, fy, cx, cy` required; `k1, k2, p1, p2, k3` default 0),
 //! `points_mm`, `pixels`, `sigma_px`, and `constraint` (`null` or
-//! `{"mode": "hard" | "soft", "mirror_normal_artefact", "mirror_normal_camera", "sigma_arcsec"}`).
-//! Unknown keys are rejected so that a typo cannot silently change a measurement. The result
-//! object is [`crate::report::resection_json`].
+//! `{"mode": "hard" | "soft", "mirror_normal_artefact", "mirror_normal_camera", "sigma_arcsec"}`);
+//! optionally `pixel_sigmas_px` (each corner's own standard uncertainty, px: the corner enters
+//! with `max(sigma_px, it)`; `null` or 0 for the declared noise) and `pixel_flags` (the
+//! detector's quality bits, reported back per corner). Unknown keys are rejected so that a typo
+//! cannot silently change a measurement. The resection screens outlying corners
+//! ([`acv_core::resection::robust`]) and every result gets a consistency verdict
+//! ([`crate::report::Verdict`]). The result object is [`crate::report::resection_json`].
 
 use acv_core::camera::Intrinsics;
+use acv_core::consistency::{Chi2Test, TiltAgreement, tilt_agreement};
 use acv_core::conventions::ARCSEC_PER_RAD;
 use acv_core::fusion;
 use acv_core::math::Vec3;
-use acv_core::resection::{Correspondences, Estimator, ResectError, ResectOptions, Resection, Start, resect};
+use acv_core::resection::{
+    CornerStatus, Correspondences, Estimator, ResectError, ResectOptions, Resection, RobustOptions, RobustStorage,
+    Screening, Start, resect, resect_robust,
+};
 use serde::{Deserialize, Serialize};
+
+use crate::report::Verdict;
 
 /// Hard (4-DOF) or soft (weighted prior) use of the autocollimation normal.
 #[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
@@ -53,6 +63,13 @@ pub struct Case {
     /// `null` for plain 6-DOF.
     #[serde(default)]
     pub constraint: Option<ConstraintJson>,
+    /// Each pixel's own standard uncertainty, px (`null` entries or 0: the declared
+    /// `sigma_px`); a pixel enters the fit with `max(sigma_px, it)`.
+    #[serde(default)]
+    pub pixel_sigmas_px: Option<Vec<Option<f64>>>,
+    /// The detector's quality bits per pixel (`acv detect`'s `quality_flags`), reported back.
+    #[serde(default)]
+    pub pixel_flags: Option<Vec<u8>>,
 }
 
 /// Errors of the `resect` command, each with a one-line message.
@@ -64,6 +81,28 @@ pub enum ResectCliError {
     /// The estimator refused the input or the fit.
     #[error("resection failed: {0}")]
     Resect(ResectError),
+    /// A per-pixel list has the wrong length or a bad value.
+    #[error("invalid case file: {0}")]
+    PixelList(String),
+    /// The result contradicts its model (see [`crate::report::Verdict`]); `--keep-inconsistent`
+    /// reports it instead.
+    #[error("{0}")]
+    Inconsistent(String),
+}
+
+/// A solved case: the screened fit, every corner's outcome and the consistency tests.
+#[derive(Clone, Debug)]
+pub struct Solved {
+    /// The fit on the corners kept.
+    pub resection: Resection,
+    /// What the screening did.
+    pub screening: Screening,
+    /// Per pixel, in the case's order.
+    pub status: Vec<CornerStatus>,
+    /// The case's `pixel_flags` (0 where not given).
+    pub flags: Vec<u8>,
+    /// The fit's χ² test and, with a constraint, the image's own tilt against it.
+    pub verdict: Verdict,
 }
 
 /// Parse a case from JSON text.
@@ -71,11 +110,14 @@ pub fn parse_case(text: &str) -> Result<Case, ResectCliError> {
     Ok(serde_json::from_str(text)?)
 }
 
-/// Run the estimator the case asks for.
-pub fn solve(case: &Case) -> Result<Resection, ResectCliError> {
+/// Run the estimator the case asks for, with the screening of outlying corners and the
+/// consistency tests (the verdict is not enforced here: see [`Verdict::enforce`]).
+pub fn solve(case: &Case) -> Result<Solved, ResectCliError> {
     let cam = case.camera;
+    let n = case.pixels.len();
     let c = Correspondences::new(&case.points_mm, &case.pixels);
     let opts = ResectOptions::with_sigma(case.sigma_px);
+    let mut constraint = None;
     let estimator = match &case.constraint {
         None => Estimator::SixDof,
         Some(k) => {
@@ -84,11 +126,78 @@ pub fn solve(case: &Case) -> Result<Resection, ResectCliError> {
                 Vec3::from(k.mirror_normal_camera),
                 k.sigma_arcsec / ARCSEC_PER_RAD,
             );
+            constraint = Some(mc);
             match k.mode {
                 ConstraintMode::Hard => Estimator::FourDof(mc),
                 ConstraintMode::Soft => Estimator::Soft(mc),
             }
         }
     };
-    resect(&cam, &c, estimator, Start::ClosedForm, &opts).map_err(ResectCliError::Resect)
+    let own: Vec<f64> = match &case.pixel_sigmas_px {
+        None => vec![0.0; n],
+        Some(v) if v.len() == n => v.iter().map(|s| s.unwrap_or(0.0)).collect(),
+        Some(v) => {
+            return Err(ResectCliError::PixelList(format!(
+                "pixel_sigmas_px has {} entries for {n} pixels",
+                v.len()
+            )));
+        }
+    };
+    if let Some(bad) = own.iter().find(|s| !(s.is_finite() && **s >= 0.0)) {
+        return Err(ResectCliError::PixelList(format!(
+            "pixel_sigmas_px: {bad} is not a finite non-negative number"
+        )));
+    }
+    let flags = match &case.pixel_flags {
+        None => vec![0; n],
+        Some(f) if f.len() == n => f.clone(),
+        Some(f) => {
+            return Err(ResectCliError::PixelList(format!(
+                "pixel_flags has {} entries for {n} pixels",
+                f.len()
+            )));
+        }
+    };
+    let mut weights = vec![0.0; n];
+    let mut status: Vec<CornerStatus> = own.iter().map(|&s| CornerStatus::with_sigma(s)).collect();
+    let storage = RobustStorage {
+        weights: &mut weights,
+        status: &mut status,
+    };
+    let rr = resect_robust(
+        &cam,
+        &c,
+        estimator,
+        Start::ClosedForm,
+        &opts,
+        &RobustOptions::default(),
+        storage,
+    )
+    .map_err(ResectCliError::Resect)?;
+    let r = rr.resection;
+    // The image's own tilt against the constraint: a 6-DOF fit on the same corners and
+    // weights, from the constrained pose.
+    let agreement: Option<TiltAgreement> = constraint.and_then(|k| {
+        let cw = if weights.iter().all(|&w| w == 1.0) {
+            c
+        } else {
+            c.with_weights(&weights)
+        };
+        let six = resect(&cam, &cw, Estimator::SixDof, Start::From(r.pose), &opts).ok()?;
+        tilt_agreement(
+            &six.pose,
+            &six.covariance.frame_a,
+            &k.normal_artefact,
+            &k.normal_camera,
+            k.sigma_tilt_rad,
+        )
+    });
+    let verdict = Verdict::new(Chi2Test::new(r.chi2, r.dof), agreement);
+    Ok(Solved {
+        resection: r,
+        screening: rr.screening,
+        status,
+        flags,
+        verdict,
+    })
 }

@@ -717,8 +717,10 @@ fn measurement_failures_are_typed() {
     assert!(e.contains("of 54 corners"), "{e}");
     // The same spot with a complete board measures: an 8-bit PNG beside a 16-bit PGM (the
     // 8-bit frame is widened keeping its saturation level). 6-DOF, since this spot's tilts are
-    // not the board's; the pose within 4 σ of the board's truth.
-    let (code, out, err) = acv(&[
+    // not the board's; the pose within 4 σ of the board's truth. The disagreement of the two
+    // tilts is what the consistency verdict catches: an error by default, reported with
+    // --keep-inconsistent.
+    let args = [
         "measure",
         "--config",
         &c800,
@@ -729,9 +731,19 @@ fn measurement_failures_are_typed() {
         "--mode",
         "6dof",
         "--json",
-    ]);
+    ];
+    let e = expect_error(&args, "Inconsistent: tilt_agreement");
+    assert!(e.contains("from the measured one"), "{e}");
+    let mut keep = args.to_vec();
+    keep.push("--keep-inconsistent");
+    let (code, out, err) = acv(&keep);
     assert_eq!(code, 0, "{err}");
     let v: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["consistency"]["verdict"], "inconsistent");
+    assert_eq!(v["consistency"]["tests"]["tilt_agreement"]["pass"], false);
+    assert_eq!(v["consistency"]["tests"]["fit"]["pass"], true);
+    // A systematic disagreement: U is not scaled, and the report says so.
+    assert_eq!(v["consistency"]["u_scale"], 1.0);
     let t: Value =
         serde_json::from_str(&std::fs::read_to_string(root().join("fixtures/frames/board-clean.truth.json")).unwrap())
             .unwrap();

@@ -34,6 +34,8 @@
 //! - [`time`]: [`time::Instant`] and [`time::Duration`] on the caller's monotonic clock.
 //! - [`sequence`]: the Sans-IO measurement sequence (autocollimation + photogrammetry frames).
 //! - [`relative`]: relative poses between measurements and the rigid fit to a tracker.
+//! - [`consistency`]: the χ² tests of every verdict (fit, autocollimation against
+//!   photogrammetry, rigid fit) and their p-values.
 //!
 //! Where every concept lives, across the crates, is `docs/architecture.md`.
 #![no_std]
@@ -43,6 +45,7 @@
 pub mod autocollimation;
 pub mod camera;
 pub mod chessboard;
+pub mod consistency;
 pub mod conventions;
 pub mod fusion;
 pub mod image;

@@ -37,10 +37,12 @@ impl SplitBlocks<4, 2> for TiltBlocks<'_> {
 /// The frame-A covariance of a converged 4-DOF fit at `pose`: the fitted part `M N⁻¹ Mᵀ` plus
 /// the propagated tilt uncertainty `S Sᵀ σ²` of the constraint `k`. `normal` holds the solver's
 /// normal equations at the final pose; with `least_squares` (the squared loss) its `JᵀJ` is the
-/// one, while a robust fit's is weighted and the unweighted one is recomputed.
+/// one, while a robust fit's is weighted and the unweighted one is recomputed. `weights` are the
+/// per-point weights of the fit ([`super::Correspondences::weights`]).
 pub(super) fn four_dof(
     cam: &Intrinsics,
     points_mm: &[[f64; 3]],
+    weights: Option<&[f64]>,
     k: &Constraint,
     pose: &Pose,
     normal: &Accumulator<4>,
@@ -56,9 +58,9 @@ pub(super) fn four_dof(
         axes: [k.n_c, k.b1, k.b2],
     };
     let sums = if least_squares {
-        sums::sum_split::<_, 4, 2, false>(&tilt, points_mm, w).map(|(x, _)| (x, *normal.jtj()))
+        sums::sum_split::<_, 4, 2, false>(&tilt, points_mm, weights, w).map(|(x, _)| (x, *normal.jtj()))
     } else {
-        sums::sum_split::<_, 4, 2, true>(&tilt, points_mm, w)
+        sums::sum_split::<_, 4, 2, true>(&tilt, points_mm, weights, w)
     };
     let (cross, n4) = sums.ok_or(ResectError::PointBehindCamera)?;
     let s4 = invert_spd(&n4)?;

@@ -82,12 +82,16 @@ impl Problem<4> for FourDof<'_> {
                 pixel_sums(&blocks, &self.c, acc, w)
             })?;
         } else {
-            for (p, q) in points[..len].iter().zip(&pixels[..len]) {
+            for (i, (p, q)) in points[..len].iter().zip(&pixels[..len]).enumerate() {
                 let uv = self
                     .cam
                     .project(&pose.transform(&Vec3::new(p[0], p[1], p[2])))
                     .map_err(|_| InvalidState)?;
-                acc.push_residual(&(Vector2::new(uv.x - q[0], uv.y - q[1]) * w));
+                let r = Vector2::new(uv.x - q[0], uv.y - q[1]) * w;
+                acc.push_residual(&match self.c.weights {
+                    None => r,
+                    Some(_) => r * self.c.weight(i),
+                });
             }
         }
         Ok(())
@@ -125,10 +129,12 @@ pub(super) fn finish(
     let lmo = lm_options(opts);
     let rep = lm::solve(&problem, start, &lmo);
     let pose = problem.pose(&rep.state);
-    let (rms, chi2, normal) = check_fit(&rep, &pose, c.len(), 0.0, opts)?;
+    let used = c.used();
+    let (rms, chi2, normal) = check_fit(&rep, &pose, used, 0.0, opts)?;
     let cov = covariance::four_dof(
         cam,
         c.points_mm,
+        c.weights,
         k,
         &pose,
         &normal,
@@ -140,7 +146,7 @@ pub(super) fn finish(
         mode: Mode::FourDof,
         rms_px: rms,
         chi2,
-        dof: 2 * c.len() - 4,
+        dof: (2 * used).saturating_sub(4),
         iterations: rep.iterations,
         termination: rep.termination,
         ambiguity_ratio: None,

@@ -35,6 +35,7 @@
 mod covariance;
 mod four_dof;
 mod init;
+pub mod robust;
 mod six_dof;
 mod soft;
 mod sums;
@@ -48,21 +49,40 @@ use crate::uncertainty::PoseCovariance;
 use sums::Blocks;
 
 pub use four_dof::constrained_rotation;
+pub use robust::{CornerStatus, Rejection, RobustOptions, RobustResection, RobustStorage, Screening, resect_robust};
 
 /// Point correspondences: calibrated artefact points (mm) and their observed pixels, in the same
-/// order.
+/// order, optionally with a weight per point.
 #[derive(Clone, Copy, Debug)]
 pub struct Correspondences<'a> {
     /// Artefact-frame coordinates, mm.
     pub points_mm: &'a [[f64; 3]],
     /// Observed pixel positions (OpenCV convention), px.
     pub pixels: &'a [[f64; 2]],
+    /// Per-point weights relative to [`ResectOptions::sigma_px`]: point `i`'s residual is
+    /// whitened by `weights[i] / sigma_px`, i.e. its standard uncertainty is
+    /// `sigma_px / weights[i]`; a weight of 0 leaves the point out of the fit (it must still be in
+    /// front of the camera). `None`: every point has weight 1 (the unweighted loops, whose
+    /// results are the same bits as before weights existed). Set by [`robust::resect_robust`]
+    /// from the corners' own sigmas and its rejections.
+    pub weights: Option<&'a [f64]>,
 }
 
 impl<'a> Correspondences<'a> {
-    /// Pair up points and pixels (lengths are checked by the estimators).
+    /// Pair up points and pixels (lengths are checked by the estimators), unweighted.
     pub fn new(points_mm: &'a [[f64; 3]], pixels: &'a [[f64; 2]]) -> Self {
-        Correspondences { points_mm, pixels }
+        Correspondences {
+            points_mm,
+            pixels,
+            weights: None,
+        }
+    }
+    /// The same correspondences with per-point `weights` (see [`Correspondences::weights`]).
+    pub fn with_weights(self, weights: &'a [f64]) -> Self {
+        Correspondences {
+            weights: Some(weights),
+            ..self
+        }
     }
     /// Number of correspondences.
     pub fn len(&self) -> usize {
@@ -71,6 +91,21 @@ impl<'a> Correspondences<'a> {
     /// True when there are none.
     pub fn is_empty(&self) -> bool {
         self.points_mm.is_empty()
+    }
+    /// Number of correspondences in the fit: those with a non-zero weight (all without weights).
+    /// The point counts the estimators need and the degrees of freedom count these.
+    pub fn used(&self) -> usize {
+        match self.weights {
+            None => self.len(),
+            Some(w) => w.iter().take(self.len()).filter(|&&x| x > 0.0).count(),
+        }
+    }
+    /// The relative weight of point `i` (1 without weights).
+    pub fn weight(&self, i: usize) -> f64 {
+        match self.weights {
+            None => 1.0,
+            Some(w) => w.get(i).copied().unwrap_or(0.0),
+        }
     }
 }
 
@@ -292,6 +327,20 @@ pub enum ResectError {
         /// Why it stopped.
         termination: Termination,
     },
+    /// The robust screening ([`resect_robust`]) left fewer corners than it must keep: `good`
+    /// corners pass its test, `needed` are required (see [`RobustOptions::min_used_fraction`]).
+    TooFewGoodCorners {
+        /// Corners that pass the test (or, before any fit, that the caller did not exclude).
+        good: usize,
+        /// Corners required.
+        needed: usize,
+    },
+    /// The caller's storage for the screening holds fewer entries than there are
+    /// correspondences.
+    StorageTooSmall {
+        /// Entries needed.
+        needed: usize,
+    },
     /// The fit converged but does not explain the pixels.
     BadFit {
         /// Achieved RMS reprojection error, px.
@@ -321,6 +370,10 @@ impl core::fmt::Display for ResectError {
             MirrorFacesAway => write!(f, "the measured mirror normal faces away from the camera"),
             PointBehindCamera => write!(f, "the solution puts points behind the camera"),
             NotConverged { termination } => write!(f, "the fit did not converge ({termination:?})"),
+            TooFewGoodCorners { good, needed } => {
+                write!(f, "too few good corners: {good} pass the outlier test, {needed} needed")
+            }
+            StorageTooSmall { needed } => write!(f, "the screening storage must hold {needed} entries"),
             BadFit { rms_px, max_rms_px } => {
                 write!(f, "bad fit: rms {rms_px:.4} px exceeds the limit {max_rms_px:.4} px")
             }
@@ -356,10 +409,10 @@ fn pixel_sums<B: Blocks<N>, const N: usize>(
 ) -> Result<(), InvalidState> {
     let loss = acc.loss();
     match loss {
-        Loss::Squared => sums::sum_blocks::<B, N, false>(blocks, c.points_mm, c.pixels, loss)
+        Loss::Squared => sums::sum_blocks::<B, N, false>(blocks, c.points_mm, c.pixels, c.weights, loss)
             .ok_or(InvalidState)?
             .add_to(acc, w, false),
-        _ => sums::sum_blocks::<B, N, true>(blocks, c.points_mm, c.pixels, loss)
+        _ => sums::sum_blocks::<B, N, true>(blocks, c.points_mm, c.pixels, c.weights, loss)
             .ok_or(InvalidState)?
             .add_to(acc, w, true),
     }
@@ -398,6 +451,17 @@ fn validate_common(cam: &Intrinsics, c: &Correspondences<'_>, opts: &ResectOptio
     let finite = |xs: &[f64]| xs.iter().fold(true, |ok, x| ok & x.is_finite());
     if !(finite(c.points_mm.as_flattened()) && finite(c.pixels.as_flattened())) {
         return Err(ResectError::NonFinite);
+    }
+    if let Some(w) = c.weights {
+        if w.len() != c.len() {
+            return Err(ResectError::LengthMismatch {
+                points: c.len(),
+                pixels: w.len(),
+            });
+        }
+        if !w.iter().all(|x| x.is_finite() && *x >= 0.0) {
+            return Err(ResectError::InvalidSigma);
+        }
     }
     let pos = |x: f64| x.is_finite() && x > 0.0;
     if !pos(opts.sigma_px) || !pos(opts.max_rms_px) {
@@ -456,7 +520,8 @@ fn prepare_constraint(k: &MirrorConstraint) -> Result<Constraint, ResectError> {
 /// Accept or reject a finished solve. The fit statistics come from the solver's normal
 /// equations at the final state (every point was in front of the camera there, or the
 /// evaluation would have failed): `chi2` is their plain sum of squared whitened residuals,
-/// including `prior_chi2`, the prior's share, which the RMS leaves out.
+/// including `prior_chi2`, the prior's share, which the RMS leaves out. `n_points` counts the
+/// points in the fit ([`Correspondences::used`]); the RMS is that of their weighted residuals.
 fn check_fit<S, const N: usize>(
     rep: &lm::Report<S, N>,
     pose: &Pose,
@@ -497,10 +562,10 @@ fn validate_constrained(
 ) -> Result<Constraint, ResectError> {
     validate_common(cam, c, opts)?;
     let kk = prepare_constraint(k)?;
-    if c.len() < 3 {
+    if c.used() < 3 {
         return Err(ResectError::TooFewPoints {
             needed: 3,
-            got: c.len(),
+            got: c.used(),
         });
     }
     Ok(kk)

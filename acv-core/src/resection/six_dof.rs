@@ -42,12 +42,16 @@ impl Problem<6> for SixDof<'_> {
                 pixel_sums(&SixDofBlocks { cam, pose, w }, &self.c, acc, w)
             })?;
         } else {
-            for (p, q) in points[..n].iter().zip(&pixels[..n]) {
+            for (i, (p, q)) in points[..n].iter().zip(&pixels[..n]).enumerate() {
                 let uv = self
                     .cam
                     .project(&pose.transform(&Vec3::new(p[0], p[1], p[2])))
                     .map_err(|_| InvalidState)?;
-                acc.push_residual(&(Vector2::new(uv.x - q[0], uv.y - q[1]) * w));
+                let r = Vector2::new(uv.x - q[0], uv.y - q[1]) * w;
+                acc.push_residual(&match self.c.weights {
+                    None => r,
+                    Some(_) => r * self.c.weight(i),
+                });
             }
         }
         if let Some(pr) = &self.prior {
@@ -126,7 +130,8 @@ pub(super) fn finish(
     };
     let lmo = lm_options(opts);
     let rep = lm::solve(&problem, start, &lmo);
-    let mut dof = 2 * c.len() - 6;
+    let used = c.used();
+    let mut dof = (2 * used).saturating_sub(6);
     let mut prior_chi2 = 0.0;
     if let Some(pr) = &prior {
         let v = rep.state.r * pr.m_a;
@@ -134,7 +139,7 @@ pub(super) fn finish(
         prior_chi2 = r.norm_squared();
         dof += 2;
     }
-    let (rms, chi2, normal) = check_fit(&rep, &rep.state, c.len(), prior_chi2, opts)?;
+    let (rms, chi2, normal) = check_fit(&rep, &rep.state, used, prior_chi2, opts)?;
     // The solver's normal equations are those at the final state.
     let cov = invert_spd(normal.jtj())?;
     Ok(Resection {
@@ -158,19 +163,19 @@ pub(super) fn resect(
     opts: &ResectOptions,
 ) -> Result<Resection, ResectError> {
     validate_common(cam, c, opts)?;
-    if c.len() < 4 {
+    if c.used() < 4 {
         return Err(ResectError::TooFewPoints {
             needed: 4,
-            got: c.len(),
+            got: c.used(),
         });
     }
     match init::analyse(c)? {
         init::Shape::Collinear => Err(ResectError::CollinearPoints),
         init::Shape::General => {
-            if c.len() < 6 {
+            if c.used() < 6 {
                 return Err(ResectError::TooFewPoints {
                     needed: 6,
-                    got: c.len(),
+                    got: c.used(),
                 });
             }
             let start = init::dlt_pose(cam, c)?;
@@ -212,10 +217,10 @@ pub(super) fn refine(
     opts: &ResectOptions,
 ) -> Result<Resection, ResectError> {
     validate_common(cam, c, opts)?;
-    if c.len() < 4 {
+    if c.used() < 4 {
         return Err(ResectError::TooFewPoints {
             needed: 4,
-            got: c.len(),
+            got: c.used(),
         });
     }
     if !start.is_finite() {

@@ -161,26 +161,43 @@ fn pair_lanes(p: &[[f64; 3]], q: &[[f64; 2]]) -> ([F2; 3], [F2; 2]) {
 
 /// The sums of `problem`'s blocks over all correspondences (`points[i]` seen at `pixels[i]`), or
 /// `None` if a point is not in front of the camera. `ROBUST == false`: least squares (`loss`
-/// unused, `rho` not summed).
+/// unused, `rho` not summed). `weights` (per point, relative to the problem's whitening): each
+/// block's residuals and Jacobian are multiplied by its weight (a weight of 0 removes the
+/// point); `None` is the unweighted loop, untouched, so that unweighted fits keep their bits.
 #[inline(always)]
 pub(super) fn sum_blocks<B: Blocks<N>, const N: usize, const ROBUST: bool>(
     problem: &B,
     points: &[[f64; 3]],
     pixels: &[[f64; 2]],
+    weights: Option<&[f64]>,
     loss: Loss,
 ) -> Option<Sums<f64, N>> {
-    sum_blocks_as::<B, N, ROBUST, SPECIALISE>(problem, points, pixels, loss)
+    match weights {
+        None => sum_blocks_as::<B, N, ROBUST, SPECIALISE, false>(problem, points, pixels, &[], loss),
+        Some(w) => sum_blocks_as::<B, N, ROBUST, SPECIALISE, true>(problem, points, pixels, w, loss),
+    }
 }
 
-/// [`sum_blocks`] in lanes (`PAIRED`) or scalar.
+/// A block with its residuals and Jacobian columns multiplied by the weight(s) `w`.
 #[inline(always)]
-fn sum_blocks_as<B: Blocks<N>, const N: usize, const ROBUST: bool, const PAIRED: bool>(
+fn weigh<L: Lanes, const N: usize>(b: ([L; 2], Columns<L, N>), w: L) -> ([L; 2], Columns<L, N>) {
+    let (r, j) = b;
+    ([r[0] * w, r[1] * w], j.map(|c| [c[0] * w, c[1] * w]))
+}
+
+/// [`sum_blocks`] in lanes (`PAIRED`) or scalar, weighted (`WEIGHTED`, `weights[i]` per point)
+/// or not (`weights` unused).
+#[inline(always)]
+fn sum_blocks_as<B: Blocks<N>, const N: usize, const ROBUST: bool, const PAIRED: bool, const WEIGHTED: bool>(
     problem: &B,
     points: &[[f64; 3]],
     pixels: &[[f64; 2]],
+    weights: &[f64],
     loss: Loss,
 ) -> Option<Sums<f64, N>> {
     let n = points.len().min(pixels.len());
+    let n = if WEIGHTED { n.min(weights.len()) } else { n };
+    let wt = |i: usize| weights.get(i).copied().unwrap_or(0.0);
     let paired = n - n % 2;
     let (points, pixels) = (&points[..n], &pixels[..n]);
     let halves = if PAIRED {
@@ -190,11 +207,18 @@ fn sum_blocks_as<B: Blocks<N>, const N: usize, const ROBUST: bool, const PAIRED:
         let z = F2::splat(0.0);
         let mut buf = [([z; 2], [[z; 2]; N]); CHUNK];
         let mut pp = points[..paired].chunks_exact(2).zip(pixels[..paired].chunks_exact(2));
+        let mut first = 0;
         loop {
             let mut m = 0;
             for (slot, (p, q)) in buf.iter_mut().zip(pp.by_ref()) {
                 let (x, o) = pair_lanes(p, q);
-                *slot = problem.block(x, o)?;
+                let b = problem.block(x, o)?;
+                *slot = if WEIGHTED {
+                    weigh(b, F2([wt(first), wt(first + 1)]))
+                } else {
+                    b
+                };
+                first += 2;
                 m += 1;
             }
             if ROBUST {
@@ -215,14 +239,16 @@ fn sum_blocks_as<B: Blocks<N>, const N: usize, const ROBUST: bool, const PAIRED:
     } else {
         let mut halves = [Sums::<f64, N>::new(), Sums::<f64, N>::new()];
         for (i, (p, q)) in points[..paired].iter().zip(&pixels[..paired]).enumerate() {
-            let (r, j) = problem.block([p[0], p[1], p[2]], [q[0], q[1]])?;
+            let b = problem.block([p[0], p[1], p[2]], [q[0], q[1]])?;
+            let (r, j) = if WEIGHTED { weigh(b, wt(i)) } else { b };
             halves[i % 2].add::<ROBUST>(loss, r, &j);
         }
         halves
     };
     let mut last = Sums::<f64, N>::new();
     for (p, q) in points[paired..].iter().zip(&pixels[paired..]) {
-        let (r, j) = problem.block([p[0], p[1], p[2]], [q[0], q[1]])?;
+        let b = problem.block([p[0], p[1], p[2]], [q[0], q[1]])?;
+        let (r, j) = if WEIGHTED { weigh(b, wt(paired)) } else { b };
         last.add::<ROBUST>(loss, r, &j);
     }
     Some(Sums::combine([&halves[0], &halves[1]], &last))
@@ -268,34 +294,70 @@ impl<L: Lanes, const N: usize, const E: usize> SplitSums<L, N, E> {
 }
 
 /// `JᵀJ_e` (`N × E`) and, if `WITH_H`, `JᵀJ` (`N × N`, complete) over all points, whitened by
-/// `w`; `None` if a point is not in front of the camera. Summed as in [`sum_blocks`].
+/// `w` and by the per-point `weights` (as in [`sum_blocks`]); `None` if a point is not in front
+/// of the camera. Summed as in [`sum_blocks`].
 #[inline(always)]
 pub(super) fn sum_split<B: SplitBlocks<N, E>, const N: usize, const E: usize, const WITH_H: bool>(
     problem: &B,
     points: &[[f64; 3]],
+    weights: Option<&[f64]>,
     w: f64,
 ) -> Option<(SMatrix<f64, N, E>, SMatrix<f64, N, N>)> {
-    sum_split_as::<B, N, E, WITH_H, SPECIALISE>(problem, points, w)
+    match weights {
+        None => sum_split_as::<B, N, E, WITH_H, SPECIALISE, false>(problem, points, &[], w),
+        Some(ws) => sum_split_as::<B, N, E, WITH_H, SPECIALISE, true>(problem, points, ws, w),
+    }
 }
 
-/// [`sum_split`] in lanes (`PAIRED`) or scalar.
+/// Columns multiplied by the weight(s) `w`.
 #[inline(always)]
-fn sum_split_as<B: SplitBlocks<N, E>, const N: usize, const E: usize, const WITH_H: bool, const PAIRED: bool>(
+fn weigh_columns<L: Lanes, const N: usize, const E: usize>(
+    b: (Columns<L, N>, Columns<L, E>),
+    w: L,
+) -> (Columns<L, N>, Columns<L, E>) {
+    let (j, je) = b;
+    (j.map(|c| [c[0] * w, c[1] * w]), je.map(|c| [c[0] * w, c[1] * w]))
+}
+
+/// [`sum_split`] in lanes (`PAIRED`) or scalar, weighted or not (as [`sum_blocks_as`]).
+#[inline(always)]
+fn sum_split_as<
+    B: SplitBlocks<N, E>,
+    const N: usize,
+    const E: usize,
+    const WITH_H: bool,
+    const PAIRED: bool,
+    const WEIGHTED: bool,
+>(
     problem: &B,
     points: &[[f64; 3]],
+    weights: &[f64],
     w: f64,
 ) -> Option<(SMatrix<f64, N, E>, SMatrix<f64, N, N>)> {
+    let points = if WEIGHTED {
+        &points[..points.len().min(weights.len())]
+    } else {
+        points
+    };
+    let wt = |i: usize| weights.get(i).copied().unwrap_or(0.0);
     let paired = points.len() - points.len() % 2;
     let halves: [SplitSums<f64, N, E>; 2] = if PAIRED {
         let mut pairs = SplitSums::<F2, N, E>::new();
         let z = F2::splat(0.0);
         let mut buf = [([[z; 2]; N], [[z; 2]; E]); CHUNK];
         let mut pp = points[..paired].chunks_exact(2);
+        let mut first = 0;
         loop {
             let mut m = 0;
             for (slot, p) in buf.iter_mut().zip(pp.by_ref()) {
                 let x = |k: usize| F2([p[0][k], p[1][k]]);
-                *slot = problem.columns([x(0), x(1), x(2)])?;
+                let b = problem.columns([x(0), x(1), x(2)])?;
+                *slot = if WEIGHTED {
+                    weigh_columns(b, F2([wt(first), wt(first + 1)]))
+                } else {
+                    b
+                };
+                first += 2;
                 m += 1;
             }
             for (j, je) in &buf[..m] {
@@ -313,14 +375,16 @@ fn sum_split_as<B: SplitBlocks<N, E>, const N: usize, const E: usize, const WITH
     } else {
         let mut halves = [SplitSums::new(), SplitSums::new()];
         for (i, p) in points[..paired].iter().enumerate() {
-            let (j, je) = problem.columns([p[0], p[1], p[2]])?;
+            let b = problem.columns([p[0], p[1], p[2]])?;
+            let (j, je) = if WEIGHTED { weigh_columns(b, wt(i)) } else { b };
             halves[i % 2].add::<WITH_H>(&j, &je);
         }
         halves
     };
     let mut last = SplitSums::<f64, N, E>::new();
     for p in &points[paired..] {
-        let (j, je) = problem.columns([p[0], p[1], p[2]])?;
+        let b = problem.columns([p[0], p[1], p[2]])?;
+        let (j, je) = if WEIGHTED { weigh_columns(b, wt(paired)) } else { b };
         last.add::<WITH_H>(&j, &je);
     }
     let w2 = w * w;
@@ -410,10 +474,10 @@ mod tests {
             for loss in [Loss::Squared, Loss::Huber { delta: 5.0 }] {
                 let run = |paired: bool| {
                     let s = match (loss, paired) {
-                        (Loss::Squared, true) => sum_blocks_as::<_, 3, false, true>(&toy, p, q, loss),
-                        (Loss::Squared, false) => sum_blocks_as::<_, 3, false, false>(&toy, p, q, loss),
-                        (_, true) => sum_blocks_as::<_, 3, true, true>(&toy, p, q, loss),
-                        (_, false) => sum_blocks_as::<_, 3, true, false>(&toy, p, q, loss),
+                        (Loss::Squared, true) => sum_blocks_as::<_, 3, false, true, false>(&toy, p, q, &[], loss),
+                        (Loss::Squared, false) => sum_blocks_as::<_, 3, false, false, false>(&toy, p, q, &[], loss),
+                        (_, true) => sum_blocks_as::<_, 3, true, true, false>(&toy, p, q, &[], loss),
+                        (_, false) => sum_blocks_as::<_, 3, true, false, false>(&toy, p, q, &[], loss),
                     }
                     .unwrap();
                     let mut acc = Accumulator::<3>::new(true, loss);
@@ -430,8 +494,8 @@ mod tests {
                 assert_eq!(a, b, "n = {n}, {loss:?}");
                 assert_eq!(a.4, n);
             }
-            let (x1, h1) = sum_split_as::<_, 2, 1, true, true>(&toy, p, 2.0).unwrap();
-            let (x2, h2) = sum_split_as::<_, 2, 1, true, false>(&toy, p, 2.0).unwrap();
+            let (x1, h1) = sum_split_as::<_, 2, 1, true, true, false>(&toy, p, &[], 2.0).unwrap();
+            let (x2, h2) = sum_split_as::<_, 2, 1, true, false, false>(&toy, p, &[], 2.0).unwrap();
             assert_eq!((bits(&x1), bits(&h1)), (bits(&x2), bits(&h2)), "n = {n}");
         }
     }

@@ -54,11 +54,15 @@
 use crate::autocollimation::{AutocollimationError, Autocollimator};
 use crate::camera::Intrinsics;
 use crate::chessboard::{self, Board, ChessboardError, Corner, Detection};
+use crate::consistency::{Chi2Test, TiltAgreement, tilt_agreement};
 use crate::fusion::{self, TiltReading};
 use crate::image::{ImageView, Pixel};
 use crate::math::{Vec3, all_finite, norm3};
 use crate::pose::Pose;
-use crate::resection::{Correspondences, Mode, ResectError, ResectOptions, Resection, Start, resect};
+use crate::resection::{
+    CornerStatus, Correspondences, Estimator, Mode, ResectError, ResectOptions, Resection, RobustOptions,
+    RobustStorage, Screening, Start, resect, resect_robust,
+};
 use crate::spot::{Spot, SpotConfig, SpotError, find_spot};
 use crate::uncertainty::PoseCovariance;
 
@@ -224,6 +228,9 @@ pub struct SequenceConfig {
     pub sigma_tilt_rad: f64,
     /// Corner noise, px; `None`: the RMS of the detector's per-corner uncertainties.
     pub sigma_px: Option<f64>,
+    /// The resection's screening of outlying corners ([`crate::resection::robust`]): a corner
+    /// the detector flagged enters with its own raised sigma, a clean one with `sigma_px`.
+    pub robust: RobustOptions,
     /// Spot finder settings.
     pub spot: SpotConfig,
     /// Exposure of the autocollimation frame (non-zero, at most `u32::MAX` µs).
@@ -258,6 +265,7 @@ impl SequenceConfig {
             autocollimator,
             sigma_tilt_rad,
             sigma_px: None,
+            robust: RobustOptions::default(),
             spot: SpotConfig::default(),
             exposure_ac: Duration::from_millis(1),
             exposure_pg: Duration::from_millis(5),
@@ -544,6 +552,15 @@ pub struct Measurement {
     pub board: Detection,
     /// Corner noise used by the resection, px.
     pub sigma_px: f64,
+    /// What the resection's screening of outlying corners did (the per-corner outcome is in
+    /// the caller's [`Buffers::status`], see [`Sequence::corner_status`]).
+    pub screening: Screening,
+    /// The fit's χ² against its degrees of freedom with the declared noise.
+    pub fit_test: Chi2Test,
+    /// The image's own tilt (a 6-DOF fit on the same corners, which does not use the
+    /// autocollimator) against the measured tilt; `None` when that fit failed (too few corners
+    /// for 6 DOF, degenerate geometry).
+    pub agreement: Option<TiltAgreement>,
     /// Timestamps of the autocollimation frame(s): equal in single mode, the bracketing pair in
     /// continuous mode.
     pub ac_times: [Instant; 2],
@@ -599,13 +616,20 @@ pub struct Buffers<'s> {
     pub corners: &'s mut [Corner],
     /// Corner pixels for the resection, at least `board.corners()`.
     pub pixels: &'s mut [[f64; 2]],
+    /// The resection's per-corner weights, at least `board.corners()`.
+    pub weights: &'s mut [f64],
+    /// The per-corner outcome of the resection's screening (residual, weight, rejection), at
+    /// least `board.corners()`; row-major `(j, i)` like the corners.
+    pub status: &'s mut [CornerStatus],
 }
 
-/// Corner and pixel buffers for up to `N` corners (a 9×6 board needs 54).
+/// Corner, pixel and screening buffers for up to `N` corners (a 9×6 board needs 54).
 #[derive(Clone, Debug)]
 pub struct CornerStore<const N: usize> {
     corners: [Corner; N],
     pixels: [[f64; 2]; N],
+    weights: [f64; N],
+    status: [CornerStatus; N],
 }
 
 impl<const N: usize> Default for CornerStore<N> {
@@ -613,6 +637,8 @@ impl<const N: usize> Default for CornerStore<N> {
         CornerStore {
             corners: [Corner::default(); N],
             pixels: [[0.0; 2]; N],
+            weights: [0.0; N],
+            status: [CornerStatus::default(); N],
         }
     }
 }
@@ -624,7 +650,20 @@ impl<const N: usize> CornerStore<N> {
             scratch,
             corners: &mut self.corners,
             pixels: &mut self.pixels,
+            weights: &mut self.weights,
+            status: &mut self.status,
         }
+    }
+
+    /// The corners of the latest detection (the first `board.corners()` are valid after a
+    /// measurement), for reports once the sequence is done.
+    pub fn corners(&self) -> &[Corner] {
+        &self.corners
+    }
+
+    /// The screening's per-corner outcome of the latest measurement (first `board.corners()`).
+    pub fn status(&self) -> &[CornerStatus] {
+        &self.status
     }
 }
 
@@ -736,7 +775,7 @@ impl<'s> Sequence<'s> {
         {
             return Err(ConfigError::Timing);
         }
-        if buf.corners.len() < n || buf.pixels.len() < n {
+        if buf.corners.len() < n || buf.pixels.len() < n || buf.weights.len() < n || buf.status.len() < n {
             return Err(ConfigError::BufferTooSmall { needed: n });
         }
         Ok(Sequence {
@@ -763,6 +802,13 @@ impl<'s> Sequence<'s> {
     /// The configuration.
     pub fn config(&self) -> &SequenceConfig {
         &self.cfg
+    }
+
+    /// The screening's per-corner outcome of the latest measurement, in the corners' order
+    /// (valid after an [`Event::Measurement`]).
+    pub fn corner_status(&self) -> &[CornerStatus] {
+        let n = self.artefact.board.corners().min(self.buf.status.len());
+        &self.buf.status[..n]
     }
 
     /// The next action, or `None` while the machine waits for an answer (or has finished).
@@ -1152,14 +1198,62 @@ impl<'s> Sequence<'s> {
         let c = Correspondences::new(self.artefact.points_mm, &self.buf.pixels[..n]);
         let opts = ResectOptions::with_sigma(pg.sigma_px);
         let k = tilts.constraint(self.artefact.normal_artefact);
-        let r = resect(
+        // A flagged corner enters with its own (raised) sigma; a clean one with the declared
+        // noise: its own sigma is an estimate from one window's residuals, noisier than the
+        // board's noise model (and weighting by it would change every clean fit).
+        for (st, corner) in self.buf.status[..n].iter_mut().zip(&self.buf.corners[..n]) {
+            let own = if corner.quality.is_clean() {
+                0.0
+            } else {
+                corner.sigma_px
+            };
+            *st = CornerStatus::with_sigma(own);
+        }
+        let storage = RobustStorage {
+            weights: &mut self.buf.weights[..n],
+            status: &mut self.buf.status[..n],
+        };
+        let rr = resect_robust(
             &self.cfg.camera,
             &c,
             self.cfg.mode.estimator(k),
             Start::ClosedForm,
             &opts,
+            &self.cfg.robust,
+            storage,
         )
         .map_err(SequenceError::Resection)?;
+        let r = rr.resection;
+        // The image's own tilt: a 6-DOF fit on the same corners and weights, from the pose
+        // found (the measured tilt chooses the branch of the planar ambiguity).
+        let image = match self.cfg.mode {
+            Mode::SixDof => Some(r),
+            _ => {
+                let weighted = Correspondences::new(self.artefact.points_mm, &self.buf.pixels[..n]);
+                let weighted = if self.buf.weights[..n].iter().all(|&w| w == 1.0) {
+                    weighted
+                } else {
+                    weighted.with_weights(&self.buf.weights[..n])
+                };
+                resect(
+                    &self.cfg.camera,
+                    &weighted,
+                    Estimator::SixDof,
+                    Start::From(r.pose),
+                    &opts,
+                )
+                .ok()
+            }
+        };
+        let agreement = image.and_then(|i| {
+            tilt_agreement(
+                &i.pose,
+                &i.covariance.frame_a,
+                &self.artefact.normal_artefact,
+                &tilts.normal_camera,
+                tilts.sigma_used_rad,
+            )
+        });
         let m = Measurement {
             index: self.count,
             resection: r,
@@ -1167,6 +1261,9 @@ impl<'s> Sequence<'s> {
             spot: *spot,
             board: pg.detection,
             sigma_px: pg.sigma_px,
+            screening: rr.screening,
+            fit_test: Chi2Test::new(r.chi2, r.dof),
+            agreement,
             ac_times,
             pg_time: pg.time,
         };

@@ -11,7 +11,7 @@
 //! ([`crate::report::Verdict`]). The result object is [`crate::report::resection_json`].
 
 use acv_core::camera::Intrinsics;
-use acv_core::consistency::{Chi2Test, TiltAgreement, tilt_agreement};
+use acv_core::consistency::{Chi2Test, TiltAgreement, image_scale, tilt_agreement};
 use acv_core::conventions::ARCSEC_PER_RAD;
 use acv_core::fusion;
 use acv_core::math::Vec3;
@@ -187,6 +187,7 @@ pub fn solve(case: &Case) -> Result<Solved, ResectCliError> {
         tilt_agreement(
             &six.pose,
             &six.covariance.frame_a,
+            image_scale(six.chi2, six.dof),
             &k.normal_artefact,
             &k.normal_camera,
             k.sigma_tilt_rad,

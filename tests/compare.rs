@@ -543,3 +543,111 @@ fn demo_pair_measures_its_truth() {
     assert_eq!(cfg.camera.width, 2448);
     assert!(cfg.board.uniquely_identifiable());
 }
+
+/// The tracker's rigid fit of the nests, checked per position (issue 11): on consistent seeded
+/// readings the test fails at its nominal rate (at alpha = 0.05, 400 positions: Binomial(400,
+/// 0.05), [7, 35] is a two-sided 1e-3 band); one nest 1 mm off (67 sigma at U = 30 um) or two
+/// labels swapped fail it every time, the worst nest or the swapped pair named, and
+/// `acv compare` refuses such a reference unless --keep-inconsistent.
+#[test]
+fn tracker_nest_fits_are_checked() {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    let cfg = SystemConfig::load(&root().join("compare/sequence/system.toml")).unwrap();
+    let readings = read_nests_csv(&read("compare/sequence/nests.csv")).unwrap();
+    let checks = nest_checks(&cfg.nests, &readings, 1e-3).unwrap();
+    assert_eq!(checks.len(), 4);
+    assert!(
+        checks.iter().all(|k| k.test.passes(1e-3) && k.swapped.is_none()),
+        "{checks:?}"
+    );
+    assert!(nests_verdict(&checks).ok());
+
+    // Seeded consistent readings about the first position's fitted pose.
+    let fit = &fit_positions(&cfg.nests, &readings).unwrap()[0].1;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xAC11_0003);
+    let u_um = 30.0;
+    let g = Normal::new(0.0, 0.5 * u_um / 1000.0).unwrap();
+    let reading = |pos: &str, rng: &mut rand_chacha::ChaCha8Rng| -> Vec<NestReading> {
+        cfg.nests
+            .iter()
+            .map(|n| {
+                let y = fit.pose.transform(&Vec3::from(n.xyz_mm));
+                NestReading {
+                    position: pos.into(),
+                    nest: n.name.clone(),
+                    xyz_mm: [y.x + g.sample(rng), y.y + g.sample(rng), y.z + g.sample(rng)],
+                    u_um,
+                }
+            })
+            .collect()
+    };
+    let mut fails = 0;
+    for t in 0..400 {
+        let r = reading(&format!("P{t}"), &mut rng);
+        fails += !nest_checks(&cfg.nests, &r, 0.05).unwrap()[0].test.passes(0.05) as usize;
+    }
+    assert!(
+        (7..=35).contains(&fails),
+        "{fails} of 400 consistent positions failed at 5 %"
+    );
+
+    let n = cfg.nests.len();
+    for t in 0..20 {
+        let mut r = reading("P", &mut rng);
+        let bad = t % n;
+        r[bad].xyz_mm[t % 3] += if t % 2 == 0 { 1.0 } else { -1.0 };
+        let k = &nest_checks(&cfg.nests, &r, 1e-3).unwrap()[0];
+        assert!(!k.test.passes(1e-3), "1 mm on {} passed: {k:?}", r[bad].nest);
+        assert_eq!(k.worst_nest, r[bad].nest);
+        let mut r = reading("P", &mut rng);
+        let (a, b) = (t % n, (t / n + 1 + t % n) % n);
+        if a == b {
+            continue;
+        }
+        r[a].nest = cfg.nests[b].name.clone();
+        r[b].nest = cfg.nests[a].name.clone();
+        let k = &nest_checks(&cfg.nests, &r, 1e-3).unwrap()[0];
+        assert!(!k.test.passes(1e-3), "swapped labels passed: {k:?}");
+        let (sa, sb) = k.swapped.clone().expect("the swap is found");
+        let mut found = [sa, sb];
+        found.sort();
+        let mut want = [cfg.nests[a].name.clone(), cfg.nests[b].name.clone()];
+        want.sort();
+        assert_eq!(found, want);
+    }
+
+    // The command: a nests file with one reading 1 mm off is refused, naming the test; kept
+    // with --keep-inconsistent, the JSON says which position and nest.
+    let mut all = readings.clone();
+    let i = all.iter().position(|r| r.position == "P3" && r.nest == "N2").unwrap();
+    all[i].xyz_mm[2] += 1.0;
+    let dir = std::env::temp_dir().join(format!("acv-compare-nests-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let nests = dir.join("nests.csv");
+    std::fs::write(&nests, write_nests_csv(&all)).unwrap();
+    let args = [
+        "compare",
+        "--acv",
+        &fx("compare/sequence/truth-relative.csv"),
+        "--ref-nests",
+        nests.to_str().unwrap(),
+        "--config",
+        &fx("compare/sequence/system.toml"),
+        "--json",
+    ];
+    let (ok, out, err) = acv(&args);
+    assert!(!ok && out.is_empty(), "{out}");
+    assert!(
+        err.contains("Inconsistent") && err.contains("nests:P3") && err.contains("worst nest N2"),
+        "{err}"
+    );
+    let mut keep = args.to_vec();
+    keep.push("--keep-inconsistent");
+    let (ok, out, err) = acv(&keep);
+    assert!(ok, "{err}");
+    let v: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["consistency"]["verdict"], "inconsistent");
+    assert_eq!(v["consistency"]["tests"]["nests:P3"]["worst_nest"], "N2");
+    assert_eq!(v["consistency"]["tests"]["nests:P1"]["pass"], true);
+}

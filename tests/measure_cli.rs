@@ -121,6 +121,9 @@ fn demo_without_arguments_prints_the_report_and_is_within_u() {
         "board: 54 corners",
         "difference to the truth",
         "/ U",
+        "corners: 54 used, 0 rejected",
+        "consistency: ok (fit chi2",
+        "tilt_agreement chi2",
     ] {
         assert!(out.contains(needle), "report lacks {needle:?}:\n{out}");
     }
@@ -815,4 +818,60 @@ fn a_closed_pipe_is_not_a_panic() {
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(!err.contains("panicked"), "{err}");
     assert!(out.status.success(), "{err}");
+}
+
+/// Issue 11's measured cases: the demo's `mirror_normal` 0.2 / 1 / 5.7 deg off the truth.
+/// Before the verdict `acv measure` exited 0 with chi2/dof 24 / 597 / 62000 and U unchanged;
+/// now every mode refuses it (exit 1, one line naming the test and its numbers): the image's
+/// own tilt disagrees with the measured one by the error, far beyond the image's ~20 arcsec.
+/// With --keep-inconsistent the result is reported with its "consistency", U not scaled (the
+/// error is systematic). The demo itself passes every test (above), in every mode.
+#[test]
+fn a_wrong_mirror_normal_is_caught_in_every_mode() {
+    let d = tmp("mirror-normal");
+    let base = std::fs::read_to_string(root().join("fixtures/measure/demo/system.toml")).unwrap();
+    assert!(base.contains("mirror_normal = [0.0, 0.0, -1.0]"));
+    let (ac, pg) = (
+        fx("fixtures/frames/spot-5m-full.png"),
+        fx("fixtures/frames/board-5m-full.png"),
+    );
+    for deg in [0.2f64, 1.0, 5.7] {
+        let a = deg.to_radians();
+        let cfg = d.join(format!("system-{deg}.toml"));
+        let line = format!("mirror_normal = [{:?}, 0.0, {:?}]", a.sin(), -a.cos());
+        std::fs::write(&cfg, base.replace("mirror_normal = [0.0, 0.0, -1.0]", &line)).unwrap();
+        for mode in ["4dof", "6dof", "soft"] {
+            let args = [
+                "measure",
+                "--config",
+                cfg.to_str().unwrap(),
+                "--ac",
+                &ac,
+                "--pg",
+                &pg,
+                "--mode",
+                mode,
+                "--json",
+            ];
+            let e = expect_error(&args, "Inconsistent:");
+            assert!(e.contains("tilt_agreement: chi2"), "{deg} deg {mode}: {e}");
+            if mode == "4dof" {
+                assert!(e.contains("fit: chi2"), "{deg} deg {mode}: {e}");
+            }
+            let mut keep = args.to_vec();
+            keep.push("--keep-inconsistent");
+            let v = json_ok(&keep);
+            let c = &v["consistency"];
+            assert_eq!(c["verdict"], "inconsistent", "{deg} {mode}");
+            let t = &c["tests"]["tilt_agreement"];
+            assert_eq!(t["pass"], false);
+            // The disagreement is the configured error (to the image's uncertainty).
+            let angle = t["angle_arcsec"].as_f64().unwrap();
+            assert!(
+                (angle - deg * 3600.0).abs() < 5.0 * 40.0,
+                "{deg} {mode}: {angle} arcsec"
+            );
+            assert_eq!(c["u_scale"], 1.0);
+        }
+    }
 }

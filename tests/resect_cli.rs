@@ -193,3 +193,43 @@ fn bad_input_gives_one_line_typed_errors() {
     c["typo_key"] = serde_json::json!(1);
     expect_error("typo.json", &c, "unknown field");
 }
+
+/// Issue 11: the true pixel noise 10x the declared `sigma_px` (every fit used to be accepted with
+/// chi2/dof ~100 and k = 2 coverage 11-26 %). Each fixture re-noised at 10x: refused with the
+/// fit test named; with --keep-inconsistent reported with U scaled by the Birge ratio (the
+/// excess is random noise, so that scaling is honest), which is ~10 and brings the error back
+/// within the scaled U. The fixtures themselves pass.
+#[test]
+fn ten_times_the_declared_noise_is_caught() {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    let dir = root().join("fixtures/resect");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xAC11_0004);
+    for (name, _, _) in generator::cases() {
+        let out = resect_file(&dir.join(format!("{name}.json")));
+        assert_eq!(out["consistency"]["verdict"], "ok", "{name}");
+        assert_eq!(out["screening"]["rejected"], 0, "{name}");
+        let mut case: Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join(format!("{name}.json"))).unwrap()).unwrap();
+        let sigma = case["sigma_px"].as_f64().unwrap();
+        let g = Normal::new(0.0, 9.95 * sigma).unwrap();
+        for p in case["pixels"].as_array_mut().unwrap() {
+            for x in p.as_array_mut().unwrap() {
+                *x = Value::from(x.as_f64().unwrap() + g.sample(&mut rng));
+            }
+        }
+        expect_error(&format!("{name}-10x.json"), &case, "Inconsistent: fit: chi2");
+        let p = write_case(&format!("{name}-10x-keep.json"), &case.to_string());
+        let (ok, out, err) = acv(&["resect", p.to_str().unwrap(), "--keep-inconsistent"]);
+        assert!(ok, "{name}: {err}");
+        let v: Value = serde_json::from_str(&out).unwrap();
+        let c = &v["consistency"];
+        assert_eq!(c["verdict"], "inconsistent");
+        assert_eq!(c["tests"]["fit"]["pass"], false);
+        let b = c["u_scale"].as_f64().unwrap();
+        assert!((5.0..20.0).contains(&b), "{name}: Birge ratio {b}");
+        // Nothing rejected: the excess is the whole board's, not a corner's.
+        assert_eq!(v["screening"]["rejected"], 0, "{name}");
+        assert_eq!(v["screening"]["screened"], false, "{name}");
+    }
+}

@@ -12,7 +12,8 @@
 //!   mirror normal `R m_a` predicted by a 6-DOF fit, which does not use the autocollimator)
 //!   against the measured normal `n_c`, with both uncertainties: `d = (b₁·R m_a, b₂·R m_a)` in the
 //!   tangent basis of `n_c`, `C = G Σ_rot Gᵀ + σ_n² I` with `G` the rows `R m_a × b_k` and
-//!   `Σ_rot` the 6-DOF rotation covariance (frame A), `χ² = dᵀ C⁻¹ d` on 2 degrees of freedom.
+//!   `Σ_rot` the 6-DOF rotation covariance (frame A, scaled by that fit's Birge ratio when it
+//!   exceeds 1), `χ² = dᵀ C⁻¹ d` on 2 degrees of freedom.
 //!   No camera-only or tracker-only instrument can make this test; it catches a wrong
 //!   calibrated mirror normal, a wrong boresight or a mis-identified spot.
 //! - **A rigid fit** (the tracker's nests in `acv compare`): `χ² = Σ |y − R x − t|² / σ²` on
@@ -147,6 +148,13 @@ impl Chi2Test {
     }
 }
 
+/// The factor [`tilt_agreement`] applies to the image's uncertainty: the Birge ratio of the
+/// image's 6-DOF fit (`chi2` on `dof`) when it exceeds 1, else 1.
+pub fn image_scale(chi2: f64, dof: usize) -> f64 {
+    let b = Chi2Test::new(chi2, dof).birge_ratio();
+    if b > 1.0 { b } else { 1.0 }
+}
+
 /// The autocollimation–photogrammetry agreement of one measurement.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -168,14 +176,20 @@ pub struct TiltAgreement {
 /// covariance from a fit that does not use the autocollimator: the 6-DOF one) with the measured
 /// normal `normal_camera` of standard uncertainty `sigma_measured_rad` per tilt (see the module
 /// docs). `None` when an input is not finite, a normal is zero or the combined covariance is
-/// not positive definite.
+/// not positive definite. `image_scale` multiplies the image's standard uncertainty: the
+/// Birge ratio of the 6-DOF fit when it exceeds 1 ([`image_scale`]), so that pixel noise above
+/// the declared one, which the fit test reports, is not mistaken for a tilt disagreement.
 pub fn tilt_agreement(
     image_pose: &Pose,
     image_cov_a: &Cov6,
+    image_scale: f64,
     normal_artefact: &Vec3,
     normal_camera: &Vec3,
     sigma_measured_rad: f64,
 ) -> Option<TiltAgreement> {
+    if !(image_scale.is_finite() && image_scale > 0.0) {
+        return None;
+    }
     let (na, nc) = (normal_artefact.norm(), normal_camera.norm());
     if !(na > 0.0 && nc > 0.0 && na.is_finite() && nc.is_finite() && sigma_measured_rad >= 0.0) {
         return None;
@@ -190,7 +204,7 @@ pub fn tilt_agreement(
     let mut c = [[0.0f64; 2]; 2];
     for (a, ga) in g.iter().enumerate() {
         for (b, gb) in g.iter().enumerate() {
-            c[a][b] = ga.dot(&(rot * gb));
+            c[a][b] = ga.dot(&(rot * gb)) * image_scale * image_scale;
         }
     }
     let s2 = sigma_measured_rad * sigma_measured_rad;

@@ -11,7 +11,7 @@
 //!   issue 11: true noise 10x the declared one, a mirror normal 0.2 deg off.
 
 use acv_core::camera::Intrinsics;
-use acv_core::consistency::{Chi2Test, DEFAULT_ALPHA, tilt_agreement};
+use acv_core::consistency::{Chi2Test, DEFAULT_ALPHA, image_scale, tilt_agreement};
 use acv_core::math::Vec3;
 use acv_core::pose::Pose;
 use acv_core::resection::*;
@@ -350,6 +350,7 @@ fn tests_of(pts: &[[f64; 3]], tr: &Trial, est: Estimator, declared_px: f64) -> (
             tilt_agreement(
                 &six.pose,
                 &six.covariance.frame_a,
+                image_scale(six.chi2, six.dof),
                 &k.normal_artefact,
                 &k.normal_camera,
                 k.sigma_tilt_rad,

@@ -54,7 +54,7 @@
 use crate::autocollimation::{AutocollimationError, Autocollimator};
 use crate::camera::Intrinsics;
 use crate::chessboard::{self, Board, ChessboardError, Corner, Detection};
-use crate::consistency::{Chi2Test, TiltAgreement, tilt_agreement};
+use crate::consistency::{Chi2Test, TiltAgreement, image_scale, tilt_agreement};
 use crate::fusion::{self, TiltReading};
 use crate::image::{ImageView, Pixel};
 use crate::math::{Vec3, all_finite, norm3};
@@ -1249,6 +1249,7 @@ impl<'s> Sequence<'s> {
             tilt_agreement(
                 &i.pose,
                 &i.covariance.frame_a,
+                image_scale(i.chi2, i.dof),
                 &self.artefact.normal_artefact,
                 &tilts.normal_camera,
                 tilts.sigma_used_rad,

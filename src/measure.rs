@@ -332,7 +332,6 @@ fn run_sequence<P: acv_core::image::Pixel>(
     let mut seq = Sequence::new(sc, artefact, store.buffers(&mut scratch)).map_err(MeasureError::SequenceConfig)?;
     let m = sequence::measure_frames(&mut seq, Instant::from_micros(0), ac, pg)
         .map_err(|e| MeasureError::Sequence(e.sequence_error()))?;
-    drop(seq);
     let n = cfg.board.corners();
     Ok(Run {
         m,

@@ -223,7 +223,7 @@ impl Verdict {
                 kind: TestKind::Systematic,
                 test: a.test,
                 summary: format!(
-                    "the image's own tilt is {:.1} arcsec from the measured one (sigma image {:.2} / {:.2}, measured {:.2} arcsec)",
+                    "the image's own tilt is {:.1} arcsec from the measured one; sigma image {:.2} / {:.2}, measured {:.2} arcsec",
                     a.angle_rad * arc,
                     a.sigma_image_rad[0] * arc,
                     a.sigma_image_rad[1] * arc,

@@ -210,7 +210,7 @@ pub fn tilt_agreement(
     let s2 = sigma_measured_rad * sigma_measured_rad;
     let (c00, c01, c11) = (c[0][0] + s2, 0.5 * (c[0][1] + c[1][0]), c[1][1] + s2);
     let det = c00 * c11 - c01 * c01;
-    if !(det > 0.0 && c00 > 0.0) || !det.is_finite() {
+    if !(det > 0.0 && c00 > 0.0 && det.is_finite()) {
         return None;
     }
     let chi2 = (d[0] * d[0] * c11 - 2.0 * d[0] * d[1] * c01 + d[1] * d[1] * c00) / det;

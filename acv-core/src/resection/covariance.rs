@@ -8,7 +8,7 @@
 use nalgebra::{SMatrix, SVector};
 
 use super::sums::{self, Columns, SplitBlocks, along, cross_lanes};
-use super::{Constraint, ResectError};
+use super::{Constraint, Correspondences, ResectError};
 use crate::camera::{Intrinsics, Lanes};
 use crate::lm::Accumulator;
 use crate::math::{Vec3, sqrt};
@@ -37,12 +37,11 @@ impl SplitBlocks<4, 2> for TiltBlocks<'_> {
 /// The frame-A covariance of a converged 4-DOF fit at `pose`: the fitted part `M N⁻¹ Mᵀ` plus
 /// the propagated tilt uncertainty `S Sᵀ σ²` of the constraint `k`. `normal` holds the solver's
 /// normal equations at the final pose; with `least_squares` (the squared loss) its `JᵀJ` is the
-/// one, while a robust fit's is weighted and the unweighted one is recomputed. `weights` are the
-/// per-point weights of the fit ([`super::Correspondences::weights`]).
+/// one, while a robust fit's is weighted and the unweighted one is recomputed. `c` gives the points
+/// and the per-point weights of the fit ([`Correspondences::weights`]).
 pub(super) fn four_dof(
     cam: &Intrinsics,
-    points_mm: &[[f64; 3]],
-    weights: Option<&[f64]>,
+    c: &Correspondences<'_>,
     k: &Constraint,
     pose: &Pose,
     normal: &Accumulator<4>,
@@ -58,9 +57,9 @@ pub(super) fn four_dof(
         axes: [k.n_c, k.b1, k.b2],
     };
     let sums = if least_squares {
-        sums::sum_split::<_, 4, 2, false>(&tilt, points_mm, weights, w).map(|(x, _)| (x, *normal.jtj()))
+        sums::sum_split::<_, 4, 2, false>(&tilt, c.points_mm, c.weights, w).map(|(x, _)| (x, *normal.jtj()))
     } else {
-        sums::sum_split::<_, 4, 2, true>(&tilt, points_mm, weights, w)
+        sums::sum_split::<_, 4, 2, true>(&tilt, c.points_mm, c.weights, w)
     };
     let (cross, n4) = sums.ok_or(ResectError::PointBehindCamera)?;
     let s4 = invert_spd(&n4)?;

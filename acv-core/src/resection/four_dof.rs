@@ -131,16 +131,7 @@ pub(super) fn finish(
     let pose = problem.pose(&rep.state);
     let used = c.used();
     let (rms, chi2, normal) = check_fit(&rep, &pose, used, 0.0, opts)?;
-    let cov = covariance::four_dof(
-        cam,
-        c.points_mm,
-        c.weights,
-        k,
-        &pose,
-        &normal,
-        lmo.loss == Loss::Squared,
-        opts.sigma_px,
-    )?;
+    let cov = covariance::four_dof(cam, &c, k, &pose, &normal, lmo.loss == Loss::Squared, opts.sigma_px)?;
     Ok(Resection {
         pose,
         mode: Mode::FourDof,

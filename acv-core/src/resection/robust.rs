@@ -211,11 +211,14 @@ pub fn resect_robust(
         return Err(ResectError::StorageTooSmall { needed: n });
     }
     let ok = |x: f64, lo: f64, hi: f64| x.is_finite() && x > lo && x <= hi;
-    if !(ok(robust.false_alarm, 0.0, 1.0) && robust.false_alarm < 1.0)
-        || !ok(robust.min_used_fraction, 0.0, 1.0)
-        || !(robust.max_bulk_scale.is_finite() && robust.max_bulk_scale >= 1.0)
-        || !(opts.sigma_px.is_finite() && opts.sigma_px > 0.0)
-    {
+    let valid = ok(robust.false_alarm, 0.0, 1.0)
+        && robust.false_alarm < 1.0
+        && ok(robust.min_used_fraction, 0.0, 1.0)
+        && robust.max_bulk_scale.is_finite()
+        && robust.max_bulk_scale >= 1.0
+        && opts.sigma_px.is_finite()
+        && opts.sigma_px > 0.0;
+    if !valid {
         return Err(ResectError::InvalidSigma);
     }
     let (w, st) = (&mut storage.weights[..n], &mut storage.status[..n]);

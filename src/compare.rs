@@ -658,6 +658,7 @@ pub fn nests_verdict(checks: &[NestCheck]) -> Verdict {
     Verdict {
         alpha: DEFAULT_ALPHA,
         tests,
+        notes: Vec::new(),
     }
 }
 

@@ -419,7 +419,7 @@ pub fn measure(cfg: &SystemConfig, mode: Mode, ac_path: &Path, pg_path: &Path) -
         sigma_tilt_arcsec: cfg.sigma_tilt_arcsec(),
         corners: run.corners,
         status: run.status,
-        verdict: Verdict::new(m.fit_test, m.agreement),
+        verdict: Verdict::with_tilt(m.fit_test, m.agreement),
     })
 }
 

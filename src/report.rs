@@ -203,6 +203,8 @@ pub struct Verdict {
     pub alpha: f64,
     /// The tests; the first is the one the top-level `chi2`, `dof`, `p_value` report.
     pub tests: Vec<NamedTest>,
+    /// Tests that could not be made, and why (`"notes"` in the JSON).
+    pub notes: Vec<String>,
 }
 
 impl Verdict {
@@ -240,7 +242,20 @@ impl Verdict {
         Verdict {
             alpha: DEFAULT_ALPHA,
             tests,
+            notes: Vec::new(),
         }
+    }
+
+    /// [`Verdict::new`] for a result with a measured tilt: a missing agreement (its 6-DOF fit
+    /// failed: too few corners for 6 DOF, degenerate geometry) is noted, not silently dropped.
+    pub fn with_tilt(fit: Chi2Test, agreement: Option<TiltAgreement>) -> Verdict {
+        let mut v = Verdict::new(fit, agreement);
+        if agreement.is_none() {
+            v.notes.push(
+                "tilt_agreement not tested: the 6-DOF fit for the image's own tilt failed on these corners".into(),
+            );
+        }
+        v
     }
 
     /// The tests that fail.
@@ -324,6 +339,7 @@ impl Verdict {
             "verdict": if self.ok() { "ok" } else { "inconsistent" },
             "u_scale": num(scale),
             "u_scale_note": note,
+            "notes": self.notes,
         })
     }
 

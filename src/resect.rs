@@ -193,7 +193,11 @@ pub fn solve(case: &Case) -> Result<Solved, ResectCliError> {
             k.sigma_tilt_rad,
         )
     });
-    let verdict = Verdict::new(Chi2Test::new(r.chi2, r.dof), agreement);
+    let fit = Chi2Test::new(r.chi2, r.dof);
+    let verdict = match constraint {
+        Some(_) => Verdict::with_tilt(fit, agreement),
+        None => Verdict::new(fit, None),
+    };
     Ok(Solved {
         resection: r,
         screening: rr.screening,

@@ -91,6 +91,16 @@ pub enum CameraValueError {
     /// The distortion vector has an unsupported length or non-zero terms the core cannot model.
     #[error("Distortion: {0}")]
     Distortion(String),
+    /// A value is beyond what the core can take (an image side over its limit).
+    #[error("Range: {key} = {value}; must be {range}")]
+    Range {
+        /// The key.
+        key: &'static str,
+        /// The value as written.
+        value: String,
+        /// The allowed range.
+        range: String,
+    },
 }
 
 fn finite(key: &'static str, v: f64) -> Result<f64, CameraValueError> {
@@ -155,6 +165,23 @@ pub fn camera_from_parts(width: u32, height: u32, k: [f64; 4], d: [f64; 5]) -> R
             value: 0.0,
         });
     }
+    let side = acv_core::image::MAX_DIMENSION as u64;
+    for (key, v) in [("camera.width", width), ("camera.height", height)] {
+        if u64::from(v) > side {
+            return Err(CameraValueError::Range {
+                key,
+                value: v.to_string(),
+                range: format!("1..={side} px (the core's image limit)"),
+            });
+        }
+    }
+    if u64::from(width) * u64::from(height) > acv_frames::size::MAX_PIXELS {
+        return Err(CameraValueError::Range {
+            key: "camera.width",
+            value: format!("{width} (x {height})"),
+            range: format!("at most {} px in all", acv_frames::size::MAX_PIXELS),
+        });
+    }
     positive("camera.fx", k[0])?;
     positive("camera.fy", k[1])?;
     finite("camera.cx", k[2])?;
@@ -181,6 +208,70 @@ fn invalid(s: impl Into<String>) -> CameraFileError {
     CameraFileError::Invalid(s.into())
 }
 
+/// Most YAML nodes a camera file may expand to, aliases counted at their full size (a camera
+/// file has about 60; a "billion laughs" file of 702 bytes expands to 10^9 and took 3.9 GB).
+pub const MAX_YAML_NODES: u64 = 100_000;
+
+/// Deepest nesting of YAML collections a camera file may have (a camera file has 2 or 3).
+pub const MAX_YAML_DEPTH: usize = 64;
+
+/// Walk the YAML events (no tree is built) and refuse a document whose aliases expand past
+/// [`MAX_YAML_NODES`] or whose nesting is deeper than [`MAX_YAML_DEPTH`], before the loader
+/// copies every alias into a tree.
+pub fn check_yaml_size(text: &str) -> Result<(), CameraFileError> {
+    use std::collections::HashMap;
+    use yaml_rust2::parser::{Event, Parser};
+    let mut parser = Parser::new_from_str(text);
+    let mut anchors: HashMap<usize, u64> = HashMap::new();
+    // (anchor id, nodes so far) of every open collection; the bottom one is the stream.
+    let mut open: Vec<(usize, u64)> = vec![(0, 0)];
+    let mut total: u64 = 0;
+    loop {
+        let (ev, _) = parser.next_token().map_err(|e| CameraFileError::Yaml(e.to_string()))?;
+        let add = match ev {
+            Event::StreamEnd => break,
+            Event::Scalar(_, _, anchor, _) => {
+                if anchor > 0 {
+                    anchors.insert(anchor, 1);
+                }
+                1
+            }
+            Event::Alias(id) => anchors.get(&id).copied().unwrap_or(1),
+            Event::SequenceStart(anchor, _) | Event::MappingStart(anchor, _) => {
+                open.push((anchor, 1));
+                if open.len() > MAX_YAML_DEPTH + 1 {
+                    return Err(CameraFileError::Yaml(format!(
+                        "nesting deeper than {MAX_YAML_DEPTH} levels (a camera file needs 3)"
+                    )));
+                }
+                0
+            }
+            Event::SequenceEnd | Event::MappingEnd => {
+                let (anchor, n) = open.pop().unwrap_or((0, 1));
+                if anchor > 0 {
+                    anchors.insert(anchor, n);
+                }
+                if let Some(top) = open.last_mut() {
+                    top.1 = top.1.saturating_add(n);
+                }
+                0
+            }
+            _ => 0,
+        };
+        if let Some(top) = open.last_mut() {
+            top.1 = top.1.saturating_add(add);
+        }
+        total = total.saturating_add(add);
+        let inner: u64 = open.iter().map(|o| o.1).fold(0, u64::saturating_add);
+        if total.max(inner) > MAX_YAML_NODES {
+            return Err(CameraFileError::Yaml(format!(
+                "the document expands to more than {MAX_YAML_NODES} nodes (anchors and aliases): not a camera file"
+            )));
+        }
+    }
+    Ok(())
+}
+
 fn load_yaml(text: &str) -> Result<Yaml, CameraFileError> {
     // OpenCV's `%YAML:1.0` header is not a valid directive; drop any `%YAML` line.
     let body: String = text
@@ -188,6 +279,7 @@ fn load_yaml(text: &str) -> Result<Yaml, CameraFileError> {
         .map(|l| if l.trim_start().starts_with("%YAML") { "" } else { l })
         .collect::<Vec<_>>()
         .join("\n");
+    check_yaml_size(&body)?;
     let mut docs = YamlLoader::load_from_str(&body).map_err(|e| CameraFileError::Yaml(e.to_string()))?;
     if docs.is_empty() {
         return Err(CameraFileError::Yaml("empty document".into()));
@@ -333,7 +425,7 @@ pub fn parse_camera(text: &str, format: Option<CameraFormat>) -> Result<Camera, 
 
 /// Read a camera file.
 pub fn read_camera_file(path: &Path, format: Option<CameraFormat>) -> Result<Camera, CameraFileError> {
-    let text = std::fs::read_to_string(path).map_err(|e| CameraFileError::Io {
+    let text = crate::limits::read_to_string(path).map_err(|e| CameraFileError::Io {
         path: path.to_path_buf(),
         message: e.to_string(),
     })?;
@@ -379,6 +471,39 @@ pub fn write_opencv(c: &Camera) -> String {
     )
 }
 
+/// A YAML double-quoted scalar of `s` (YAML 1.2 §5.7 escapes, valid YAML 1.1 too): `\\`, `\"`,
+/// the C escapes for the common controls and `\xXX` / `\uXXXX` for every other character that
+/// is not printable in YAML (C0 and C1 controls, DEL, U+2028/2029 line separators, the BOM).
+/// Rust's `{:?}` writes `\u{1}`, which no YAML reader accepts.
+pub fn yaml_quoted(s: &str) -> String {
+    let mut out = String::with_capacity(s.len() + 2);
+    out.push('"');
+    for c in s.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            '\0' => out.push_str("\\0"),
+            '\u{7}' => out.push_str("\\a"),
+            '\u{8}' => out.push_str("\\b"),
+            '\t' => out.push_str("\\t"),
+            '\n' => out.push_str("\\n"),
+            '\u{b}' => out.push_str("\\v"),
+            '\u{c}' => out.push_str("\\f"),
+            '\r' => out.push_str("\\r"),
+            '\u{1b}' => out.push_str("\\e"),
+            c if (c as u32) < 0x20 || ('\u{7f}'..='\u{9f}').contains(&c) => {
+                out.push_str(&format!("\\x{:02X}", c as u32));
+            }
+            '\u{2028}' | '\u{2029}' | '\u{feff}' | '\u{fffe}' | '\u{ffff}' => {
+                out.push_str(&format!("\\u{:04X}", c as u32));
+            }
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
+}
+
 /// The camera as ROS camera_info YAML (identity rectification, `P = [K | 0]`).
 pub fn write_ros(c: &Camera, camera_name: &str) -> String {
     let k = &c.intrinsics;
@@ -390,7 +515,7 @@ pub fn write_ros(c: &Camera, camera_name: &str) -> String {
     let name = if plain {
         camera_name.to_string()
     } else {
-        format!("{camera_name:?}")
+        yaml_quoted(camera_name)
     };
     format!(
         "image_width: {}\nimage_height: {}\ncamera_name: {}\ncamera_matrix:\n  rows: 3\n  cols: 3\n  data: [{}]\ndistortion_model: plumb_bob\ndistortion_coefficients:\n  rows: 1\n  cols: 5\n  data: [{}]\nrectification_matrix:\n  rows: 3\n  cols: 3\n  data: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]\nprojection_matrix:\n  rows: 3\n  cols: 4\n  data: [{}]\n",

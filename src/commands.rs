@@ -11,7 +11,7 @@ use crate::config::SystemConfig;
 
 /// `acv resect CASE`: the result object of the case (see [`crate::resect`]).
 pub fn resect(case: &Path) -> Result<String, String> {
-    let text = std::fs::read_to_string(case).map_err(|e| format!("cannot read {}: {e}", case.display()))?;
+    let text = crate::limits::read_to_string(case).map_err(|e| format!("cannot read {}: {e}", case.display()))?;
     let c = crate::resect::parse_case(&text).map_err(|e| e.to_string())?;
     let r = crate::resect::solve(&c).map_err(|e| e.to_string())?;
     Ok(crate::report::resection_json(&r).to_string())
@@ -58,7 +58,7 @@ fn compare_inner(
     config: Option<&Path>,
     json: bool,
 ) -> Result<String, String> {
-    let read = |p: &Path| std::fs::read_to_string(p).map_err(|e| format!("Io: {}: {e}", p.display()));
+    let read = |p: &Path| crate::limits::read_to_string(p).map_err(|e| format!("Io: {}: {e}", p.display()));
     let text = read(acv)?;
     let acv_rows = if acv.extension().is_some_and(|e| e == "json") {
         cmp::relatives_from_poses(&cmp::read_poses_json(&text).map_err(|e| e.to_string())?)

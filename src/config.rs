@@ -151,6 +151,10 @@ pub enum ConfigError {
     /// The camera file could not be imported.
     #[error("CameraFile: {0}")]
     CameraFile(#[from] CameraFileError),
+    /// A finite value outside what the instrument can use (the message names the key and the
+    /// allowed range; see [`crate::validate`]).
+    #[error("Range: {0}")]
+    Range(String),
 }
 
 /// The `[camera]` section as written: the converter between `system.toml`'s camera keys (all
@@ -449,6 +453,9 @@ impl From<CameraValueError> for ConfigError {
             CameraValueError::NonFinite { key } => ConfigError::NonFinite { key },
             CameraValueError::NotPositive { key, value } => ConfigError::NotPositive { key, value },
             CameraValueError::Distortion(m) => ConfigError::Distortion(m),
+            CameraValueError::Range { key, value, range } => {
+                ConfigError::Range(format!("{key} = {value}; must be {range}"))
+            }
         }
     }
 }
@@ -541,7 +548,7 @@ pub fn read_points_file(path: &Path, board: Board) -> Result<Vec<[f64; 3]>, Conf
         path: path.to_path_buf(),
         message,
     };
-    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+    let text = crate::limits::read_to_string(path).map_err(|e| err(e.to_string()))?;
     let mut rdr = csv::ReaderBuilder::new()
         .comment(Some(b'#'))
         .trim(csv::Trim::All)
@@ -749,6 +756,7 @@ impl SystemFile {
             ac.boresight = exp_so3(&Vec3::from(r));
         }
         ac.validate().map_err(ConfigError::Autocollimator)?;
+        crate::validate::autocollimator_geometry(&ac, "autocollimator.").map_err(ConfigError::Range)?;
         let sigma_tilt_rad = positive("autocollimator.sigma_arcsec", a.sigma_arcsec)? / ARCSEC_PER_RAD;
 
         let art = &self.artefact;
@@ -779,6 +787,12 @@ impl SystemFile {
             }
             (None, Some(f)) => read_points_file(&base.join(f), board)?,
         };
+        let source = if art.square_mm.is_some() {
+            "artefact.square_mm"
+        } else {
+            "artefact.points_file"
+        };
+        crate::validate::board_points(&points_mm, board.cols, source).map_err(ConfigError::Range)?;
         let mirror_normal_artefact = unit_normal(art.mirror_normal)?;
         let nests = nests(&art.nests)?;
 
@@ -792,9 +806,8 @@ impl SystemFile {
             }
         };
         let spot = self.spot.as_ref().map(SpotSection::spot_config).unwrap_or_default();
-        spot.validate().map_err(|_| {
-            ConfigError::Spot("a finder setting is out of its documented range (see acv_core::spot::SpotConfig)".into())
-        })?;
+        crate::validate::spot_settings(&spot, "spot.")
+            .map_err(|m| ConfigError::Spot(format!("a finder setting is out of its documented range: {m}")))?;
         Ok(SystemConfig {
             camera,
             autocollimator: ac,
@@ -889,7 +902,7 @@ impl SystemFile {
 impl SystemConfig {
     /// Read, parse and validate a `system.toml`.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+        let text = crate::limits::read_to_string(path).map_err(|e| ConfigError::Io {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;

@@ -10,14 +10,17 @@
 //! only parses the arguments and prints. [`report`] holds what the reports share: the six-DOF
 //! key table, the standard-uncertainty and correlation JSON and the expanded uncertainty.
 
+pub mod atomic;
 pub mod camera_files;
 pub mod commands;
 pub mod compare;
 pub mod config;
 pub mod detect;
+pub mod limits;
 pub mod measure;
 pub mod render;
 pub mod report;
 pub mod resect;
 pub mod simulate;
 pub mod spot;
+pub mod validate;

@@ -200,7 +200,8 @@ fn lexical_join(base: &Path, rel: &str) -> PathBuf {
 /// are given relative to the index file.
 pub fn demo_inputs() -> Result<Inputs, MeasureError> {
     let index = demo_index()?;
-    let text = std::fs::read_to_string(&index).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
+    let text =
+        crate::limits::read_to_string(&index).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
     let v: Value = serde_json::from_str(&text).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
     let base = index.parent().unwrap_or(Path::new("."));
     let path = |key: &str| {
@@ -220,7 +221,7 @@ pub fn demo_inputs() -> Result<Inputs, MeasureError> {
 /// Read a truth file (`R`, `t_mm`, `theta_arcsec`, `psi_arcsec`; acv-sim's truth keys).
 pub fn read_truth(path: &Path) -> Result<Truth, MeasureError> {
     let bad = |m: String| MeasureError::Demo(format!("{}: {m}", path.display()));
-    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+    let text = crate::limits::read_to_string(path).map_err(|e| bad(e.to_string()))?;
     let v: Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
     let f = |x: &Value| x.as_f64().filter(|x| x.is_finite());
     let r = v

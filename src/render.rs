@@ -60,6 +60,10 @@ pub enum RenderCommandError {
     /// The frame could not be encoded.
     #[error("Format: {0}")]
     Frame(FrameError),
+    /// The scene would cost more work or memory than the limits allow (checked before
+    /// rendering; see [`crate::limits::render_plan`]).
+    #[error("{0}")]
+    Limit(#[from] crate::limits::PlanError),
 }
 
 fn sim(e: SimError) -> RenderCommandError {
@@ -126,22 +130,23 @@ pub fn run(scene: &Path, out: &Path, truth: Option<&Path>) -> Result<Value, Rend
     if !matches!(ext.as_deref(), Some("pgm" | "png")) {
         return Err(RenderCommandError::OutputFormat(out.display().to_string()));
     }
-    let text = std::fs::read_to_string(scene).map_err(|source| RenderCommandError::Io {
+    let text = crate::limits::read_to_string(scene).map_err(|source| RenderCommandError::Io {
         path: scene.display().to_string(),
         source,
     })?;
     let s = parse_scene(&text)?;
+    crate::limits::render_plan(&s)?;
     let (frame, truth_json) = render(&s).map_err(sim)?;
-    acv_frames::save_frame(out, &frame).map_err(|e| match e {
-        FrameError::Write { path, source } => RenderCommandError::Write { path, source },
-        other => RenderCommandError::Frame(other),
-    })?;
+    let bytes = acv_frames::encode_frame_for(out, &frame).map_err(RenderCommandError::Frame)?;
+    // Both files or neither: a truth that cannot be written must not leave the frame behind.
+    let mut files: Vec<(&Path, &[u8])> = vec![(out, &bytes)];
     if let Some(t) = truth {
-        std::fs::write(t, truth_json).map_err(|source| RenderCommandError::Write {
-            path: t.display().to_string(),
-            source,
-        })?;
+        files.push((t, truth_json.as_bytes()));
     }
+    crate::atomic::write_all(&files).map_err(|(path, source)| RenderCommandError::Write {
+        path: path.display().to_string(),
+        source,
+    })?;
     let max = frame.max_value();
     Ok(json!({
         "kind": match s { SceneFile::Board(_) => "board", SceneFile::Spot(_) => "spot" },

@@ -85,7 +85,7 @@ fn is_system_toml(text: &str) -> bool {
 /// The study of a config file in either form (see the module docs).
 pub fn load(path: &Path) -> Result<SimConfig, McError> {
     let text =
-        std::fs::read_to_string(path).map_err(|e| McError::Io(format!("cannot read {}: {e}", path.display())))?;
+        crate::limits::read_to_string(path).map_err(|e| McError::Io(format!("cannot read {}: {e}", path.display())))?;
     if !is_system_toml(&text) {
         return SimConfig::from_toml(&text);
     }
@@ -124,6 +124,7 @@ pub fn run(a: &Args) -> Result<String, McError> {
             .and_then(|t| t.values.clone())
             .unwrap_or_else(|| p.default_values());
         let trials = a.trials.or(table.map(|t| t.trials)).unwrap_or(20_000);
+        crate::limits::simulate_plan(&cfg, Some(trials)).map_err(|e| McError::Config(e.to_string()))?;
         let pb = bar(Some((values.len() * trials) as u64));
         let sw = sweep::sweep(&cfg, p, &values, trials, &|n| pb.inc(n))?;
         pb.finish_and_clear();
@@ -132,6 +133,7 @@ pub fn run(a: &Args) -> Result<String, McError> {
         }
         return Ok(if a.json { sw.to_json().to_string() } else { sw.table() });
     }
+    crate::limits::simulate_plan(&cfg, None).map_err(|e| McError::Config(e.to_string()))?;
     let pb = bar(cfg.mc.trials.map(|n| n as u64));
     let rep = report::simulate(&cfg, &|n| pb.inc(n))?;
     pb.finish_and_clear();

@@ -141,7 +141,7 @@ fn settings(config: Option<&Path>, width: usize, height: usize) -> Result<Settin
         });
     };
     if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) {
-        let text = std::fs::read_to_string(path)
+        let text = crate::limits::read_to_string(path)
             .map_err(|e| SpotCommandError::Config(format!("cannot read {}: {e}", path.display())))?;
         let c: SpotFileConfig =
             serde_json::from_str(&text).map_err(|e| SpotCommandError::Config(format!("{}: {e}", path.display())))?;
@@ -169,9 +169,9 @@ pub fn run(image: &Path, config: Option<&Path>) -> Result<Value, SpotCommandErro
     let frame = read_frame(image)?;
     let s = settings(config, frame.width as usize, frame.height as usize)?;
     s.ac.validate().map_err(SpotCommandError::Autocollimator)?;
-    s.cfg
-        .validate()
-        .map_err(|_| SpotCommandError::Config("a finder setting is out of its documented range".into()))?;
+    crate::validate::autocollimator_geometry(&s.ac, "").map_err(|m| SpotCommandError::Config(format!("Range: {m}")))?;
+    crate::validate::spot_settings(&s.cfg, "")
+        .map_err(|m| SpotCommandError::Config(format!("a finder setting is out of its documented range: {m}")))?;
     let spot = frame
         .with_view(|v| find(v, &s.cfg), |v| find(v, &s.cfg))
         .map_err(|source| FrameError::Image {

@@ -281,7 +281,8 @@ fn every_invalid_value_is_a_typed_error() {
 fn points_file_in_both_key_forms_and_its_errors() {
     let board = Board::new(3, 2);
     let pts: Vec<[f64; 3]> = (0..6)
-        .map(|k| [k as f64 * 10.1, -(k as f64) * 0.3, 0.001 * k as f64])
+        // A calibrated 3 x 2 board (not collinear: a collinear set is refused on load).
+        .map(|k| [(k % 3) as f64 * 10.1, -((k / 3) as f64) * 10.3, 0.001 * k as f64])
         .collect();
     let p = tmp("points-ij.csv");
     std::fs::write(&p, format!("# calibrated by CMM\n{}", points_csv(board, &pts))).unwrap();

@@ -26,6 +26,16 @@ pub enum FrameError {
         /// The operating system's error.
         source: std::io::Error,
     },
+    /// The file is larger than the input limit ([`crate::size::input_limit_bytes`]): refused
+    /// after reading at most `limit + 1` bytes.
+    TooLarge {
+        /// The file.
+        path: String,
+        /// Its size, bytes, when it is a regular file (`None`: a stream).
+        size: Option<u64>,
+        /// The limit, bytes.
+        limit: u64,
+    },
     /// None of the formats read: binary PGM (`P5`), PNG, JPEG, TIFF.
     UnknownFormat {
         /// The file.
@@ -64,6 +74,12 @@ impl fmt::Display for FrameError {
             FrameError::Format(m) => write!(f, "format error: {m}"),
             FrameError::Read { path, source } => write!(f, "Io: cannot read {path}: {source}"),
             FrameError::Write { path, source } => write!(f, "Io: cannot write {path}: {source}"),
+            FrameError::TooLarge { path, size, limit } => write!(
+                f,
+                "TooLarge: {path} is {} bytes, over the input limit of {limit} bytes (set {} to change it)",
+                size.map_or_else(|| format!("more than {limit}"), |s| s.to_string()),
+                crate::size::MAX_INPUT_BYTES_ENV
+            ),
             FrameError::UnknownFormat { path } => {
                 write!(f, "UnknownFormat: {path} is not a binary PGM (P5), PNG, JPEG or TIFF")
             }

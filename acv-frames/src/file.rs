@@ -15,15 +15,52 @@ fn name(path: &Path) -> String {
     path.display().to_string()
 }
 
+/// Read a frame file whole, at most [`crate::size::input_limit_bytes`] bytes (default
+/// [`crate::size::DEFAULT_MAX_FILE_BYTES`]): `/dev/zero` or a pipe is refused once past it.
 fn read(path: &Path) -> Result<Vec<u8>, FrameError> {
-    std::fs::read(path).map_err(|source| FrameError::Read {
-        path: name(path),
-        source,
+    let limit = crate::size::input_limit_bytes(crate::size::DEFAULT_MAX_FILE_BYTES);
+    crate::size::read_bounded(path, limit).map_err(|e| match e {
+        crate::size::ReadError::Io(source) => FrameError::Read {
+            path: name(path),
+            source,
+        },
+        crate::size::ReadError::TooLarge { size, limit } => FrameError::TooLarge {
+            path: name(path),
+            size,
+            limit,
+        },
     })
 }
 
+/// The temporary sibling of `path` that [`write_atomic`] writes first (same folder, so the
+/// rename cannot cross file systems; the process id keeps two writers apart).
+pub fn temp_path(path: &Path) -> std::path::PathBuf {
+    let mut name = std::ffi::OsString::from(".");
+    name.push(path.file_name().unwrap_or_default());
+    name.push(format!(".{}.tmp", std::process::id()));
+    path.with_file_name(name)
+}
+
+/// Write `bytes` to `path` atomically: into [`temp_path`] first, then renamed over `path`, so
+/// a reader (or a failure half-way: a full disk, a missing folder) never sees a half-written
+/// file. On failure the temporary file is removed and `path` is untouched.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    let tmp = temp_path(path);
+    let result = std::fs::File::create(&tmp)
+        .and_then(|mut f| {
+            f.write_all(bytes)?;
+            f.sync_all()
+        })
+        .and_then(|()| std::fs::rename(&tmp, path));
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
 fn write(path: &Path, bytes: &[u8]) -> Result<(), FrameError> {
-    std::fs::write(path, bytes).map_err(|source| FrameError::Write {
+    write_atomic(path, bytes).map_err(|source| FrameError::Write {
         path: name(path),
         source,
     })
@@ -95,12 +132,22 @@ pub fn read_png(path: impl AsRef<Path>) -> Result<Frame, FrameError> {
     decode_png(&read(path.as_ref())?)
 }
 
-/// Write a frame as PGM (`.pgm`) or PNG (`.png`), chosen by the file extension.
+/// Write a frame as PGM (`.pgm`) or PNG (`.png`), chosen by the file extension (atomically,
+/// see [`write_atomic`]).
 pub fn save_frame(path: impl AsRef<Path>, frame: &Frame) -> Result<(), FrameError> {
     let p = path.as_ref();
-    match p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()) {
-        Some(e) if e == "pgm" => write_pgm(p, frame),
-        Some(e) if e == "png" => write_png(p, frame),
+    write(p, &encode_frame_for(p, frame)?)
+}
+
+/// The bytes [`save_frame`] would write to `path`: PGM for `.pgm`, PNG for `.png`.
+pub fn encode_frame_for(path: &Path, frame: &Frame) -> Result<Vec<u8>, FrameError> {
+    match path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(|e| e.to_ascii_lowercase())
+    {
+        Some(e) if e == "pgm" => encode_pgm(frame),
+        Some(e) if e == "png" => encode_png(frame),
         _ => Err(FrameError::Format("file extension must be .pgm or .png")),
     }
 }

@@ -26,7 +26,10 @@ pub mod size;
 pub mod tiff;
 
 pub use error::FrameError;
-pub use file::{decode_frame, read_frame, read_pgm, read_png, save_frame, write_pgm, write_png};
+pub use file::{
+    decode_frame, encode_frame_for, read_frame, read_pgm, read_png, save_frame, temp_path, write_atomic, write_pgm,
+    write_png,
+};
 pub use frame::Frame;
 pub use jpeg::decode_jpeg;
 pub use pgm::{decode_pgm, encode_pgm};

@@ -69,9 +69,11 @@ pub fn decode_pgm(bytes: &[u8]) -> Result<Frame, FrameError> {
         _ => return Err(bad("PGM header must end in one whitespace byte")),
     }
     let [w, h, maxval] = fields;
-    if w == 0 || h == 0 || w > 65_536 || h > 65_536 {
+    if w > u64::from(u32::MAX) || h > u64::from(u32::MAX) {
         return Err(bad("PGM size out of range"));
     }
+    // The core's limits from the header, before the data is looked at or allocated.
+    crate::size::check(w as u32, h as u32)?;
     if maxval == 0 || maxval > 65_535 {
         return Err(bad("PGM maxval out of range"));
     }

@@ -1,7 +1,7 @@
 //! Greyscale PNG, 8 or 16 bit; the `sBIT` chunk records the significant bits of a 10- or 12-bit
 //! frame stored in 16.
 
-use crate::{Frame, FrameError};
+use crate::{Frame, FrameError, size};
 
 /// Encode a frame as greyscale PNG: 8-bit for `bits <= 8` (samples scaled up to the 8-bit range
 /// when fewer bits), 16-bit otherwise with samples left-shifted to the full range and an `sBIT`
@@ -39,6 +39,13 @@ pub fn encode_png(frame: &Frame) -> Result<Vec<u8>, FrameError> {
     Ok(out)
 }
 
+/// The most bytes `compressed` bytes of zlib data can inflate to (deflate's 1032:1 bound), plus
+/// one filter byte per row of the largest frame the core takes: what a PNG of that file size
+/// can honestly declare.
+pub fn max_inflated_bytes(compressed: usize) -> u64 {
+    (compressed as u64).saturating_mul(1032) + acv_core::image::MAX_DIMENSION as u64
+}
+
 /// Decode a greyscale PNG (8 or 16 bit; an `sBIT` chunk reduces the samples to that many bits).
 pub fn decode_png(bytes: &[u8]) -> Result<Frame, FrameError> {
     let bad = |_| FrameError::Format("PNG decoding failed");
@@ -60,12 +67,18 @@ pub fn decode_png(bytes: &[u8]) -> Result<Frame, FrameError> {
     };
     let (w, h) = (info.width, info.height);
     // Refuse absurd headers before allocating (the buffer size comes from the header alone):
-    // the same side limit as the PGM reader and at most 2^28 pixels (fuzz finding: a 41-byte
-    // file asked for 30 GB).
-    if w == 0 || h == 0 || w > 65_536 || h > 65_536 || (w as u64) * (h as u64) > 1 << 28 {
-        return Err(FrameError::Format("PNG dimensions out of range"));
+    // the core's side limit and at most 2^28 pixels (fuzz finding: a 41-byte file asked for
+    // 30 GB; a 65536 x 4096 header used to be decoded in full before its width was refused).
+    size::check(w, h)?;
+    let need = rd.output_buffer_size().ok_or(FrameError::Format("PNG too large"))?;
+    // Deflate expands at most 1032:1, so a header declaring more pixel bytes than the file's
+    // compressed data can hold is a lie: refuse it before allocating the buffer it asks for.
+    if need as u64 > max_inflated_bytes(bytes.len()) {
+        return Err(FrameError::Format(
+            "PNG declares more pixel data than its compressed size can hold",
+        ));
     }
-    let mut buf = vec![0u8; rd.output_buffer_size().ok_or(FrameError::Format("PNG too large"))?];
+    let mut buf = vec![0u8; need];
     let fi = rd.next_frame(&mut buf).map_err(bad)?;
     let buf = &buf[..fi.buffer_size()];
     let shift = container - bits;

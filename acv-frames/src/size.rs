@@ -22,3 +22,59 @@ pub fn check(width: u32, height: u32) -> Result<(), FrameError> {
     }
     Ok(())
 }
+
+/// Default largest frame file, bytes (1 GiB): the largest frame the core takes, 2^28 16-bit
+/// samples as an uncompressed PGM, is 512 MiB plus its header.
+pub const DEFAULT_MAX_FILE_BYTES: u64 = 1 << 30;
+
+/// The environment variable that sets the largest input file of every `acv` command, bytes
+/// (frames and text files alike); unset, frames may be [`DEFAULT_MAX_FILE_BYTES`].
+pub const MAX_INPUT_BYTES_ENV: &str = "ACV_MAX_INPUT_BYTES";
+
+/// The limit from [`MAX_INPUT_BYTES_ENV`] if it is set to a positive integer, else `default`.
+/// A value that does not parse is ignored rather than turned into "no limit".
+pub fn input_limit_bytes(default: u64) -> u64 {
+    std::env::var(MAX_INPUT_BYTES_ENV)
+        .ok()
+        .and_then(|v| v.trim().parse::<u64>().ok())
+        .filter(|&v| v > 0)
+        .unwrap_or(default)
+}
+
+/// Why a bounded read failed: the operating system's error, or the file is over the limit.
+#[derive(Debug)]
+pub enum ReadError {
+    /// The OS refused (missing file, permission, ...).
+    Io(std::io::Error),
+    /// More than `limit` bytes: `size` is the file's length when it is a regular file, `None`
+    /// for a stream (a pipe, `/dev/zero`), of which only `limit + 1` bytes were read.
+    TooLarge {
+        /// The file's size, bytes, when known.
+        size: Option<u64>,
+        /// The limit, bytes.
+        limit: u64,
+    },
+}
+
+/// Read at most `limit` bytes of a file: the whole file, or [`ReadError::TooLarge`] after
+/// reading `limit + 1` bytes. Works on pipes and devices (`/dev/zero`), whose size the metadata
+/// does not tell; never allocates more than the limit allows.
+pub fn read_bounded(path: &std::path::Path, limit: u64) -> Result<Vec<u8>, ReadError> {
+    use std::io::Read;
+    let f = std::fs::File::open(path).map_err(ReadError::Io)?;
+    let meta_len = f.metadata().ok().filter(|m| m.is_file()).map(|m| m.len());
+    if let Some(n) = meta_len
+        && n > limit
+    {
+        return Err(ReadError::TooLarge { size: Some(n), limit });
+    }
+    let cap = meta_len.unwrap_or(0).min(limit).min(1 << 26) as usize;
+    let mut buf = Vec::with_capacity(cap);
+    f.take(limit.saturating_add(1))
+        .read_to_end(&mut buf)
+        .map_err(ReadError::Io)?;
+    if buf.len() as u64 > limit {
+        return Err(ReadError::TooLarge { size: meta_len, limit });
+    }
+    Ok(buf)
+}

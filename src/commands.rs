@@ -13,7 +13,21 @@ use crate::config::SystemConfig;
 pub fn resect(case: &Path) -> Result<String, String> {
     let text = crate::limits::read_to_string(case).map_err(|e| format!("cannot read {}: {e}", case.display()))?;
     let c = crate::resect::parse_case(&text).map_err(|e| e.to_string())?;
-    let r = crate::resect::solve(&c).map_err(|e| e.to_string())?;
+    crate::validate::resect_case(&c).map_err(|m| format!("invalid case file: {m}"))?;
+    // A failure says which input caused it when the inputs tell (see validate).
+    let r = crate::resect::solve(&c).map_err(|e| {
+        use acv_core::resection::ResectError as E;
+        let fit_failed = matches!(
+            e,
+            crate::resect::ResectCliError::Resect(
+                E::NotConverged { .. } | E::BadFit { .. } | E::DegenerateImage | E::PointBehindCamera
+            )
+        );
+        match crate::validate::resect_failure_cause(&c).filter(|_| fit_failed) {
+            Some(cause) => format!("{e}: {cause}"),
+            None => e.to_string(),
+        }
+    })?;
     Ok(crate::report::resection_json(&r).to_string())
 }
 

@@ -181,11 +181,13 @@ pub const RELATIVE_HEADER: [&str; 13] = [
 ];
 
 fn unique_positions(rows: &[RelativeRow], what: &str) -> Result<(), CompareError> {
-    for (k, r) in rows.iter().enumerate() {
+    // A set, not a scan of the rows before: linear in the positions (100 000 rows took 193 s).
+    let mut seen = std::collections::HashSet::with_capacity(rows.len());
+    for r in rows.iter() {
         if r.position.is_empty() {
             return Err(CompareError::Format(format!("{what}: empty position label")));
         }
-        if rows[..k].iter().any(|o| o.position == r.position) {
+        if !seen.insert(r.position.as_str()) {
             return Err(CompareError::Format(format!("{what}: position {:?} twice", r.position)));
         }
     }
@@ -220,7 +222,7 @@ pub fn write_relative_csv(rows: &[RelativeRow]) -> String {
     let mut s = RELATIVE_HEADER.join(",") + "\n";
     for r in rows {
         let vals: Vec<String> = r.value.iter().chain(&r.u_k2).map(|v| format!("{v:?}")).collect();
-        s += &format!("{},{}\n", r.position, vals.join(","));
+        s += &format!("{},{}\n", crate::csv_out::field(&r.position), vals.join(","));
     }
     s
 }
@@ -315,6 +317,7 @@ pub fn read_poses_json(text: &str) -> Result<Vec<PoseEntry>, CompareError> {
         .as_array()
         .ok_or_else(|| CompareError::Format("poses: expected an array of positions".into()))?;
     let mut out: Vec<PoseEntry> = Vec::new();
+    let mut seen = std::collections::HashSet::new();
     for (k, e) in arr.iter().enumerate() {
         let what = format!("poses[{k}]");
         let obj = e
@@ -326,7 +329,7 @@ pub fn read_poses_json(text: &str) -> Result<Vec<PoseEntry>, CompareError> {
             .filter(|s| !s.is_empty())
             .ok_or_else(|| CompareError::Format(format!("{what}: \"position\" (a non-empty string) missing")))?
             .to_string();
-        if out.iter().any(|o| o.position == position) {
+        if !seen.insert(position.clone()) {
             return Err(CompareError::Format(format!("{what}: position {position:?} twice")));
         }
         let r = json_matrix::<3, 3>(obj.get("R").unwrap_or(&Value::Null), &format!("{what}.R"))?;
@@ -355,6 +358,7 @@ pub fn read_poses_json(text: &str) -> Result<Vec<PoseEntry>, CompareError> {
                 "{what}: covariance not symmetric or negative variance"
             )));
         }
+        crate::validate::covariance6(&cov_a, &format!("{what}.cov_a")).map_err(CompareError::Format)?;
         out.push(PoseEntry {
             position,
             pose: Pose { r, t_mm: Vec3::from(t) },
@@ -373,6 +377,11 @@ fn cov_from_std_corr(s: &Value, c: &Value, what: &str) -> Result<Cov6, CompareEr
     let mut sd = [0.0; 6];
     for (k, key) in STD_KEYS.iter().enumerate() {
         let v = json_f64(s.get(key).unwrap_or(&Value::Null), &format!("{what}.std_a.{key}"))?;
+        if v < 0.0 {
+            return Err(CompareError::Format(format!(
+                "{what}.std_a.{key} = {v}; a standard uncertainty must be >= 0"
+            )));
+        }
         sd[k] = if k < 3 { v / UM_PER_MM } else { v / ARCSEC_PER_RAD };
     }
     let rows = c
@@ -389,7 +398,8 @@ fn cov_from_std_corr(s: &Value, c: &Value, what: &str) -> Result<Cov6, CompareEr
             let rho = if x.is_null() {
                 0.0
             } else {
-                json_f64(x, &format!("{what}.correlation_a[{i}][{j}]"))?
+                let key = format!("{what}.correlation_a[{i}][{j}]");
+                crate::validate::correlation(json_f64(x, &key)?, &key).map_err(CompareError::Format)?
             };
             cov[(i, j)] = rho * sd[i] * sd[j];
         }
@@ -477,7 +487,12 @@ pub fn write_nests_csv(readings: &[NestReading]) -> String {
     for r in readings {
         s += &format!(
             "{},{},{:?},{:?},{:?},{:?}\n",
-            r.position, r.nest, r.xyz_mm[0], r.xyz_mm[1], r.xyz_mm[2], r.u_um
+            crate::csv_out::field(&r.position),
+            crate::csv_out::field(&r.nest),
+            r.xyz_mm[0],
+            r.xyz_mm[1],
+            r.xyz_mm[2],
+            r.u_um
         );
     }
     s
@@ -486,17 +501,22 @@ pub fn write_nests_csv(readings: &[NestReading]) -> String {
 /// Each position's artefact pose in the tracker frame from the nests (positions in order of
 /// first appearance).
 pub fn fit_positions(nests: &[Nest], readings: &[NestReading]) -> Result<Vec<(String, RigidFit)>, CompareError> {
+    // Readings grouped by position in one pass (linear in the readings), positions in order.
     let mut positions: Vec<String> = Vec::new();
+    let mut by_position: std::collections::HashMap<&str, Vec<&NestReading>> = std::collections::HashMap::new();
     for r in readings {
-        if !positions.contains(&r.position) {
+        let group = by_position.entry(r.position.as_str()).or_default();
+        if group.is_empty() {
             positions.push(r.position.clone());
         }
+        group.push(r);
     }
+    let by_name: std::collections::HashMap<&str, &Nest> = nests.iter().map(|n| (n.name.as_str(), n)).collect();
     let mut out = Vec::new();
     for p in positions {
         let (mut x, mut y, mut s) = (Vec::new(), Vec::new(), Vec::new());
-        for r in readings.iter().filter(|r| r.position == p) {
-            let n = nests.iter().find(|n| n.name == r.nest).ok_or_else(|| {
+        for r in by_position[p.as_str()].iter().copied() {
+            let n = by_name.get(r.nest.as_str()).ok_or_else(|| {
                 CompareError::Nests(format!("position {p:?}: nest {:?} is not in the config", r.nest))
             })?;
             x.push(n.xyz_mm);
@@ -559,6 +579,16 @@ pub fn compare(acv: &[RelativeRow], reference: &[RelativeRow]) -> Result<Vec<Com
             names(reference)
         )));
     }
+    for (side, rows) in [("ACVISION", acv), ("reference", reference)] {
+        for r in rows {
+            if let Some(k) = (0..6).find(|&k| !r.value[k].is_finite() || !r.u_k2[k].is_finite()) {
+                return Err(CompareError::Format(format!(
+                    "{side} position {:?}: {} = {}, U = {}: not finite (an invalid covariance); refused rather than printed",
+                    r.position, DOFS[k].0, r.value[k], r.u_k2[k]
+                )));
+            }
+        }
+    }
     Ok(acv
         .iter()
         .zip(reference)
@@ -607,7 +637,7 @@ pub fn comparison_header() -> Vec<String> {
 pub fn comparison_csv(rows: &[ComparisonRow]) -> String {
     let mut s = comparison_header().join(",") + "\n";
     for r in rows {
-        let mut f = vec![r.position.clone()];
+        let mut f = vec![crate::csv_out::field(&r.position).into_owned()];
         for g in [&r.acv, &r.reference, &r.diff, &r.u_acv, &r.u_ref] {
             f.extend(g.iter().map(|v| format!("{v:?}")));
         }

@@ -15,6 +15,7 @@ pub mod camera_files;
 pub mod commands;
 pub mod compare;
 pub mod config;
+pub mod csv_out;
 pub mod detect;
 pub mod limits;
 pub mod measure;

@@ -216,6 +216,10 @@ pub fn render_plan(scene: &crate::render::SceneFile) -> Result<(u64, u64), PlanE
         SceneFile::Spot(s) => &s.camera,
     };
     let (w, h) = (u64::from(cam.width), u64::from(cam.height));
+    if w == 0 || h == 0 {
+        // An empty camera is the scene validator's to refuse (InvalidScene), not a cost.
+        return Ok((0, 0));
+    }
     check_image_size("camera.width x height", w, h)?;
     let (evals, what) = match scene {
         SceneFile::Board(s) => match s.blur {

@@ -502,7 +502,7 @@ pub fn result_csv(o: &Outcome, position: Option<&str>) -> String {
     let nums: Vec<String> = f.iter().map(|x| format!("{x:?}")).collect();
     format!(
         "{CSV_HEADER}\n{},{},{},{},{:?}",
-        position.unwrap_or(""),
+        crate::csv_out::field(position.unwrap_or("")),
         m.mode().name(),
         nums.join(","),
         m.board.count,
@@ -549,13 +549,18 @@ pub fn result_text(o: &Outcome, what: &str, truth: Option<&Truth>) -> String {
         "  euler  rx {:.6} deg   ry {:.6} deg   rz {:.6} deg\n\n",
         e[0], e[1], e[2]
     );
+    // 6-DOF fits the image alone: the tilt sigma is not used there, so it is not printed as if.
+    let used = if m.mode() == acv_core::resection::Mode::SixDof {
+        "not used by the 6-DOF fit".to_string()
+    } else {
+        format!("used in the fit {:.3} arcsec per tilt", m.tilts.sigma_used_rad * arc)
+    };
     s += &format!(
-        "tilts    theta {:+.3} arcsec   psi {:+.3} arcsec   (spot statistics {:.3} / {:.3} arcsec; used in the fit {:.3} arcsec per tilt)\n\n",
+        "tilts    theta {:+.3} arcsec   psi {:+.3} arcsec   (spot statistics {:.3} / {:.3} arcsec; {used})\n\n",
         m.tilts.theta_rad * arc,
         m.tilts.psi_rad * arc,
         m.tilts.sigma_theta_rad * arc,
         m.tilts.sigma_psi_rad * arc,
-        m.tilts.sigma_used_rad * arc
     );
     s += "U (k = 2)                    tx um      ty um      tz um  rx arcsec  ry arcsec  rz arcsec\n";
     s += &row("frame A (artefact)", &ua, [2, 2]);

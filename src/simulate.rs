@@ -112,6 +112,9 @@ pub fn run(a: &Args) -> Result<String, McError> {
         },
     );
     cfg.validate()?;
+    if let Some(dir) = &a.plots {
+        check_plot_dir(dir)?;
+    }
     if let Some(s) = a.sweep {
         let p = match s {
             SweepArg::Distance => SweepParameter::Distance,
@@ -129,7 +132,7 @@ pub fn run(a: &Args) -> Result<String, McError> {
         let sw = sweep::sweep(&cfg, p, &values, trials, &|n| pb.inc(n))?;
         pb.finish_and_clear();
         if let Some(dir) = &a.plots {
-            plots::plot_sweep(&sw, dir)?;
+            figures(dir, |tmp| plots::plot_sweep(&sw, tmp));
         }
         return Ok(if a.json { sw.to_json().to_string() } else { sw.table() });
     }
@@ -138,7 +141,71 @@ pub fn run(a: &Args) -> Result<String, McError> {
     let rep = report::simulate(&cfg, &|n| pb.inc(n))?;
     pb.finish_and_clear();
     if let Some(dir) = &a.plots {
-        plots::plot_report(&rep, dir)?;
+        figures(dir, |tmp| plots::plot_report(&rep, tmp));
     }
-    Ok(if a.json { rep.to_json().to_string() } else { rep.table() })
+    let notes = notes(&cfg, rep.mc.converged);
+    Ok(if a.json {
+        let mut v = rep.to_json();
+        v["notes"] = serde_json::json!(notes);
+        v.to_string()
+    } else {
+        let mut t = rep.table();
+        for n in &notes {
+            t += &format!("\n{n}");
+        }
+        t
+    })
+}
+
+/// Trials below which U is printed with a warning: JCGM 101 §7.2 asks for `M >= 10^4` at
+/// 95 % coverage (the relative standard uncertainty of U from M trials is about
+/// `1/sqrt(2(M - 1))`: 0.7 % at 10^4, 32 % at 6).
+pub const FEW_TRIALS: usize = 10_000;
+
+/// What the reader must know about how far the result can be trusted: a fixed-trial run cannot
+/// take the JCGM 101 §8 validation (that needs the adaptive run's stabilised numerical
+/// tolerance), and U from few trials is itself uncertain.
+pub fn notes(cfg: &SimConfig, converged: usize) -> Vec<String> {
+    let mut v = Vec::new();
+    if let Some(n) = cfg.mc.trials {
+        v.push(format!(
+            "note: a fixed run of {n} trials; the JCGM 101 §8 validation of the GUM values (the * marks) needs the adaptive run (omit --trials and mc.trials)"
+        ));
+    }
+    if converged < FEW_TRIALS {
+        v.push(format!(
+            "warning: U from only {converged} converged trials (JCGM 101 §7.2 asks for at least {FEW_TRIALS}): U itself is uncertain by about {:.0} %",
+            100.0 / (2.0 * (converged.max(2) as f64 - 1.0)).sqrt()
+        ));
+    }
+    v
+}
+
+/// Check before the study that `dir` takes files (created if missing), so that a folder that
+/// cannot be written fails in a second, not after the study.
+fn check_plot_dir(dir: &Path) -> Result<(), McError> {
+    let io = |e: std::io::Error| McError::Io(format!("cannot write figures into {}: {e}", dir.display()));
+    std::fs::create_dir_all(dir).map_err(io)?;
+    let probe = acv_frames::temp_path(&dir.join("probe"));
+    std::fs::write(&probe, b"").map_err(io)?;
+    std::fs::remove_file(&probe).map_err(io)
+}
+
+/// Draw the figures into a temporary folder inside `dir`, then move them in: all of them or
+/// none. A failure after the study is a warning on stderr; the computed result is still
+/// printed (it is never lost to a failed figure).
+fn figures(dir: &Path, draw: impl FnOnce(&Path) -> Result<Vec<PathBuf>, McError>) {
+    let tmp = acv_frames::temp_path(&dir.join("figures"));
+    let result = draw(&tmp).and_then(|files| {
+        for f in &files {
+            let name = f.file_name().unwrap_or_default();
+            std::fs::rename(f, dir.join(name))
+                .map_err(|e| McError::Io(format!("cannot move {} into {}: {e}", f.display(), dir.display())))?;
+        }
+        Ok(())
+    });
+    let _ = std::fs::remove_dir_all(&tmp);
+    if let Err(e) = result {
+        eprintln!("acv: warning: simulate: {e}; no figure was written, the result is complete");
+    }
 }

@@ -143,3 +143,138 @@ pub fn board_points(points_mm: &[[f64; 3]], cols: usize, what: &str) -> Result<(
     }
     Ok(())
 }
+
+/// A 6 × 6 covariance (`tx, ty, tz` mm², `rx, ry, rz` rad²) a comparison can use: finite,
+/// symmetric, non-negative variances and positive semi-definite (no direction with a negative
+/// variance, which would make an expanded uncertainty NaN or silently 0). `what` names the
+/// entry (`poses[2].cov_a`).
+pub fn covariance6(cov: &acv_core::uncertainty::Cov6, what: &str) -> Result<(), String> {
+    if cov.iter().any(|v| !v.is_finite()) {
+        return Err(format!("{what}: not finite"));
+    }
+    let scale = cov.amax();
+    if (cov - cov.transpose()).amax() > 1e-9 * scale {
+        return Err(format!("{what}: not symmetric"));
+    }
+    if let Some(i) = (0..6).find(|&i| cov[(i, i)] < 0.0) {
+        return Err(format!("{what}: variance [{i}][{i}] = {:e} < 0", cov[(i, i)]));
+    }
+    // Scale each DOF to unit variance first, so mm² and rad² are compared fairly.
+    let d: Vec<f64> = (0..6)
+        .map(|i| {
+            if cov[(i, i)] > 0.0 {
+                1.0 / cov[(i, i)].sqrt()
+            } else {
+                1.0
+            }
+        })
+        .collect();
+    let corr = acv_core::uncertainty::Cov6::from_fn(|i, j| cov[(i, j)] * d[i] * d[j]);
+    let ev = acv_core::nalgebra::SymmetricEigen::new(0.5 * (corr + corr.transpose())).eigenvalues;
+    let min = ev.iter().copied().fold(f64::INFINITY, f64::min);
+    if min < -1e-9 {
+        return Err(format!(
+            "{what}: not positive semi-definite (its correlation matrix has eigenvalue {min:.3e} < 0)"
+        ));
+    }
+    Ok(())
+}
+
+/// A correlation coefficient `rho` in `[-1, 1]`, `what` naming it.
+pub fn correlation(rho: f64, what: &str) -> Result<f64, String> {
+    if (-1.0..=1.0).contains(&rho) {
+        Ok(rho)
+    } else {
+        Err(format!("{what} = {rho}; a correlation must be in [-1, 1]"))
+    }
+}
+
+/// The inputs of a resection case a fit can use, the first one that is not named with its key:
+/// `sigma_px` (finite, > 0), every point and pixel finite, no two pixels identical (one pixel
+/// cannot see two corners), the pixels not all on one line, the constraint's `sigma_arcsec`
+/// finite and > 0. The core refuses most of these too, but as "did not converge (NonFinite)".
+pub fn resect_case(case: &crate::resect::Case) -> Result<(), String> {
+    let s = case.sigma_px;
+    if !(s.is_finite() && s > 0.0) {
+        return Err(format!("sigma_px = {s}; must be finite and > 0 px"));
+    }
+    if let Some(k) = &case.constraint {
+        let s = k.sigma_arcsec;
+        if !(s.is_finite() && s > 0.0) {
+            return Err(format!("constraint.sigma_arcsec = {s}; must be finite and > 0"));
+        }
+    }
+    if let Some(i) = case.points_mm.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+        return Err(format!("points_mm[{i}] = {:?} is not finite", case.points_mm[i]));
+    }
+    if let Some(i) = case.pixels.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+        return Err(format!("pixels[{i}] = {:?} is not finite", case.pixels[i]));
+    }
+    let mut order: Vec<usize> = (0..case.pixels.len()).collect();
+    let key = |k: usize| case.pixels[k].map(|v| if v == 0.0 { 0u64 } else { v.to_bits() });
+    order.sort_by_key(|&k| key(k));
+    if let Some(w) = order.windows(2).find(|w| key(w[0]) == key(w[1])) {
+        let (a, b) = (w[0].min(w[1]), w[0].max(w[1]));
+        return Err(format!(
+            "pixels[{a}] and pixels[{b}] are the same pixel {:?}: one pixel cannot image two points (a correspondence error)",
+            case.pixels[a]
+        ));
+    }
+    if case.pixels.len() >= 3 {
+        let px: Vec<[f64; 3]> = case.pixels.iter().map(|p| [p[0], p[1], 0.0]).collect();
+        if acv_core::relative::spread_rank(&px) < 2 {
+            return Err("pixels: all on one line (or one point); no pose explains them".into());
+        }
+    }
+    Ok(())
+}
+
+/// Why a resection that failed to converge failed, when the inputs say it: the pixels do not
+/// follow the points' geometry (shuffled or mislabelled correspondences). Decided by the best
+/// affine camera `pixel = A·X + b` (least squares): at any real distance its residual is a few
+/// per cent of the pixels' spread, for shuffled correspondences it is most of it.
+pub fn resect_failure_cause(case: &crate::resect::Case) -> Option<String> {
+    use acv_core::nalgebra::{Matrix3, Vector3};
+    let n = case.points_mm.len().min(case.pixels.len());
+    if n < 4 {
+        return None;
+    }
+    let nf = n as f64;
+    let mut xm = Vector3::zeros();
+    let (mut um, mut vm) = (0.0, 0.0);
+    for k in 0..n {
+        xm += Vector3::from(case.points_mm[k]);
+        um += case.pixels[k][0];
+        vm += case.pixels[k][1];
+    }
+    xm /= nf;
+    um /= nf;
+    vm /= nf;
+    let mut m = Matrix3::zeros();
+    let (mut ru, mut rv) = (Vector3::zeros(), Vector3::zeros());
+    let mut spread = 0.0;
+    for k in 0..n {
+        let x = Vector3::from(case.points_mm[k]) - xm;
+        let (du, dv) = (case.pixels[k][0] - um, case.pixels[k][1] - vm);
+        m += x * x.transpose();
+        ru += x * du;
+        rv += x * dv;
+        spread += du * du + dv * dv;
+    }
+    let svd = m.svd(true, true);
+    let eps = 1e-12 * svd.singular_values.max();
+    let (au, av) = (svd.solve(&ru, eps).ok()?, svd.solve(&rv, eps).ok()?);
+    let mut res = 0.0;
+    for k in 0..n {
+        let x = Vector3::from(case.points_mm[k]) - xm;
+        let (du, dv) = (case.pixels[k][0] - um, case.pixels[k][1] - vm);
+        res += (du - au.dot(&x)).powi(2) + (dv - av.dot(&x)).powi(2);
+    }
+    let ratio = (res / spread.max(f64::MIN_POSITIVE)).sqrt();
+    (ratio > 0.5).then(|| {
+        format!(
+            "the pixels do not follow the points' geometry (the best affine camera leaves {:.0} % of their spread): shuffled or mislabelled correspondences",
+            100.0 * ratio
+        )
+    })
+}

@@ -68,13 +68,29 @@ pub fn read_bounded(path: &std::path::Path, limit: u64) -> Result<Vec<u8>, ReadE
     {
         return Err(ReadError::TooLarge { size: Some(n), limit });
     }
+    // Grow the buffer by hand: `read_to_end` doubles its capacity, which near the limit would
+    // ask for twice the limit. Here the capacity never exceeds the limit.
+    let mut f = f;
     let cap = meta_len.unwrap_or(0).min(limit).min(1 << 26) as usize;
-    let mut buf = Vec::with_capacity(cap);
-    f.take(limit.saturating_add(1))
-        .read_to_end(&mut buf)
-        .map_err(ReadError::Io)?;
-    if buf.len() as u64 > limit {
-        return Err(ReadError::TooLarge { size: meta_len, limit });
+    let mut buf: Vec<u8> = Vec::with_capacity(cap);
+    let mut chunk = vec![0u8; 1 << 16];
+    loop {
+        let n = match f.read(&mut chunk) {
+            Ok(0) => break,
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => return Err(ReadError::Io(e)),
+        };
+        if (buf.len() + n) as u64 > limit {
+            return Err(ReadError::TooLarge { size: meta_len, limit });
+        }
+        if buf.len() + n > buf.capacity() {
+            let want = (buf.capacity().saturating_mul(2))
+                .max(buf.len() + n)
+                .min(limit as usize);
+            buf.reserve_exact(want - buf.len());
+        }
+        buf.extend_from_slice(&chunk[..n]);
     }
     Ok(buf)
 }

@@ -605,7 +605,7 @@ impl SimConfig {
         if m.block_trials < 100 {
             return Err(invalid("mc.block_trials", "must be >= 100 (JCGM 101 recommends 10^4)"));
         }
-        if m.max_trials < 2 * m.block_trials {
+        if m.max_trials < m.block_trials.saturating_mul(2) {
             return Err(invalid("mc.max_trials", "must be at least two blocks"));
         }
         if let Some(n) = m.trials

@@ -276,7 +276,7 @@ fn laughs() -> String {
     let mut y = String::from("a0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\n");
     for k in 1..9 {
         let p = format!("*a{}", k - 1);
-        y += &format!("a{k}: &a{k} [{}]\n", vec![p.as_str(); 10].join(", "));
+        y += &format!("a{k}: &a{k} [{}]\n", [p.as_str(); 10].join(", "));
     }
     y += "image_width: *a8\nimage_height: 2048\n";
     y

@@ -827,3 +827,37 @@ fn reports_say_what_they_do_not_establish() {
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["notes"].as_array().map(Vec::len), Some(2));
 }
+
+/// The kinds around them: nesting without end in every text format, bytes that are not text.
+#[test]
+fn deep_nesting_and_binary_text_are_typed_errors() {
+    let d = tmp("nesting");
+    let deep_json = d.join("deep.json");
+    std::fs::write(&deep_json, format!("{}{}", "[".repeat(100_000), "]".repeat(100_000))).unwrap();
+    let deep_toml = d.join("deep.toml");
+    std::fs::write(
+        &deep_toml,
+        format!("a = {}{}\n", "[".repeat(100_000), "]".repeat(100_000)),
+    )
+    .unwrap();
+    let tables = d.join("tables.toml");
+    std::fs::write(
+        &tables,
+        format!("a = {}1{}\n", "{b = ".repeat(10_000), "}".repeat(10_000)),
+    )
+    .unwrap();
+    let binary = d.join("binary.toml");
+    std::fs::write(&binary, b"\xff\xfe\x00garbage").unwrap();
+    let out = d.join("o.png");
+    refused(&["render", s(&deep_json), s(&out)], &["SceneFormat", "recursion limit"]);
+    refused(&["resect", s(&deep_json)], &["invalid case file"]);
+    refused(
+        &["compare", "--acv", s(&deep_json), "--ref", s(&deep_json)],
+        &["Format", "recursion limit"],
+    );
+    refused(&["config", s(&deep_toml)], &["Syntax", "recurse"]);
+    refused(&["config", s(&tables)], &["Syntax", "recurse"]);
+    refused(&["simulate", "--config", s(&deep_toml)], &["recurse"]);
+    refused(&["config", s(&binary)], &["Io", "valid UTF-8"]);
+    refused(&["camera", "import", s(&binary)], &["Io", "valid UTF-8"]);
+}

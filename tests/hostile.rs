@@ -267,6 +267,40 @@ fn frame_headers_are_checked_before_decoding() {
     refused(&["spot", s(&g)], &["Decode"]);
     std::fs::write(&g, b"P5\n16384 16384\n65535\n\0\0").unwrap();
     refused(&["spot", s(&g)], &["Decode", "truncated"]);
+    // JPEG and TIFF headers declaring 16384 x 16384 in a few bytes: refused before decoding.
+    let j = d.join("big.jpg");
+    let mut jpeg = b"\xff\xd8\xff\xc0\x00\x0b\x08".to_vec();
+    jpeg.extend(16384u16.to_be_bytes());
+    jpeg.extend(16384u16.to_be_bytes());
+    jpeg.extend([1, 1, 0x11, 0, 0xff, 0xd9]);
+    std::fs::write(&j, jpeg).unwrap();
+    let lie = [
+        "Decode",
+        "the header declares more pixels than the file's data can encode",
+    ];
+    refused(&["spot", s(&j)], &lie);
+    let t = d.join("big.tif");
+    let mut tiff = b"II*\0\x08\0\0\0".to_vec();
+    let tags: [(u16, u16, u32); 8] = [
+        (256, 3, 16384),
+        (257, 3, 16384),
+        (258, 3, 8),
+        (259, 3, 1),
+        (262, 3, 1),
+        (273, 4, 8),
+        (278, 3, 16384),
+        (279, 4, 16),
+    ];
+    tiff.extend((tags.len() as u16).to_le_bytes());
+    for (tag, kind, v) in tags {
+        tiff.extend(tag.to_le_bytes());
+        tiff.extend(kind.to_le_bytes());
+        tiff.extend(1u32.to_le_bytes());
+        tiff.extend(v.to_le_bytes());
+    }
+    tiff.extend(0u32.to_le_bytes());
+    std::fs::write(&t, tiff).unwrap();
+    refused(&["detect", s(&t), "--board", "9x6"], &lie);
 }
 
 // ---------------------------------------------------------------- YAML

@@ -16,6 +16,14 @@ pub fn decode_jpeg(bytes: &[u8]) -> Result<Frame, FrameError> {
     let info = dec.info().ok_or(FrameError::Format("JPEG has no frame header"))?;
     let (w, h) = (u32::from(info.width), u32::from(info.height));
     size::check(w, h)?;
+    // A DCT block of 64 pixels takes at least one bit (a 1-bit DC code, an end-of-band run),
+    // a lossless sample at least one bit: past that the header lies about the data.
+    let per_byte = if info.coding_process == jpeg_decoder::CodingProcess::Lossless {
+        8
+    } else {
+        512
+    };
+    size::check_data(w, h, bytes.len(), per_byte)?;
     let px = dec.decode().map_err(why)?;
     let n = w as usize * h as usize;
     let (bits, data): (u8, Vec<u16>) = match info.pixel_format {

@@ -23,6 +23,19 @@ pub fn check(width: u32, height: u32) -> Result<(), FrameError> {
     Ok(())
 }
 
+/// Refuse a header whose `width × height` pixels the file's `file_bytes` cannot encode at
+/// `max_px_per_byte` (the format's best possible compression), before the decoder allocates
+/// the frame: an allowed but large size declared by a file of a few bytes is a lie.
+pub fn check_data(width: u32, height: u32, file_bytes: usize, max_px_per_byte: u64) -> Result<(), FrameError> {
+    let px = u64::from(width) * u64::from(height);
+    if px > (file_bytes as u64).saturating_mul(max_px_per_byte) + (1 << 16) {
+        return Err(FrameError::Format(
+            "the header declares more pixels than the file's data can encode",
+        ));
+    }
+    Ok(())
+}
+
 /// Default largest frame file, bytes (1 GiB): the largest frame the core takes, 2^28 16-bit
 /// samples as an uncompressed PGM, is 512 MiB plus its header.
 pub const DEFAULT_MAX_FILE_BYTES: u64 = 1 << 30;

@@ -16,6 +16,9 @@ pub fn decode_tiff(bytes: &[u8]) -> Result<Frame, FrameError> {
     let mut dec = Decoder::new(std::io::Cursor::new(bytes)).map_err(bad)?;
     let (w, h) = dec.dimensions().map_err(bad)?;
     size::check(w, h)?;
+    // No TIFF compression (Deflate 1032:1, LZW about 2730:1, PackBits 64:1) holds more than
+    // 4096 pixels per byte: a larger declared size is refused before the strips are allocated.
+    size::check_data(w, h, bytes.len(), 4096)?;
     // The whole image is decoded at once; allow what the size check admits (u16 samples, up
     // to three channels) and no more.
     let mut limits = Limits::default();

@@ -29,10 +29,13 @@ pub const DEFAULT_MAX_MEMORY_BYTES: u64 = 2 << 30;
 /// The environment variable that sets [`max_memory_bytes`].
 pub const MAX_MEMORY_BYTES_ENV: &str = "ACV_MAX_MEMORY_BYTES";
 
-/// Largest number of exact pixel integrals one `acv render` may cost (2^31, about a minute):
-/// a defocused board renders the frame once per sub-pixel offset (`supersampling²` times), so
-/// in-range settings (64² offsets of a 5 Mpx frame) would otherwise run for hours.
-pub const MAX_RENDER_EVALUATIONS: u64 = 1 << 31;
+/// Largest number of exact pixel integrals one `acv render` may cost (2^29 = 5.4e8): a
+/// defocused board renders the frame once per sub-pixel offset (`supersampling²` times), so
+/// in-range settings (64² offsets of a 5 Mpx frame, 2e10 integrals) would run for hours. The
+/// default defocus (8² offsets) of the instrument's 2448 × 2048 camera, 3.5e8 integrals, stays
+/// within it. Measured: 1.27e8 integrals (16² offsets of 800 × 600) took 78 s in a debug build
+/// on the loaded 2-core development machine, so the limit is minutes, not hours.
+pub const MAX_RENDER_EVALUATIONS: u64 = 1 << 29;
 
 /// The largest text input, bytes: `ACV_MAX_INPUT_BYTES` if set, else [`DEFAULT_MAX_TEXT_BYTES`].
 pub fn max_text_bytes() -> u64 {
@@ -268,4 +271,46 @@ pub fn render_plan(scene: &crate::render::SceneFile) -> Result<(u64, u64), PlanE
     let need = w * h * RENDER_BYTES_PER_PX;
     check_memory(format!("rendering a {w}x{h} px frame"), need)?;
     Ok((evals, need))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::SceneFile;
+
+    /// The render limit keeps what the instrument renders and refuses what would run for hours.
+    #[test]
+    fn render_plan_accepts_the_default_defocus_and_refuses_the_costly_one() {
+        let mut s = acv_sim::BoardScene::instrument_5m();
+        assert_eq!((s.camera.width, s.camera.height), (2448, 2048));
+        let defocus = |n| acv_sim::Blur::Defocus {
+            radius_px: 50.0,
+            sigma_px: 0.0,
+            supersampling: n,
+        };
+        s.blur = defocus(acv_sim::scene::DEFOCUS_SUPERSAMPLING);
+        let (evals, bytes) = render_plan(&SceneFile::Board(s.clone())).unwrap();
+        assert_eq!(evals, 64 * 2550 * 2150);
+        assert_eq!(bytes, 2448 * 2048 * RENDER_BYTES_PER_PX);
+        s.blur = defocus(64);
+        let e = render_plan(&SceneFile::Board(s.clone())).unwrap_err().to_string();
+        assert!(e.starts_with("Limit: blur.defocus") && e.contains("536870912"), "{e}");
+        s.camera.width = 65536;
+        let e = render_plan(&SceneFile::Board(s)).unwrap_err().to_string();
+        assert!(e.contains("65536x2048 px"), "{e}");
+    }
+
+    /// The default adaptive study fits the default budget; 2^64 - 1 trials saturate, never wrap.
+    #[test]
+    fn simulate_plan_counts_without_overflow() {
+        let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/sim/paper-5m.toml")).unwrap();
+        let cfg = acv_sim::mc::config::SimConfig::from_toml(&text).unwrap();
+        let need = simulate_plan(&cfg, None).unwrap();
+        assert!(need < DEFAULT_MAX_MEMORY_BYTES / 2, "{need}");
+        let e = simulate_plan(&cfg, Some(usize::MAX)).unwrap_err();
+        match e {
+            PlanError::Memory(o) => assert_eq!(o.need_bytes, u64::MAX),
+            other => panic!("{other}"),
+        }
+    }
 }

@@ -13,9 +13,23 @@ use crate::config::SystemConfig;
 /// [`crate::resect`]). An inconsistent result is an error naming the failing test unless
 /// `keep_inconsistent`.
 pub fn resect(case: &Path, keep_inconsistent: bool) -> Result<String, String> {
-    let text = std::fs::read_to_string(case).map_err(|e| format!("cannot read {}: {e}", case.display()))?;
+    let text = crate::limits::read_to_string(case).map_err(|e| format!("cannot read {}: {e}", case.display()))?;
     let c = crate::resect::parse_case(&text).map_err(|e| e.to_string())?;
-    let r = crate::resect::solve(&c).map_err(|e| e.to_string())?;
+    crate::validate::resect_case(&c).map_err(|m| format!("invalid case file: {m}"))?;
+    // A failure says which input caused it when the inputs tell (see validate).
+    let r = crate::resect::solve(&c).map_err(|e| {
+        use acv_core::resection::ResectError as E;
+        let fit_failed = matches!(
+            e,
+            crate::resect::ResectCliError::Resect(
+                E::NotConverged { .. } | E::BadFit { .. } | E::DegenerateImage | E::PointBehindCamera
+            )
+        );
+        match crate::validate::resect_failure_cause(&c).filter(|_| fit_failed) {
+            Some(cause) => format!("{e}: {cause}"),
+            None => e.to_string(),
+        }
+    })?;
     r.verdict
         .enforce(keep_inconsistent)
         .map_err(|m| crate::resect::ResectCliError::Inconsistent(m).to_string())?;
@@ -65,7 +79,7 @@ fn compare_inner(
     json: bool,
     keep_inconsistent: bool,
 ) -> Result<String, String> {
-    let read = |p: &Path| std::fs::read_to_string(p).map_err(|e| format!("Io: {}: {e}", p.display()));
+    let read = |p: &Path| crate::limits::read_to_string(p).map_err(|e| format!("Io: {}: {e}", p.display()));
     let text = read(acv)?;
     let acv_rows = if acv.extension().is_some_and(|e| e == "json") {
         cmp::relatives_from_poses(&cmp::read_poses_json(&text).map_err(|e| e.to_string())?)

@@ -208,7 +208,8 @@ fn lexical_join(base: &Path, rel: &str) -> PathBuf {
 /// are given relative to the index file.
 pub fn demo_inputs() -> Result<Inputs, MeasureError> {
     let index = demo_index()?;
-    let text = std::fs::read_to_string(&index).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
+    let text =
+        crate::limits::read_to_string(&index).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
     let v: Value = serde_json::from_str(&text).map_err(|e| MeasureError::Demo(format!("{}: {e}", index.display())))?;
     let base = index.parent().unwrap_or(Path::new("."));
     let path = |key: &str| {
@@ -228,7 +229,7 @@ pub fn demo_inputs() -> Result<Inputs, MeasureError> {
 /// Read a truth file (`R`, `t_mm`, `theta_arcsec`, `psi_arcsec`; acv-sim's truth keys).
 pub fn read_truth(path: &Path) -> Result<Truth, MeasureError> {
     let bad = |m: String| MeasureError::Demo(format!("{}: {m}", path.display()));
-    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+    let text = crate::limits::read_to_string(path).map_err(|e| bad(e.to_string()))?;
     let v: Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
     let f = |x: &Value| x.as_f64().filter(|x| x.is_finite());
     let r = v
@@ -567,7 +568,7 @@ pub fn result_csv(o: &Outcome, position: Option<&str>) -> String {
     let nums: Vec<String> = f.iter().map(|x| format!("{x:?}")).collect();
     format!(
         "{CSV_HEADER}\n{},{},{},{},{:?},{},{}",
-        position.unwrap_or(""),
+        crate::csv_out::field(position.unwrap_or("")),
         m.mode().name(),
         nums.join(","),
         m.board.count,
@@ -616,13 +617,18 @@ pub fn result_text(o: &Outcome, what: &str, truth: Option<&Truth>) -> String {
         "  euler  rx {:.6} deg   ry {:.6} deg   rz {:.6} deg\n\n",
         e[0], e[1], e[2]
     );
+    // 6-DOF fits the image alone: the tilt sigma is not used there, so it is not printed as if.
+    let used = if m.mode() == acv_core::resection::Mode::SixDof {
+        "not used by the 6-DOF fit".to_string()
+    } else {
+        format!("used in the fit {:.3} arcsec per tilt", m.tilts.sigma_used_rad * arc)
+    };
     s += &format!(
-        "tilts    theta {:+.3} arcsec   psi {:+.3} arcsec   (spot statistics {:.3} / {:.3} arcsec; used in the fit {:.3} arcsec per tilt)\n\n",
+        "tilts    theta {:+.3} arcsec   psi {:+.3} arcsec   (spot statistics {:.3} / {:.3} arcsec; {used})\n\n",
         m.tilts.theta_rad * arc,
         m.tilts.psi_rad * arc,
         m.tilts.sigma_theta_rad * arc,
         m.tilts.sigma_psi_rad * arc,
-        m.tilts.sigma_used_rad * arc
     );
     s += "U (k = 2)                    tx um      ty um      tz um  rx arcsec  ry arcsec  rz arcsec\n";
     s += &row("frame A (artefact)", &ua, [2, 2]);

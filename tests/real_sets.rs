@@ -29,10 +29,10 @@ use rand_distr::{Distribution, Normal};
 /// issue 10 must raise to SB's count (the `sb_corners.json` found count).
 const SETS: [(&str, usize, usize, usize); 5] = [
     ("real-chessboards", 7, 7, 9),
-    ("galaxy_s8_phone_4032x2268", 9, 6, 5),
-    ("photonvision_gloworm_1920x1080", 8, 6, 23),
-    ("boofcv_sony_dsc_hx5v_640x480", 6, 4, 12),
-    ("boofcv_fisheye_chessboard_640x720", 6, 4, 16),
+    ("galaxy_s8_phone_4032x2268", 9, 6, 12),
+    ("photonvision_gloworm_1920x1080", 8, 6, 30),
+    ("boofcv_sony_dsc_hx5v_640x480", 6, 4, 13),
+    ("boofcv_fisheye_chessboard_640x720", 6, 4, 19),
 ];
 
 /// Largest distance, px, from a returned corner to SB's (or, on degraded pixels SB did not
@@ -175,12 +175,19 @@ fn every_set_against_sb() {
                         if worst > WRONG_CORNER_PX {
                             far.push(format!("{set}/{f}"));
                             println!("|  | {f}: a returned corner {worst:.2} px from SB's | | | | | | |");
+                            for (c, d) in corners.iter().zip(&d).filter(|(_, d)| **d > WRONG_CORNER_PX) {
+                                println!(
+                                    "|  | ({}, {}) {d:.2} px, sigma {:.3} px, {:?} | | | | | | |",
+                                    c.i, c.j, c.sigma_px, c.quality
+                                );
+                            }
                         }
                         all_d.extend(d);
                     }
                 }
                 Err(e) => {
                     let kind = format!("{e:?}");
+                    println!("|  | {f}: {kind} | | | | | | |");
                     *refusals
                         .entry(kind.split([' ', '{', '(']).next().unwrap().to_string())
                         .or_default() += 1;
@@ -208,11 +215,16 @@ fn every_set_against_sb() {
 
 /// Boards returned today with a corner more than [`WRONG_CORNER_PX`] from SB's: the wrong corner
 /// in silence of issue 10, listed so the suite stays green while it is open. A board not listed
-/// fails the test; issue 10 must empty this list.
+/// fails the test; issue 10 must empty this list. `fisheye/11.jpg` was refused before the
+/// refiner's fixed-blur fallback (a corner's fit did not converge) and is found since; its far
+/// corner, `(0, 3)` at a board corner 1.2 px from SB's, is a full-model fit the fallback does not
+/// touch, consistent with its neighbours' lattice (1.8 sigma) — like the other fisheye entries,
+/// acv and SB disagree there and which is right is not yet settled.
 const KNOWN_FAR: &[&str] = &[
     "galaxy_s8_phone_4032x2268/calibration8.jpg",
     "boofcv_fisheye_chessboard_640x720/1.jpg",
     "boofcv_fisheye_chessboard_640x720/9.jpg",
+    "boofcv_fisheye_chessboard_640x720/11.jpg",
 ];
 
 /// An image degradation and the map it applies to pixel coordinates (pixel centres, OpenCV's
@@ -375,15 +387,20 @@ const DEGRADATIONS: [(&str, Degradation); 12] = [
 
 /// Ratchet per degradation: boards acv finds today, summed over the sets with an upright
 /// detection (issue 10 must raise each to the upright count).
-const DEGRADED_RATCHET: [usize; 12] = [62, 63, 63, 62, 58, 60, 64, 64, 65, 52, 63, 61];
+const DEGRADED_RATCHET: [usize; 12] = [81, 83, 82, 81, 81, 81, 82, 82, 83, 80, 81, 81];
 
 /// Ratchet per pixel permutation: boards whose corners come back to [`EXACT_PX`] (issue 10
 /// item 2 must raise each to the found count; 0 for the other degradations).
-const EXACT_RATCHET: [usize; 12] = [35, 39, 34, 34, 0, 0, 0, 0, 0, 0, 0, 0];
+const EXACT_RATCHET: [usize; 12] = [41, 45, 41, 40, 0, 0, 0, 0, 0, 0, 0, 0];
 
 /// Ratchet per degradation: boards returned with a corner more than [`WRONG_CORNER_PX`] from the
 /// reference (the wrong corner in silence; issue 10 must bring each to 0, never above today's).
-const FAR_RATCHET: [usize; 12] = [3, 3, 3, 3, 3, 3, 2, 2, 2, 1, 2, 3];
+/// Raised by one where the refiner's fallback brought in a board refused before (the upright
+/// count went from 65 to 83 boards): `fisheye/11.jpg` (its full-model corner at the board corner,
+/// see [`KNOWN_FAR`]) under the exact permutations, gamma, blur 1 px, noise and JPEG, and
+/// `galaxy/calibration10.jpg` under blur 3 px (three full-model corners 1.0-1.1 px from SB's
+/// undegraded ones, unflagged); no board found before has a new far corner.
+const FAR_RATCHET: [usize; 12] = [4, 4, 4, 4, 4, 4, 3, 2, 3, 1, 3, 4];
 
 /// Bound on a rotated or mirrored board's corners against the upright ones, mapped: the
 /// pixels are the same, only permuted, so only the float order of the fit's sums may differ.
@@ -414,9 +431,12 @@ fn degraded_photos() {
             for (k, &(name, deg)) in DEGRADATIONS.iter().enumerate() {
                 let what = format!("{set}/{f} {name}");
                 let img = deg.apply(&frame);
-                let Ok((_, corners)) = run(&img, board) else {
-                    changed.push(what);
-                    continue;
+                let corners = match run(&img, board) {
+                    Ok((_, c)) => c,
+                    Err(e) => {
+                        changed.push(format!("{what}: {e:?}"));
+                        continue;
+                    }
                 };
                 found[k] += 1;
                 assert_labels(&corners, board, &what);
@@ -430,6 +450,12 @@ fn degraded_photos() {
                 if worst > WRONG_CORNER_PX {
                     far[k] += 1;
                     println!("{what}: a returned corner {worst:.2} px from the reference");
+                    for (c, d) in corners.iter().zip(&d_ref).filter(|(_, d)| **d > WRONG_CORNER_PX) {
+                        println!(
+                            "  ({}, {}) {d:.2} px, sigma {:.3} px, flags {}",
+                            c.i, c.j, c.sigma_px, c.quality.flags
+                        );
+                    }
                 }
                 let upright_mapped: Vec<_> = upright.iter().map(|c| map((c.x, c.y))).collect();
                 let d = distances(&xy, &upright_mapped, &what);

@@ -152,6 +152,27 @@ impl Patch {
         ]
     }
 
+    /// A disc of `radius_mm` about `centre_mm` (artefact frame) as `strips` abutting rectangles
+    /// of equal height, each as wide as the disc's chord at its middle: the renderer integrates
+    /// rectangles exactly, so a disc (a round mirror, a specular highlight) is drawn as this
+    /// staircase. Its area differs from the disc's by `O(1/strips²)`; at 32 strips the staircase's
+    /// steps are `radius / 16`, below a pixel for any disc smaller than 16 px in radius.
+    pub fn disc(centre_mm: [f64; 2], radius_mm: f64, reflectance: f64, strips: usize) -> Vec<Patch> {
+        let n = strips.max(1);
+        let h = 2.0 * radius_mm / n as f64;
+        (0..n)
+            .map(|k| {
+                let y = -radius_mm + (k as f64 + 0.5) * h;
+                let half = (radius_mm * radius_mm - y * y).max(0.0).sqrt();
+                Patch {
+                    centre_mm: [centre_mm[0], centre_mm[1] + y],
+                    size_mm: [2.0 * half, h],
+                    reflectance,
+                }
+            })
+            .collect()
+    }
+
     pub(crate) fn validate(&self) -> Result<(), SimError> {
         let ok =
             self.centre_mm.iter().all(|v| v.is_finite()) && self.size_mm.iter().all(|v| v.is_finite() && *v >= 0.0);

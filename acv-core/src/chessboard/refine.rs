@@ -26,6 +26,12 @@
 //! decimated, `d²` times fewer pixels ([`refine_corner_from`]) — then at full resolution with the
 //! window recentred on that result and the band of the fitted blur.
 //!
+//! When this full model fails (on sharpened photographs the fitted blur runs down to 0.1 px,
+//! where the cost is too ragged in the corner position for the solver to settle), the corner is
+//! fitted again with the blur held fixed, at `FALLBACK_BLURS_PX` in turn, and the fit says so
+//! ([`CornerFit::fallback`], flagged [`CornerQuality::FALLBACK`] by the detector); only a corner
+//! no model fits is refused.
+//!
 //! The fit evaluates the model in `f32` SIMD lanes over runs of pixels ([`super::fastfit`]); this
 //! module keeps the exact `f64` model for the Cramér–Rao bound, and a unit test checks that the
 //! two give the same normal equations. The solver is Levenberg–Marquardt with trial
@@ -164,6 +170,10 @@ pub struct CornerFit {
     pub pixels: usize,
     /// Half-width of the window, px.
     pub half_window_px: u16,
+    /// True when the full model did not converge and this is the fallback fit with the blur
+    /// held fixed (see [`refine_corner`]); the detector flags such a corner
+    /// [`CornerQuality::FALLBACK`].
+    pub fallback: bool,
 }
 
 /// Why the fit's own solver stopped without converging.
@@ -213,6 +223,7 @@ fn solve<S: Source>(
     win: &Window,
     start: CornerModel,
     tol_px: f64,
+    fixed_blur: bool,
 ) -> Result<(CornerModel, fastfit::Normal), RefineFailure> {
     use crate::lm::Termination;
     const MAX_ITERATIONS: u32 = 60;
@@ -223,7 +234,18 @@ fn solve<S: Source>(
         if !valid(v) {
             return None;
         }
-        fastfit::evaluate(img, runs, win, &CornerModel::from_vec(v), hessian, &mut ws)
+        let mut n = fastfit::evaluate(img, runs, win, &CornerModel::from_vec(v), hessian, &mut ws)?;
+        if fixed_blur {
+            // The blur is not a parameter: its row and column of the normal equations are
+            // replaced by the identity, so every step leaves it where it is.
+            n.jtr[4] = 0.0;
+            for i in 0..9 {
+                n.jtj[(4, i)] = 0.0;
+                n.jtj[(i, 4)] = 0.0;
+            }
+            n.jtj[(4, 4)] = if hessian { 1.0 } else { 0.0 };
+        }
+        Some(n)
     };
     let half = win.half as f64;
     let mut state = start.to_vec();
@@ -258,8 +280,7 @@ fn solve<S: Source>(
             let gn_size = step_size(&gn, half);
             // Fast contraction: what remains after this step is about ratio × step.
             let fast = gn_size <= FAST_TOL_PX.max(tol_px) && gn_size <= FAST_CONTRACTION * last_size;
-            if gn.iter().all(|x| x.is_finite()) && (gn_size <= tol_px || fast || promised <= COST_RESOLUTION * cur.cost)
-            {
+            if valid(&(state + gn)) && (gn_size <= tol_px || fast || promised <= COST_RESOLUTION * cur.cost) {
                 state += gn;
                 return Ok((CornerModel::from_vec(&state), cur));
             }
@@ -323,6 +344,7 @@ fn fit_once<S: Source>(
     win: Window,
     levels: bool,
     tol_px: f64,
+    fixed_blur: bool,
 ) -> Result<CornerFit, RefineFailure> {
     let runs = Runs::new(img, &win);
     if runs.pixels() < 16 {
@@ -340,7 +362,7 @@ fn fit_once<S: Source>(
             ..start
         };
     }
-    let (model, normal) = solve(img, &runs, &win, start, tol_px)?;
+    let (model, normal) = solve(img, &runs, &win, start, tol_px, fixed_blur)?;
     let n = normal.n;
     if n <= 9 {
         return Err(RefineFailure::TooFewPixels);
@@ -362,6 +384,7 @@ fn fit_once<S: Source>(
         sigma_theta: [sqrt(vt[0]), sqrt(vt[1])],
         pixels: n,
         half_window_px: win.half as u16,
+        fallback: fixed_blur,
     })
 }
 
@@ -489,6 +512,56 @@ pub fn refine_corner_from<P: Pixel>(
     start: CornerModel,
     step_px: f64,
 ) -> Result<CornerFit, RefineFailure> {
+    let primary = match full_model(img, small, start, step_px) {
+        Ok(f) => return Ok(f),
+        Err(e) => e,
+    };
+    let half = window_half_width(step_px);
+    for s_px in FALLBACK_BLURS_PX {
+        if let Ok(f) = fixed_blur(img, start, half, s_px) {
+            return Ok(f);
+        }
+    }
+    Err(primary)
+}
+
+/// The blurs (px) the fallback tries in turn, each held fixed: a sharp edge (a sharpened phone
+/// photograph fits `s` of 0.1–0.2 px, where the full model's cost is too ragged in the corner
+/// position for the solver to settle) and a strongly blurred one. The X-junction model is
+/// point-symmetric about the corner whatever its blur, so a blur that is not the image's costs
+/// efficiency (the fit's own residuals then raise its sigma), not bias.
+const FALLBACK_BLURS_PX: [f64; 2] = [0.7, 2.5];
+
+/// The fallback fit: the model with its blur fixed at `s_px`, at full resolution, in two passes
+/// like the full model (the second recentred on the first).
+fn fixed_blur<P: Pixel>(
+    img: &ImageView<'_, P>,
+    start: CornerModel,
+    half: i64,
+    s_px: f64,
+) -> Result<CornerFit, RefineFailure> {
+    let st = CornerModel { s: s_px, ..start };
+    let win = window_for(img, &st, half, s_px);
+    let f = fit_once(img, st, win, true, PASS1_TOL_PX, true)?;
+    check_pass(&f, &start, half as f64, f64::INFINITY)?;
+    let (ox, oy) = (img.origin().0 as f64, img.origin().1 as f64);
+    let (ref_x, ref_y) = (win.x0 as f64 + ox, win.y0 as f64 + oy);
+    let mut model = f.model;
+    let win = window_for(img, &model, half, s_px);
+    let (x0, y0) = (win.x0 as f64 + ox, win.y0 as f64 + oy);
+    model.m += model.gx * (x0 - ref_x) + model.gy * (y0 - ref_y);
+    let f = fit_once(img, model, win, false, FINAL_TOL_PX, true)?;
+    check_pass(&f, &start, half as f64, f64::INFINITY)?;
+    Ok(f)
+}
+
+/// The full nine-parameter model in two passes (see [`refine_corner_from`]).
+fn full_model<P: Pixel>(
+    img: &ImageView<'_, P>,
+    small: Option<&Small<'_>>,
+    start: CornerModel,
+    step_px: f64,
+) -> Result<CornerFit, RefineFailure> {
     let half = window_half_width(step_px);
     let (ox, oy) = (img.origin().0 as f64, img.origin().1 as f64);
     // Pass 1, and the point (full-frame px) its levels refer to.
@@ -507,7 +580,7 @@ pub fn refine_corner_from<P: Pixel>(
                 ..start
             };
             let win = window_for(sm, &st, half_s, s_small);
-            let f = fit_once(sm, st, win, true, PASS1_TOL_PX / d)?;
+            let f = fit_once(sm, st, win, true, PASS1_TOL_PX / d, false)?;
             check_pass(&f, &st, half_s as f64, half_s as f64)?;
             let (xf, yf) = sm.to_full(f.model.cx, f.model.cy);
             let fitted2 = (d * f.model.s) * (d * f.model.s);
@@ -530,7 +603,7 @@ pub fn refine_corner_from<P: Pixel>(
         }
         None => {
             let win = window_for(img, &start, half, 1.0);
-            let f = fit_once(img, start, win, true, PASS1_TOL_PX)?;
+            let f = fit_once(img, start, win, true, PASS1_TOL_PX, false)?;
             check_pass(&f, &start, half as f64, half as f64)?;
             (f.model, ((win.x0 as f64) + ox, (win.y0 as f64) + oy), f.model.s)
         }
@@ -540,7 +613,7 @@ pub fn refine_corner_from<P: Pixel>(
     let win = window_for(img, &model, half, band_s);
     let (x0, y0) = (win.x0 as f64 + ox, win.y0 as f64 + oy);
     model.m += model.gx * (x0 - ref_x) + model.gy * (y0 - ref_y);
-    let f = fit_once(img, model, win, false, FINAL_TOL_PX)?;
+    let f = fit_once(img, model, win, false, FINAL_TOL_PX, false)?;
     check_pass(&f, &start, half as f64, half as f64)?;
     Ok(f)
 }
@@ -629,6 +702,7 @@ pub fn refine_all<P: Pixel>(
                             theta: [fit.model.theta1 as f32, fit.model.theta2 as f32],
                             sigma_theta: [fit.sigma_theta[0] as f32, fit.sigma_theta[1] as f32],
                             polarity: if fit.model.a < 0.0 { -1 } else { 1 },
+                            flags: if fit.fallback { CornerQuality::FALLBACK } else { 0 },
                             ..CornerQuality::default()
                         },
                     }
@@ -642,8 +716,9 @@ pub fn refine_all<P: Pixel>(
                 // A corner whose fit fails is refused, not placed at its neighbours' prediction:
                 // on a curved board (fisheye, curled paper) the lattice prediction is off by
                 // pixels while its sigma says tenths (measured by tests/real_sets.rs), which would
-                // be a confident wrong corner. `CornerQuality::FALLBACK` stays reserved for a
-                // fallback that can say how far it may be off.
+                // be a confident wrong corner. `CornerQuality::PREDICTED` stays reserved for a
+                // prediction that can say how far it may be off. (The fixed-blur fallback of
+                // `refine_corner_from` has already been tried when this is reached.)
                 Err(reason) => {
                     return Err(ChessboardError::RefinementFailed {
                         i: i as u16,

@@ -2,9 +2,12 @@
 //! the lattice of its neighbours and against its neighbours' labels, and a corner that fails is
 //! flagged with the reason in [`CornerQuality`] and its `sigma_px` raised to say how far it can be
 //! off. Nothing here moves a corner that passes. [`CornerQuality::FALLBACK`] marks a corner
-//! whose fit failed and that was placed at its neighbours' lattice prediction; the refinement
-//! stage refuses such a detection today instead (the prediction's sigma does not cover the
-//! curvature of a real board), so the flag is not set.
+//! measured by the refiner's fallback model (the blur held fixed) because the full model did not
+//! converge; it is verified like every other corner and, being flagged, its sigma covers its
+//! distance from the lattice prediction. [`CornerQuality::PREDICTED`] marks a corner whose every
+//! fit failed and that was placed at its neighbours' lattice prediction; the refinement stage
+//! refuses such a detection today instead (the prediction's sigma does not cover the curvature
+//! of a real board), so that flag is not set.
 //!
 //! The three tests, each at the false-alarm rate [`FALSE_ALARM`] per corner:
 //!
@@ -98,10 +101,15 @@ impl CornerQuality {
     pub const EDGE_DIRECTION: u8 = 4;
     /// The junction's polarity disagrees with its label's parity.
     pub const LABEL: u8 = 8;
-    /// The model fit failed and the corner is its neighbours' lattice prediction. Not set by
-    /// [`super::detect`] today (a failed fit refuses the detection, see the module docs); kept
-    /// so that a fallback with an honest sigma can be added without changing the flag set.
+    /// The full model (free blur) did not converge and the corner is the fallback fit with the
+    /// blur held fixed (the refiner's fallback, `refine_corner_from`): a measured position, tested like any
+    /// other, whose sigma is raised like every flagged corner's to cover its distance from the
+    /// lattice prediction.
     pub const FALLBACK: u8 = 16;
+    /// Every fit failed and the corner is its neighbours' lattice prediction. Not set by
+    /// [`super::detect`] today (a corner no fit can measure refuses the detection: the
+    /// prediction's sigma does not cover the curvature of a real board).
+    pub const PREDICTED: u8 = 32;
 
     /// True when no test failed.
     pub const fn is_clean(&self) -> bool {
@@ -262,7 +270,7 @@ pub fn verify(corners: &mut [Corner], board: Board) -> Result<usize, (u16, u16, 
     let corners = corners.get_mut(..n).unwrap_or_default();
 
     // 1. The fit against the board's noise model.
-    let ok_fit = |c: &Corner| !c.quality.has(CornerQuality::FALLBACK) && c.quality.noise2 > 0.0;
+    let ok_fit = |c: &Corner| !c.quality.has(CornerQuality::PREDICTED) && c.quality.noise2 > 0.0;
     let med_ln = median(corners, |c| ok_fit(c).then(|| libm::log(c.quality.noise2 as f64)));
     if let Some(med_ln) = med_ln {
         let mad = median(corners, |c| {
@@ -282,13 +290,13 @@ pub fn verify(corners: &mut [Corner], board: Board) -> Result<usize, (u16, u16, 
     // 2. The lattice: the robust scale from the first round over all measured corners, one per
     //    class of prediction (interpolated, extrapolated along one axis, along both): what a
     //    homography leaves of lens distortion grows with the extrapolation.
-    let exclude_base = CornerQuality::FALLBACK;
+    let exclude_base = CornerQuality::PREDICTED;
     let mut scales = [1.0f64; 3];
     for (class, sc) in scales.iter_mut().enumerate() {
         let snapshot: &[Corner] = corners;
         *sc = median(snapshot, |c| {
             let k = (c.j as usize) * board.cols + c.i as usize;
-            (!c.quality.has(CornerQuality::FALLBACK) && extrapolation(board, c) == class)
+            (!c.quality.has(CornerQuality::PREDICTED) && extrapolation(board, c) == class)
                 .then(|| lattice_stat(snapshot, board, k, exclude_base).map(|s| s.0))
                 .flatten()
         })
@@ -342,7 +350,7 @@ pub fn verify(corners: &mut [Corner], board: Board) -> Result<usize, (u16, u16, 
     for k in 0..n {
         let Some((t, p)) = lattice_stat(corners, board, k, exclude) else {
             if let Some(c) = corners.get(k)
-                && c.quality.has(CornerQuality::FALLBACK)
+                && c.quality.has(CornerQuality::PREDICTED)
             {
                 return Err((c.i, c.j, c.quality.failure.unwrap_or(RefineFailure::Singular)));
             }
@@ -355,7 +363,7 @@ pub fn verify(corners: &mut [Corner], board: Board) -> Result<usize, (u16, u16, 
         let Some(c) = corners.get_mut(k) else { continue };
         let scale = scale_of(c);
         c.quality.lattice_sigmas = sqrt(t / scale) as f32;
-        if c.quality.has(CornerQuality::FALLBACK) {
+        if c.quality.has(CornerQuality::PREDICTED) {
             c.x = p.x;
             c.y = p.y;
             c.sigma_px = sqrt(scale * p.var);
@@ -395,13 +403,13 @@ pub fn verify(corners: &mut [Corner], board: Board) -> Result<usize, (u16, u16, 
     used.sort_unstable_by(|a, b| a.total_cmp(b));
     let dir_scale = used.get(nd / 2).map(|m| (m / CHI2_2_MEDIAN).max(1.0)).unwrap_or(1.0);
     let mut votes = 0i32;
-    for c in corners.iter().filter(|c| !c.quality.has(CornerQuality::FALLBACK)) {
+    for c in corners.iter().filter(|c| !c.quality.has(CornerQuality::PREDICTED)) {
         votes += c.quality.polarity as i32;
     }
     let majority = if votes >= 0 { 1 } else { -1 };
     let mut flagged = 0usize;
     for c in corners.iter_mut() {
-        if !c.quality.has(CornerQuality::FALLBACK) {
+        if !c.quality.has(CornerQuality::PREDICTED) {
             if (c.quality.edge_stat as f64) / dir_scale > CHI2_2_ALPHA {
                 c.quality.flags |= CornerQuality::EDGE_DIRECTION;
             }
@@ -411,7 +419,7 @@ pub fn verify(corners: &mut [Corner], board: Board) -> Result<usize, (u16, u16, 
         }
         if !c.quality.is_clean() {
             flagged += 1;
-            if !c.quality.has(CornerQuality::FALLBACK) {
+            if !c.quality.has(CornerQuality::PREDICTED) {
                 // Whatever the reason, a flagged corner's sigma covers its distance from the
                 // lattice prediction (a disturbed fit's error is a bias its residuals do not show).
                 let q = &c.quality;

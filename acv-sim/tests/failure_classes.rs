@@ -295,7 +295,7 @@ fn a_mirror_or_a_highlight_in_a_low_contrast_square_never_moves_a_corner_beyond_
     let mut clean = Tally::default();
     for (name, offset, radius, refl) in cases {
         for side in [1.0, -1.0] {
-            let mut sc = BoardScene::new(cam.clone(), pose.clone(), board.clone());
+            let mut sc = BoardScene::new(cam, pose.clone(), board.clone());
             sc.blur = Blur::Gaussian { sigma_px: 1.2 };
             sc.sensor = gaussian_sensor(150.0);
             sc.exposure_e = 50000.0;

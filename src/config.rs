@@ -190,6 +190,126 @@ pub struct CameraSection {
     /// `acv simulate` needs it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pixel_um: Option<f64>,
+    /// What the calibration leaves uncertain (`[camera.uncertainty]`, written by
+    /// `acv calibrate camera`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uncertainty: Option<CameraUncertaintySection>,
+}
+
+/// `[camera.uncertainty]`: either the full `covariance` (9×9 in the order fx, fy, cx, cy, k1,
+/// k2, p1, p2, k3; px² and unitless), or standard uncertainties per parameter (uncorrelated;
+/// the ones not given are taken as exact). Not both.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraUncertaintySection {
+    /// The 9×9 covariance.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub covariance: Option<Vec<Vec<f64>>>,
+    /// Standard uncertainty of fx, px.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fx: Option<f64>,
+    /// Of fy, px.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fy: Option<f64>,
+    /// Of cx, px.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cx: Option<f64>,
+    /// Of cy, px.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cy: Option<f64>,
+    /// Of k1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub k1: Option<f64>,
+    /// Of k2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub k2: Option<f64>,
+    /// Of p1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p1: Option<f64>,
+    /// Of p2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p2: Option<f64>,
+    /// Of k3.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub k3: Option<f64>,
+}
+
+/// The covariance of the nine intrinsics (order of [`acv_core::camera::N_INTRINSICS`]).
+pub type IntrinsicsCovariance = [[f64; 9]; 9];
+
+impl CameraUncertaintySection {
+    /// Validate into a covariance: finite, symmetric to 1e-9 relative, positive semi-definite
+    /// (a Cholesky factorisation of the matrix plus 1e-12 of its trace succeeds), standard
+    /// uncertainties non-negative.
+    pub fn covariance(&self) -> Result<IntrinsicsCovariance, ConfigError> {
+        let stds = [
+            self.fx, self.fy, self.cx, self.cy, self.k1, self.k2, self.p1, self.p2, self.k3,
+        ];
+        let mut c = [[0.0; 9]; 9];
+        match &self.covariance {
+            Some(rows) => {
+                if stds.iter().any(Option::is_some) {
+                    return Err(ConfigError::Definition(
+                        "camera.uncertainty: give covariance or per-parameter standard uncertainties, not both".into(),
+                    ));
+                }
+                if rows.len() != 9 || rows.iter().any(|r| r.len() != 9) {
+                    return Err(ConfigError::Definition(
+                        "camera.uncertainty.covariance must be 9x9 (fx, fy, cx, cy, k1, k2, p1, p2, k3)".into(),
+                    ));
+                }
+                for (a, r) in rows.iter().enumerate() {
+                    for (b, v) in r.iter().enumerate() {
+                        c[a][b] = finite("camera.uncertainty.covariance", *v)?;
+                    }
+                }
+                for a in 0..9 {
+                    for b in 0..a {
+                        let scale = (c[a][a].abs() * c[b][b].abs()).sqrt().max(f64::MIN_POSITIVE);
+                        if (c[a][b] - c[b][a]).abs() > 1e-9 * scale {
+                            return Err(ConfigError::Definition(format!(
+                                "camera.uncertainty.covariance is not symmetric at ({a}, {b})"
+                            )));
+                        }
+                    }
+                }
+                let m = nalgebra::SMatrix::<f64, 9, 9>::from_fn(|a, b| c[a][b]);
+                let tr = m.trace();
+                if (0..9).any(|a| c[a][a] < 0.0)
+                    || (m + nalgebra::SMatrix::<f64, 9, 9>::identity() * (1e-12 * tr.max(f64::MIN_POSITIVE)))
+                        .cholesky()
+                        .is_none()
+                {
+                    return Err(ConfigError::Definition(
+                        "camera.uncertainty.covariance is not positive semi-definite".into(),
+                    ));
+                }
+            }
+            None => {
+                const KEYS: [&str; 9] = [
+                    "camera.uncertainty.fx",
+                    "camera.uncertainty.fy",
+                    "camera.uncertainty.cx",
+                    "camera.uncertainty.cy",
+                    "camera.uncertainty.k1",
+                    "camera.uncertainty.k2",
+                    "camera.uncertainty.p1",
+                    "camera.uncertainty.p2",
+                    "camera.uncertainty.k3",
+                ];
+                for (a, s) in stds.iter().enumerate() {
+                    if let Some(s) = s {
+                        let s = finite(KEYS[a], *s)?;
+                        if s < 0.0 {
+                            return Err(ConfigError::Definition(format!("{} must be >= 0 (got {s})", KEYS[a])));
+                        }
+                        c[a][a] = s * s;
+                    }
+                }
+            }
+        }
+        Ok(c)
+    }
 }
 
 /// The `[autocollimator]` section as written.
@@ -424,6 +544,9 @@ pub struct SystemConfig {
     pub noise: CornerNoise,
     /// The spot finder's settings (validated).
     pub spot: SpotConfig,
+    /// The covariance of the camera's intrinsics from `[camera.uncertainty]` (`None`: the
+    /// configuration treats the intrinsics as exact, and reports say so).
+    pub camera_covariance: Option<IntrinsicsCovariance>,
 }
 
 fn finite(key: &'static str, v: f64) -> Result<f64, ConfigError> {
@@ -468,6 +591,7 @@ impl CameraSection {
             file: None,
             format: None,
             pixel_um: None,
+            uncertainty: None,
         }
     }
 
@@ -805,6 +929,7 @@ impl SystemFile {
             nests,
             noise,
             spot,
+            camera_covariance: self.camera.uncertainty.as_ref().map(|u| u.covariance()).transpose()?,
         })
     }
 }
@@ -914,7 +1039,7 @@ impl SystemConfig {
         let a = &self.autocollimator;
         let b = acv_core::rotation::log_so3(&a.boresight);
         let m = &self.mirror_normal_artefact;
-        serde_json::json!({
+        let mut v = serde_json::json!({
             "camera": {"width": self.camera.width, "height": self.camera.height,
                        "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy,
                        "k1": k.k1, "k2": k.k2, "p1": k.p1, "p2": k.p2, "k3": k.k3},
@@ -932,7 +1057,12 @@ impl SystemConfig {
                 CornerNoise::SigmaPx(s) => serde_json::json!({"sigma_px": s}),
                 CornerNoise::Estimate => serde_json::json!({"sigma_px": "estimate"}),
             },
-        })
+        });
+        // Only when configured, so that the summary of a configuration without it is unchanged.
+        if let Some(c) = &self.camera_covariance {
+            v["camera_covariance"] = serde_json::json!(c);
+        }
+        v
     }
 
     /// The nests' artefact-frame coordinates, in file order.

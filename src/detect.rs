@@ -45,9 +45,8 @@ fn run_detector<P: Pixel>(img: &ImageView<'_, P>, board: Board) -> Found {
     })
 }
 
-/// Run `acv detect` and return its JSON output.
-pub fn run(image: &Path, board: &str) -> Result<Value, DetectCommandError> {
-    let board = parse_board(board)?;
+/// Read a frame and detect `board` in it: the frame's size, the detection and its corners.
+pub fn detect_file(image: &Path, board: Board) -> Result<(u32, u32, Detection, Vec<Corner>), DetectCommandError> {
     let frame = read_frame(image)?;
     let (det, corners) = frame
         .with_view(|v| run_detector(v, board), |v| run_detector(v, board))
@@ -56,6 +55,13 @@ pub fn run(image: &Path, board: &str) -> Result<Value, DetectCommandError> {
             source,
         })?
         .map_err(DetectCommandError::Chessboard)?;
+    Ok((frame.width, frame.height, det, corners))
+}
+
+/// Run `acv detect` and return its JSON output.
+pub fn run(image: &Path, board: &str) -> Result<Value, DetectCommandError> {
+    let board = parse_board(board)?;
+    let (_, _, det, corners) = detect_file(image, board)?;
     let corners: Vec<Value> = corners
         .iter()
         .map(|c| json!({"i": c.i, "j": c.j, "x": c.x, "y": c.y, "sigma_px": c.sigma_px}))

@@ -5,11 +5,12 @@
 //! the edge (the core works in mm and rad; reports use µm and arc-seconds).
 //!
 //! Every command lives here, one module per command (`measure`, `spot`, `detect`, `render`,
-//! `simulate`, `resect`, `compare`; the small glue of `config`, `camera` and `compare` in
+//! `simulate`, `resect`, `compare`, `calibrate`; the small glue of `config`, `camera` and `compare` in
 //! [`commands`]), so that each can be run and tested without spawning a process; `main.rs`
 //! only parses the arguments and prints. [`report`] holds what the reports share: the six-DOF
 //! key table, the standard-uncertainty and correlation JSON and the expanded uncertainty.
 
+pub mod calibrate;
 pub mod camera_files;
 pub mod commands;
 pub mod compare;

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use acvision::{commands, detect, measure, render, simulate, spot};
+use acvision::{calibrate, commands, detect, measure, render, simulate, spot};
 
 #[derive(Parser)]
 #[command(
@@ -92,6 +92,17 @@ enum Command {
     Measure(measure::Args),
     /// Monte Carlo uncertainty study (JCGM 101) of 6-DOF, 4-DOF and soft resection for a config.
     Simulate(simulate::Args),
+    /// Offline characterisation: the camera's intrinsics and distortion from chessboard photos.
+    Calibrate {
+        #[command(subcommand)]
+        what: CalibrateWhat,
+    },
+}
+
+#[derive(Subcommand)]
+enum CalibrateWhat {
+    /// Intrinsics and distortion with their covariance from photographs of a chessboard.
+    Camera(calibrate::CameraArgs),
 }
 
 #[derive(Subcommand)]
@@ -151,6 +162,9 @@ fn run(cli: Cli) -> Result<String, String> {
         ),
         Command::Measure(args) => measure::run(&args).map_err(|e| format!("measure: {e}")),
         Command::Simulate(args) => simulate::run(&args).map_err(|e| format!("simulate: {e}")),
+        Command::Calibrate { what } => match what {
+            CalibrateWhat::Camera(args) => calibrate::run_camera(&args).map_err(|e| format!("calibrate camera: {e}")),
+        },
     }
 }
 

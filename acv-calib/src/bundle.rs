@@ -73,11 +73,19 @@ pub struct Options {
     pub max_reject_fraction: f64,
     /// Iteration limit of each LM run.
     pub max_iterations: usize,
+    /// Estimate the error floor (see [`Calibration::floor_px`]).
+    pub estimate_floor: bool,
 }
 
 impl Default for Options {
     fn default() -> Self {
-        Options { free: Free::ALL, reject_p: 1e-5, max_reject_fraction: 0.1, max_iterations: 200 }
+        Options {
+            free: Free::ALL,
+            reject_p: 1e-5,
+            max_reject_fraction: 0.1,
+            max_iterations: 500,
+            estimate_floor: true,
+        }
     }
 }
 
@@ -148,6 +156,12 @@ pub struct Calibration {
     pub rejection_capped: bool,
     /// LM iterations over all runs.
     pub iterations: usize,
+    /// The corner error not in the detector's sigmas, px per coordinate (0 when the residuals
+    /// agree with them): each corner was weighted by `√(σ_detector² + floor²)`, the floor
+    /// estimated so that `χ²/dof = 1` (a variance-component estimate). Real photographs have
+    /// one (lens-model misfit, board flatness, JPEG), and a fit weighted by the detector's
+    /// sigma alone would let the sharpest corners dominate the calibration.
+    pub floor_px: f64,
 }
 
 impl Calibration {
@@ -188,20 +202,27 @@ struct Normal {
 }
 
 /// Calibrate from `views` of a `width × height` camera.
-pub fn calibrate(views: &[View], width: u32, height: u32, options: &Options) -> Result<Calibration, CalibError> {
+pub fn calibrate(views_in: &[View], width: u32, height: u32, options: &Options) -> Result<Calibration, CalibError> {
     if width == 0 || height == 0 {
         return Err(CalibError::BadImageSize);
     }
-    for (k, v) in views.iter().enumerate() {
+    for (k, v) in views_in.iter().enumerate() {
         v.validate(k)?;
     }
+    // The working copy carries each corner's effective sigma, sqrt(detector² + floor²).
+    let mut work: Vec<View> = views_in.to_vec();
+    let views = &mut work;
+    let mut floor_px = 0.0;
     let needed = needed_views(&options.free);
     let (mut k, start_poses) = zhang::start(views, width as f64, height as f64)?;
     let mut rejected_views = Vec::new();
     let mut poses: Vec<Option<Pose>> = start_poses;
     for (i, p) in poses.iter().enumerate() {
         if p.is_none() {
-            rejected_views.push(ViewRejection { view: i, reason: "its homography is undetermined".into() });
+            rejected_views.push(ViewRejection {
+                view: i,
+                reason: "its homography is undetermined".into(),
+            });
         }
     }
     let mut used: Vec<Vec<bool>> = views.iter().map(|v| vec![true; v.pixels.len()]).collect();
@@ -216,6 +237,23 @@ pub fn calibrate(views: &[View], width: u32, height: u32, options: &Options) -> 
             return Err(CalibError::TooFewViews { usable: active, needed });
         }
         iterations += run_lm(views, &used, &mut k, &mut poses, options)?;
+        if options.estimate_floor {
+            // Alternate the fit and the floor until the floor settles (1 % or 1e-4 px).
+            for _ in 0..8 {
+                let f = error_floor(views_in, &used, &k, &poses, options.free.count());
+                let settled = (f - floor_px).abs() <= 0.01 * floor_px + 1e-4;
+                floor_px = f;
+                for (v, v_in) in views.iter_mut().zip(views_in) {
+                    for (s, s_in) in v.sigma_px.iter_mut().zip(&v_in.sigma_px) {
+                        *s = s_in.hypot(floor_px);
+                    }
+                }
+                if settled {
+                    break;
+                }
+                iterations += run_lm(views, &used, &mut k, &mut poses, options)?;
+            }
+        }
         if !(options.reject_p > 0.0) {
             break;
         }
@@ -307,7 +345,10 @@ pub fn calibrate(views: &[View], width: u32, height: u32, options: &Options) -> 
     let n_par = options.free.count() + 6 * active;
     let dof = (2 * corners_used).saturating_sub(n_par);
     if dof == 0 {
-        return Err(CalibError::TooFewViews { usable: active, needed: needed + 1 });
+        return Err(CalibError::TooFewViews {
+            usable: active,
+            needed: needed + 1,
+        });
     }
     let sigma0 = (n.chi2 / dof as f64).sqrt();
     let s = schur(&n, 0.0, &options.free).ok_or(CalibError::Singular)?;
@@ -367,6 +408,7 @@ pub fn calibrate(views: &[View], width: u32, height: u32, options: &Options) -> 
         rejected_views,
         rejection_capped: capped,
         iterations,
+        floor_px,
     })
 }
 
@@ -382,7 +424,47 @@ fn median(v: &mut [f64]) -> f64 {
     }
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// The floor `s` with `Σ |r|² / (σ² + s²) = dof` over the used corners (σ the detector's
+/// sigma), by bisection on the monotone left side; 0 when the residuals are within the
+/// detector's sigmas already.
+fn error_floor(views: &[View], used: &[Vec<bool>], k: &Intrinsics, poses: &[Option<Pose>], n_free: usize) -> f64 {
+    let mut r2s = Vec::new();
+    for (i, v) in views.iter().enumerate() {
+        let Some(pose) = poses[i] else { continue };
+        for j in 0..v.pixels.len() {
+            if used[i][j] {
+                if let Some(r) = residual(k, &pose, v, j) {
+                    r2s.push((r[0] * r[0] + r[1] * r[1], v.sigma_px[j] * v.sigma_px[j]));
+                }
+            }
+        }
+    }
+    let active = poses.iter().filter(|p| p.is_some()).count();
+    let dof = (2 * r2s.len()) as f64 - (n_free + 6 * active) as f64;
+    if !(dof > 0.0) {
+        return 0.0;
+    }
+    let f = |s2: f64| r2s.iter().map(|(r2, v)| r2 / (v + s2)).sum::<f64>() - dof;
+    if f(0.0) <= 0.0 {
+        return 0.0;
+    }
+    let mut hi = r2s.iter().map(|(r2, _)| *r2).sum::<f64>() / dof;
+    while f(hi) > 0.0 {
+        hi *= 2.0;
+    }
+    let mut lo = 0.0;
+    for _ in 0..100 {
+        let mid = 0.5 * (lo + hi);
+        if f(mid) > 0.0 { lo = mid } else { hi = mid }
+    }
+    (0.5 * (lo + hi)).sqrt()
 }
 
 /// Rounds of rejection and refit at most (each newly rejects at most one corner per view).
@@ -390,12 +472,18 @@ const MAX_ROUNDS: usize = 20;
 
 /// `|r|² / σ²` of corner `j` (infinite when it projects behind the camera).
 fn normalised(k: &Intrinsics, pose: &Pose, v: &View, j: usize) -> f64 {
-    residual(k, pose, v, j).map_or(f64::INFINITY, |r| (r[0] * r[0] + r[1] * r[1]) / (v.sigma_px[j] * v.sigma_px[j]))
+    residual(k, pose, v, j).map_or(f64::INFINITY, |r| {
+        (r[0] * r[0] + r[1] * r[1]) / (v.sigma_px[j] * v.sigma_px[j])
+    })
 }
 
 fn rejection(k: &Intrinsics, pose: &Pose, v: &View, view: usize, corner: usize, z: f64) -> CornerRejection {
     let residual_px = residual(k, pose, v, corner).map_or(f64::INFINITY, |r| r[0].hypot(r[1]));
-    CornerRejection { view, corner, reason: RejectReason::Outlier { residual_px, z } }
+    CornerRejection {
+        view,
+        corner,
+        reason: RejectReason::Outlier { residual_px, z },
+    }
 }
 
 /// `observed − projected` of corner `j` of view `v`, px; `None` when it projects behind the
@@ -547,9 +635,7 @@ fn run_lm(
                 let poses_new: Vec<Option<Pose>> = poses
                     .iter()
                     .zip(&dp)
-                    .map(|(p, d)| {
-                        p.map(|p| p.perturbed(&Vec3::new(d[0], d[1], d[2]), &Vec3::new(d[3], d[4], d[5])))
-                    })
+                    .map(|(p, d)| p.map(|p| p.perturbed(&Vec3::new(d[0], d[1], d[2]), &Vec3::new(d[3], d[4], d[5]))))
                     .collect();
                 let c_new = chi2(views, used, &k_new, &poses_new);
                 if c_new.is_finite() && c_new <= cost {
@@ -574,7 +660,9 @@ fn run_lm(
             return Ok(it + 1);
         }
     }
-    Err(CalibError::NotConverged { iterations: options.max_iterations })
+    Err(CalibError::NotConverged {
+        iterations: options.max_iterations,
+    })
 }
 
 /// The damped step: `Δk` from the Schur complement, then each view's `Δp`.

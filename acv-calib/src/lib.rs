@@ -23,11 +23,13 @@
 //!    at a working distance, and a split-half cross-validation that checks the covariance
 //!    against what two independent calibrations actually disagree by.
 
+pub mod autocollimator;
 pub mod bundle;
 pub mod uncertainty;
 pub mod view;
 pub mod zhang;
 
+pub use autocollimator::{AcCalibration, AcPoint, calibrate_autocollimator, validate_autocollimator};
 pub use bundle::{Calibration, CornerRejection, Free, Options, RejectReason, ViewRejection, calibrate};
 pub use uncertainty::{CrossValidation, UncertaintyMap, cross_validate, projection_uncertainty};
 pub use view::View;

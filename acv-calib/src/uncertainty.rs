@@ -19,9 +19,9 @@ use acv_core::camera::{Intrinsics, N_INTRINSICS};
 use acv_core::math::Vec3;
 use nalgebra::{Matrix2, SMatrix};
 
+use crate::CalibError;
 use crate::bundle::{Calibration, Options, calibrate};
 use crate::view::View;
-use crate::CalibError;
 
 /// The projection uncertainty on a grid over the image.
 #[derive(Clone, Debug, PartialEq)]
@@ -98,7 +98,15 @@ pub fn projection_uncertainty(
             sigma_px.push(s);
         }
     }
-    UncertaintyMap { nx, ny, distance_mm, nodes_px, sigma_px, worst_px: worst, centre_px: centre }
+    UncertaintyMap {
+        nx,
+        ny,
+        distance_mm,
+        nodes_px,
+        sigma_px,
+        worst_px: worst,
+        centre_px: centre,
+    }
 }
 
 /// The split-half cross-validation.
@@ -129,7 +137,12 @@ pub fn cross_validate(
     options: &Options,
     distance_mm: f64,
 ) -> Result<CrossValidation, CalibError> {
-    let used: Vec<&View> = views.iter().zip(&full.poses).filter(|(_, p)| p.is_some()).map(|(v, _)| v).collect();
+    let used: Vec<&View> = views
+        .iter()
+        .zip(&full.poses)
+        .filter(|(_, p)| p.is_some())
+        .map(|(v, _)| v)
+        .collect();
     let halves: [Vec<View>; 2] = [
         used.iter().step_by(2).map(|v| (*v).clone()).collect(),
         used.iter().skip(1).step_by(2).map(|v| (*v).clone()).collect(),
@@ -146,7 +159,9 @@ pub fn cross_validate(
                 continue;
             };
             let Ok(uv_b) = b.intrinsics.project(&x_c) else { continue };
-            let Ok(jb) = b.intrinsics.jacobian_intrinsics(&x_c) else { continue };
+            let Ok(jb) = b.intrinsics.jacobian_intrinsics(&x_c) else {
+                continue;
+            };
             let cb = jb * b.covariance * jb.transpose();
             let d = nalgebra::Vector2::new(uv_b.x - u, uv_b.y - v);
             let c_sum = ca + cb;

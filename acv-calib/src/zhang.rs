@@ -69,7 +69,10 @@ pub fn homography(points_mm: &[[f64; 3]], pixels: &[[f64; 2]]) -> Option<Mat3> {
 fn conditioning(points: impl Iterator<Item = (f64, f64)> + Clone, n: usize) -> Option<(Mat3, Mat3)> {
     let (sx, sy) = points.clone().fold((0.0, 0.0), |(a, b), (x, y)| (a + x, b + y));
     let (mx, my) = (sx / n as f64, sy / n as f64);
-    let d = points.map(|(x, y)| ((x - mx).powi(2) + (y - my).powi(2)).sqrt()).sum::<f64>() / n as f64;
+    let d = points
+        .map(|(x, y)| ((x - mx).powi(2) + (y - my).powi(2)).sqrt())
+        .sum::<f64>()
+        / n as f64;
     if !(d > 0.0 && d.is_finite()) {
         return None;
     }
@@ -94,7 +97,10 @@ pub fn focal_lengths(hs: &[Mat3], cx: f64, cy: f64) -> Result<(f64, f64), CalibE
         let (h1, h2) = (hc.column(0), hc.column(1));
         let rows = [
             ([h1.x * h2.x, h1.y * h2.y], -h1.z * h2.z),
-            ([h1.x * h1.x - h2.x * h2.x, h1.y * h1.y - h2.y * h2.y], -(h1.z * h1.z - h2.z * h2.z)),
+            (
+                [h1.x * h1.x - h2.x * h2.x, h1.y * h1.y - h2.y * h2.y],
+                -(h1.z * h1.z - h2.z * h2.z),
+            ),
         ];
         for (a, b) in rows {
             let a = Vector2::new(a[0], a[1]);
@@ -128,7 +134,17 @@ pub fn focal_lengths(hs: &[Mat3], cx: f64, cy: f64) -> Result<(f64, f64), CalibE
 /// that its first two columns have unit mean length, the board in front of the camera, and the
 /// rotation made orthonormal.
 pub fn pose_from_homography(h: &Mat3, k: &Intrinsics) -> Option<Pose> {
-    let k_inv = Mat3::new(1.0 / k.fx, 0.0, -k.cx / k.fx, 0.0, 1.0 / k.fy, -k.cy / k.fy, 0.0, 0.0, 1.0);
+    let k_inv = Mat3::new(
+        1.0 / k.fx,
+        0.0,
+        -k.cx / k.fx,
+        0.0,
+        1.0 / k.fy,
+        -k.cy / k.fy,
+        0.0,
+        0.0,
+        1.0,
+    );
     let m = k_inv * h;
     let (c1, c2, c3): (Vec3, Vec3, Vec3) = (m.column(0).into(), m.column(1).into(), m.column(2).into());
     let mut lambda = 2.0 / (c1.norm() + c2.norm());
@@ -154,7 +170,20 @@ pub fn start(views: &[View], width: f64, height: f64) -> Result<(Intrinsics, Vec
     }
     let (cx, cy) = ((width - 1.0) / 2.0, (height - 1.0) / 2.0);
     let (fx, fy) = focal_lengths(&good, cx, cy)?;
-    let k = Intrinsics { fx, fy, cx, cy, k1: 0.0, k2: 0.0, p1: 0.0, p2: 0.0, k3: 0.0 };
-    let poses = hs.iter().map(|h| h.and_then(|h| pose_from_homography(&h, &k))).collect();
+    let k = Intrinsics {
+        fx,
+        fy,
+        cx,
+        cy,
+        k1: 0.0,
+        k2: 0.0,
+        p1: 0.0,
+        p2: 0.0,
+        k3: 0.0,
+    };
+    let poses = hs
+        .iter()
+        .map(|h| h.and_then(|h| pose_from_homography(&h, &k)))
+        .collect();
     Ok((k, poses))
 }

@@ -16,7 +16,17 @@ const W: u32 = 1280;
 const H: u32 = 960;
 
 fn truth() -> Intrinsics {
-    Intrinsics { fx: 1200.0, fy: 1192.0, cx: 645.3, cy: 478.1, k1: -0.21, k2: 0.12, p1: 8e-4, p2: -5e-4, k3: 0.0 }
+    Intrinsics {
+        fx: 1200.0,
+        fy: 1192.0,
+        cx: 645.3,
+        cy: 478.1,
+        k1: -0.21,
+        k2: 0.12,
+        p1: 8e-4,
+        p2: -5e-4,
+        k3: 0.0,
+    }
 }
 
 /// A 9 x 6 board of 30 mm squares, corners in row-major order.
@@ -70,7 +80,10 @@ fn views(rng: &mut ChaCha8Rng, k: &Intrinsics, n: usize, sigma: f64) -> (Vec<Vie
 }
 
 fn options() -> Options {
-    Options { free: Free::ALL.fix_k3(), ..Options::default() }
+    Options {
+        free: Free::ALL.fix_k3(),
+        ..Options::default()
+    }
 }
 
 #[test]
@@ -99,7 +112,10 @@ fn recovers_intrinsics_within_their_uncertainty() {
     }
     let per: Vec<f64> = s.iter().map(|x| x / n as f64).collect();
     let pooled = per.iter().sum::<f64>() / 8.0;
-    eprintln!("variance of error/std per parameter: {per:?}, pooled {pooled:.3}, mean sigma0 {:.3}", sigma0 / n as f64);
+    eprintln!(
+        "variance of error/std per parameter: {per:?}, pooled {pooled:.3}, mean sigma0 {:.3}",
+        sigma0 / n as f64
+    );
     assert!((pooled - 1.0).abs() < 0.2, "pooled normalised variance {pooled}");
     for (a, v) in per.iter().enumerate().take(8) {
         // One parameter from 100 sets: the variance estimate's spread is sqrt(2/100) = 0.14;
@@ -118,7 +134,9 @@ fn gross_outliers_are_rejected_and_reported() {
     // The true noise of a corner over its sigma, squared (the chi-square the test estimates).
     let true_z = |v: &[View], i: usize, j: usize| {
         let p = v[i].points_mm[j];
-        let uv = k.project(&truth_poses[i].transform(&Vec3::new(p[0], p[1], p[2]))).unwrap();
+        let uv = k
+            .project(&truth_poses[i].transform(&Vec3::new(p[0], p[1], p[2])))
+            .unwrap();
         ((v[i].pixels[j][0] - uv.x).powi(2) + (v[i].pixels[j][1] - uv.y).powi(2)) / 0.01
     };
     v[3].pixels[10][0] += 3.0;
@@ -133,7 +151,11 @@ fn gross_outliers_are_rejected_and_reported() {
     // 5-sigma noise draw, at (7, 12)): the test's quantile is -2 ln(1e-5) = 23.
     for &(i, j) in &got {
         if ![(3, 10), (7, 40), (9, 0)].contains(&(i, j)) {
-            assert!(true_z(&v, i, j) > 20.0, "({i}, {j}) rejected with true z {}", true_z(&v, i, j));
+            assert!(
+                true_z(&v, i, j) > 20.0,
+                "({i}, {j}) rejected with true z {}",
+                true_z(&v, i, j)
+            );
         }
     }
     assert!(got.len() <= 4, "{got:?}");
@@ -144,10 +166,33 @@ fn gross_outliers_are_rejected_and_reported() {
         assert!(e.abs() < 4.0, "{}: {e} sigma", Free::NAMES[a]);
     }
     // Without rejection the outliers stay in: their (3² + 2² + 1.5²)/0.1² = 1525 of chi-square
-    // over about 1216 dof give sigma0 = sqrt(1 + 1525/1216) = 1.50.
-    let plain = calibrate(&v, W, H, &Options { reject_p: 0.0, ..options() }).unwrap();
+    // over about 1216 dof give sigma0 = sqrt(1 + 1525/1216) = 1.50 without a floor, and with
+    // one a floor of 0.1 · sqrt(1525/1216) = 0.11 px.
+    let plain = calibrate(
+        &v,
+        W,
+        H,
+        &Options {
+            reject_p: 0.0,
+            estimate_floor: false,
+            ..options()
+        },
+    )
+    .unwrap();
     assert!(plain.sigma0 > 1.4, "sigma0 with outliers kept {}", plain.sigma0);
-    assert!((c.sigma0 - 1.0).abs() < 0.1, "sigma0 after rejection {}", c.sigma0);
+    let plain = calibrate(
+        &v,
+        W,
+        H,
+        &Options {
+            reject_p: 0.0,
+            ..options()
+        },
+    )
+    .unwrap();
+    assert!(plain.floor_px > 0.09, "floor with outliers kept {}", plain.floor_px);
+    // After rejection the residuals are the noise: a floor of at most a fraction of sigma.
+    assert!(c.floor_px < 0.03, "floor after rejection {}", c.floor_px);
 }
 
 #[test]
@@ -159,13 +204,44 @@ fn variance_factor_scales_the_covariance_when_sigma_is_understated() {
     for view in &mut v {
         view.sigma_px.iter_mut().for_each(|s| *s = 0.1);
     }
-    let under = calibrate(&v, W, H, &options()).unwrap();
-    // Declared 3x too small: sigma0 = 3 (to sqrt(2/dof)) and the covariance is the same.
-    assert!((under.sigma0 - 3.0).abs() < 0.15, "{}", under.sigma0);
+    let fixed = calibrate(
+        &v,
+        W,
+        H,
+        &Options {
+            estimate_floor: false,
+            ..options()
+        },
+    )
+    .unwrap();
+    // Declared 3x too small, no floor: sigma0 = 3 (to sqrt(2/dof), dof ~1200) and the scaled
+    // covariance is the same as the honest one.
+    assert!((fixed.sigma0 - 3.0).abs() < 0.15, "{}", fixed.sigma0);
     assert!((honest.sigma0 - 1.0).abs() < 0.05, "{}", honest.sigma0);
-    let (a, b) = (honest.std(), under.std());
+    let (a, b) = (honest.std(), fixed.std());
     for p in 0..8 {
-        assert!((a[p] / b[p] - 1.0).abs() < 1e-6, "{}: {} vs {}", Free::NAMES[p], a[p], b[p]);
+        assert!(
+            (a[p] / b[p] - 1.0).abs() < 1e-6,
+            "{}: {} vs {}",
+            Free::NAMES[p],
+            a[p],
+            b[p]
+        );
+    }
+    // With the floor: the missing sqrt(0.3² − 0.1²) = 0.283 px is found (to ~2 %, the spread
+    // of a variance from ~1200 dof) and the fit is the same (every corner had the same sigma).
+    let floor = calibrate(&v, W, H, &options()).unwrap();
+    assert!((floor.floor_px / 0.2828 - 1.0).abs() < 0.05, "floor {}", floor.floor_px);
+    assert!((floor.sigma0 - 1.0).abs() < 1e-3, "{}", floor.sigma0);
+    let c = floor.std();
+    for p in 0..8 {
+        assert!(
+            (a[p] / c[p] - 1.0).abs() < 0.05,
+            "{}: {} vs {}",
+            Free::NAMES[p],
+            a[p],
+            c[p]
+        );
     }
 }
 
@@ -174,16 +250,28 @@ fn degenerate_views_are_refused() {
     let k = truth();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let (v, _) = views(&mut rng, &k, 2, 0.1);
-    assert_eq!(calibrate(&v, W, H, &options()).unwrap_err(), CalibError::TooFewViews { usable: 2, needed: 3 });
+    assert_eq!(
+        calibrate(&v, W, H, &options()).unwrap_err(),
+        CalibError::TooFewViews { usable: 2, needed: 3 }
+    );
     // Twelve copies of one view of a distortion-free camera, distortion fixed: one homography
     // (8 numbers) cannot give four intrinsics and a pose (10): refused, not a covariance.
-    let pinhole = Intrinsics { k1: 0.0, k2: 0.0, p1: 0.0, p2: 0.0, ..k };
+    let pinhole = Intrinsics {
+        k1: 0.0,
+        k2: 0.0,
+        p1: 0.0,
+        p2: 0.0,
+        ..k
+    };
     let (v1, _) = views(&mut rng, &pinhole, 1, 0.1);
     let same: Vec<View> = (0..12).map(|_| v1[0].clone()).collect();
     let free = Free([true, true, true, true, false, false, false, false, false]);
     let r = calibrate(&same, W, H, &Options { free, ..options() });
     assert!(
-        matches!(r, Err(CalibError::Singular | CalibError::DegenerateStart | CalibError::NotConverged { .. })),
+        matches!(
+            r,
+            Err(CalibError::Singular | CalibError::DegenerateStart | CalibError::NotConverged { .. })
+        ),
         "{:?}",
         r.map(|c| c.std())
     );
@@ -192,7 +280,10 @@ fn degenerate_views_are_refused() {
     bad[2].pixels[5][0] = f64::NAN;
     assert_eq!(
         calibrate(&bad, W, H, &options()).unwrap_err(),
-        CalibError::BadView { view: 2, reason: "non-finite point or pixel" }
+        CalibError::BadView {
+            view: 2,
+            reason: "non-finite point or pixel"
+        }
     );
 }
 
@@ -224,7 +315,11 @@ fn uncertainty_map_and_cross_validation_agree_with_the_truth() {
         norm.push(cv.normalised);
     }
     let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
-    eprintln!("cross-validation normalised mean {:.3}, truth/map mean {:.3}", mean(&norm), mean(&truth_ratio));
+    eprintln!(
+        "cross-validation normalised mean {:.3}, truth/map mean {:.3}",
+        mean(&norm),
+        mean(&truth_ratio)
+    );
     // d^T C^-1 d / 2 has mean 1 per node; over 20 sets (nodes within a set are strongly
     // correlated, so about 20 x 2 effective degrees of freedom) the mean's spread is ~0.16.
     assert!((mean(&norm) - 1.0).abs() < 0.5, "{}", mean(&norm));

@@ -1,0 +1,469 @@
+//! `acv calibrate camera`: the camera's intrinsics and distortion from chessboard photographs,
+//! with their covariance, through the chessboard detector of the core and the bundle of
+//! `acv-calib` (docs/calibrate.md).
+
+use std::path::{Path, PathBuf};
+
+use acv_calib::{CalibError, Calibration, Free, Options, View, calibrate, cross_validate, projection_uncertainty};
+use acv_core::camera::{Camera, N_INTRINSICS};
+use acv_core::chessboard::Board;
+use serde_json::{Value, json};
+
+use crate::camera_files::write_opencv;
+use crate::config::camera_section_toml;
+use crate::detect::{DetectCommandError, detect_file, parse_board};
+
+/// Command-line arguments of `acv calibrate camera`.
+#[derive(clap::Args, Debug)]
+pub struct CameraArgs {
+    /// Inner corners of the board, COLSxROWS (for example 9x6).
+    #[arg(long, value_name = "COLSxROWS")]
+    pub board: String,
+    /// Side of one square, mm.
+    #[arg(long, value_name = "MM")]
+    pub square_mm: f64,
+    /// Fix k3 at 0 (narrow lenses, where it is not determined).
+    #[arg(long)]
+    pub fix_k3: bool,
+    /// Fix the tangential terms p1, p2 at 0.
+    #[arg(long)]
+    pub fix_tangential: bool,
+    /// Working distance for the projection-uncertainty map and the cross-validation, mm
+    /// (default: the median distance of the calibration views).
+    #[arg(long, value_name = "MM")]
+    pub distance_mm: Option<f64>,
+    /// Per-corner false-alarm probability of the outlier test (0 keeps every corner).
+    #[arg(long, value_name = "P", default_value_t = 1e-5)]
+    pub reject_p: f64,
+    /// One JSON object instead of the text report.
+    #[arg(long)]
+    pub json: bool,
+    /// Also write the calibration: `.toml` gives the `[camera]` section of system.toml with its
+    /// `[camera.uncertainty]`, `.yaml`/`.yml` OpenCV FileStorage YAML.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// The photographs (PGM, PNG, JPEG or TIFF), all of one camera at one focus.
+    #[arg(required = true, value_name = "IMAGES")]
+    pub images: Vec<PathBuf>,
+}
+
+/// Why `acv calibrate camera` produced no calibration.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrateError {
+    /// A bad argument.
+    #[error("InvalidArgument: {0}")]
+    Argument(String),
+    /// The board argument.
+    #[error("{0}")]
+    Board(#[from] DetectCommandError),
+    /// The photographs are not all the same size.
+    #[error("ImageSize: {file} is {w}x{h}, the first image is {w0}x{h0}")]
+    ImageSize {
+        /// The offending file.
+        file: String,
+        /// Its width.
+        w: u32,
+        /// Its height.
+        h: u32,
+        /// The first image's width.
+        w0: u32,
+        /// The first image's height.
+        h0: u32,
+    },
+    /// No image gave a board.
+    #[error("NoBoards: the board was found in none of the {n} images (first refusal: {first})")]
+    NoBoards {
+        /// Images given.
+        n: usize,
+        /// The first image's refusal.
+        first: String,
+    },
+    /// The bundle refused.
+    #[error("Calibration: {0}")]
+    Calib(#[from] CalibError),
+    /// The output could not be written.
+    #[error("Output: cannot write {path}: {source}")]
+    Output {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+}
+
+/// The detections of a set of photographs: the views and the refused images.
+pub struct Detected {
+    /// Image width, px.
+    pub width: u32,
+    /// Image height, px.
+    pub height: u32,
+    /// One view per image with a board, in the order given.
+    pub views: Vec<View>,
+    /// `(file, the detector's error)` of every image without a board.
+    pub refused: Vec<(String, String)>,
+}
+
+/// Detect the board in every image.
+pub fn detect_views(images: &[PathBuf], board: Board, square_mm: f64) -> Result<Detected, CalibrateError> {
+    let mut size: Option<(u32, u32)> = None;
+    let mut views = Vec::new();
+    let mut refused = Vec::new();
+    for path in images {
+        let name = path.display().to_string();
+        match detect_file(path, board) {
+            Ok((w, h, det, corners)) => {
+                if let Some((w0, h0)) = size {
+                    if (w, h) != (w0, h0) {
+                        return Err(CalibrateError::ImageSize {
+                            file: name,
+                            w,
+                            h,
+                            w0,
+                            h0,
+                        });
+                    }
+                }
+                size = Some((w, h));
+                let _ = det;
+                views.push(View {
+                    name,
+                    points_mm: corners
+                        .iter()
+                        .map(|c| board.corner_mm(c.i as usize, c.j as usize, square_mm))
+                        .collect(),
+                    pixels: corners.iter().map(|c| [c.x, c.y]).collect(),
+                    sigma_px: corners.iter().map(|c| c.sigma_px).collect(),
+                });
+            }
+            Err(DetectCommandError::Chessboard(e)) => refused.push((name, format!("{e:?}: {e}"))),
+            Err(e) => refused.push((name, e.to_string())),
+        }
+    }
+    let Some((width, height)) = size else {
+        return Err(CalibrateError::NoBoards {
+            n: images.len(),
+            first: refused.first().map(|r| r.1.clone()).unwrap_or_default(),
+        });
+    };
+    Ok(Detected {
+        width,
+        height,
+        views,
+        refused,
+    })
+}
+
+/// Everything `acv calibrate camera` computed.
+pub struct CameraReport {
+    /// The detections.
+    pub detected: Detected,
+    /// The calibration.
+    pub calibration: Calibration,
+    /// The working distance used for the map and the cross-validation, mm.
+    pub distance_mm: f64,
+    /// The projection-uncertainty map at that distance.
+    pub map: acv_calib::UncertaintyMap,
+    /// The split-half cross-validation (`Err` with the reason when a half cannot be calibrated).
+    pub cross_validation: Result<acv_calib::CrossValidation, CalibError>,
+}
+
+/// Run the calibration of `acv calibrate camera`.
+pub fn calibrate_camera(args: &CameraArgs) -> Result<CameraReport, CalibrateError> {
+    let board = parse_board(&args.board)?;
+    if !(args.square_mm.is_finite() && args.square_mm > 0.0 && args.square_mm < 1e6) {
+        return Err(CalibrateError::Argument(format!(
+            "--square-mm must be in (0, 1e6) mm, got {}",
+            args.square_mm
+        )));
+    }
+    if !(args.reject_p >= 0.0 && args.reject_p < 0.5) {
+        return Err(CalibrateError::Argument(format!(
+            "--reject-p must be in [0, 0.5), got {}",
+            args.reject_p
+        )));
+    }
+    if let Some(d) = args.distance_mm {
+        if !(d.is_finite() && d > 0.0) {
+            return Err(CalibrateError::Argument(format!(
+                "--distance-mm must be positive, got {d}"
+            )));
+        }
+    }
+    let detected = detect_views(&args.images, board, args.square_mm)?;
+    let mut free = Free::ALL;
+    if args.fix_k3 {
+        free = free.fix_k3();
+    }
+    if args.fix_tangential {
+        free = free.fix_tangential();
+    }
+    let options = Options {
+        free,
+        reject_p: args.reject_p,
+        ..Options::default()
+    };
+    let calibration = calibrate(&detected.views, detected.width, detected.height, &options)?;
+    let distance_mm = args.distance_mm.unwrap_or_else(|| {
+        let mut d: Vec<f64> = calibration.poses.iter().flatten().map(|p| p.t_mm.norm()).collect();
+        d.sort_by(f64::total_cmp);
+        d[d.len() / 2]
+    });
+    let map = projection_uncertainty(&calibration, detected.width, detected.height, distance_mm, 16, 12);
+    let cross_validation = cross_validate(
+        &detected.views,
+        &calibration,
+        detected.width,
+        detected.height,
+        &options,
+        distance_mm,
+    );
+    Ok(CameraReport {
+        detected,
+        calibration,
+        distance_mm,
+        map,
+        cross_validation,
+    })
+}
+
+/// Normalised cross-validation value above which the text report warns that the covariance
+/// understates the calibration's repeatability. The statistic is a mean of `χ²₂/2` over
+/// strongly correlated grid nodes, so its spread is that of a `χ²` with few degrees of
+/// freedom: for 4 effective degrees of freedom its 99th percentile is χ²₄(0.99)/4 = 3.3.
+pub const CV_WARN: f64 = 3.0;
+
+fn keyed(v: &[f64; N_INTRINSICS]) -> Value {
+    Value::Object(
+        Free::NAMES
+            .iter()
+            .zip(v)
+            .map(|(k, x)| (k.to_string(), json!(x)))
+            .collect(),
+    )
+}
+
+/// The JSON report (docs/calibrate.md lists every key).
+pub fn report_json(r: &CameraReport) -> Value {
+    let c = &r.calibration;
+    let k = c.intrinsics.to_array();
+    let names: Vec<&str> = r.detected.views.iter().map(|v| v.name.as_str()).collect();
+    let used: Vec<&str> = names
+        .iter()
+        .zip(&c.poses)
+        .filter(|(_, p)| p.is_some())
+        .map(|(n, _)| *n)
+        .collect();
+    let mut rejected: Vec<Value> = r
+        .detected
+        .refused
+        .iter()
+        .map(|(f, why)| json!({"file": f, "reason": why}))
+        .collect();
+    rejected.extend(
+        c.rejected_views
+            .iter()
+            .map(|v| json!({"file": names[v.view], "reason": v.reason})),
+    );
+    let per_view: serde_json::Map<String, Value> = names
+        .iter()
+        .zip(&c.per_view_rms_px)
+        .filter_map(|(n, r)| r.map(|r| (n.to_string(), json!(r))))
+        .collect();
+    let corner_list: Vec<Value> = c
+        .rejected_corners
+        .iter()
+        .map(|cr| {
+            let acv_calib::RejectReason::Outlier { residual_px, z } = cr.reason;
+            json!({"file": names[cr.view], "corner": cr.corner, "residual_px": residual_px,
+                   "normalised_chi2": z})
+        })
+        .collect();
+    let mut out = serde_json::Map::new();
+    for (name, v) in Free::NAMES.iter().zip(k) {
+        out.insert(name.to_string(), json!(v));
+    }
+    out.insert("rms_px".into(), json!(c.rms_px));
+    out.insert("std".into(), keyed(&c.std()));
+    let cov: Vec<Vec<f64>> = (0..N_INTRINSICS)
+        .map(|a| (0..N_INTRINSICS).map(|b| c.covariance[(a, b)]).collect())
+        .collect();
+    out.insert("covariance".into(), json!(cov));
+    let cor = c.correlation();
+    let cor: Vec<Vec<f64>> = (0..N_INTRINSICS)
+        .map(|a| (0..N_INTRINSICS).map(|b| cor[(a, b)]).collect())
+        .collect();
+    out.insert("correlation".into(), json!(cor));
+    out.insert(
+        "fixed".into(),
+        json!(
+            Free::NAMES
+                .iter()
+                .zip(c.free.0)
+                .filter(|(_, f)| !f)
+                .map(|(n, _)| *n)
+                .collect::<Vec<_>>()
+        ),
+    );
+    out.insert(
+        "image".into(),
+        json!({"width": r.detected.width, "height": r.detected.height}),
+    );
+    out.insert("sigma0".into(), json!(c.sigma0));
+    out.insert("floor_px".into(), json!(c.floor_px));
+    out.insert("dof".into(), json!(c.dof));
+    out.insert("views_used".into(), json!(used));
+    out.insert("views_rejected".into(), Value::Array(rejected));
+    out.insert("per_view_rms_px".into(), Value::Object(per_view));
+    out.insert("corners_used".into(), json!(c.corners_used));
+    out.insert("corners_rejected".into(), json!(c.rejected_corners.len()));
+    out.insert("corners_rejected_list".into(), Value::Array(corner_list));
+    out.insert("rejection_capped".into(), json!(c.rejection_capped));
+    out.insert(
+        "uncertainty_map".into(),
+        json!({"distance_mm": r.distance_mm, "worst_px": r.map.worst_px, "centre_px": r.map.centre_px,
+               "nx": r.map.nx, "ny": r.map.ny, "sigma_px": r.map.sigma_px}),
+    );
+    out.insert(
+        "cross_validation".into(),
+        match &r.cross_validation {
+            Ok(cv) => json!({"views": cv.views, "rms_difference_px": cv.rms_difference_px,
+                "max_difference_px": cv.max_difference_px, "predicted_rms_px": cv.predicted_rms_px,
+                "normalised": cv.normalised,
+                "halves": cv.intrinsics.iter().map(|k| keyed(&k.to_array())).collect::<Vec<_>>()}),
+            Err(e) => json!({"error": e.to_string()}),
+        },
+    );
+    Value::Object(out)
+}
+
+/// The `[camera]` section with its `[camera.uncertainty]` covariance (TOML text).
+pub fn camera_toml(r: &CameraReport) -> String {
+    let c = &r.calibration;
+    let cam = Camera::new(r.detected.width, r.detected.height, c.intrinsics);
+    let mut s = camera_section_toml(&cam);
+    s.push_str("\n# Covariance of fx, fy, cx, cy, k1, k2, p1, p2, k3 (px^2, unitless), from `acv calibrate camera`\n");
+    s.push_str(&format!(
+        "# ({} views, {} corners, RMS {:.4} px, error floor {:.4} px, sigma0 {:.3}; fixed: {}).\n",
+        c.poses.iter().flatten().count(),
+        c.corners_used,
+        c.rms_px,
+        c.floor_px,
+        c.sigma0,
+        Free::NAMES
+            .iter()
+            .zip(c.free.0)
+            .filter(|(_, f)| !f)
+            .map(|(n, _)| *n)
+            .collect::<Vec<_>>()
+            .join(", ")
+    ));
+    s.push_str("[camera.uncertainty]\ncovariance = [\n");
+    for a in 0..N_INTRINSICS {
+        let row: Vec<String> = (0..N_INTRINSICS)
+            .map(|b| format!("{:e}", c.covariance[(a, b)]))
+            .collect();
+        s.push_str(&format!("  [{}],\n", row.join(", ")));
+    }
+    s.push_str("]\n");
+    s
+}
+
+/// The text report.
+pub fn report_text(r: &CameraReport) -> String {
+    let c = &r.calibration;
+    let k = c.intrinsics.to_array();
+    let std = c.std();
+    let mut s = String::new();
+    let n_used = c.poses.iter().flatten().count();
+    s.push_str(&format!(
+        "camera calibration: {}x{} px, {} of {} images used, {} corners ({} rejected)\n",
+        r.detected.width,
+        r.detected.height,
+        n_used,
+        r.detected.views.len() + r.detected.refused.len(),
+        c.corners_used,
+        c.rejected_corners.len()
+    ));
+    for (a, name) in Free::NAMES.iter().enumerate() {
+        if c.free.0[a] {
+            s.push_str(&format!("  {name:<3} = {:>14.6} ± {:.6}\n", k[a], std[a]));
+        } else {
+            s.push_str(&format!("  {name:<3} = {:>14.6} (fixed)\n", k[a]));
+        }
+    }
+    s.push_str(&format!(
+        "  RMS reprojection {:.4} px; corner error beyond the detector's sigmas {:.4} px (each corner weighted by both); sigma0 {:.3}\n",
+        c.rms_px, c.floor_px, c.sigma0
+    ));
+    s.push_str(&format!(
+        "  projection uncertainty at {:.0} mm: {:.4} px at the centre, {:.4} px worst (1 sigma)\n",
+        r.distance_mm, r.map.centre_px, r.map.worst_px
+    ));
+    match &r.cross_validation {
+        Ok(cv) => s.push_str(&format!(
+            "  cross-validation ({} + {} views): the halves differ by {:.4} px RMS ({:.4} max), their covariances predict {:.4} px (normalised {:.2})\n",
+            cv.views[0], cv.views[1], cv.rms_difference_px, cv.max_difference_px, cv.predicted_rms_px, cv.normalised
+        )),
+        Err(e) => s.push_str(&format!("  cross-validation not possible: {e}\n")),
+    }
+    if let Ok(cv) = &r.cross_validation {
+        if cv.normalised > CV_WARN {
+            s.push_str(&format!(
+                "  warning: the two halves disagree {:.1}x more than their covariances predict: the covariance is optimistic (lens model, board flatness or corner errors not in it)\n",
+                cv.normalised.sqrt()
+            ));
+        }
+    }
+    if c.rejection_capped {
+        s.push_str("  warning: more than 10 % of the corners failed the residual test; none was rejected (the lens model may not fit)\n");
+    }
+    for (f, why) in &r.detected.refused {
+        s.push_str(&format!("  refused {f}: {why}\n"));
+    }
+    for v in &c.rejected_views {
+        s.push_str(&format!("  dropped {}: {}\n", r.detected.views[v.view].name, v.reason));
+    }
+    s.push_str("\n[camera] for system.toml:\n");
+    s.push_str(&camera_toml(r));
+    s.trim_end().to_string()
+}
+
+/// Write the `--out` file.
+fn write_out(path: &Path, r: &CameraReport) -> Result<(), CalibrateError> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    let text = match ext.as_str() {
+        "yaml" | "yml" => write_opencv(&Camera::new(
+            r.detected.width,
+            r.detected.height,
+            r.calibration.intrinsics,
+        )),
+        "toml" => camera_toml(r),
+        _ => {
+            return Err(CalibrateError::Argument(format!(
+                "--out {} must end in .toml or .yaml/.yml",
+                path.display()
+            )));
+        }
+    };
+    std::fs::write(path, text).map_err(|source| CalibrateError::Output {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+/// Run `acv calibrate camera` and return its output.
+pub fn run_camera(args: &CameraArgs) -> Result<String, CalibrateError> {
+    let r = calibrate_camera(args)?;
+    if let Some(out) = &args.out {
+        write_out(out, &r)?;
+    }
+    Ok(if args.json {
+        report_json(&r).to_string()
+    } else {
+        report_text(&r)
+    })
+}

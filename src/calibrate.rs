@@ -112,16 +112,16 @@ pub fn detect_views(images: &[PathBuf], board: Board, square_mm: f64) -> Result<
         let name = path.display().to_string();
         match detect_file(path, board) {
             Ok((w, h, det, corners)) => {
-                if let Some((w0, h0)) = size {
-                    if (w, h) != (w0, h0) {
-                        return Err(CalibrateError::ImageSize {
-                            file: name,
-                            w,
-                            h,
-                            w0,
-                            h0,
-                        });
-                    }
+                if let Some((w0, h0)) = size
+                    && (w, h) != (w0, h0)
+                {
+                    return Err(CalibrateError::ImageSize {
+                        file: name,
+                        w,
+                        h,
+                        w0,
+                        h0,
+                    });
                 }
                 size = Some((w, h));
                 let _ = det;
@@ -182,12 +182,12 @@ pub fn calibrate_camera(args: &CameraArgs) -> Result<CameraReport, CalibrateErro
             args.reject_p
         )));
     }
-    if let Some(d) = args.distance_mm {
-        if !(d.is_finite() && d > 0.0) {
-            return Err(CalibrateError::Argument(format!(
-                "--distance-mm must be positive, got {d}"
-            )));
-        }
+    if let Some(d) = args.distance_mm
+        && !(d.is_finite() && d > 0.0)
+    {
+        return Err(CalibrateError::Argument(format!(
+            "--distance-mm must be positive, got {d}"
+        )));
     }
     let detected = detect_views(&args.images, board, args.square_mm)?;
     let mut free = Free::ALL;
@@ -406,13 +406,13 @@ pub fn report_text(r: &CameraReport) -> String {
         )),
         Err(e) => s.push_str(&format!("  cross-validation not possible: {e}\n")),
     }
-    if let Ok(cv) = &r.cross_validation {
-        if cv.normalised > CV_WARN {
-            s.push_str(&format!(
+    if let Ok(cv) = &r.cross_validation
+        && cv.normalised > CV_WARN
+    {
+        s.push_str(&format!(
                 "  warning: the two halves disagree {:.1}x more than their covariances predict: the covariance is optimistic (lens model, board flatness or corner errors not in it)\n",
                 cv.normalised.sqrt()
             ));
-        }
     }
     if c.rejection_capped {
         s.push_str("  warning: more than 10 % of the corners failed the residual test; none was rejected (the lens model may not fit)\n");
@@ -466,4 +466,227 @@ pub fn run_camera(args: &CameraArgs) -> Result<String, CalibrateError> {
     } else {
         report_text(&r)
     })
+}
+
+/// Command-line arguments of `acv calibrate autocollimator`.
+#[derive(clap::Args, Debug)]
+pub struct AutocollimatorArgs {
+    /// The run against the angle reference (CSV with a header: theta_ref_arcsec,
+    /// psi_ref_arcsec, u_ref_arcsec and either x_px, y_px or frame).
+    pub run: PathBuf,
+    /// The system.toml whose [spot] settings find the spot in frames, and whose
+    /// [autocollimator] section --out replaces.
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    /// A hold-out run (same columns): its residuals against the calibrated channel.
+    #[arg(long, value_name = "VALID.csv")]
+    pub validate: Option<PathBuf>,
+    /// Write the --config system.toml with its [autocollimator] section (and its uncertainty)
+    /// replaced by the calibration.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// One JSON object instead of the text report.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Why `acv calibrate autocollimator` produced no calibration.
+#[derive(Debug, thiserror::Error)]
+pub enum AcCalibrateError {
+    /// The run file.
+    #[error("RunFile: {0}")]
+    Run(String),
+    /// The configuration.
+    #[error("{0}")]
+    Config(#[from] crate::config::ConfigError),
+    /// A frame of the run.
+    #[error("Spot: {file}: {message}")]
+    Spot {
+        /// The frame.
+        file: String,
+        /// The spot finder's error.
+        message: String,
+    },
+    /// The fit refused.
+    #[error("Calibration: {0}")]
+    Calib(String),
+    /// The output could not be written.
+    #[error("Output: cannot write {path}: {source}")]
+    Output {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+}
+
+/// Largest run file read, bytes (a run is a few hundred rows).
+pub const MAX_RUN_BYTES: u64 = 16 << 20;
+
+/// Read a run CSV: one [`acv_calib::AcPoint`] per row (frames' spots found with `spot`).
+pub fn read_run(path: &Path, spot: &acv_core::spot::SpotConfig) -> Result<Vec<acv_calib::AcPoint>, AcCalibrateError> {
+    use std::io::Read;
+    let name = path.display().to_string();
+    let bad = |m: String| AcCalibrateError::Run(format!("{name}: {m}"));
+    let mut text = String::new();
+    std::fs::File::open(path)
+        .map_err(|e| bad(e.to_string()))?
+        .take(MAX_RUN_BYTES + 1)
+        .read_to_string(&mut text)
+        .map_err(|e| bad(e.to_string()))?;
+    if text.len() as u64 > MAX_RUN_BYTES {
+        return Err(bad(format!("larger than {MAX_RUN_BYTES} bytes")));
+    }
+    let mut rdr = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_reader(text.as_bytes());
+    let headers = rdr.headers().map_err(|e| bad(e.to_string()))?.clone();
+    let col = |n: &str| headers.iter().position(|h| h == n);
+    let need = |n: &str| col(n).ok_or_else(|| bad(format!("no column {n}")));
+    let (th, ps, u) = (
+        need("theta_ref_arcsec")?,
+        need("psi_ref_arcsec")?,
+        need("u_ref_arcsec")?,
+    );
+    let (x, y, frame) = (col("x_px"), col("y_px"), col("frame"));
+    let by_pixels = match (x, y, frame) {
+        (Some(_), Some(_), None) => true,
+        (None, None, Some(_)) => false,
+        _ => return Err(bad("give either the columns x_px and y_px or the column frame".into())),
+    };
+    let base = path.parent().unwrap_or(Path::new("."));
+    let mut out = Vec::new();
+    for (k, rec) in rdr.records().enumerate() {
+        let row = k + 2;
+        let rec = rec.map_err(|e| bad(format!("row {row}: {e}")))?;
+        let num = |c: usize, key: &str| -> Result<f64, AcCalibrateError> {
+            let v: f64 = rec
+                .get(c)
+                .unwrap_or("")
+                .parse()
+                .map_err(|_| bad(format!("row {row}: {key} is not a number")))?;
+            if !v.is_finite() {
+                return Err(bad(format!("row {row}: {key} is not finite")));
+            }
+            Ok(v)
+        };
+        let a = acv_core::conventions::ARCSEC_PER_RAD;
+        let u_ref = num(u, "u_ref_arcsec")?;
+        if !(u_ref > 0.0) {
+            return Err(bad(format!("row {row}: u_ref_arcsec must be > 0 (got {u_ref})")));
+        }
+        let spot_px = if by_pixels {
+            [num(x.unwrap_or(0), "x_px")?, num(y.unwrap_or(0), "y_px")?]
+        } else {
+            let f = base.join(rec.get(frame.unwrap_or(0)).unwrap_or(""));
+            let s = crate::spot::spot_in_file(&f, spot).map_err(|e| AcCalibrateError::Spot {
+                file: f.display().to_string(),
+                message: e.to_string(),
+            })?;
+            [s.x_px, s.y_px]
+        };
+        out.push(acv_calib::AcPoint {
+            theta_ref_rad: num(th, "theta_ref_arcsec")? / a,
+            psi_ref_rad: num(ps, "psi_ref_arcsec")? / a,
+            u_ref_rad: u_ref / a,
+            spot_px,
+        });
+    }
+    Ok(out)
+}
+
+/// Run `acv calibrate autocollimator` and return its output.
+pub fn run_autocollimator(args: &AutocollimatorArgs) -> Result<String, AcCalibrateError> {
+    use crate::config::{AutocollimatorUncertaintySection, SystemConfig, SystemFile};
+    let text = std::fs::read_to_string(&args.config).map_err(|e| crate::config::ConfigError::Io {
+        path: args.config.clone(),
+        message: e.to_string(),
+    })?;
+    let base = args.config.parent().unwrap_or(Path::new("."));
+    let file = SystemFile::parse(&text)?;
+    let sys: SystemConfig = file.resolve(base)?;
+    let points = read_run(&args.run, &sys.spot)?;
+    let c = acv_calib::calibrate_autocollimator(&points).map_err(|e| AcCalibrateError::Calib(e.to_string()))?;
+    let validation = match &args.validate {
+        Some(v) => {
+            let pts = read_run(v, &sys.spot)?;
+            Some(
+                acv_calib::validate_autocollimator(&c.autocollimator, &pts)
+                    .ok_or_else(|| AcCalibrateError::Calib(format!("{}: no usable point", v.display())))?,
+            )
+        }
+        None => None,
+    };
+    let a = acv_core::conventions::ARCSEC_PER_RAD;
+    let ac = &c.autocollimator;
+    let coupling = [
+        [ac.coupling[(0, 0)], ac.coupling[(0, 1)]],
+        [ac.coupling[(1, 0)], ac.coupling[(1, 1)]],
+    ];
+    if let Some(out) = &args.out {
+        let mut f = file.clone();
+        f.autocollimator.focal_px = ac.focal_px;
+        f.autocollimator.zero_px = [ac.zero_px.x, ac.zero_px.y];
+        f.autocollimator.coupling = Some(coupling);
+        f.autocollimator.uncertainty = Some(AutocollimatorUncertaintySection {
+            tilt_arcsec: Some(c.tilt_sigma_from_calibration_rad * a),
+            range_arcsec: Some(c.range_rad * a),
+            residual_rms_arcsec: Some(c.residual_rms_rad * a),
+            focal_px: Some(c.std[0]),
+            zero_px: Some([c.std[1], c.std[2]]),
+        });
+        std::fs::write(out, f.to_toml()).map_err(|source| AcCalibrateError::Output {
+            path: out.display().to_string(),
+            source,
+        })?;
+    }
+    let max_res = c.residuals_rad.iter().flatten().fold(0.0f64, |m, r| m.max(r.abs())) * a;
+    if args.json {
+        let mut j = json!({
+            "focal_px": ac.focal_px,
+            "zero_px": [ac.zero_px.x, ac.zero_px.y],
+            "coupling": coupling,
+            "roll_arcsec": c.roll_rad * a,
+            "residual_rms_arcsec": c.residual_rms_rad * a,
+            "residual_max_arcsec": max_res,
+            "sigma0": c.sigma0,
+            "points": points.len(),
+            "range_arcsec": c.range_rad * a,
+            "tilt_sigma_from_calibration_arcsec": c.tilt_sigma_from_calibration_rad * a,
+            "std": {"focal_px": c.std[0], "zero_x_px": c.std[1], "zero_y_px": c.std[2], "roll_arcsec": c.std[3] * a},
+        });
+        if let Some((rms, max, n)) = validation {
+            j["validation"] = json!({"rms_arcsec": rms * a, "max_arcsec": max * a, "n": n});
+        }
+        return Ok(j.to_string());
+    }
+    let mut s = format!(
+        "autocollimator characterisation: {} points over ±{:.1} arcsec\n  focal_px = {:.3} ± {:.3}\n  zero_px  = ({:.4}, {:.4}) ± ({:.4}, {:.4})\n  roll     = {:.2} ± {:.2} arcsec\n  coupling = [[{:.6}, {:.6}], [{:.6}, {:.6}]]\n  residuals: RMS {:.3} arcsec, max {:.3} arcsec; sigma0 {:.2} against the reference's u\n  a measured tilt within the range carries at most {:.3} arcsec (1 sigma) from this calibration\n",
+        points.len(),
+        c.range_rad * a,
+        ac.focal_px,
+        c.std[0],
+        ac.zero_px.x,
+        ac.zero_px.y,
+        c.std[1],
+        c.std[2],
+        c.roll_rad * a,
+        c.std[3] * a,
+        coupling[0][0],
+        coupling[0][1],
+        coupling[1][0],
+        coupling[1][1],
+        c.residual_rms_rad * a,
+        max_res,
+        c.sigma0,
+        c.tilt_sigma_from_calibration_rad * a
+    );
+    if let Some((rms, max, n)) = validation {
+        s.push_str(&format!(
+            "  hold-out ({n} points): RMS {:.3} arcsec, max {:.3} arcsec\n",
+            rms * a,
+            max * a
+        ));
+    }
+    Ok(s.trim_end().to_string())
 }

@@ -328,6 +328,59 @@ pub struct AutocollimatorSection {
     pub boresight_rotation_vector_rad: Option<[f64; 3]>,
     /// Standard uncertainty of each tilt, arcsec.
     pub sigma_arcsec: f64,
+    /// What the characterisation left uncertain (`[autocollimator.uncertainty]`, written by
+    /// `acv calibrate autocollimator`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uncertainty: Option<AutocollimatorUncertaintySection>,
+}
+
+/// `[autocollimator.uncertainty]`: standard uncertainties from the characterisation against an
+/// angle reference (all optional, each finite and >= 0).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AutocollimatorUncertaintySection {
+    /// Of a measured tilt from the calibration's parameters, worst over the range, arcsec.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tilt_arcsec: Option<f64>,
+    /// The calibrated range (largest reference tilt), arcsec: outside it the characterisation
+    /// is an extrapolation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub range_arcsec: Option<f64>,
+    /// RMS residual of the characterisation run, arcsec.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual_rms_arcsec: Option<f64>,
+    /// Of `focal_px`, px.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub focal_px: Option<f64>,
+    /// Of `zero_px`, px.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zero_px: Option<[f64; 2]>,
+}
+
+impl AutocollimatorUncertaintySection {
+    /// Every value finite and non-negative.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let z = self.zero_px.unwrap_or([0.0; 2]);
+        for (key, v) in [
+            ("autocollimator.uncertainty.tilt_arcsec", self.tilt_arcsec),
+            ("autocollimator.uncertainty.range_arcsec", self.range_arcsec),
+            (
+                "autocollimator.uncertainty.residual_rms_arcsec",
+                self.residual_rms_arcsec,
+            ),
+            ("autocollimator.uncertainty.focal_px", self.focal_px),
+            ("autocollimator.uncertainty.zero_px", Some(z[0])),
+            ("autocollimator.uncertainty.zero_px", Some(z[1])),
+        ] {
+            if let Some(v) = v {
+                finite(key, v)?;
+                if v < 0.0 {
+                    return Err(ConfigError::Definition(format!("{key} must be >= 0 (got {v})")));
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 /// One laser-tracker nest as written.
@@ -873,6 +926,9 @@ impl SystemFile {
             ac.boresight = exp_so3(&Vec3::from(r));
         }
         ac.validate().map_err(ConfigError::Autocollimator)?;
+        if let Some(u) = &a.uncertainty {
+            u.validate()?;
+        }
         let sigma_tilt_rad = positive("autocollimator.sigma_arcsec", a.sigma_arcsec)? / ARCSEC_PER_RAD;
 
         let art = &self.artefact;

@@ -103,6 +103,9 @@ enum Command {
 enum CalibrateWhat {
     /// Intrinsics and distortion with their covariance from photographs of a chessboard.
     Camera(calibrate::CameraArgs),
+    /// Zero, focal length and coupling of the autocollimation channel from a run against an
+    /// angle reference.
+    Autocollimator(calibrate::AutocollimatorArgs),
 }
 
 #[derive(Subcommand)]
@@ -164,6 +167,9 @@ fn run(cli: Cli) -> Result<String, String> {
         Command::Simulate(args) => simulate::run(&args).map_err(|e| format!("simulate: {e}")),
         Command::Calibrate { what } => match what {
             CalibrateWhat::Camera(args) => calibrate::run_camera(&args).map_err(|e| format!("calibrate camera: {e}")),
+            CalibrateWhat::Autocollimator(args) => {
+                calibrate::run_autocollimator(&args).map_err(|e| format!("calibrate autocollimator: {e}"))
+            }
         },
     }
 }

@@ -164,6 +164,17 @@ fn find<P: Pixel>(img: &ImageView<'_, P>, cfg: &SpotConfig) -> Result<Spot, acv_
     find_spot(img, cfg)
 }
 
+/// Find the spot in a frame file with validated finder settings.
+pub fn spot_in_file(image: &Path, cfg: &SpotConfig) -> Result<Spot, SpotCommandError> {
+    read_frame(image)?
+        .with_view(|v| find(v, cfg), |v| find(v, cfg))
+        .map_err(|source| FrameError::Image {
+            path: image.display().to_string(),
+            source,
+        })?
+        .map_err(SpotCommandError::Spot)
+}
+
 /// Run `acv spot` and return its JSON output.
 pub fn run(image: &Path, config: Option<&Path>) -> Result<Value, SpotCommandError> {
     let frame = read_frame(image)?;

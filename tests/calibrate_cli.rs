@@ -242,3 +242,127 @@ fn refusals_are_typed() {
     assert!(err.contains("NoBoards") && err.contains("x.png"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A run of the instrument's channel (f = 50 mm / 3.45 um) with a 0.3 deg roll and a zero
+/// 6.9 px off the centre, against a reference of u = 0.2 arcsec: 7 x 7 tilts over +-300 arcsec.
+fn ac_run(path: &Path, seed: u64) -> (acv_core::autocollimation::Autocollimator, f64) {
+    use acv_core::autocollimation::{Autocollimator, normal_from_tilts};
+    use acv_core::nalgebra::{Matrix2, Vector2};
+    use rand_distr::{Distribution, Normal};
+    let roll = 0.3f64.to_radians();
+    let mut ac = Autocollimator::new(14492.75, Vector2::new(1230.4, 1019.7));
+    ac.coupling = Matrix2::new(roll.cos(), -roll.sin(), roll.sin(), roll.cos());
+    let arcsec = 1.0 / acv_core::conventions::ARCSEC_PER_RAD;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let e = Normal::new(0.0, 0.2 * arcsec).unwrap();
+    let mut csv = String::from("theta_ref_arcsec,psi_ref_arcsec,u_ref_arcsec,x_px,y_px\n");
+    for i in -3..=3 {
+        for j in -3..=3 {
+            let (th, ps) = (i as f64 * 100.0, j as f64 * 100.0);
+            let s = ac
+                .spot_from_normal(&normal_from_tilts(
+                    th * arcsec + e.sample(&mut rng),
+                    ps * arcsec + e.sample(&mut rng),
+                ))
+                .unwrap();
+            csv.push_str(&format!("{th},{ps},0.2,{},{}\n", s.x, s.y));
+        }
+    }
+    std::fs::write(path, csv).unwrap();
+    (ac, roll)
+}
+
+#[test]
+fn autocollimator_characterisation_end_to_end() {
+    let dir = tmp("ac");
+    let (run, valid) = (dir.join("run.csv"), dir.join("valid.csv"));
+    let (ac, roll) = ac_run(&run, 1);
+    ac_run(&valid, 2);
+    let out = dir.join("calibrated.toml");
+    let (ok, text, err) = acv(&[
+        "calibrate",
+        "autocollimator",
+        run.to_str().unwrap(),
+        "--config",
+        "fixtures/measure/demo/system.toml",
+        "--validate",
+        valid.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let j: Value = serde_json::from_str(&text).unwrap();
+    let z = |v: f64, t: f64, s: f64| (v - t).abs() / s;
+    assert!(
+        z(
+            j["focal_px"].as_f64().unwrap(),
+            ac.focal_px,
+            j["std"]["focal_px"].as_f64().unwrap()
+        ) < 4.0,
+        "{j}"
+    );
+    assert!(
+        z(
+            j["zero_px"][0].as_f64().unwrap(),
+            1230.4,
+            j["std"]["zero_x_px"].as_f64().unwrap()
+        ) < 4.0,
+        "{j}"
+    );
+    assert!(
+        z(
+            j["zero_px"][1].as_f64().unwrap(),
+            1019.7,
+            j["std"]["zero_y_px"].as_f64().unwrap()
+        ) < 4.0,
+        "{j}"
+    );
+    let roll_arcsec = roll * acv_core::conventions::ARCSEC_PER_RAD;
+    assert!(
+        z(
+            j["roll_arcsec"].as_f64().unwrap(),
+            roll_arcsec,
+            j["std"]["roll_arcsec"].as_f64().unwrap()
+        ) < 4.0,
+        "{j}"
+    );
+    // The hold-out residual is the reference's 0.2 arcsec (plus a little of the calibration's).
+    let v = j["validation"]["rms_arcsec"].as_f64().unwrap();
+    assert!(v > 0.15 && v < 0.3, "{v}");
+    assert_eq!(j["validation"]["n"], 49);
+    // The written system.toml is valid and carries the new channel.
+    let (ok, cfg, err) = acv(&["config", out.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let cfg: Value = serde_json::from_str(&cfg).unwrap();
+    assert_eq!(cfg["autocollimator"]["focal_px"], j["focal_px"]);
+    // Refusals name the cause.
+    std::fs::write(
+        dir.join("bad.csv"),
+        "theta_ref_arcsec,psi_ref_arcsec,x_px,y_px\n0,0,1,1\n",
+    )
+    .unwrap();
+    let (ok, _, err) = acv(&[
+        "calibrate",
+        "autocollimator",
+        dir.join("bad.csv").to_str().unwrap(),
+        "--config",
+        "fixtures/measure/demo/system.toml",
+    ]);
+    assert!(!ok);
+    assert!(
+        err.contains("RunFile") && err.contains("no column u_ref_arcsec"),
+        "{err}"
+    );
+    std::fs::write(dir.join("axis.csv"), "theta_ref_arcsec,psi_ref_arcsec,u_ref_arcsec,x_px,y_px\n0,0,0.2,1,1\n100,0,0.2,2,1\n200,0,0.2,3,1\n300,0,0.2,4,1\n").unwrap();
+    let (ok, _, err) = acv(&[
+        "calibrate",
+        "autocollimator",
+        dir.join("axis.csv").to_str().unwrap(),
+        "--config",
+        "fixtures/measure/demo/system.toml",
+    ]);
+    assert!(!ok);
+    assert!(err.contains("Calibration"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -439,10 +439,10 @@ fn error_floor(views: &[View], used: &[Vec<bool>], k: &Intrinsics, poses: &[Opti
     for (i, v) in views.iter().enumerate() {
         let Some(pose) = poses[i] else { continue };
         for j in 0..v.pixels.len() {
-            if used[i][j] {
-                if let Some(r) = residual(k, &pose, v, j) {
-                    r2s.push((r[0] * r[0] + r[1] * r[1], v.sigma_px[j] * v.sigma_px[j]));
-                }
+            if used[i][j]
+                && let Some(r) = residual(k, &pose, v, j)
+            {
+                r2s.push((r[0] * r[0] + r[1] * r[1], v.sigma_px[j] * v.sigma_px[j]));
             }
         }
     }

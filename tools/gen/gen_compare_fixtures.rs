@@ -312,6 +312,7 @@ pub fn system_file(cam: &CameraSpec, ac: &AutocollimatorSpec, with_nests: bool) 
             coupling: Some(ac.coupling),
             boresight_rotation_vector_rad: Some(ac.boresight_rotation_vector_rad),
             sigma_arcsec: SIGMA_ARCSEC,
+            uncertainty: None,
         },
         artefact: ArtefactSection {
             cols: 9,

@@ -2,7 +2,8 @@
 //!
 //! The driver adds no logic of its own: it asks the sequence for its next action, performs it
 //! on the hardware, and reports the result back with the current time, until the sequence
-//! reports its ending. Deadlines, retries, the LED-off at every ending and all failure
+//! reports its ending (tracing each action and answer through the logging shim, `fmt.rs`).
+//! Deadlines, retries, the LED-off at every ending and all failure
 //! classification are the sequence's.
 
 use core::ops::ControlFlow;
@@ -15,7 +16,7 @@ use embedded_hal::delay::DelayNs;
 use embedded_hal::digital::OutputPin;
 
 use crate::clock::Monotonic;
-use crate::focus::FocusActuator;
+use crate::focus::{self, FocusActuator};
 use crate::sensor::{self, ImageSensor};
 
 /// How often the focus actuator is asked whether it has settled, µs (by default).
@@ -93,11 +94,15 @@ where
             while let Some(ev) = seq.poll_event() {
                 match ev {
                     Event::Measurement(m) => {
+                        debug!("measurement {:?} at {:?}", m.index, m.pg_time);
                         if on_measurement(&m).is_break() {
                             seq.stop(self.clock.now());
                         }
                     }
-                    Event::Finished(e) => return e,
+                    Event::Finished(e) => {
+                        debug!("finished: {:?}", e);
+                        return e;
+                    }
                 }
             }
             match seq.poll_action() {
@@ -128,9 +133,11 @@ where
 
     fn perform(&mut self, seq: &mut Sequence<'_>, action: Action, frame: &mut [S::Pixel]) {
         // The driver answers every action exactly once, so `UnexpectedInput` cannot occur.
+        trace!("action {:?}", action);
         match action {
             Action::Led { on } => {
                 let r = if on { self.led.set_high() } else { self.led.set_low() };
+                trace!("led on={:?}: ok={:?}", on, r.is_ok());
                 let _ = seq.handle_led(self.clock.now(), r.map_err(|_| LedFailure));
             }
             Action::WaitUntil(t) => {
@@ -138,23 +145,27 @@ where
                 seq.handle_timeout(self.clock.now());
             }
             Action::Focus { target, settle_by } => {
-                if self.focus.move_to(target).is_err() {
+                if let Err(e) = self.focus.move_to(target) {
+                    trace!("focus move failed: {:?}", focus::Error::kind(&e));
                     let _ = seq.handle_focus_error(self.clock.now());
                     return;
                 }
                 loop {
                     match self.focus.is_settled() {
-                        Err(_) => {
+                        Err(e) => {
+                            trace!("focus failed: {:?}", focus::Error::kind(&e));
                             let _ = seq.handle_focus_error(self.clock.now());
                             return;
                         }
                         Ok(true) => {
+                            trace!("focus settled at {:?}", target);
                             let _ = seq.handle_focus_settled(self.clock.now());
                             return;
                         }
                         Ok(false) => {
                             let now = self.clock.now();
                             if now >= settle_by {
+                                trace!("focus not settled by {:?}", settle_by);
                                 seq.handle_timeout(now);
                                 return;
                             }
@@ -168,15 +179,18 @@ where
                 // The sequence checks that its exposures fit in `u32` µs.
                 let exposure_us = u32::try_from(exposure.as_micros()).unwrap_or(u32::MAX);
                 if let Err(e) = self.sensor.set_exposure_us(exposure_us) {
+                    trace!("exposure {:?} us refused: {:?}", exposure_us, sensor::Error::kind(&e));
                     let _ = seq.handle_capture_error(self.clock.now(), failure(&e));
                     return;
                 }
                 let timeout_us = deadline.micros_since(self.clock.now());
                 match self.sensor.capture(frame, timeout_us) {
                     Err(e) => {
+                        trace!("capture failed: {:?}", sensor::Error::kind(&e));
                         let _ = seq.handle_capture_error(self.clock.now(), failure(&e));
                     }
                     Ok(info) => {
+                        trace!("frame {:?}", info);
                         let f = info.format;
                         let view = ImageView::new(frame, f.width as usize, f.height as usize, f.stride as usize)
                             .and_then(|v| v.with_bits(f.bits));

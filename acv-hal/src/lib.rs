@@ -22,14 +22,23 @@
 //! With the `std` feature the crate ships test doubles ([`doubles`]): a simulated clock, a
 //! replay sensor (frame files through `acv-frames`) and a fault injector. The simulated
 //! instrument that renders frames is `acv_sim::instrument`, above this crate. Without features the crate is `no_std` and builds for
-//! `thumbv7em-none-eabihf`; `defmt` derives `defmt::Format` for the error kinds.
+//! `thumbv7em-none-eabihf`; `defmt` derives `defmt::Format` for the error kinds and sends the
+//! driver's trace of every action and answer to `defmt`, `log` sends it to the `log` crate (the
+//! shim of `fmt.rs`; without either the trace compiles to nothing).
+//!
+//! [`dw9714::Dw9714`] is a focus actuator for DW9714-style voice-coil lens drivers over
+//! `embedded_hal::i2c::I2c`.
 //!
 //! This crate sits directly above `acv-core` and below `acv-linux`; it never imports anything
 //! above it.
 #![cfg_attr(not(feature = "std"), no_std)]
 #![forbid(unsafe_code)]
 
+// The logging shim's macros must be defined before the modules that use them.
+mod fmt;
+
 pub mod clock;
+pub mod dw9714;
 pub mod focus;
 pub mod instrument;
 pub mod sensor;
@@ -39,6 +48,7 @@ pub mod doubles;
 
 pub use acv_core::time::{Duration, Instant};
 pub use clock::Monotonic;
+pub use dw9714::Dw9714;
 pub use focus::FocusActuator;
 pub use instrument::Instrument;
 pub use sensor::ImageSensor;

@@ -8,6 +8,8 @@
 //! - [`fault`]: wrappers around any sensor, LED or focus actuator that inject dropped frames,
 //!   timeouts, stale frames, sensor faults, a stuck or failing focus and an LED that does not
 //!   switch, following a shared, scripted [`fault::FaultPlan`].
+//! - [`session`]: the replay of a recorded session (every clock reading, LED, focus, exposure
+//!   and capture answer in order), which reproduces a recorded run bit for bit.
 //! - [`ideal`]: an LED and a focus actuator that always work (for replay).
 //!
 //! The simulated instrument, which renders every frame from the true LED and focus state and a
@@ -18,5 +20,6 @@ mod clock;
 pub mod fault;
 pub mod ideal;
 pub mod replay;
+pub mod session;
 
 pub use clock::SimClock;

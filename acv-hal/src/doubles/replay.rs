@@ -14,7 +14,8 @@ pub type RecordedFrame = acv_frames::Frame;
 /// Replays frames in order, one per capture, on a [`SimClock`]: a capture takes the exposure
 /// plus `readout_us` of virtual time and is stamped at the middle of its exposure. When the
 /// frames run out, a capture waits for its whole timeout and fails with
-/// [`ErrorKind::Timeout`]. The format is the first frame's; a frame of another size fails with
+/// [`ErrorKind::Timeout`], unless [`ReplaySensor::looping`] is on: then the frames are handed
+/// out again from the first, for ever (a soak over a few recorded frames). The format is the first frame's; a frame of another size fails with
 /// [`ErrorKind::Unsupported`], a short buffer with [`ErrorKind::BufferTooSmall`].
 #[derive(Debug)]
 pub struct ReplaySensor {
@@ -24,6 +25,9 @@ pub struct ReplaySensor {
     exposure_us: u32,
     /// Readout and transfer time after the exposure, µs.
     pub readout_us: u64,
+    /// Start again from the first frame when the frames run out (no allocation: a replayed
+    /// frame goes back to the end of the queue).
+    pub looping: bool,
     count: u32,
 }
 
@@ -38,6 +42,7 @@ impl ReplaySensor {
             format,
             exposure_us: 1000,
             readout_us: 20_000,
+            looping: false,
             count: 0,
         })
     }
@@ -100,14 +105,18 @@ impl ImageSensor for ReplaySensor {
             return Err(ErrorKind::BufferTooSmall);
         };
         dst.copy_from_slice(&f.data);
+        if self.looping {
+            self.frames.push_back(f);
+        }
         let start = self.clock.instant();
         let stamp: Instant = start.add_micros(self.exposure_us as u64 / 2);
         self.clock.advance_us(takes_us);
-        self.count += 1;
+        let sequence = self.count;
+        self.count = self.count.wrapping_add(1);
         Ok(FrameInfo {
             timestamp: stamp,
             format: self.format,
-            sequence: self.count - 1,
+            sequence,
         })
     }
 }

@@ -9,6 +9,9 @@
 //!   before the call;
 //! - [`led::GpioLed`]: the LED on a GPIO line through the GPIO character device (uAPI v2);
 //! - [`focus::V4l2Focus`]: the focus actuator on `V4L2_CID_FOCUS_ABSOLUTE` with a settle model;
+//! - [`i2c::LinuxDw9714`]: the DW9714-style voice-coil lens of `acv-hal` on `/dev/i2c-N`
+//!   (linux-embedded-hal's `I2cdev`);
+//! - [`discover`]: the cameras, GPIO chips and I²C buses of the machine (`acv devices`);
 //! - [`clock::LinuxClock`] / [`clock::LinuxDelay`]: the instrument's clock and waits.
 //!
 //! Top of the layer stack: it uses `acv-hal` and `acv-core`; nothing imports it but the host
@@ -17,7 +20,9 @@
 //! emulated CP2112 on `/dev/uhid`) in a VM: `bash acv-linux/vm/run.sh`.
 
 pub mod clock;
+pub mod discover;
 pub mod focus;
+pub mod i2c;
 pub mod led;
 pub mod sensor;
 pub mod v4l2;

@@ -256,6 +256,33 @@ pub fn find_node(name: &str) -> Result<PathBuf, CameraError> {
     hits.into_iter().next().ok_or_else(not_found)
 }
 
+/// Frame sizes a device offers for one pixel format (`VIDIOC_ENUM_FRAMESIZES`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FrameSizes {
+    /// One size.
+    Discrete {
+        /// Width, px.
+        width: u32,
+        /// Height, px.
+        height: u32,
+    },
+    /// A range (continuous when the steps are 1).
+    Stepwise {
+        /// Smallest width, px.
+        min_width: u32,
+        /// Largest width, px.
+        max_width: u32,
+        /// Width step, px.
+        step_width: u32,
+        /// Smallest height, px.
+        min_height: u32,
+        /// Largest height, px.
+        max_height: u32,
+        /// Height step, px.
+        step_height: u32,
+    },
+}
+
 /// The active capture format, as the driver chose it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ActiveFormat {
@@ -341,6 +368,7 @@ pub struct Camera {
     path: PathBuf,
     driver: String,
     card: String,
+    bus_info: String,
     format: Option<ActiveFormat>,
     buffers: u32,
     stream: Option<Stream>,
@@ -407,6 +435,7 @@ impl Camera {
             path,
             driver: sys::c_str(&cap.driver),
             card: sys::c_str(&cap.card),
+            bus_info: sys::c_str(&cap.bus_info),
             format: None,
             buffers: DEFAULT_BUFFERS,
             stream: None,
@@ -436,6 +465,38 @@ impl Camera {
     /// The device's name (`VIDIOC_QUERYCAP`).
     pub fn card(&self) -> &str {
         &self.card
+    }
+
+    /// Where the device is attached (`VIDIOC_QUERYCAP`'s `bus_info`, e.g. `usb-0000:00:14.0-2`):
+    /// stable across replugs into the same port, unlike the node number.
+    pub fn bus_info(&self) -> &str {
+        &self.bus_info
+    }
+
+    /// The frame sizes the device offers for `fourcc`.
+    pub fn frame_sizes(&self, fourcc: FourCc) -> Result<Vec<FrameSizes>, CameraError> {
+        let mut out = Vec::new();
+        for i in 0..4096 {
+            match sys::enum_framesizes(self.fd(), fourcc.0, i).map_err(|e| ioctl_err("VIDIOC_ENUM_FRAMESIZES", e))? {
+                Some(d) if d.type_ == sys::FRMSIZE_TYPE_DISCRETE => out.push(FrameSizes::Discrete {
+                    width: d.size[0],
+                    height: d.size[1],
+                }),
+                Some(d) => {
+                    out.push(FrameSizes::Stepwise {
+                        min_width: d.size[0],
+                        max_width: d.size[1],
+                        step_width: d.size[2],
+                        min_height: d.size[3],
+                        max_height: d.size[4],
+                        step_height: d.size[5],
+                    });
+                    break; // a range is the only entry
+                }
+                None => break,
+            }
+        }
+        Ok(out)
     }
 
     /// The capture formats the device lists (FourCC, description).

@@ -93,6 +93,22 @@ pub struct FmtDesc {
     pub reserved: [u32; 3],
 }
 
+/// `struct v4l2_frmsizeenum`, with its union as the six words of `v4l2_frmsize_stepwise` (the
+/// discrete size is the first two). Fields as in `<linux/videodev2.h>`, which documents them.
+#[allow(missing_docs)]
+#[repr(C)]
+#[derive(Clone, Copy, Default)]
+pub struct FrmSizeEnum {
+    pub index: u32,
+    pub pixel_format: u32,
+    pub type_: u32,
+    pub size: [u32; 6],
+    pub reserved: [u32; 2],
+}
+
+/// `V4L2_FRMSIZE_TYPE_DISCRETE`.
+pub const FRMSIZE_TYPE_DISCRETE: u32 = 1;
+
 /// `struct v4l2_pix_format` (single-planar). Fields as in `<linux/videodev2.h>`, which documents them.
 #[allow(missing_docs)]
 #[repr(C)]
@@ -280,6 +296,7 @@ const _: () = {
     use std::mem::{offset_of, size_of};
     assert!(size_of::<Capability>() == 104);
     assert!(size_of::<FmtDesc>() == 64);
+    assert!(size_of::<FrmSizeEnum>() == 44);
     assert!(size_of::<PixFormat>() == 48);
     assert!(size_of::<Format>() == 208);
     assert!(offset_of!(Format, fmt) == 8);
@@ -315,6 +332,7 @@ mod ioctls {
     nix::ioctl_readwrite!(s_ctrl, b'V', 28, Control);
     nix::ioctl_readwrite!(queryctrl, b'V', 36, QueryCtrl);
     nix::ioctl_readwrite!(querymenu, b'V', 37, QueryMenu);
+    nix::ioctl_readwrite!(enum_framesizes, b'V', 74, FrmSizeEnum);
 }
 
 /// Calls an ioctl again while it is interrupted by a signal.
@@ -368,6 +386,21 @@ pub fn enum_fmt(fd: BorrowedFd<'_>, index: u32) -> nix::Result<Option<(u32, Stri
     match retry(|| unsafe { ioctls::enum_fmt(fd.as_raw_fd(), &mut d) }) {
         Ok(_) => Ok(Some((d.pixelformat, c_str(&d.description)))),
         Err(Errno::EINVAL) => Ok(None),
+        Err(e) => Err(e),
+    }
+}
+
+/// `VIDIOC_ENUM_FRAMESIZES` for `fourcc`: size entry `index` (`type_` says discrete, continuous
+/// or stepwise), or `None` past the last one.
+pub fn enum_framesizes(fd: BorrowedFd<'_>, fourcc: u32, index: u32) -> nix::Result<Option<FrmSizeEnum>> {
+    let mut d = FrmSizeEnum {
+        index,
+        pixel_format: fourcc,
+        ..FrmSizeEnum::default()
+    };
+    match retry(|| unsafe { ioctls::enum_framesizes(fd.as_raw_fd(), &mut d) }) {
+        Ok(_) => Ok(Some(d)),
+        Err(Errno::EINVAL) | Err(Errno::ENOTTY) => Ok(None),
         Err(e) => Err(e),
     }
 }
@@ -651,6 +684,7 @@ mod tests {
         assert_eq!(rw(28, size_of::<Control>()), 0xc008_561c);
         assert_eq!(rw(36, size_of::<QueryCtrl>()), 0xc044_5624);
         assert_eq!(rw(37, size_of::<QueryMenu>()), 0xc02c_5625);
+        assert_eq!(rw(74, size_of::<FrmSizeEnum>()), 0xc02c_564a);
     }
 
     #[test]

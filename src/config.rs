@@ -151,6 +151,9 @@ pub enum ConfigError {
     /// The camera file could not be imported.
     #[error("CameraFile: {0}")]
     CameraFile(#[from] CameraFileError),
+    /// A `[devices]` value is refused (see [`crate::devices`]).
+    #[error("Devices: {0}")]
+    Devices(#[from] crate::devices::DevicesError),
 }
 
 /// The `[camera]` section as written: the converter between `system.toml`'s camera keys (all
@@ -383,6 +386,9 @@ pub struct SystemFile {
     /// A Monte Carlo study of this instrument (optional; only `acv simulate` reads it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub simulate: Option<SimulateSection>,
+    /// The camera, LED and focus actuator `acv run` drives (optional; see [`crate::devices`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub devices: Option<crate::devices::DevicesSection>,
 }
 
 /// How the corner noise is known.
@@ -791,6 +797,9 @@ impl SystemFile {
                 )));
             }
         };
+        if let Some(d) = &self.devices {
+            d.validate()?;
+        }
         let spot = self.spot.as_ref().map(SpotSection::spot_config).unwrap_or_default();
         spot.validate().map_err(|_| {
             ConfigError::Spot("a finder setting is out of its documented range (see acv_core::spot::SpotConfig)".into())

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use acvision::{commands, detect, measure, render, simulate, spot};
+use acvision::{commands, detect, devices, measure, render, run as run_cmd, simulate, spot};
 
 #[derive(Parser)]
 #[command(
@@ -92,6 +92,16 @@ enum Command {
     Measure(measure::Args),
     /// Monte Carlo uncertainty study (JCGM 101) of 6-DOF, 4-DOF and soft resection for a config.
     Simulate(simulate::Args),
+    /// List the cameras (formats, sizes, controls), GPIO chips (lines) and I2C buses, to write
+    /// [devices].
+    Devices {
+        /// One JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Continuous measurement on the [devices] of a system.toml (or over a recording): one JSON
+    /// line or CSV row per measurement, status on stderr, Ctrl-C stops cleanly.
+    Run(run_cmd::Args),
 }
 
 #[derive(Subcommand)]
@@ -151,6 +161,11 @@ fn run(cli: Cli) -> Result<String, String> {
         ),
         Command::Measure(args) => measure::run(&args).map_err(|e| format!("measure: {e}")),
         Command::Simulate(args) => simulate::run(&args).map_err(|e| format!("simulate: {e}")),
+        Command::Devices { json } => Ok(devices::run(json)),
+        // Streams its lines itself; nothing is left to print.
+        Command::Run(args) => run_cmd::run(&args)
+            .map(|()| String::new())
+            .map_err(|e| format!("run: {e}")),
     }
 }
 
@@ -169,6 +184,7 @@ fn main() -> ExitCode {
         }
     };
     match run(cli) {
+        Ok(out) if out.is_empty() => ExitCode::SUCCESS,
         Ok(out) => {
             use std::io::Write;
             // A reader that stops early (`acv measure | head`) is no failure, and no panic.

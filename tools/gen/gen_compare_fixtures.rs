@@ -333,6 +333,7 @@ pub fn system_file(cam: &CameraSpec, ac: &AutocollimatorSpec, with_nests: bool) 
         },
         spot: None,
         simulate: None,
+        devices: None,
     }
 }
 

@@ -245,12 +245,21 @@ where
                 ControlFlow::Continue(())
             }
         });
-        drop(seq);
         if let Some(e) = tap.record_error() {
             return Err(RunError::Record(RecordError::Io {
                 path: PathBuf::from("recording"),
                 message: e,
             }));
+        }
+        // A stop asked for by the user (an earlier count, Ctrl-C, a closed output) leaves the
+        // recording's rest unanswered; only a replay that runs its own course must match it.
+        if let Some(s) = replay
+            && reason.is_none()
+            && (s.mismatches() > 0 || s.frame_errors() > 0)
+        {
+            return Err(RunError::ReplayDiverged {
+                mismatches: s.mismatches() + s.frame_errors(),
+            });
         }
         if let Some(r) = reason {
             return Ok((r, index));
@@ -472,8 +481,9 @@ pub fn replay_lines(dir: &Path, config: Option<&Path>, mode: Option<Mode>) -> Re
             &mut |_, _| {},
         )
     };
-    r?;
-    if session.mismatches() > 0 || session.frame_errors() > 0 {
+    let (reason, _) = r?;
+    let own_course = reason == StopReason::ReplayEnd || (reason == StopReason::Count && lc.count == rec.measurements);
+    if own_course && (session.mismatches() > 0 || session.frame_errors() > 0) {
         return Err(RunError::ReplayDiverged {
             mismatches: session.mismatches() + session.frame_errors(),
         });
@@ -602,14 +612,16 @@ pub fn run(args: &Args) -> Result<(), RunError> {
             measurements_log: None,
             header_done: false,
         };
-        if rec.pixel_bits == 8 {
+        let (reason, _) = if rec.pixel_bits == 8 {
             let mut inst = session_instrument::<u8>(&session, &tap, rec.format);
-            drive(&mut inst, &sys, &lc, &tap, &stop, Some(&session), &mut out, true)?;
+            drive(&mut inst, &sys, &lc, &tap, &stop, Some(&session), &mut out, true)?
         } else {
             let mut inst = session_instrument::<u16>(&session, &tap, rec.format);
-            drive(&mut inst, &sys, &lc, &tap, &stop, Some(&session), &mut out, true)?;
-        }
-        if session.mismatches() > 0 || session.frame_errors() > 0 {
+            drive(&mut inst, &sys, &lc, &tap, &stop, Some(&session), &mut out, true)?
+        };
+        let own_course =
+            reason == StopReason::ReplayEnd || (reason == StopReason::Count && lc.count == rec.measurements);
+        if own_course && (session.mismatches() > 0 || session.frame_errors() > 0) {
             return Err(RunError::ReplayDiverged {
                 mismatches: session.mismatches() + session.frame_errors(),
             });

@@ -1,0 +1,278 @@
+//! `acv run` without hardware: the bundled recording of the simulated instrument
+//! (`fixtures/run/sim`, made by `tools/gen/gen_run_recording.rs`) replayed bit for bit and
+//! judged against the simulation's truth; a diverging replay refused; the run going on after a
+//! failed measurement and giving up after too many in a row; `acv devices` on a machine without
+//! devices; the `[devices]` section's typed errors.
+
+use std::path::{Path, PathBuf};
+
+use acv_core::math::{Mat3, Vec3};
+use acv_core::pose::Pose;
+use acv_core::sequence::Instant;
+use acv_core::uncertainty::pose_difference;
+use acv_hal::doubles::SimClock;
+use acv_hal::doubles::fault::{FaultPlan, FaultyFocus, FaultyLed, FaultySensor};
+use acv_sim::instrument::{SimInstrument, SimSetup, Still};
+use acv_sim::{AutocollimatorSpec, BoardScene, CameraSpec, PoseSpec, SpotScene};
+use acvision::config::{ConfigError, SystemConfig};
+use acvision::devices::DevicesError;
+use acvision::report::STD_KEYS;
+use acvision::run::{LoopConfig, RunError, load, replay_lines, run_parts, sequence_config};
+use serde_json::Value;
+
+fn fixture() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/run/sim")
+}
+
+fn read_lines(p: &Path) -> Vec<String> {
+    std::fs::read_to_string(p)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(str::to_owned)
+        .collect()
+}
+
+fn pose_of(v: &Value) -> Pose {
+    let r = &v["R"];
+    let m = Mat3::from_fn(|i, j| r[i][j].as_f64().unwrap());
+    let t = &v["t_mm"];
+    Pose {
+        r: m,
+        t_mm: Vec3::new(t[0].as_f64().unwrap(), t[1].as_f64().unwrap(), t[2].as_f64().unwrap()),
+    }
+}
+
+#[test]
+fn the_bundled_recording_replays_bit_for_bit() {
+    let recorded = read_lines(&fixture().join("measurements.jsonl"));
+    assert_eq!(recorded.len(), 4);
+    let replayed = replay_lines(&fixture(), None, None).expect("a faithful replay");
+    assert_eq!(replayed.len(), recorded.len());
+    for (a, b) in replayed.iter().zip(&recorded) {
+        // serde_json prints each f64 in its shortest round-trip form: equal text is equal bits.
+        assert_eq!(&a.to_string(), b);
+    }
+}
+
+#[test]
+fn replayed_poses_agree_with_the_simulation_truth_within_u() {
+    let truth = read_lines(&fixture().join("truth.jsonl"));
+    let lines = replay_lines(&fixture(), None, None).unwrap();
+    let mut worst = 0.0f64;
+    for (l, t) in lines.iter().zip(&truth) {
+        let t: Value = serde_json::from_str(t).unwrap();
+        assert_eq!(l["pg_timestamp_us"], t["pg_timestamp_us"]);
+        // Every measurement brackets its photogrammetry frame by two autocollimation frames.
+        let ac = &l["ac_timestamps_us"];
+        let pg = l["pg_timestamp_us"].as_u64().unwrap();
+        assert!(ac[0].as_u64().unwrap() < pg && pg < ac[1].as_u64().unwrap());
+        let fs = &l["frame_sequences"];
+        assert_eq!(fs["ac"][0].as_u64().unwrap() + 1, fs["pg"].as_u64().unwrap());
+        assert_eq!(fs["pg"].as_u64().unwrap() + 1, fs["ac"][1].as_u64().unwrap());
+        let d = pose_difference(&pose_of(l), &pose_of(&t));
+        for (frame, diff) in [("u_k2_a", d.frame_a), ("u_k2_b", d.frame_b)] {
+            for (k, key) in STD_KEYS.iter().enumerate() {
+                let u = l[frame][key].as_f64().unwrap();
+                println!(
+                    "measurement {} {frame} {key}: error {:+.3} U {:.3}",
+                    l["index"], diff[k], u
+                );
+                assert!(u > 0.0 && u.is_finite());
+                worst = worst.max(diff[k].abs() / u);
+                assert!(diff[k].abs() <= u, "{frame} {key}: |{}| > U = {u}", diff[k]);
+            }
+        }
+    }
+    println!("largest |error| / U: {worst:.3}");
+}
+
+#[test]
+fn a_replay_that_diverges_from_its_recording_is_refused() {
+    let dir = std::env::temp_dir().join(format!("acv-run-diverge-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(dir.join("frames")).unwrap();
+    for f in std::fs::read_dir(fixture().join("frames")).unwrap().flatten() {
+        std::fs::copy(f.path(), dir.join("frames").join(f.file_name())).unwrap();
+    }
+    std::fs::copy(fixture().join("system.toml"), dir.join("system.toml")).unwrap();
+    // Drop one settle answer: the driver asks a question the recording no longer answers there.
+    let log = std::fs::read_to_string(fixture().join("log.jsonl")).unwrap();
+    let k = log.find("\"settled\":false").unwrap();
+    let start = log[..k].rfind('\n').unwrap() + 1;
+    let end = k + log[k..].find('\n').unwrap() + 1;
+    std::fs::write(dir.join("log.jsonl"), format!("{}{}", &log[..start], &log[end..])).unwrap();
+    let r = replay_lines(&dir, None, None);
+    assert!(
+        matches!(r, Err(RunError::ReplayDiverged { mismatches }) if mismatches > 0),
+        "{r:?}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The simulated instrument of the fixture, standing still, behind the fault injector.
+fn faulty_sim(plan: &FaultPlan) -> (SystemConfig, LoopConfig, SimInstrument) {
+    let (file, sys) = load(&fixture().join("system.toml")).unwrap();
+    let dev = file.devices.unwrap();
+    let lc = LoopConfig {
+        seq: sequence_config(&sys, &dev, acv_core::resection::Mode::FourDof).unwrap(),
+        max_consecutive_failures: 3,
+        count: Some(2),
+    };
+    let cam = CameraSpec {
+        width: sys.camera.width,
+        height: sys.camera.height,
+        intrinsics: sys.camera.intrinsics,
+    };
+    let mut board = BoardScene::new(cam, PoseSpec::facing(4000.0), acv_sim::Board::new(9, 6, 30.0));
+    board.seed = 5;
+    let mut spot = SpotScene::instrument([0.0, 0.0, -1.0]);
+    spot.camera = cam;
+    spot.autocollimator = AutocollimatorSpec::new(cam.intrinsics.fx, [cam.intrinsics.cx, cam.intrinsics.cy]);
+    spot.spot_e = 100_000.0;
+    let pose = Pose {
+        r: acv_core::rotation::from_euler_xyz(0.002, 0.001, 0.5),
+        t_mm: Vec3::new(10.0, -5.0, 4000.0),
+    };
+    let sim = SimInstrument::new(SimSetup::new(board, spot, 1000, 5000), Still(pose), SimClock::new(0)).unwrap();
+    let _ = plan;
+    (sys, lc, sim)
+}
+
+#[test]
+fn a_failed_measurement_is_reported_and_the_run_goes_on() {
+    let plan = FaultPlan::new();
+    plan.with(|f| f.sensor_fault_at = Some(1)); // the first photogrammetry frame
+    let (sys, lc, sim) = faulty_sim(&plan);
+    let clock = sim.clock();
+    let parts = (
+        FaultySensor::new(sim.sensor(), plan.clone(), Some(clock.clone())),
+        FaultyLed::new(sim.led(), plan.clone()),
+        FaultyFocus::new(sim.focus(), plan.clone()),
+        clock.clone(),
+        clock,
+    );
+    let lines = run_parts(parts, &sys, &lc, None).expect("one failure is below the limit");
+    assert_eq!(lines.len(), 2);
+    // The first measurement comes from the restarted sequence: after the failed frame.
+    let caps = sim.captures();
+    assert!(lines[0]["ac_timestamps_us"][0].as_u64().unwrap() > caps[0].timestamp.as_micros());
+    assert!(!sim.led_lit(), "the LED is off at the end");
+    assert_eq!(plan.last_led_command(), Some(false));
+}
+
+#[test]
+fn too_many_failures_in_a_row_end_the_run_with_an_error() {
+    let plan = FaultPlan::new();
+    plan.with(|f| f.timeout_from = Some(0));
+    let (sys, lc, sim) = faulty_sim(&plan);
+    let clock = sim.clock();
+    let parts = (
+        FaultySensor::new(sim.sensor(), plan.clone(), Some(clock.clone())),
+        FaultyLed::new(sim.led(), plan.clone()),
+        FaultyFocus::new(sim.focus(), plan.clone()),
+        clock.clone(),
+        clock,
+    );
+    let r = run_parts(parts, &sys, &lc, None);
+    assert!(matches!(r, Err(RunError::Failures { count: 3, .. })), "{r:?}");
+    assert_eq!(plan.last_led_command(), Some(false));
+    let _ = Instant::from_micros(0);
+}
+
+#[test]
+fn acv_devices_lists_nothing_on_a_machine_without_devices() {
+    let v = acvision::devices::list_json();
+    for key in ["cameras", "gpio_chips", "i2c_buses"] {
+        assert!(v[key].is_array(), "{key}");
+    }
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_acv"))
+        .args(["devices", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let cli: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(cli, v);
+    // This machine (and CI's) has no video, GPIO or I2C devices: empty lists, not an error.
+    if !Path::new("/sys/class/video4linux").exists() {
+        assert_eq!(v["cameras"], serde_json::json!([]));
+    }
+    if !Path::new("/sys/class/i2c-dev").exists() {
+        assert_eq!(v["i2c_buses"], serde_json::json!([]));
+    }
+    if std::fs::read_dir("/dev")
+        .unwrap()
+        .flatten()
+        .all(|e| !e.file_name().to_string_lossy().starts_with("gpiochip"))
+    {
+        assert_eq!(v["gpio_chips"], serde_json::json!([]));
+    }
+}
+
+fn devices_error(devices: &str) -> DevicesError {
+    let base = std::fs::read_to_string(fixture().join("system.toml")).unwrap();
+    let head = &base[..base.find("[devices.camera]").unwrap()];
+    match SystemConfig::from_toml(&format!("{head}{devices}"), Path::new(".")) {
+        Err(ConfigError::Devices(e)) => e,
+        other => panic!("expected a Devices error, got {other:?}"),
+    }
+}
+
+#[test]
+fn bad_device_values_get_typed_errors_naming_the_key() {
+    let cam = "[devices.camera]\npath = \"/dev/video0\"\nbits = 12\nexposure_ac_us = 1000\nexposure_pg_us = 5000\n";
+    let key = |e: DevicesError| match e {
+        DevicesError::Definition { key, .. } | DevicesError::OutOfRange { key, .. } => key,
+        DevicesError::Missing(k) => k,
+    };
+    assert_eq!(key(devices_error(&cam.replace("bits = 12", "bits = 9"))), "camera.bits");
+    assert_eq!(
+        key(devices_error(&cam.replace(
+            "path = \"/dev/video0\"",
+            "path = \"/dev/video0\"\nname = \"x\""
+        ))),
+        "camera"
+    );
+    assert_eq!(
+        key(devices_error(
+            &cam.replace("exposure_ac_us = 1000", "exposure_ac_us = 0")
+        )),
+        "camera.exposure_ac_us"
+    );
+    assert_eq!(key(devices_error(&format!("{cam}gain_pg = -1\n"))), "camera.gain_pg");
+    assert_eq!(
+        key(devices_error(&format!("{cam}exposure_control = \"exposure\"\n"))),
+        "camera.exposure_unit_us"
+    );
+    assert_eq!(key(devices_error("[devices.led]\nchip = \"gpiochip0\"\n")), "led");
+    assert_eq!(
+        key(devices_error(
+            "[devices.led]\nchip = \"a\"\noffset = 1\nline = \"LED\"\n"
+        )),
+        "led"
+    );
+    let lens =
+        "[devices.focus]\nkind = \"dw9714\"\nbus = \"/dev/i2c-1\"\ninfinity = 100\nworking = 900\nsettle_us = 8000\n";
+    assert_eq!(
+        key(devices_error(&lens.replace("working = 900", "working = 1024"))),
+        "focus.working"
+    );
+    assert_eq!(key(devices_error(&format!("{lens}address = 0x80\n"))), "focus.address");
+    assert_eq!(key(devices_error(&format!("{lens}slew = 16\n"))), "focus.slew");
+    assert_eq!(
+        key(devices_error(&lens.replace("settle_us = 8000", "settle_us = 0"))),
+        "focus.settle_us"
+    );
+    assert_eq!(key(devices_error(&lens.replace("dw9714", "stepper"))), "focus.kind");
+    assert_eq!(key(devices_error(&format!("{lens}node = \"/dev/video0\"\n"))), "focus");
+    assert_eq!(
+        key(devices_error("[devices.run]\nmax_consecutive_failures = 0\n")),
+        "run.max_consecutive_failures"
+    );
+    // An unknown key is a syntax error, as in every section.
+    let base = std::fs::read_to_string(fixture().join("system.toml")).unwrap();
+    let r = SystemConfig::from_toml(&base.replace("bits = 12", "bits = 12\nbitz = 3"), Path::new("."));
+    assert!(matches!(r, Err(ConfigError::Syntax(_))), "{r:?}");
+    // The bundled one is valid.
+    assert!(SystemConfig::from_toml(&base, Path::new(".")).is_ok());
+}

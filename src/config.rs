@@ -155,6 +155,9 @@ pub enum ConfigError {
     /// allowed range; see [`crate::validate`]).
     #[error("Range: {0}")]
     Range(String),
+    /// A `[devices]` value is refused (see [`crate::devices`]).
+    #[error("Devices: {0}")]
+    Devices(#[from] crate::devices::DevicesError),
 }
 
 /// The `[camera]` section as written: the converter between `system.toml`'s camera keys (all
@@ -560,6 +563,9 @@ pub struct SystemFile {
     /// A Monte Carlo study of this instrument (optional; only `acv simulate` reads it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub simulate: Option<SimulateSection>,
+    /// The camera, LED and focus actuator `acv run` drives (optional; see [`crate::devices`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub devices: Option<crate::devices::DevicesSection>,
 }
 
 /// How the corner noise is known.
@@ -985,6 +991,9 @@ impl SystemFile {
                 )));
             }
         };
+        if let Some(d) = &self.devices {
+            d.validate()?;
+        }
         let spot = self.spot.as_ref().map(SpotSection::spot_config).unwrap_or_default();
         crate::validate::spot_settings(&spot, "spot.")
             .map_err(|m| ConfigError::Spot(format!("a finder setting is out of its documented range: {m}")))?;

@@ -399,7 +399,43 @@ fn response_peak(resp: &Small<'_>, px: f64, py: f64, radius: f64) -> Option<(f64
     best.map(|(_, x, y)| resp.to_full(x as f64, y as f64))
 }
 
+/// Most lattice lines beyond the board per axis that the board-sized window stage
+/// (`window`) may trim: a board printed to its edge adds one line on each side.
+pub const MAX_EXTRA_LINES: usize = 2;
+
+/// Replace every cell's lattice vectors by the central differences of its neighbours' positions
+/// (one-sided on the lattice's border). Growth sets them from the step it came in by, which
+/// depends on the seed and the breadth-first order — not on the image alone — so the same board
+/// rotated or mirrored would get other vectors and with them another refinement window. The
+/// differences of the final positions are a property of the lattice, the same under any exact
+/// symmetry of the pixel grid.
+fn symmetrise_vectors(map: &mut [f32], bounds: [i32; 4]) {
+    for v in bounds[2]..=bounds[3] {
+        for u in bounds[0]..=bounds[1] {
+            let Some(mut c) = read(map, u, v) else { continue };
+            let diff =
+                |a: Option<Cell>, b: Option<Cell>, k: f64| a.zip(b).map(|(a, b)| ((b.x - a.x) / k, (b.y - a.y) / k));
+            let (here, um, up, vm, vp) = (
+                Some(c),
+                read(map, u - 1, v),
+                read(map, u + 1, v),
+                read(map, u, v - 1),
+                read(map, u, v + 1),
+            );
+            if let Some(a) = diff(um, up, 2.0).or(diff(here, up, 1.0)).or(diff(um, here, 1.0)) {
+                c.a_u = a;
+            }
+            if let Some(a) = diff(vm, vp, 2.0).or(diff(here, vp, 1.0)).or(diff(vm, here, 1.0)) {
+                c.a_v = a;
+            }
+            write(map, u, v, &c);
+        }
+    }
+}
+
 /// Grow lattices from the strongest candidates and keep the largest; check it against the board.
+/// A lattice up to [`MAX_EXTRA_LINES`] lines larger than the board per axis is returned as it is,
+/// for `window` to choose the board-sized part.
 pub fn grow<'a>(
     cands: &Candidates<'_>,
     resp: &Small<'_>,
@@ -439,6 +475,7 @@ pub fn grow<'a>(
     if tried.iter().rev().find(|&&k| k != usize::MAX) != Some(&seed) {
         let _ = grow_from(cands, resp, seed, best_map, queue);
     }
+    symmetrise_vectors(best_map, bounds);
     let lattice = Lattice {
         buf: best_map,
         umin: bounds[0],
@@ -455,6 +492,13 @@ pub fn grow<'a>(
     }
     let fits = (nu == board.cols && nv == board.rows) || (nu == board.rows && nv == board.cols);
     let within = (nu <= board.cols && nv <= board.rows) || (nu <= board.rows && nv <= board.cols);
+    // Larger than the board by at most [`MAX_EXTRA_LINES`] lines per axis, in either orientation:
+    // a board printed to its edge grows one line past each side; `window` decides from the
+    // junctions' evidence whether (and which) board-sized part to keep.
+    let larger = |c: usize, r: usize| nu >= c && nv >= r && nu - c <= MAX_EXTRA_LINES && nv - r <= MAX_EXTRA_LINES;
+    if !fits && (larger(board.cols, board.rows) || larger(board.rows, board.cols)) {
+        return Ok(lattice);
+    }
     if !within {
         return Err(ChessboardError::WrongSize {
             found_cols: nu,

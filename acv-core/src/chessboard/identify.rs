@@ -69,6 +69,26 @@ impl Labelling<'_> {
         })
     }
 
+    /// The lattice lines trimmed by the window stage, expressed on the board's sides: which
+    /// lattice axis is `i` and which sense is `+i` is this labelling's choice.
+    pub fn trim_in_board_frame(&self, t: super::window::LatticeTrim) -> super::TrimmedLines {
+        let m = self.map;
+        let (i_lo_hi, j_lo_hi) = if m.swap {
+            ((t.v_low, t.v_high), (t.u_low, t.u_high))
+        } else {
+            ((t.u_low, t.u_high), (t.v_low, t.v_high))
+        };
+        let orient = |(lo, hi): (u8, u8), s: i32| if s > 0 { (lo, hi) } else { (hi, lo) };
+        let (minus_i, plus_i) = orient(i_lo_hi, m.si);
+        let (minus_j, plus_j) = orient(j_lo_hi, m.sj);
+        super::TrimmedLines {
+            minus_i,
+            plus_i,
+            minus_j,
+            plus_j,
+        }
+    }
+
     /// Corners backed by a detected candidate.
     pub fn detected(&self) -> usize {
         self.lat.detected()

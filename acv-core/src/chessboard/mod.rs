@@ -13,12 +13,17 @@
 //!    predicts its four neighbours from its local lattice vectors, and a candidate is accepted only
 //!    near the prediction and with matching line directions. A result that is not a complete
 //!    `cols × rows` rectangle is reported as partly visible, never guessed.
-//! 3. `identify` — the lattice axes are assigned to `i` and `j` so that the board frame is
+//! 3. `window` — a lattice up to two lines per axis larger than the board (a board printed to
+//!    its edge: the outer squares meet the background in L/T-junctions that grow one line past
+//!    the board) is narrowed to the `cols × rows` window whose lines are X-junctions, from the
+//!    alternation of the four quadrants at every point; refused when the evidence does not single
+//!    out one window. What was trimmed is reported in [`Detection::trimmed`].
+//! 4. `identify` — the lattice axes are assigned to `i` and `j` so that the board frame is
 //!    right-handed as seen from the camera, and the 180° ambiguity is resolved by the colour of the
 //!    squares at the corners (square `(0, 0)` is black). That is only possible when one side has an
 //!    odd and the other an even number of squares; otherwise the ordering is made consistent and
 //!    the result is flagged [`Detection::ambiguous`].
-//! 4. `refine` — every corner is refined on the full-resolution frame by Levenberg–Marquardt on
+//! 5. `refine` — every corner is refined on the full-resolution frame by Levenberg–Marquardt on
 //!    the intensity model of a blurred X-junction, `m + g·p + a · E(d₁/s) E(d₂/s)`, over a window
 //!    sized from the local square size. The model is point-symmetric about the corner like the
 //!    image it describes, which makes the fit free of the pixel-locking bias of gradient-based
@@ -44,6 +49,7 @@ pub(crate) mod identify;
 pub(crate) mod model;
 pub(crate) mod refine;
 pub(crate) mod verify;
+pub(crate) mod window;
 
 // The refinement stage's model, single-corner fit and Cramér–Rao bound are stable building blocks:
 // the simulator's corner-accuracy tests compare the fit with the bound on rendered corners.
@@ -136,6 +142,34 @@ pub struct Detection {
     /// Corners the verification flagged (see [`Corner::quality`]); they are included in
     /// `count` and in `rms_sigma_px` with their raised sigma.
     pub flagged: usize,
+    /// Lattice lines that were found beyond the board and trimmed (all zero unless the board is
+    /// printed to its edge, see [`TrimmedLines`]).
+    pub trimmed: TrimmedLines,
+}
+
+/// Lines of the grown lattice that lay beyond the board and were trimmed, per side of the board in
+/// the board frame. A board printed to its edge (no white margin) meets the background in L- and
+/// T-junctions one line past its outer inner corners; the detector keeps the `cols × rows` window
+/// whose lines are X-junctions and reports here what it removed, so a caller can tell a board
+/// found whole from one chosen out of a larger lattice.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct TrimmedLines {
+    /// Lines trimmed beyond corner column `i = 0` (on the `−i` side).
+    pub minus_i: u8,
+    /// Lines trimmed beyond column `i = cols − 1`.
+    pub plus_i: u8,
+    /// Lines trimmed beyond corner row `j = 0` (on the `−j` side).
+    pub minus_j: u8,
+    /// Lines trimmed beyond row `j = rows − 1`.
+    pub plus_j: u8,
+}
+
+impl TrimmedLines {
+    /// Total number of lines trimmed.
+    pub const fn total(&self) -> usize {
+        self.minus_i as usize + self.plus_i as usize + self.minus_j as usize + self.plus_j as usize
+    }
 }
 
 /// Why no board was reported.
@@ -174,6 +208,15 @@ pub enum ChessboardError {
         /// Lattice extent along its second axis.
         found_rows: usize,
     },
+    /// The lattice is larger than the board and its junctions do not single out one board-sized
+    /// window (two placements are about equally supported by X-junction evidence), so no
+    /// labelling is offered rather than a guessed one.
+    AmbiguousWindow {
+        /// Lattice extent along its first axis.
+        found_cols: usize,
+        /// Lattice extent along its second axis.
+        found_rows: usize,
+    },
     /// The sub-pixel fit of a corner failed (too little contrast, or an occluder in its window).
     RefinementFailed {
         /// `i` of the corner.
@@ -203,6 +246,10 @@ impl core::fmt::Display for ChessboardError {
                     "found a {found_cols}x{found_rows} corner lattice, which is not the board"
                 )
             }
+            AmbiguousWindow { found_cols, found_rows } => write!(
+                f,
+                "found a {found_cols}x{found_rows} corner lattice and no single board-sized part of it"
+            ),
             RefinementFailed { i, j, reason } => {
                 write!(f, "sub-pixel refinement failed at corner ({i}, {j}): {reason:?}")
             }
@@ -273,7 +320,9 @@ pub fn detect<P: Pixel>(
         d,
     };
     let lattice = grid::grow(&cands, &resp_view, board, grid_buf)?;
+    let (lattice, trim) = window::choose(lattice, board, &small_view)?;
     let labelled = identify::label(&lattice, board, &small_view)?;
+    let trimmed = labelled.trim_in_board_frame(trim);
     let det = refine::refine_all(img, Some(&small_view), &labelled, board, out)?;
     let n = board.corners();
     let corners = out.get_mut(..n).unwrap_or_default();
@@ -284,6 +333,7 @@ pub fn detect<P: Pixel>(
         decimation: d,
         flagged,
         rms_sigma_px: crate::math::sqrt(var / n as f64),
+        trimmed,
         ..det
     })
 }

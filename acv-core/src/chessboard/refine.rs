@@ -701,6 +701,7 @@ pub fn refine_all<P: Pixel>(
         rms_sigma_px: sqrt(sum_var / n as f64),
         decimation: 1,
         flagged: 0,
+        trimmed: super::TrimmedLines::default(),
     })
 }
 

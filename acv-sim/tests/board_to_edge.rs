@@ -1,0 +1,161 @@
+//! A board printed to its edge (no white margin) on a uniform and on a textured background: the
+//! outer squares meet the background directly, so the lattice may grow past the board; the
+//! detector must return exactly the `cols × rows` inner corners, labelled as the renderer's truth,
+//! and the same corners (to 0.01 px after mapping the coordinates exactly) when the frame is
+//! rotated by 90/180/270° or mirrored.
+
+use acv_core::chessboard::{Board as DBoard, Corner, Detection, detect, scratch_len};
+use acv_core::image::ImageView;
+use acv_frames::*;
+use acv_sim::*;
+
+/// 9 × 6 inner corners of 30 mm at 700 mm, tilted, printed to its edge.
+fn scene(textured: bool, background: f64) -> BoardScene {
+    let cam = CameraSpec::pinhole(1024, 768, 1200.0);
+    let pose = PoseSpec {
+        rotation_vector_rad: [0.25, -0.15, 0.12],
+        translation_mm: [8.0, -5.0, 700.0],
+    };
+    let mut b = Board::new(9, 6, 30.0);
+    b.margin_mm = 0.0;
+    let mut sc = BoardScene::new(cam, pose, b);
+    sc.blur = Blur::Gaussian { sigma_px: 1.0 };
+    sc.sensor = Sensor::noiseless(16);
+    sc.exposure_e = 0.85 * sc.sensor.full_well_e;
+    sc.background = background;
+    if textured {
+        // Patches of 23 mm (incommensurate with the 30 mm squares) with seeded reflectances in
+        // [0.1, 0.8], everywhere outside the plate: an office-like clutter of edges and corners.
+        let plate = sc.board.plate_mm();
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let s = 23.0;
+        for gy in -12..12 {
+            for gx in -14..14 {
+                let (x0, y0) = (gx as f64 * s, gy as f64 * s);
+                let (x1, y1) = (x0 + s, y0 + s);
+                if x1 > plate[0] && x0 < plate[1] && y1 > plate[2] && y0 < plate[3] {
+                    continue;
+                }
+                sc.occluders.push(Patch {
+                    centre_mm: [0.5 * (x0 + x1), 0.5 * (y0 + y1)],
+                    size_mm: [s, s],
+                    reflectance: 0.1 + 0.7 * next(),
+                });
+            }
+        }
+    }
+    sc
+}
+
+fn run(data: &[u16], w: usize, h: usize, bits: u8) -> (Detection, Vec<Corner>) {
+    let img = ImageView::packed(data, w, h).unwrap().with_bits(bits).unwrap();
+    let mut scratch = vec![0.0f32; scratch_len(w, h)];
+    let mut out = vec![Corner::default(); 54];
+    let det = detect(&img, DBoard::new(9, 6), &mut scratch, &mut out).expect("board printed to its edge is found");
+    (det, out)
+}
+
+/// `k` clockwise quarter turns after an optional mirror, of the image and of a point.
+fn map_point(mirror: bool, k: usize, w: usize, h: usize, x: f64, y: f64) -> (f64, f64) {
+    let (mut x, mut y, mut hh) = (x, y, h as f64);
+    let mut ww = w as f64;
+    if mirror {
+        x = ww - 1.0 - x;
+    }
+    for _ in 0..k {
+        (x, y) = (hh - 1.0 - y, x);
+        (ww, hh) = (hh, ww);
+    }
+    (x, y)
+}
+
+fn transform(data: &[u16], w: usize, h: usize, mirror: bool, k: usize) -> (Vec<u16>, usize, usize) {
+    let (tw, th) = if k % 2 == 1 { (h, w) } else { (w, h) };
+    let mut out = vec![0u16; tw * th];
+    for y in 0..h {
+        for x in 0..w {
+            let (tx, ty) = map_point(mirror, k, w, h, x as f64, y as f64);
+            out[ty as usize * tw + tx as usize] = data[y * w + x];
+        }
+    }
+    (out, tw, th)
+}
+
+fn check(textured: bool, background: f64) -> usize {
+    let sc = scene(textured, background);
+    let f = render_board(&sc).unwrap();
+    let t = board_truth(&sc).unwrap();
+    let (w, h) = (f.width as usize, f.height as usize);
+    let (det, out) = run(&f.data, w, h, f.bits);
+    println!(
+        "textured {textured}: trimmed {:?}, square {:.1} px",
+        det.trimmed, det.square_px
+    );
+    assert_eq!(det.count, 54);
+    assert!(!det.ambiguous, "9 x 6 is uniquely identifiable");
+    // Noiseless, blur 1 px: the fit is within a few thousandths of the truth (the systematic
+    // bound of corner_accuracy.rs is 0.003 px; 0.02 px leaves room for the steeper edge light).
+    let mut worst = 0.0f64;
+    for c in &out {
+        let tr = t
+            .corners
+            .iter()
+            .find(|q| q.i == c.i as u32 && q.j == c.j as u32)
+            .expect("label on the board");
+        worst = worst.max(((c.x - tr.x).powi(2) + (c.y - tr.y).powi(2)).sqrt());
+    }
+    println!("textured {textured}: worst corner error {worst:.4} px");
+    assert!(worst < 0.02, "worst corner error {worst} px");
+    for mirror in [false, true] {
+        for k in 0..4 {
+            if !mirror && k == 0 {
+                continue;
+            }
+            let (d2, w2, h2) = transform(&f.data, w, h, mirror, k);
+            let (det2, out2) = run(&d2, w2, h2, f.bits);
+            assert_eq!(det2.trimmed.total(), det.trimmed.total());
+            let mut worst = 0.0f64;
+            for c in &out {
+                let (tx, ty) = map_point(mirror, k, w, h, c.x, c.y);
+                // Rotations keep the handedness, so the pinned labelling is the same corner;
+                // a mirror reverses it and the labels follow identify.rs's rule instead.
+                let m = if mirror {
+                    out2.iter()
+                        .min_by(|a, b| {
+                            let da = (a.x - tx).powi(2) + (a.y - ty).powi(2);
+                            let db = (b.x - tx).powi(2) + (b.y - ty).powi(2);
+                            da.total_cmp(&db)
+                        })
+                        .unwrap()
+                } else {
+                    out2.iter().find(|q| q.i == c.i && q.j == c.j).unwrap()
+                };
+                worst = worst.max(((m.x - tx).powi(2) + (m.y - ty).powi(2)).sqrt());
+            }
+            println!(
+                "textured {textured}, mirror {mirror}, {}°: worst shift {worst:.5} px",
+                90 * k
+            );
+            assert!(worst < 0.01, "mirror {mirror} rot {k}: {worst} px");
+        }
+    }
+    det.trimmed.total()
+}
+
+#[test]
+fn board_printed_to_its_edge_on_uniform_background() {
+    // Black, grey and white backgrounds: the outer squares of one colour merge with it.
+    let trimmed: Vec<usize> = [0.05, 0.45, 0.9].iter().map(|&b| check(false, b)).collect();
+    println!("lines trimmed per background: {trimmed:?}");
+}
+
+#[test]
+fn board_printed_to_its_edge_on_textured_background() {
+    let _ = check(true, 0.45);
+}

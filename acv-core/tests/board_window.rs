@@ -25,11 +25,11 @@ fn frame(squares_x: usize, squares_y: usize, stripes: bool) -> Vec<u8> {
             let mut v = 0.5;
             if x >= X0 && y >= Y0 && x < X0 + squares_x * SQ && y < Y0 + squares_y * SQ {
                 let (p, q) = ((x - X0) / SQ, (y - Y0) / SQ);
-                v = if (p + q) % 2 == 0 { 0.05 } else { 0.9 };
+                v = if (p + q).is_multiple_of(2) { 0.05 } else { 0.9 };
             } else if stripes && x + 2 * SQ >= X0 && x < X0 && y >= Y0 && y < Y0 + squares_y * SQ {
                 let q = (y - Y0) / SQ;
                 // Outer square of row q is black when q is even: the stripe is light there.
-                v = if q % 2 == 0 { 0.6 } else { 0.35 };
+                v = if q.is_multiple_of(2) { 0.6 } else { 0.35 };
             }
             img[y * W + x] = v;
         }

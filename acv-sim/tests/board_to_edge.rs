@@ -6,7 +6,6 @@
 
 use acv_core::chessboard::{Board as DBoard, Corner, Detection, detect, scratch_len};
 use acv_core::image::ImageView;
-use acv_frames::*;
 use acv_sim::*;
 
 /// 9 × 6 inner corners of 30 mm at 700 mm, tilted, printed to its edge.
@@ -94,7 +93,7 @@ fn check(textured: bool, background: f64) -> usize {
     let (w, h) = (f.width as usize, f.height as usize);
     let (det, out) = run(&f.data, w, h, f.bits);
     println!(
-        "textured {textured}: trimmed {:?}, square {:.1} px",
+        "textured {textured}, background {background}: trimmed {:?}, square {:.1} px",
         det.trimmed, det.square_px
     );
     assert_eq!(det.count, 54);

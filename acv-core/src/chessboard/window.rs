@@ -95,7 +95,7 @@ fn median_evidence(lat: &Lattice<'_>, small: &Small<'_>, u: (i32, i32), v: (i32,
     let mut idx = 0usize;
     for vv in v.0..=v.1 {
         for uu in u.0..=u.1 {
-            if idx % stride == 0
+            if idx.is_multiple_of(stride)
                 && n < vals.len()
                 && let Some(e) = x_evidence(lat, small, uu, vv)
             {

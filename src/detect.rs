@@ -68,5 +68,11 @@ pub fn run(image: &Path, board: &str) -> Result<Value, DetectCommandError> {
         "square_px": det.square_px,
         "rms_sigma_px": det.rms_sigma_px,
         "decimation": det.decimation,
+        "trimmed": {
+            "minus_i": det.trimmed.minus_i,
+            "plus_i": det.trimmed.plus_i,
+            "minus_j": det.trimmed.minus_j,
+            "plus_j": det.trimmed.plus_j,
+        },
     }))
 }

@@ -375,15 +375,15 @@ const DEGRADATIONS: [(&str, Degradation); 12] = [
 
 /// Ratchet per degradation: boards acv finds today, summed over the sets with an upright
 /// detection (issue 10 must raise each to the upright count).
-const DEGRADED_RATCHET: [usize; 12] = [62, 63, 63, 62, 58, 60, 64, 64, 65, 52, 63, 61];
+const DEGRADED_RATCHET: [usize; 12] = [62, 63, 63, 62, 59, 61, 64, 65, 65, 52, 64, 62];
 
 /// Ratchet per pixel permutation: boards whose corners come back to [`EXACT_PX`] (issue 10
 /// item 2 must raise each to the found count; 0 for the other degradations).
-const EXACT_RATCHET: [usize; 12] = [35, 39, 34, 34, 0, 0, 0, 0, 0, 0, 0, 0];
+const EXACT_RATCHET: [usize; 12] = [55, 55, 53, 54, 0, 0, 0, 0, 0, 0, 0, 0];
 
 /// Ratchet per degradation: boards returned with a corner more than [`WRONG_CORNER_PX`] from the
 /// reference (the wrong corner in silence; issue 10 must bring each to 0, never above today's).
-const FAR_RATCHET: [usize; 12] = [3, 3, 3, 3, 3, 3, 2, 2, 2, 1, 2, 3];
+const FAR_RATCHET: [usize; 12] = [3, 3, 3, 3, 3, 2, 2, 2, 2, 1, 2, 3];
 
 /// Bound on a rotated or mirrored board's corners against the upright ones, mapped: the
 /// pixels are the same, only permuted, so only the float order of the fit's sums may differ.
@@ -528,4 +528,32 @@ fn acv_detect_reads_jpeg_and_tiff() {
         a["corners"], b["corners"],
         "JPEG and TIFF of the same pixels give other corners"
     );
+}
+
+/// Two complete boards in view are refused with a typed error naming the cause, as two
+/// autocollimation spots are: a real webcam photo beside a copy of itself (one frame twice as
+/// wide) holds two complete 7 x 7 boards; each half alone is found.
+#[test]
+fn two_real_boards_side_by_side_are_refused() {
+    let Some(root) = data_root() else {
+        eprintln!("SKIPPED: ../shared/data not present (the photographs are not shipped)");
+        return;
+    };
+    let board = Board::new(7, 7);
+    let f = read_frame(root.join("real-chessboards/left01.jpg")).unwrap();
+    assert!(run(&f, board).is_ok(), "the photo alone is found");
+    let (w, h) = (f.width as usize, f.height as usize);
+    let data: Vec<u16> = (0..2 * w * h).map(|k| f.data[(k / (2 * w)) * w + k % w]).collect();
+    let pair = Frame {
+        width: 2 * f.width,
+        data,
+        ..f.clone()
+    };
+    match run(&pair, board) {
+        Err(ChessboardError::SeveralBoards { count }) => assert_eq!(count, 2),
+        other => panic!(
+            "two boards in view: expected SeveralBoards, got {:?}",
+            other.map(|(d, _)| d)
+        ),
+    }
 }

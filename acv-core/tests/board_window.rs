@@ -92,3 +92,53 @@ fn a_lattice_of_real_corners_larger_than_the_board_is_refused() {
         other => panic!("expected a refusal, got {:?}", other.map(|(d, _)| d)),
     }
 }
+
+/// Two 9 × 6 boards (10 × 7 squares of 24 px) side by side on grey, the second shifted by a
+/// non-multiple of the square in both directions so their lattices cannot join, and one board
+/// alone in the same frame size.
+fn two_boards(second: bool) -> (Vec<u8>, usize, usize) {
+    const W2: usize = 680;
+    const H2: usize = 360;
+    let boards: &[(usize, usize)] = if second { &[(40, 60), (350, 110)] } else { &[(40, 60)] };
+    let mut img = vec![0.5f64; W2 * H2];
+    for &(x0, y0) in boards {
+        for y in y0..y0 + 7 * SQ {
+            for x in x0..x0 + 10 * SQ {
+                let (p, q) = ((x - x0) / SQ, (y - y0) / SQ);
+                img[y * W2 + x] = if (p + q).is_multiple_of(2) { 0.05 } else { 0.9 };
+            }
+        }
+    }
+    let src = img.clone();
+    for y in 1..H2 - 1 {
+        for x in 1..W2 - 1 {
+            let mut s = 0.0;
+            for dy in 0..3 {
+                for dx in 0..3 {
+                    s += src[(y + dy - 1) * W2 + x + dx - 1];
+                }
+            }
+            img[y * W2 + x] = s / 9.0;
+        }
+    }
+    (img.iter().map(|v| (v * 255.0).round() as u8).collect(), W2, H2)
+}
+
+#[test]
+fn two_complete_boards_in_view_are_refused() {
+    let board = Board::new(9, 6);
+    let detect_in = |(px, w, h): (Vec<u8>, usize, usize)| {
+        let img = ImageView::packed(&px, w, h).unwrap();
+        let mut scratch = vec![0.0f32; scratch_len(w, h)];
+        let mut out = vec![Corner::default(); board.corners()];
+        detect(&img, board, &mut scratch, &mut out)
+    };
+    // Alone, the same board is found whole (so the refusal below is about the second board).
+    let one = detect_in(two_boards(false)).expect("a single board is found");
+    assert_eq!(one.count, 54);
+    assert_eq!(one.trimmed.total(), 0);
+    assert_eq!(
+        detect_in(two_boards(true)),
+        Err(ChessboardError::SeveralBoards { count: 2 })
+    );
+}

@@ -4,7 +4,7 @@
 //! and the same corners (to 0.01 px after mapping the coordinates exactly) when the frame is
 //! rotated by 90/180/270° or mirrored.
 
-use acv_core::chessboard::{Board as DBoard, Corner, Detection, detect, scratch_len};
+use acv_core::chessboard::{Board as DBoard, Corner, Detection, TrimmedLines, detect, scratch_len};
 use acv_core::image::ImageView;
 use acv_sim::*;
 
@@ -157,4 +157,70 @@ fn board_printed_to_its_edge_on_uniform_background() {
 #[test]
 fn board_printed_to_its_edge_on_textured_background() {
     let _ = check(true, 0.45);
+}
+
+/// The board printed to its edge beside a column of faded stripes that continue its rows (light
+/// beside a black outer square, dark beside a white one, at about a third of the board's
+/// contrast), on the textured background, with the typical 12-bit sensor's noise: the junctions
+/// between the outer squares and the stripes alternate enough for the lattice to grow one line
+/// into the stripes, and the detector must trim exactly that line (`minus_i = 1`: the stripes lie
+/// beyond column `i = 0` in the board frame), label every corner as the truth, and return each
+/// within 3 of its reported standard uncertainty of the truth.
+#[test]
+fn board_printed_to_its_edge_beside_stripes_keeps_its_own_window() {
+    let mut sc = scene(true, 0.45);
+    sc.sensor = Sensor::typical(12);
+    sc.exposure_e = 0.85 * sc.sensor.full_well_e;
+    sc.seed = 10;
+    let plate = sc.board.plate_mm();
+    let s = sc.board.square_mm;
+    // Remove the texture patches where the stripes go, then add the stripes.
+    let (x0, x1) = (plate[0] - 2.0 * s, plate[0]);
+    sc.occluders
+        .retain(|p| p.centre_mm[0] + 0.5 * p.size_mm[0] <= x0 - 1.0 || p.centre_mm[0] - 0.5 * p.size_mm[0] >= x1);
+    for q in 0..(sc.board.rows + 1) {
+        let y = plate[2] + (q as f64 + 0.5) * s;
+        sc.occluders.push(Patch {
+            centre_mm: [0.5 * (x0 + x1), y],
+            size_mm: [x1 - x0, s],
+            reflectance: if q % 2 == 0 { 0.6 } else { 0.35 },
+        });
+    }
+    let f = render_board(&sc).unwrap();
+    let t = board_truth(&sc).unwrap();
+    let (w, h) = (f.width as usize, f.height as usize);
+    let (det, out) = run(&f.data, w, h, f.bits);
+    println!(
+        "stripes: trimmed {:?}, rms sigma {:.4} px",
+        det.trimmed, det.rms_sigma_px
+    );
+    assert_eq!(det.count, 54);
+    assert_eq!(
+        det.trimmed,
+        TrimmedLines {
+            minus_i: 1,
+            ..TrimmedLines::default()
+        }
+    );
+    let mut worst = 0.0f64;
+    for c in &out {
+        let tr = t
+            .corners
+            .iter()
+            .find(|q| q.i == c.i as u32 && q.j == c.j as u32)
+            .expect("label on the board");
+        let d = ((c.x - tr.x).powi(2) + (c.y - tr.y).powi(2)).sqrt();
+        // `sigma_px` is per coordinate: the distance's scale is sqrt(2) sigma, and 3 of those
+        // is exceeded by chance with probability exp(-9) = 1.2e-4 per corner.
+        let bound = 3.0 * std::f64::consts::SQRT_2 * c.sigma_px;
+        worst = worst.max(d / (std::f64::consts::SQRT_2 * c.sigma_px));
+        assert!(
+            d <= bound,
+            "corner ({}, {}) {d:.4} px from the truth, sigma {:.4}",
+            c.i,
+            c.j,
+            c.sigma_px
+        );
+    }
+    println!("stripes: worst corner error {worst:.2} sigma");
 }

@@ -103,6 +103,7 @@ fn write(map: &mut [f32], u: i32, v: i32, c: &Cell) -> bool {
 /// Which candidates a lattice being grown holds: one bit per candidate, set when a cell with it
 /// is written (cells are written once, into empty slots, and never cleared during a growth), so
 /// "used" is a bit test instead of a scan over the map's cells.
+#[derive(Clone, Copy)]
 struct Used([u32; MAX_CANDIDATES.div_ceil(32)]);
 
 impl Used {
@@ -116,6 +117,24 @@ impl Used {
     }
     fn get(&self, k: usize) -> bool {
         self.0.get(k / 32).is_some_and(|w| w & (1 << (k % 32)) != 0)
+    }
+    /// Candidates in both sets.
+    fn common(&self, other: &Used) -> usize {
+        self.0
+            .iter()
+            .zip(&other.0)
+            .map(|(a, b)| (a & b).count_ones() as usize)
+            .sum()
+    }
+    /// Number of candidates in the set.
+    fn count(&self) -> usize {
+        self.0.iter().map(|w| w.count_ones() as usize).sum()
+    }
+    /// Add every candidate of `other`.
+    fn union(&mut self, other: &Used) {
+        for (a, b) in self.0.iter_mut().zip(&other.0) {
+            *a |= b;
+        }
     }
 }
 
@@ -143,6 +162,34 @@ impl Lattice<'_> {
     /// Extent along `v`.
     pub fn nv(&self) -> usize {
         (self.vmax - self.vmin + 1) as usize
+    }
+    /// The lattice vectors of cell `(u, v)` from its neighbours' final positions inside the
+    /// bounds: central differences, one-sided on the border (the growth vectors of `c` when a
+    /// line has a single cell). Growth sets a cell's vectors from the step it came in by, which
+    /// depends on the seed and the breadth-first order — not on the image alone — so the same
+    /// board rotated or mirrored would get other vectors and with them another refinement
+    /// window; these differences are a property of the lattice, the same under any exact
+    /// symmetry of the pixel grid.
+    pub fn central_vectors(&self, u: i32, v: i32, c: Cell) -> ((f64, f64), (f64, f64)) {
+        let inside = |uu: i32, vv: i32| {
+            if uu < self.umin || uu > self.umax || vv < self.vmin || vv > self.vmax {
+                None
+            } else {
+                self.cell(uu, vv)
+            }
+        };
+        let diff = |a: Option<Cell>, b: Option<Cell>, k: f64| a.zip(b).map(|(a, b)| ((b.x - a.x) / k, (b.y - a.y) / k));
+        let here = Some(c);
+        let (um, up, vm, vp) = (inside(u - 1, v), inside(u + 1, v), inside(u, v - 1), inside(u, v + 1));
+        let a_u = diff(um, up, 2.0)
+            .or(diff(here, up, 1.0))
+            .or(diff(um, here, 1.0))
+            .unwrap_or(c.a_u);
+        let a_v = diff(vm, vp, 2.0)
+            .or(diff(here, vp, 1.0))
+            .or(diff(vm, here, 1.0))
+            .unwrap_or(c.a_v);
+        (a_u, a_v)
     }
 }
 
@@ -234,14 +281,15 @@ fn norm(v: (f64, f64)) -> f64 {
     crate::math::sqrt(v.0 * v.0 + v.1 * v.1)
 }
 
-/// Grow a lattice from one seed; returns the number of cells filled and the bounds.
+/// Grow a lattice from one seed; returns the number of cells filled, the bounds and the
+/// candidates it holds.
 fn grow_from(
     cands: &Candidates<'_>,
     resp: &Small<'_>,
     seed: usize,
     map: &mut [f32],
     queue: &mut [f32],
-) -> Option<(usize, [i32; 4])> {
+) -> Option<(usize, [i32; 4], Used)> {
     let s = cands.get(seed);
     let pick = |t: f64| {
         let f = seed_neighbour(cands, seed, t, 1.0);
@@ -378,7 +426,7 @@ fn grow_from(
             break;
         }
     }
-    Some((filled, bounds))
+    Some((filled, bounds, used))
 }
 
 /// The strongest positive X-junction response within `radius` (full-frame px) of a point, as a
@@ -403,34 +451,37 @@ fn response_peak(resp: &Small<'_>, px: f64, py: f64, radius: f64) -> Option<(f64
 /// (`window`) may trim: a board printed to its edge adds one line on each side.
 pub const MAX_EXTRA_LINES: usize = 2;
 
-/// Replace every cell's lattice vectors by the central differences of its neighbours' positions
-/// (one-sided on the lattice's border). Growth sets them from the step it came in by, which
-/// depends on the seed and the breadth-first order — not on the image alone — so the same board
-/// rotated or mirrored would get other vectors and with them another refinement window. The
-/// differences of the final positions are a property of the lattice, the same under any exact
-/// symmetry of the pixel grid.
-fn symmetrise_vectors(map: &mut [f32], bounds: [i32; 4]) {
-    for v in bounds[2]..=bounds[3] {
-        for u in bounds[0]..=bounds[1] {
-            let Some(mut c) = read(map, u, v) else { continue };
-            let diff =
-                |a: Option<Cell>, b: Option<Cell>, k: f64| a.zip(b).map(|(a, b)| ((b.x - a.x) / k, (b.y - a.y) / k));
-            let (here, um, up, vm, vp) = (
-                Some(c),
-                read(map, u - 1, v),
-                read(map, u + 1, v),
-                read(map, u, v - 1),
-                read(map, u, v + 1),
-            );
-            if let Some(a) = diff(um, up, 2.0).or(diff(here, up, 1.0)).or(diff(um, here, 1.0)) {
-                c.a_u = a;
-            }
-            if let Some(a) = diff(vm, vp, 2.0).or(diff(here, vp, 1.0)).or(diff(vm, here, 1.0)) {
-                c.a_v = a;
-            }
-            write(map, u, v, &c);
+/// Seeds weaker than this fraction of the board's seed are not searched for a second board.
+const SECOND_BOARD_SCORE: f64 = 0.1;
+/// A second board's corners respond at least this fraction of the first's on average.
+const SECOND_BOARD_CONTRAST: f64 = 0.5;
+
+/// The bounding box `[xmin, xmax, ymin, ymax]` (full-frame px), the centroid and the mean
+/// X-junction response of a set of candidates.
+fn extent(cands: &Candidates<'_>, used: &Used) -> ([f64; 4], (f64, f64), f64) {
+    let mut b = [f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY];
+    let (mut sx, mut sy, mut ss, mut n) = (0.0, 0.0, 0.0, 0usize);
+    for k in 0..cands.len() {
+        if used.get(k) {
+            let c = cands.get(k);
+            b = [b[0].min(c.x), b[1].max(c.x), b[2].min(c.y), b[3].max(c.y)];
+            sx += c.x;
+            sy += c.y;
+            ss += c.score;
+            n += 1;
         }
     }
+    let n = n.max(1) as f64;
+    (b, (sx / n, sy / n), ss / n)
+}
+
+/// Is a lattice of `filled` cells within `bounds` the board's size (in either orientation, up to
+/// [`MAX_EXTRA_LINES`] lines larger per axis for a board printed to its edge) and at least as
+/// full as the board?
+fn board_sized(board: Board, filled: usize, b: [i32; 4]) -> bool {
+    let (nu, nv) = ((b[1] - b[0] + 1) as usize, (b[3] - b[2] + 1) as usize);
+    let fits = |c: usize, r: usize| nu >= c && nv >= r && nu - c <= MAX_EXTRA_LINES && nv - r <= MAX_EXTRA_LINES;
+    (fits(board.cols, board.rows) || fits(board.rows, board.cols)) && filled >= board.corners()
 }
 
 /// Grow lattices from the strongest candidates and keep the largest; check it against the board.
@@ -447,26 +498,70 @@ pub fn grow<'a>(
     const SEEDS: usize = 12;
     let mut tried = [usize::MAX; SEEDS];
     let mut best: Option<(usize, [i32; 4], usize)> = None;
+    // Once a lattice of the board's size is grown, the remaining seeds look for a second one:
+    // seeds already in a board-sized lattice are skipped (they would grow the same board), and a
+    // board-sized lattice of detected corners that is not the board found is another board in
+    // view, refused like two autocollimation spots (`SeveralBoards`).
+    let mut covered: Option<Used> = None;
+    let mut boards = 0usize;
+    let mut first_box = [0.0f64; 4];
+    let mut first_score = 0.0;
+    let mut best_seed_score = 0.0;
     for t in 0..SEEDS {
         let mut pick = None;
         let mut pick_score = f64::NEG_INFINITY;
         for k in 0..cands.len() {
             let sc = cands.get(k).score;
-            if sc > pick_score && !tried[..t].contains(&k) {
+            if sc > pick_score && !tried[..t].contains(&k) && !covered.is_some_and(|c| c.get(k)) {
                 pick_score = sc;
                 pick = Some(k);
             }
         }
         let Some(seed) = pick else { break };
+        // A second board's corners answer the X-junction response like the first's; clutter
+        // weaker than a tenth of the best seed is not searched for one.
+        if covered.is_some() && pick_score < SECOND_BOARD_SCORE * best_seed_score {
+            break;
+        }
         tried[t] = seed;
-        if let Some((filled, bounds)) = grow_from(cands, resp, seed, best_map, queue)
-            && best.is_none_or(|(f, _, _)| filled > f)
-        {
+        let Some((filled, bounds, used)) = grow_from(cands, resp, seed, best_map, queue) else {
+            continue;
+        };
+        let sized = board_sized(board, filled, bounds);
+        if let Some(c) = covered.as_mut() {
+            // Growth fills the holes inside its bounds with predictions, so clutter beside a
+            // board (stripes, a grid of tiles) can span a board-sized box: a second board must
+            // have a detected X-junction at nine in ten of its corners and share at most one in
+            // ten with the boards already found.
+            // Its candidates' centroid must also lie outside the first board's extent (a
+            // lattice through the board's own unused candidates — a doubled response, a
+            // reflection of its pattern — is the same board, not a second one), and their mean
+            // response reach half the first board's: a printed board's corners, not a checked
+            // fabric or tiles in the background (measured: photonvision img14/img16 blurred by
+            // 1 px grow such a lattice beside the board).
+            let n = board.corners();
+            if sized && used.count() * 10 >= 9 * n && used.common(c) * 10 <= n && {
+                let (_, (x, y), score) = extent(cands, &used);
+                let b = first_box;
+                (x < b[0] || x > b[1] || y < b[2] || y > b[3]) && score >= SECOND_BOARD_CONTRAST * first_score
+            } {
+                boards += 1;
+                c.union(&used);
+            }
+            continue;
+        }
+        if best.is_none_or(|(f, _, _)| filled > f) {
             best = Some((filled, bounds, seed));
-            if filled == board.corners() {
-                break;
+            if sized {
+                covered = Some(used);
+                (first_box, _, first_score) = extent(cands, &used);
+                boards = 1;
+                best_seed_score = pick_score;
             }
         }
+    }
+    if boards > 1 {
+        return Err(ChessboardError::SeveralBoards { count: boards });
     }
     let Some((filled, bounds, seed)) = best else {
         return Err(ChessboardError::NotFound);
@@ -475,7 +570,6 @@ pub fn grow<'a>(
     if tried.iter().rev().find(|&&k| k != usize::MAX) != Some(&seed) {
         let _ = grow_from(cands, resp, seed, best_map, queue);
     }
-    symmetrise_vectors(best_map, bounds);
     let lattice = Lattice {
         buf: best_map,
         umin: bounds[0],

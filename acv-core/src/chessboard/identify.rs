@@ -44,6 +44,28 @@ pub struct Labelling<'a> {
     board: Board,
     /// Whether the labelling is only unique up to a board symmetry.
     pub ambiguous: bool,
+    /// Which lattice vectors [`Labelling::corner`] reports (they set the refinement's start
+    /// directions and window size).
+    pub vectors: Vectors,
+}
+
+/// The lattice vectors a labelled corner carries into the refinement.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Vectors {
+    /// The growth vectors' directions at the lengths of the differences of the neighbours'
+    /// final positions inside the window (central, one-sided on the border). The lengths set the
+    /// refinement window and are a property of the lattice, the same under any exact symmetry of
+    /// the pixel grid, so a rotated or mirrored frame gets the same windows. The directions only
+    /// start the fit's line angles, which it fits; the growth's are kept because the central
+    /// differences' directions, measured on the real sets, start some knife-edge fits into other
+    /// local outcomes (a board found upright that the growth start refuses, whose oblique corners
+    /// under 3 px blur are more than 1 px off: `docs/notes/issue10-lattice-window.md`). The
+    /// default.
+    Lattice,
+    /// The step each cell was reached by during growth (depends on the seed and the
+    /// breadth-first order, so on the image's orientation): the second start the detector tries
+    /// when a fit from the first fails.
+    Growth,
 }
 
 impl Labelling<'_> {
@@ -55,11 +77,15 @@ impl Labelling<'_> {
         let m = self.map;
         let (u, v) = m.cell(self.lat, self.board, i, j);
         let cell = self.lat.cell(u, v)?;
-        let (ai, aj) = if m.swap {
-            (cell.a_v, cell.a_u)
-        } else {
-            (cell.a_u, cell.a_v)
+        let (a_u, a_v) = match self.vectors {
+            Vectors::Lattice => {
+                // Lengths from the lattice, directions from the growth (see `Vectors`).
+                let (cu, cv) = self.lat.central_vectors(u, v, cell);
+                (rescale(cell.a_u, cu), rescale(cell.a_v, cv))
+            }
+            Vectors::Growth => (cell.a_u, cell.a_v),
         };
+        let (ai, aj) = if m.swap { (a_v, a_u) } else { (a_u, a_v) };
         Some(Labelled {
             x: cell.x,
             y: cell.y,
@@ -92,6 +118,19 @@ impl Labelling<'_> {
     /// Corners backed by a detected candidate.
     pub fn detected(&self) -> usize {
         self.lat.detected()
+    }
+}
+
+/// `dir` scaled to the length of `len` (`dir` itself when either is degenerate).
+fn rescale(dir: (f64, f64), len: (f64, f64)) -> (f64, f64) {
+    let (d, l) = (
+        crate::math::sqrt(dir.0 * dir.0 + dir.1 * dir.1),
+        crate::math::sqrt(len.0 * len.0 + len.1 * len.1),
+    );
+    if d > 0.0 && l.is_finite() && l > 0.0 {
+        (dir.0 * l / d, dir.1 * l / d)
+    } else {
+        dir
     }
 }
 
@@ -211,6 +250,7 @@ pub fn label<'a>(lat: &'a Lattice<'a>, board: Board, small: &Small<'_>) -> Resul
         map: m,
         board,
         ambiguous: n > 1,
+        vectors: Vectors::Lattice,
     };
     // Every corner of the board must be a lattice cell (guaranteed by the size check; kept as a
     // typed error rather than an assumption).

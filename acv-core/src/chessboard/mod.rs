@@ -217,6 +217,13 @@ pub enum ChessboardError {
         /// Lattice extent along its second axis.
         found_rows: usize,
     },
+    /// More than one complete board of this size is in view (lattices grown from different
+    /// candidates): which one is meant cannot be told from the frame, so none is returned
+    /// rather than whichever grew first — as the spot finder refuses two spots.
+    SeveralBoards {
+        /// Board-sized lattices found (at least 2).
+        count: usize,
+    },
     /// The sub-pixel fit of a corner failed (too little contrast, or an occluder in its window).
     RefinementFailed {
         /// `i` of the corner.
@@ -250,6 +257,7 @@ impl core::fmt::Display for ChessboardError {
                 f,
                 "found a {found_cols}x{found_rows} corner lattice and no single board-sized part of it"
             ),
+            SeveralBoards { count } => write!(f, "{count} complete boards of this size in view"),
             RefinementFailed { i, j, reason } => {
                 write!(f, "sub-pixel refinement failed at corner ({i}, {j}): {reason:?}")
             }
@@ -321,13 +329,21 @@ pub fn detect<P: Pixel>(
     };
     let lattice = grid::grow(&cands, &resp_view, board, grid_buf)?;
     let (lattice, trim) = window::choose(lattice, board, &small_view)?;
-    let labelled = identify::label(&lattice, board, &small_view)?;
+    let mut labelled = identify::label(&lattice, board, &small_view)?;
     let trimmed = labelled.trim_in_board_frame(trim);
-    let det = refine::refine_all(img, Some(&small_view), &labelled, board, out)?;
+    // First from the lattice's own vectors (the same start under any rotation or mirroring of
+    // the frame); a fit that fails from there is tried once more from the growth vectors (another
+    // start direction and window size) before the board is refused. The first failure is the one
+    // reported, so a refusal does not depend on the frame's orientation either.
+    let (det, flagged) = match refine_and_verify(img, &small_view, &labelled, board, out) {
+        Err(first @ ChessboardError::RefinementFailed { .. }) => {
+            labelled.vectors = identify::Vectors::Growth;
+            refine_and_verify(img, &small_view, &labelled, board, out).map_err(|_| first)?
+        }
+        r => r?,
+    };
     let n = board.corners();
-    let corners = out.get_mut(..n).unwrap_or_default();
-    let flagged =
-        verify::verify(corners, board).map_err(|(i, j, reason)| ChessboardError::RefinementFailed { i, j, reason })?;
+    let corners = out.get(..n).unwrap_or_default();
     let var: f64 = corners.iter().map(|c| c.sigma_px * c.sigma_px).sum();
     Ok(Detection {
         decimation: d,
@@ -336,4 +352,20 @@ pub fn detect<P: Pixel>(
         trimmed,
         ..det
     })
+}
+
+/// The refinement and verification stages on one labelling: the detection and the number of
+/// corners the verification flagged.
+fn refine_and_verify<P: Pixel>(
+    img: &ImageView<'_, P>,
+    small: &candidates::Small<'_>,
+    labelled: &identify::Labelling<'_>,
+    board: Board,
+    out: &mut [Corner],
+) -> Result<(Detection, usize), ChessboardError> {
+    let det = refine::refine_all(img, Some(small), labelled, board, out)?;
+    let corners = out.get_mut(..board.corners()).unwrap_or_default();
+    let flagged =
+        verify::verify(corners, board).map_err(|(i, j, reason)| ChessboardError::RefinementFailed { i, j, reason })?;
+    Ok((det, flagged))
 }

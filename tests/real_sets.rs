@@ -555,3 +555,31 @@ fn acv_detect_reads_jpeg_and_tiff() {
         "JPEG and TIFF of the same pixels give other corners"
     );
 }
+
+/// Two complete boards in view are refused with a typed error naming the cause, as two
+/// autocollimation spots are: a real webcam photo beside a copy of itself (one frame twice as
+/// wide) holds two complete 7 x 7 boards; each half alone is found.
+#[test]
+fn two_real_boards_side_by_side_are_refused() {
+    let Some(root) = data_root() else {
+        eprintln!("SKIPPED: ../shared/data not present (the photographs are not shipped)");
+        return;
+    };
+    let board = Board::new(7, 7);
+    let f = read_frame(root.join("real-chessboards/left01.jpg")).unwrap();
+    assert!(run(&f, board).is_ok(), "the photo alone is found");
+    let (w, h) = (f.width as usize, f.height as usize);
+    let data: Vec<u16> = (0..2 * w * h).map(|k| f.data[(k / (2 * w)) * w + k % w]).collect();
+    let pair = Frame {
+        width: 2 * f.width,
+        data,
+        ..f.clone()
+    };
+    match run(&pair, board) {
+        Err(ChessboardError::SeveralBoards { count }) => assert_eq!(count, 2),
+        other => panic!(
+            "two boards in view: expected SeveralBoards, got {:?}",
+            other.map(|(d, _)| d)
+        ),
+    }
+}

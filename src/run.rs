@@ -287,10 +287,15 @@ where
 /// `acv measure --json`'s object.
 pub fn measurement_json(rm: &RunMeasurement, sys: &SystemConfig) -> Value {
     let m = &rm.m;
+    // The consistency verdict is the measurement's own (its fit and tilt-agreement tests);
+    // the per-corner records are not kept by the run loop (it keeps no per-frame allocation).
     let o = Outcome {
         m: *m,
         noise: NoiseSource::Config,
         sigma_tilt_arcsec: sys.sigma_tilt_arcsec(),
+        corners: Vec::new(),
+        status: Vec::new(),
+        verdict: crate::report::Verdict::with_tilt(m.fit_test, m.agreement),
     };
     let mut v = result_json(&o, None, None);
     if matches!(sys.noise, CornerNoise::Estimate) {
@@ -313,10 +318,15 @@ pub fn csv_header() -> String {
 /// The CSV row of a measurement.
 pub fn measurement_csv(rm: &RunMeasurement, sys: &SystemConfig) -> String {
     let m = &rm.m;
+    // The consistency verdict is the measurement's own (its fit and tilt-agreement tests);
+    // the per-corner records are not kept by the run loop (it keeps no per-frame allocation).
     let o = Outcome {
         m: *m,
         noise: NoiseSource::Config,
         sigma_tilt_arcsec: sys.sigma_tilt_arcsec(),
+        corners: Vec::new(),
+        status: Vec::new(),
+        verdict: crate::report::Verdict::with_tilt(m.fit_test, m.agreement),
     };
     let full = result_csv(&o, None);
     let row = full.lines().nth(1).unwrap_or("");

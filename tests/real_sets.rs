@@ -387,11 +387,11 @@ const DEGRADATIONS: [(&str, Degradation); 12] = [
 
 /// Ratchet per degradation: boards acv finds today, summed over the sets with an upright
 /// detection (issue 10 must raise each to the upright count).
-const DEGRADED_RATCHET: [usize; 12] = [81, 83, 82, 81, 81, 81, 82, 82, 83, 80, 81, 81];
+const DEGRADED_RATCHET: [usize; 12] = [81, 83, 82, 81, 82, 82, 82, 83, 83, 80, 82, 82];
 
 /// Ratchet per pixel permutation: boards whose corners come back to [`EXACT_PX`] (issue 10
 /// item 2 must raise each to the found count; 0 for the other degradations).
-const EXACT_RATCHET: [usize; 12] = [41, 45, 41, 40, 0, 0, 0, 0, 0, 0, 0, 0];
+const EXACT_RATCHET: [usize; 12] = [62, 63, 63, 63, 0, 0, 0, 0, 0, 0, 0, 0];
 
 /// Ratchet per degradation: boards returned with a corner more than [`WRONG_CORNER_PX`] from the
 /// reference (the wrong corner in silence; issue 10 must bring each to 0, never above today's).
@@ -400,7 +400,7 @@ const EXACT_RATCHET: [usize; 12] = [41, 45, 41, 40, 0, 0, 0, 0, 0, 0, 0, 0];
 /// see [`KNOWN_FAR`]) under the exact permutations, gamma, blur 1 px, noise and JPEG, and
 /// `galaxy/calibration10.jpg` under blur 3 px (three full-model corners 1.0-1.1 px from SB's
 /// undegraded ones, unflagged); no board found before has a new far corner.
-const FAR_RATCHET: [usize; 12] = [4, 4, 4, 4, 4, 4, 3, 2, 3, 1, 3, 4];
+const FAR_RATCHET: [usize; 12] = [4, 4, 4, 4, 4, 3, 3, 2, 3, 1, 3, 4];
 
 /// Bound on a rotated or mirrored board's corners against the upright ones, mapped: the
 /// pixels are the same, only permuted, so only the float order of the fit's sums may differ.

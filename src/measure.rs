@@ -439,6 +439,23 @@ fn euler_deg(r: &Mat3) -> [f64; 3] {
     [rx.to_degrees(), ry.to_degrees(), rz.to_degrees()]
 }
 
+/// What the reported U is made of: the corner noise through the fit and the tilt statistics.
+pub const U_COVERS: [&str; 2] = [
+    "corner noise (sigma_px)",
+    "tilt statistics (autocollimator.sigma_arcsec, spot)",
+];
+
+/// What the reported U leaves out today, said in every report so that nobody reads U as complete:
+/// the calibration uncertainties are parsed (`[camera.uncertainty]`, `[autocollimator.uncertainty]`)
+/// but not yet propagated (issue 12, docs/calibrate.md).
+pub const U_EXCLUDES: [&str; 5] = [
+    "camera intrinsics",
+    "artefact points",
+    "mirror normal",
+    "autocollimator calibration",
+    "boresight",
+];
+
 /// The `--json` object.
 pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -> Value {
     let m = &o.m;
@@ -463,6 +480,8 @@ pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -
         "sigma_theta_arcsec": m.tilts.sigma_theta_rad * ARCSEC_PER_RAD,
         "sigma_psi_arcsec": m.tilts.sigma_psi_rad * ARCSEC_PER_RAD,
         "sigma_tilt_used_arcsec": m.tilts.sigma_used_rad * ARCSEC_PER_RAD,
+        "u_covers": U_COVERS,
+        "u_excludes": U_EXCLUDES,
         "sigma_tilt_config_arcsec": o.sigma_tilt_arcsec,
         "normal_camera": [m.tilts.normal_camera.x, m.tilts.normal_camera.y, m.tilts.normal_camera.z],
         "rms_px": r.rms_px,
@@ -634,7 +653,12 @@ pub fn result_text(o: &Outcome, what: &str, truth: Option<&Truth>) -> String {
     s += &row("frame A (artefact)", &ua, [2, 2]);
     s += "\n";
     s += &row("frame B (camera centre)", &ub, [2, 2]);
-    s += "\n\n";
+    s += "\n";
+    s += &format!(
+        "  U covers: {}; not in it: {}\n\n",
+        U_COVERS.join(", "),
+        U_EXCLUDES.join(", ")
+    );
     s += &format!(
         "quality  spot: SNR {:.0}, width {:.2} px, peak {:.0} DN, reduced chi2 {:.2}, at ({:.3}, {:.3}) px\n",
         m.spot.snr, m.spot.width_px, m.spot.peak_dn, m.spot.reduced_chi2, m.spot.x_px, m.spot.y_px

@@ -200,6 +200,17 @@ fn json_has_the_contract_keys_and_values() {
         "--position",
         "demo",
     ]);
+    // The report says what U leaves out (the calibration uncertainties are not yet propagated).
+    assert_eq!(
+        v["u_excludes"],
+        serde_json::json!([
+            "camera intrinsics",
+            "artefact points",
+            "mirror normal",
+            "autocollimator calibration",
+            "boresight"
+        ])
+    );
     for key in [
         "R",
         "t_mm",

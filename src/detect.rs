@@ -85,6 +85,7 @@ pub fn run(image: &Path, board: &str) -> Result<Value, DetectCommandError> {
         "corners": corners,
         "count": det.count,
         "ambiguous": det.ambiguous,
+        "inverted": det.inverted,
         "square_px": det.square_px,
         "rms_sigma_px": det.rms_sigma_px,
         "decimation": det.decimation,

@@ -40,7 +40,7 @@ enum Command {
         #[arg(long, value_name = "TRUTH.json")]
         truth: Option<PathBuf>,
     },
-    /// Find the autocollimation spot in a frame (PGM or PNG) and give the mirror normal and tilts.
+    /// Find the autocollimation spot in a frame (PGM, PNG, JPEG or TIFF) and give the mirror normal and tilts.
     Spot {
         /// The frame.
         image: PathBuf,
@@ -49,7 +49,7 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
     },
-    /// Find, label and refine the inner corners of a chessboard in a frame (PGM or PNG).
+    /// Find, label and refine the inner corners of a chessboard in a frame (PGM, PNG, JPEG or TIFF).
     Detect {
         /// The frame.
         image: PathBuf,

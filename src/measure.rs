@@ -42,10 +42,10 @@ pub struct Args {
     /// scene is measured.
     #[arg(long, value_name = "FILE", requires_all = ["ac", "pg"])]
     pub config: Option<PathBuf>,
-    /// The autocollimation frame (LED on, focus at infinity), PGM or PNG.
+    /// The autocollimation frame (LED on, focus at infinity): PGM, PNG, JPEG or TIFF.
     #[arg(long, value_name = "FILE", requires_all = ["config", "pg"])]
     pub ac: Option<PathBuf>,
-    /// The photogrammetry frame (LED off, working focus), PGM or PNG.
+    /// The photogrammetry frame (LED off, working focus): PGM, PNG, JPEG or TIFF.
     #[arg(long, value_name = "FILE", requires_all = ["config", "ac"])]
     pub pg: Option<PathBuf>,
     /// Fusion: 4dof (the paper's: tilts fixed by the autocollimator), 6dof (tilts reported but

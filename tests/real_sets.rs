@@ -583,3 +583,80 @@ fn two_real_boards_side_by_side_are_refused() {
         ),
     }
 }
+
+/// A board with reversed colours (printed negative, or a frame whose contrast is inverted) is
+/// found wherever the upright one is, at the same corners: the junction fit does not care which
+/// squares are dark. On boards with `cols + rows` even and `cols != rows` no labelling with square
+/// `(0, 0)` black exists then, so the detection says `inverted` (the colour rule applied with the
+/// colours swapped); on the square webcam board a quarter-turned labelling satisfies the rule, and
+/// on odd sums the other 180° labelling does, so nothing is flagged there. SB finds every one of
+/// these inverted frames (measured with OpenCV 5.1); before the rule was extended acv refused all
+/// sony, photonvision and fisheye boards inverted (`NotFound`).
+#[test]
+fn inverted_photos() {
+    let Some(root) = data_root() else {
+        eprintln!("SKIPPED: ../shared/data not present (the photographs are not shipped)");
+        return;
+    };
+    let sb = sb_reference();
+    let (mut upright_total, mut found, mut exact) = (0usize, 0usize, 0usize);
+    let mut worst_all = 0.0f64;
+    for (set, cols, rows, _) in SETS {
+        let dir = root.join(set);
+        let board = Board::new(cols, rows);
+        for f in images(&dir, &sb, set) {
+            let frame = read_frame(dir.join(&f)).unwrap();
+            let Ok((det_up, upright)) = run(&frame, board) else {
+                continue;
+            };
+            upright_total += 1;
+            let max = ((1u32 << frame.bits) - 1) as u16;
+            let inv = Frame {
+                data: frame.data.iter().map(|&v| max - v).collect(),
+                ..frame.clone()
+            };
+            let what = format!("{set}/{f} inverted");
+            let (det, corners) = match run(&inv, board) {
+                Ok(r) => r,
+                Err(e) => {
+                    println!("{what}: {e:?}");
+                    continue;
+                }
+            };
+            found += 1;
+            assert_labels(&corners, board, &what);
+            let flagged_expected = (cols + rows) % 2 == 0 && cols != rows;
+            assert_eq!(det.inverted, flagged_expected, "{what}: inverted flag");
+            assert!(!det_up.inverted, "{set}/{f}: the upright photo is not inverted");
+            if flagged_expected {
+                assert!(
+                    det.ambiguous,
+                    "{what}: an inverted board has an even sum, so it is ambiguous"
+                );
+            }
+            let xy: Vec<_> = corners.iter().map(|c| (c.x, c.y)).collect();
+            let up: Vec<_> = upright.iter().map(|c| (c.x, c.y)).collect();
+            let d = distances(&xy, &up, &what);
+            let worst = d.iter().copied().fold(0.0, f64::max);
+            worst_all = worst_all.max(worst);
+            if worst <= EXACT_PX {
+                exact += 1;
+            } else {
+                println!("{what}: corners moved {worst:.4} px against the upright photo");
+            }
+        }
+    }
+    println!(
+        "inverted: {found} of {upright_total} upright boards found, {exact} at the same corners to {EXACT_PX} px, worst {worst_all:.4} px"
+    );
+    assert_eq!(found, upright_total, "every board found upright is found inverted");
+    // Ratchet (may only rise): boards whose inverted corners equal the upright ones to 0.01 px;
+    // the others move like those of item 2's rotations (fit starts that differ), up to 0.38 px.
+    assert!(
+        exact >= INVERTED_EXACT_RATCHET,
+        "{exact} inverted boards at the same corners, was {INVERTED_EXACT_RATCHET}"
+    );
+}
+
+/// Inverted boards whose corners equal the upright ones to [`EXACT_PX`] (measured: 77 of 83).
+const INVERTED_EXACT_RATCHET: usize = 77;

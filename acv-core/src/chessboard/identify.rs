@@ -15,6 +15,16 @@
 //!
 //! When more than one labelling survives, the one whose corner `(0, 0)` lies nearest the image's
 //! top-left is chosen (a consistent ordering) and the result is flagged ambiguous.
+//!
+//! **Reversed colours.** When `cols + rows` is even, all four corner squares of the board have one
+//! colour, so a board printed negative (white corner squares), or a frame whose contrast is
+//! inverted, has no labelling with square `(0, 0)` black: every labelling's vote is positive.
+//! Rather than refuse a board every other detector finds, the colour rule is then applied with the
+//! colours swapped (square `(0, 0)` white) and the result says so ([`Labelling::inverted`]). Such a
+//! board is always also ambiguous (its sum is even), so the measurement path, which refuses
+//! ambiguous boards, is unaffected; calibration, which only needs a consistent ordering, gets it.
+//! When `cols + rows` is odd one of the two 180°-related labellings always passes the vote, so an
+//! inverted frame is labelled from the other corner and cannot be told from a normal one.
 
 use super::candidates::Small;
 use super::grid::Lattice;
@@ -44,6 +54,9 @@ pub struct Labelling<'a> {
     board: Board,
     /// Whether the labelling is only unique up to a board symmetry.
     pub ambiguous: bool,
+    /// Whether the colour rule held only with the colours swapped (square `(0, 0)` white): a board
+    /// printed negative or an inverted frame (see the module documentation).
+    pub inverted: bool,
     /// Which lattice vectors [`Labelling::corner`] reports (they set the refinement's start
     /// directions and window size).
     pub vectors: Vectors,
@@ -175,6 +188,53 @@ fn quadrant_vote(s: &Small<'_>, x: f64, y: f64, ai: (f64, f64), aj: (f64, f64)) 
 
 /// Assign `(i, j)` to every lattice cell.
 pub fn label<'a>(lat: &'a Lattice<'a>, board: Board, small: &Small<'_>) -> Result<Labelling<'a>, ChessboardError> {
+    let (mut found, mut n) = survivors(lat, board, small, 1.0)?;
+    let mut inverted = false;
+    if n == 0 {
+        (found, n) = survivors(lat, board, small, -1.0)?;
+        inverted = n > 0;
+    }
+    if n == 0 {
+        return Err(ChessboardError::NotFound);
+    }
+    let mut best = 0;
+    for k in 1..n {
+        if let (Some((_, a)), Some((_, b))) = (found[k], found[best])
+            && a < b
+        {
+            best = k;
+        }
+    }
+    let Some((m, _)) = found[best] else {
+        return Err(ChessboardError::NotFound);
+    };
+    let out = Labelling {
+        lat,
+        map: m,
+        board,
+        ambiguous: n > 1,
+        inverted,
+        vectors: Vectors::Lattice,
+    };
+    // Every corner of the board must be a lattice cell (guaranteed by the size check; kept as a
+    // typed error rather than an assumption).
+    for j in 0..board.rows {
+        for i in 0..board.cols {
+            out.corner(i, j).ok_or(ChessboardError::NotFound)?;
+        }
+    }
+    Ok(out)
+}
+
+/// The labellings that pass the size, handedness and colour rules, with `polarity` 1 for square
+/// `(0, 0)` black (the pinned convention) and −1 for square `(0, 0)` white, each with the
+/// top-left key of its corner `(0, 0)`; `Err` when the lattice lacks a board corner.
+fn survivors(
+    lat: &Lattice<'_>,
+    board: Board,
+    small: &Small<'_>,
+    polarity: f64,
+) -> Result<([Option<(Map, f64)>; 8], usize), ChessboardError> {
     let mut survivors: [Option<(Map, f64)>; 8] = [None; 8];
     let mut n = 0;
     for swap in [false, true] {
@@ -217,7 +277,7 @@ pub fn label<'a>(lat: &'a Lattice<'a>, board: Board, small: &Small<'_>) -> Resul
                         let ai = (ai.0 * si as f64, ai.1 * si as f64);
                         let aj = (aj.0 * sj as f64, aj.1 * sj as f64);
                         if let Some((vv, av)) = quadrant_vote(small, c.x, c.y, ai, aj) {
-                            let sign = if (i + j) % 2 == 0 { 1.0 } else { -1.0 };
+                            let sign = if (i + j) % 2 == 0 { polarity } else { -polarity };
                             vote += sign * vv;
                             total += av;
                         }
@@ -231,33 +291,5 @@ pub fn label<'a>(lat: &'a Lattice<'a>, board: Board, small: &Small<'_>) -> Resul
             }
         }
     }
-    if n == 0 {
-        return Err(ChessboardError::NotFound);
-    }
-    let mut best = 0;
-    for k in 1..n {
-        if let (Some((_, a)), Some((_, b))) = (survivors[k], survivors[best])
-            && a < b
-        {
-            best = k;
-        }
-    }
-    let Some((m, _)) = survivors[best] else {
-        return Err(ChessboardError::NotFound);
-    };
-    let out = Labelling {
-        lat,
-        map: m,
-        board,
-        ambiguous: n > 1,
-        vectors: Vectors::Lattice,
-    };
-    // Every corner of the board must be a lattice cell (guaranteed by the size check; kept as a
-    // typed error rather than an assumption).
-    for j in 0..board.rows {
-        for i in 0..board.cols {
-            out.corner(i, j).ok_or(ChessboardError::NotFound)?;
-        }
-    }
-    Ok(out)
+    Ok((survivors, n))
 }

@@ -133,6 +133,11 @@ pub struct Detection {
     /// True when the board's symmetry leaves the labelling undetermined up to a rotation (the
     /// ordering is then consistent, not unique): `cols + rows` even, or a square board.
     pub ambiguous: bool,
+    /// True when the board's colours are the reverse of the pinned convention: no labelling with
+    /// square `(0, 0)` black exists (a board with `cols + rows` even printed negative, or an
+    /// inverted frame), so the labelling puts square `(0, 0)` on a white square instead. Such a
+    /// board is always `ambiguous` too.
+    pub inverted: bool,
     /// Median local square size, px.
     pub square_px: f64,
     /// RMS of the corners' standard uncertainties, px.

@@ -772,6 +772,7 @@ pub fn refine_all<P: Pixel>(
     Ok(Detection {
         count: n,
         ambiguous: lab.ambiguous,
+        inverted: lab.inverted,
         square_px,
         rms_sigma_px: sqrt(sum_var / n as f64),
         decimation: 1,

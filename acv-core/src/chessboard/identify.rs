@@ -226,6 +226,9 @@ pub fn label<'a>(lat: &'a Lattice<'a>, board: Board, small: &Small<'_>) -> Resul
     Ok(out)
 }
 
+/// Up to eight labellings with the top-left key of their corner `(0, 0)`.
+type Survivors = [Option<(Map, f64)>; 8];
+
 /// The labellings that pass the size, handedness and colour rules, with `polarity` 1 for square
 /// `(0, 0)` black (the pinned convention) and −1 for square `(0, 0)` white, each with the
 /// top-left key of its corner `(0, 0)`; `Err` when the lattice lacks a board corner.
@@ -234,7 +237,7 @@ fn survivors(
     board: Board,
     small: &Small<'_>,
     polarity: f64,
-) -> Result<([Option<(Map, f64)>; 8], usize), ChessboardError> {
+) -> Result<(Survivors, usize), ChessboardError> {
     let mut survivors: [Option<(Map, f64)>; 8] = [None; 8];
     let mut n = 0;
     for swap in [false, true] {

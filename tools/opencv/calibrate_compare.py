@@ -4,7 +4,9 @@
 1. `acv calibrate camera` (acv's corners, acv's bundle),
 2. OpenCV `calibrateCameraExtended` on acv's corners (from `acv detect`, the same images),
 3. OpenCV `calibrateCameraExtended` on OpenCV's own corners (findChessboardCornersSB with
-   EXHAUSTIVE | ACCURACY, cv2.setRNGSeed(0) before each call).
+   EXHAUSTIVE | ACCURACY, cv2.setRNGSeed(0) before each call): read from
+   tests/data/real_sets/sb_corners.json, which tools/opencv/real_sets.py writes with exactly this
+   call (`--rerun-sb` runs SB here instead, minutes per large set).
 
 All three in the same lens model (the acv flags map to CALIB_FIX_K3 / CALIB_ZERO_TANGENT_DIST),
 with RMS reprojection error, fx, fy, cx, cy +- 1 sigma, and the time of each bundle (OpenCV
@@ -12,7 +14,7 @@ single-threaded). Prints a Markdown table.
 
     pip install opencv-python-headless
     cargo build --release --bin acv
-    python3 tools/opencv/calibrate_compare.py          # from the repository root
+    python3 tools/opencv/calibrate_compare.py [--rerun-sb]    # from the repository root
 """
 import json
 import os
@@ -62,9 +64,12 @@ def row(name, r):
 
 
 def main():
+    rerun_sb = "--rerun-sb" in sys.argv[1:]
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     acv = os.path.join(root, "target", "release", "acv")
     data = os.path.join(root, "..", "shared", "data")
+    with open(os.path.join(root, "tests", "data", "real_sets", "sb_corners.json")) as fh:
+        sb_ref = json.load(fh)["sets"]
     print("| set, model | calibration | views | RMS px | fx | fy | cx | cy | bundle time |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name, (cols, rows), square, flags in SETS:
@@ -100,9 +105,14 @@ def main():
         # 3. OpenCV end to end with SB.
         obj, img = [], []
         for f in files:
-            g = cv2.imread(f, cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
-            cv2.setRNGSeed(0)
-            ok, c = cv2.findChessboardCornersSB(g, (cols, rows), flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
+            if rerun_sb:
+                g = cv2.imread(f, cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
+                cv2.setRNGSeed(0)
+                ok, c = cv2.findChessboardCornersSB(g, (cols, rows),
+                                                    flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
+            else:
+                e = sb_ref[name]["images"][os.path.basename(f)]
+                ok, c = e["found"], np.array(e["corners"], np.float32)
             if ok:
                 obj.append(board_points(cols, rows, square))
                 img.append(c.reshape(-1, 1, 2).astype(np.float32))

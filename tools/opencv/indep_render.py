@@ -13,7 +13,8 @@ this script renders boards another way, with numpy and OpenCV only, and exact tr
   with nearest-neighbour lookup of an infinitely fine print would give.
 - the print: cols x rows inner corners, square (0, 0) black (the pinned convention), reflectances
   `white` / `black`, a white margin of one square or none (`edge`: printed to its edge), an
-  optional bright disc ("mirror", 2.5x white, clipping) of radius 0.3 square centred in one square.
+  optional bright disc ("mirror", 2.5x white, clipping) of radius `mirror_r` (0.3) square centred
+  in one square.
 - the world: a textured background (smoothed noise at three scales, random grey rectangles and
   lines: clutter) where the ray misses the print.
 - optics: a PSF on the supersampled image (Gaussian sigma or a uniform disc of radius r, in
@@ -22,7 +23,8 @@ this script renders boards another way, with numpy and OpenCV only, and exact tr
   8 e-, numpy default_rng(seed)), a gamma curve v' = v^gamma, 8-bit quantisation, and optional
   JPEG re-encoding (cv2.imencode, quality q).
 
-Truth: inner corner (i, j) at board point (i + 1, j + 1) squares, projected by the same model
+Writes OUT/NAME.png and OUT/NAME.truth.json (the scene, the truth corners `labels` / `xy`, and
+SB's result on the frame). Truth: inner corner (i, j) at board point (i + 1, j + 1) squares, projected by the same model
 (forward, exact). Pixel convention: the centre of the top-left pixel is (0, 0) (OpenCV's, acv's).
 
 Then `acv detect` (target/release/acv) and cv2.findChessboardCornersSB (EXHAUSTIVE | ACCURACY,
@@ -70,6 +72,11 @@ SCENES = [
     ("defocus-disc3", dict(psf=("disc", 3.0), tilt_x=20, tilt_y=-30, roll=10, fill=0.8)),
     ("blur3", dict(psf=("gauss", 3.0), tilt_x=30, tilt_y=0, roll=-5, fill=0.8)),
     ("squares8px", dict(cols=9, rows=6, psf=("gauss", 0.7), tilt_x=10, tilt_y=10, roll=7, fill=0.13)),
+    ("mirror-black-lowcontrast-small", dict(white=0.60, black=0.30, mirror=(4, 2), mirror_r=0.42, psf=("gauss", 1.0),
+                                            tilt_x=15, tilt_y=-25, roll=-4, fill=0.35)),
+    ("diag-tilt30-k1-only", dict(tilt_x=30, tilt_y=-20, roll=5, psf=("gauss", 1.5), k1=-0.12, ramp=(0.0, 0.0),
+                                 vignette=0.0, fill=0.6)),
+    ("diag-tilt30-light-only", dict(tilt_x=30, tilt_y=-20, roll=5, psf=("gauss", 1.5), fill=0.6)),
     ("noisy-dark", dict(exposure=0.25, psf=("gauss", 1.0), tilt_x=30, tilt_y=30, roll=-40, fill=0.7)),
 ]
 
@@ -87,6 +94,7 @@ class Scene:
         self.white, self.black = kw.pop("white", 0.85), kw.pop("black", 0.06)
         self.edge = kw.pop("edge", False)
         self.mirror = kw.pop("mirror", None)
+        self.mirror_r = kw.pop("mirror_r", 0.3)
         self.ramp = kw.pop("ramp", (0.25, 0.15))
         self.vignette = kw.pop("vignette", 0.25)
         self.gamma = kw.pop("gamma", 1.0)
@@ -170,7 +178,7 @@ def board_value(sc, u, v):
     if sc.mirror is not None:
         ma, mb = sc.mirror
         d2 = (u - ma - 0.5) ** 2 + (v - mb - 0.5) ** 2
-        val = np.where(d2 < 0.3 ** 2, 2.5 * sc.white, val)
+        val = np.where(d2 < sc.mirror_r ** 2, 2.5 * sc.white, val)
     on = (u >= -m) & (u < nx + m) & (v >= -m) & (v < ny + m)
     return np.where(on, val, np.nan)
 
@@ -305,10 +313,10 @@ def main():
         img, truth = render(sc)
         path = os.path.join(args.out, sc.name + ".png")
         cv2.imwrite(path, img)
-        with open(os.path.join(args.out, sc.name + ".truth.json"), "w") as fh:
-            json.dump({"scene": sc.params(), **truth}, fh)
         a = run_acv(acv, path, sc, truth)
         b = run_sb(img, sc, truth)
+        with open(os.path.join(args.out, sc.name + ".truth.json"), "w") as fh:
+            json.dump({"scene": sc.params(), **truth, "sb": {k: v for k, v in b.items() if k != "s"}}, fh)
         results.append({"scene": sc.params(), "truth_square_px": truth["square_px"], "acv": a, "sb": b})
         psf = f"{sc.psf[0]} {sc.psf[1]}"
         if a["found"]:

@@ -2,11 +2,14 @@
 """acv against OpenCV SB on every real set in ../shared/data/, in one run (docs/front-end.md, README).
 
 Per set: boards found by acv (`acv_core::chessboard::detect`, timed by the release example
-`detect_speed`: read once, detection only, best of 3, one thread), by `findChessboardCornersSB`
-with EXHAUSTIVE | ACCURACY and with the default flags (cv2.setNumThreads(1), cv2.setRNGSeed(0)
-before each call, the image read with IMREAD_GRAYSCALE | IMREAD_IGNORE_ORIENTATION: the pixels
-acv reads), the median time per frame of each, and four calibration RMS values in the same lens
-model (k3 fixed at 0; OpenCV calibrateCamera with CALIB_FIX_K3):
+`detect_speed`: read once, detection only, best of 3, one thread) and by `findChessboardCornersSB`
+with EXHAUSTIVE | ACCURACY ("SB E|A": its corners from tests/data/real_sets/sb_corners.json, which
+tools/opencv/real_sets.py writes with cv2.setRNGSeed(0) before each call on the image read with
+IMREAD_GRAYSCALE | IMREAD_IGNORE_ORIENTATION, the pixels acv reads; `--rerun-sb` recomputes them
+here), the median time per frame of acv on every image and of SB E|A and SB with the default flags
+on the first `--sb-sample` images of the set (cv2.setNumThreads(1); SB E|A takes seconds per large
+image), and four calibration RMS values in the same lens model (k3 fixed at 0; OpenCV
+calibrateCamera with CALIB_FIX_K3):
 
 - `acv calibrate camera` (acv's corners, acv-calib's bundle, its outlier test on),
 - OpenCV calibrateCamera on SB's corners (every view SB finds),
@@ -15,7 +18,7 @@ model (k3 fixed at 0; OpenCV calibrateCamera with CALIB_FIX_K3):
 
     pip install opencv-python-headless
     cargo build --release --bin acv && cargo build --release -p acv-sim --example detect_speed
-    python3 tools/opencv/real_sets_table.py [--json OUT.json]     # from the repository root, ~10 min
+    python3 tools/opencv/real_sets_table.py [--json OUT.json]     # from the repository root
 """
 import argparse
 import json
@@ -64,6 +67,9 @@ def sb_object(cols, rows):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--json", help="also write the raw results here")
+    ap.add_argument("--sb-sample", type=int, default=3, help="images per set SB is timed on")
+    ap.add_argument("--rerun-sb", action="store_true", help="run SB E|A on every image instead of reading "
+                    "tests/data/real_sets/sb_corners.json")
     args = ap.parse_args()
     cv2.setNumThreads(1)
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -84,24 +90,34 @@ def main():
         r = {"pattern": [cols, rows], "n": len(files), "acv_found": sum(j["found"] for j in acv_det.values()),
              "acv_ms": statistics.median(j["ms_min"] for j in acv_det.values()),
              "acv_refusals": sorted({j["error"].split("(")[0].split(" ")[0] for j in acv_det.values() if not j["found"]})}
-        sbc = {}
-        size = None
+        ref = json.load(open(os.path.join(root, "tests", "data", "real_sets", "sb_corners.json")))
+        sbv = {}
+        for f in files:
+            if args.rerun_sb:
+                c, _, _ = sb(f, (cols, rows), SB_FLAGS["SB E|A"])
+            else:
+                e = ref["sets"][name]["images"][os.path.basename(f)]
+                c = np.array(e["corners"], np.float32) if e["found"] else None
+            if c is not None:
+                sbv[f] = c
+        size = cv2.imread(files[0], cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION).shape[::-1]
+        r["SB E|A"] = {"found": len(sbv)}
+        r["SB default"] = {}
         for label, flags in SB_FLAGS.items():
-            found, times = {}, []
-            for f in files:
-                c, dt, size = sb(f, (cols, rows), flags)
+            times, found = [], 0
+            for f in files[:args.sb_sample]:
+                c, dt, _ = sb(f, (cols, rows), flags)
                 times.append(dt)
-                if c is not None:
-                    found[f] = c
-            r[label] = {"found": len(found), "ms": 1e3 * statistics.median(times)}
-            sbc[label] = found
-            print(f"{name}: {label} {len(found)}/{len(files)}, {r[label]['ms']:.0f} ms/frame", file=sys.stderr, flush=True)
+                found += c is not None
+            r[label]["ms"] = 1e3 * statistics.median(times)
+            r[label]["sample_found"] = found
+            print(f"{name}: {label} {found}/{len(times)} of the sample, {r[label]['ms']:.0f} ms/frame",
+                  file=sys.stderr, flush=True)
         # Calibrations.
         cal = subprocess.run([acv, "calibrate", "camera", "--board", f"{cols}x{rows}", "--square-mm", "1",
                               "--fix-k3", "--json", *files], capture_output=True, text=True)
         r["acv_calib_rms"] = json.loads(cal.stdout)["rms_px"] if cal.returncode == 0 else None
         r["acv_calib_views"] = len(json.loads(cal.stdout)["views_used"]) if cal.returncode == 0 else 0
-        sbv = sbc["SB E|A"]
         r["cv_on_sb_rms"] = calibrate([(sb_object(cols, rows), c) for c in sbv.values()], size)
         both = [f for f in files if acv_det[f]["found"] and f in sbv]
         acv_views = [(np.array([[c[0], c[1], 0.0] for c in acv_det[f]["corners"]]),
@@ -114,16 +130,18 @@ def main():
     load1 = os.getloadavg()[0]
     f3 = lambda v: "—" if v is None else f"{v:.3f}"
     print(f"OpenCV {cv2.__version__}, one thread; load average {load0:.1f} -> {load1:.1f} (2 cores)\n")
-    print("| set | pattern | acv finds | SB E\\|A finds | SB default finds | calib RMS px: acv calibrate camera "
-          "| OpenCV on SB E\\|A corners | same views, OpenCV on acv / on SB corners | ms/frame acv | SB E\\|A | SB default |")
-    print("|---|---|---|---|---|---|---|---|---:|---:|---:|")
+    print("| set | pattern | acv finds | SB E\\|A finds | calib RMS px: acv calibrate camera (views) "
+          "| OpenCV on SB E\\|A corners (views) | same views: OpenCV on acv / on SB corners (views) "
+          "| ms/frame acv | SB E\\|A | SB default (found in sample) | acv refusals |")
+    print("|---|---|---|---|---|---|---|---:|---:|---:|---|")
     for name, r in res.items():
         n = r["n"]
         print(f"| `{name}` | {r['pattern'][0]}x{r['pattern'][1]} | {r['acv_found']}/{n} | {r['SB E|A']['found']}/{n} "
-              f"| {r['SB default']['found']}/{n} | {f3(r['acv_calib_rms'])} ({r['acv_calib_views']} views) "
+              f"| {f3(r['acv_calib_rms'])} ({r['acv_calib_views']}) "
               f"| {f3(r['cv_on_sb_rms'])} ({r['SB E|A']['found']}) | {f3(r['cv_on_acv_both_rms'])} / "
               f"{f3(r['cv_on_sb_both_rms'])} ({r['both']}) | {r['acv_ms']:.1f} | {r['SB E|A']['ms']:.0f} "
-              f"| {r['SB default']['ms']:.0f} |")
+              f"| {r['SB default']['ms']:.0f} ({r['SB default']['sample_found']}/{min(n, args.sb_sample)}) "
+              f"| {', '.join(r['acv_refusals']) or '—'} |")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"opencv": cv2.__version__, "load": [load0, load1], "sets": res}, fh, indent=1)

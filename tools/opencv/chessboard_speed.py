@@ -18,7 +18,10 @@ machine is printed with the table: on a shared machine the best-of-N times are t
 
     pip install opencv-python-headless
     cargo build --release -p acv-sim --example detect_speed --example detect_profile
-    python3 tools/opencv/chessboard_speed.py [--reps N] [--out DIR]    # from the repository root
+    python3 tools/opencv/chessboard_speed.py [--reps N] [--out DIR] [--callgrind]   # from the repository root
+
+With --callgrind the acv instructions per detection are counted under valgrind (the run with two
+detections minus the run with one): the number to compare across machines and loads.
 """
 import argparse
 import json
@@ -32,6 +35,19 @@ import cv2
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import indep_render  # noqa: E402
+
+
+def instructions(exe, args, out_dir):
+    """Instructions of one detection under callgrind (load-independent): the run with 2
+    detections minus the run with 1."""
+    n = []
+    for reps in (1, 2):
+        f = os.path.join(out_dir, f"callgrind.{reps}")
+        subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={f}", exe, "--reps", str(reps), *args],
+                       check=True, capture_output=True)
+        with open(f) as fh:
+            n.append(next(int(line.split()[1]) for line in fh if line.startswith(("summary:", "totals:"))))
+    return n[1] - n[0]
 
 
 def sb_times(img, pattern, flags, reps):
@@ -49,6 +65,7 @@ def main():
     ap.add_argument("--reps", type=int, default=21, help="acv runs per frame")
     ap.add_argument("--sb-reps", type=int, default=3, help="OpenCV runs per frame and flag set")
     ap.add_argument("--out", default="target/chessboard-speed")
+    ap.add_argument("--callgrind", action="store_true", help="also count acv's instructions per detection")
     args = ap.parse_args()
     cv2.setNumThreads(1)
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -82,18 +99,21 @@ def main():
         g = cv2.imread(path, cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
         ea = sb_times(g, (cols, rows_), cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY, args.sb_reps)
         de = sb_times(g, (cols, rows_), 0, args.sb_reps)
+        mi = ""
+        if args.callgrind:
+            mi = f"{instructions(os.path.join(ex, 'detect_speed'), [f'{cols}x{rows_}', path], args.out) / 1e6:.1f}"
         goal = 10.0 if g.shape[1] >= 2000 else 3.0 if g.shape[1] <= 640 else None
         verdict = "" if goal is None else ("met" if a["ms_min"] <= goal else "**missed**")
         found = "yes" if a["found"] else f"no ({(a['error'] or '').split(' ')[0]})"
-        rows.append(f"| {label} | {found} | {a['ms_min']:.2f} | {a['ms_median']:.2f} | {goal or ''} {verdict} "
+        rows.append(f"| {label} | {found} | {a['ms_min']:.2f} | {a['ms_median']:.2f} | {mi} | {goal or ''} {verdict} "
                     f"| {'yes' if ea[0] else 'no'} | {ea[1]:.0f} | {'yes' if de[0] else 'no'} | {de[1]:.0f} |")
         print(rows[-1], file=sys.stderr, flush=True)
     load1 = os.getloadavg()
     print(f"OpenCV {cv2.__version__}, one thread; acv best / median of {args.reps}, SB best of {args.sb_reps}; "
           f"load average (1 min) {load0[0]:.1f} -> {load1[0]:.1f} on {os.cpu_count()} cores\n")
-    print("| frame | acv found | acv best ms | acv median ms | goal ms | SB E\\|A found | SB E\\|A ms "
+    print("| frame | acv found | acv best ms | acv median ms | acv M instructions | goal ms | SB E\\|A found | SB E\\|A ms "
           "| SB default found | SB default ms |")
-    print("|---|---|---:|---:|---|---|---:|---|---:|")
+    print("|---|---|---:|---:|---:|---|---|---:|---|---:|")
     print("\n".join(rows))
 
 

@@ -12,12 +12,12 @@ Frames (8-bit grey):
   `real-chessboards` (7x7) in ../shared/data/ (when present).
 
 acv: `target/release/examples/detect_speed` (detection only, the frame decoded once, N runs on one
-thread: best and median). OpenCV: cv2.setNumThreads(1), setRNGSeed(0) before each call, SB with
+thread: best and median; built with `cargo build --release -p acv-sim --example detect_speed
+--example detect_profile` when missing). OpenCV: cv2.setNumThreads(1), setRNGSeed(0) before each call, SB with
 EXHAUSTIVE | ACCURACY and with the default flags (best of a few runs). The load average of the
 machine is printed with the table: on a shared machine the best-of-N times are the ones to read.
 
     pip install opencv-python-headless
-    cargo build --release -p acv-sim --example detect_speed --example detect_profile
     python3 tools/opencv/chessboard_speed.py [--reps N] [--out DIR] [--callgrind]   # from the repository root
 
 With --callgrind the acv instructions per detection are counted under valgrind (the run with two
@@ -71,6 +71,9 @@ def main():
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     ex = os.path.join(root, "target", "release", "examples")
     os.makedirs(args.out, exist_ok=True)
+    if not all(os.path.exists(os.path.join(ex, e)) for e in ("detect_speed", "detect_profile")):
+        subprocess.run(["cargo", "build", "--release", "-p", "acv-sim", "--example", "detect_speed", "--example",
+                        "detect_profile"], cwd=root, check=True)
     frames = []  # (label, path, (cols, rows))
     sim = os.path.join(args.out, "acv-sim-2448x2048.pgm")
     if not os.path.exists(sim):

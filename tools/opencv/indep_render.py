@@ -50,6 +50,8 @@ import numpy as np
 
 # name: parameters (defaults in Scene below). Tilts in degrees; psf ("gauss", sigma px) or
 # ("disc", radius px); distance given as the board's width as a fraction of the image width.
+# Seed: 1000 + the scene's index unless given (kept when scenes were inserted, so that every
+# scene renders as in the tables of docs/front-end.md).
 SCENES = [
     ("reference-fronto", dict(psf=("gauss", 1.0), ramp=(0.0, 0.0), vignette=0.0, roll=3)),
     ("reference-tilt30", dict(tilt_x=30, tilt_y=-20, roll=5, psf=("gauss", 1.5), ramp=(0.0, 0.0), vignette=0.0)),
@@ -77,7 +79,7 @@ SCENES = [
     ("diag-tilt30-k1-only", dict(tilt_x=30, tilt_y=-20, roll=5, psf=("gauss", 1.5), k1=-0.12, ramp=(0.0, 0.0),
                                  vignette=0.0, fill=0.6)),
     ("diag-tilt30-light-only", dict(tilt_x=30, tilt_y=-20, roll=5, psf=("gauss", 1.5), fill=0.6)),
-    ("noisy-dark", dict(exposure=0.25, psf=("gauss", 1.0), tilt_x=30, tilt_y=30, roll=-40, fill=0.7)),
+    ("noisy-dark", dict(seed=1017, exposure=0.25, psf=("gauss", 1.0), tilt_x=30, tilt_y=30, roll=-40, fill=0.7)),
 ]
 
 
@@ -292,7 +294,8 @@ def scenes(only=None):
     for n, (name, kw) in enumerate(SCENES):
         if only and name not in only:
             continue
-        out.append(Scene(name, seed=1000 + n, **kw))
+        kw = dict(kw)
+        out.append(Scene(name, seed=kw.pop("seed", 1000 + n), **kw))
     return out
 
 

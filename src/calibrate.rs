@@ -634,6 +634,8 @@ pub fn run_autocollimator(args: &AutocollimatorArgs) -> Result<String, AcCalibra
             residual_rms_arcsec: Some(c.residual_rms_rad * a),
             focal_px: Some(c.std[0]),
             zero_px: Some([c.std[1], c.std[2]]),
+            roll_arcsec: Some(c.std[3] * a),
+            coupling: None,
         });
         std::fs::write(out, f.to_toml()).map_err(|source| AcCalibrateError::Output {
             path: out.display().to_string(),

@@ -362,6 +362,14 @@ pub struct AutocollimatorUncertaintySection {
     /// Of `zero_px`, px.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub zero_px: Option<[f64; 2]>,
+    /// Of the channel's roll about its own optical axis against the camera, arcsec (what the
+    /// coupling's rotation part leaves uncertain; propagated as a boresight rotation about `z`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub roll_arcsec: Option<f64>,
+    /// Of each off-diagonal element of the 2×2 coupling (cross-talk of the spot axes),
+    /// dimensionless.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coupling: Option<f64>,
 }
 
 impl AutocollimatorUncertaintySection {
@@ -378,11 +386,88 @@ impl AutocollimatorUncertaintySection {
             ("autocollimator.uncertainty.focal_px", self.focal_px),
             ("autocollimator.uncertainty.zero_px", Some(z[0])),
             ("autocollimator.uncertainty.zero_px", Some(z[1])),
+            ("autocollimator.uncertainty.roll_arcsec", self.roll_arcsec),
+            ("autocollimator.uncertainty.coupling", self.coupling),
         ] {
             if let Some(v) = v {
                 finite(key, v)?;
                 if v < 0.0 {
                     return Err(ConfigError::Definition(format!("{key} must be >= 0 (got {v})")));
+                }
+            }
+        }
+        // First order only: a parameter whose uncertainty is this large makes the linear
+        // propagation meaningless, and is more likely a unit error (arcsec for px, ...).
+        for (key, v, max) in [
+            ("autocollimator.uncertainty.zero_px", Some(z[0].max(z[1])), 1e3),
+            ("autocollimator.uncertainty.roll_arcsec", self.roll_arcsec, 36_000.0),
+            ("autocollimator.uncertainty.coupling", self.coupling, 0.1),
+        ] {
+            if let Some(v) = v
+                && v > max
+            {
+                return Err(ConfigError::Range(format!(
+                    "{key} = {v}; must be <= {max} for a first-order budget"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// True when a parameter of the channel is given an uncertainty that the budget propagates
+    /// (`focal_px`, `zero_px`, `roll_arcsec`, `coupling`; `tilt_arcsec` and the others are
+    /// summaries of the same characterisation, reported but not propagated again).
+    pub fn propagates(&self) -> bool {
+        self.focal_px.is_some() || self.zero_px.is_some() || self.roll_arcsec.is_some() || self.coupling.is_some()
+    }
+}
+
+/// `[artefact.uncertainty]`: what the artefact's calibration leaves uncertain (all optional,
+/// each finite and >= 0; an omitted one is taken as exact, and the reports say so).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArtefactUncertaintySection {
+    /// Standard uncertainty of each coordinate of each corner point, µm (independent between
+    /// points and coordinates: the CMM's or the printer's placement error).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub points_sigma_um: Option<f64>,
+    /// Standard uncertainty of each of the two tilts of the mirror normal in the artefact frame,
+    /// arcsec.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mirror_normal_sigma_arcsec: Option<f64>,
+    /// Relative standard uncertainty of the board's scale (all points scaled about the origin
+    /// together: the square size, thermal expansion), dimensionless.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub square_scale_rel_sigma: Option<f64>,
+}
+
+impl ArtefactUncertaintySection {
+    /// Every value finite, >= 0, and small enough for a first-order budget (points <= 10 mm,
+    /// normal <= 10 degrees, scale <= 10 %): beyond, the linear propagation is meaningless and
+    /// the value is more likely a unit error.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (key, v, max) in [
+            ("artefact.uncertainty.points_sigma_um", self.points_sigma_um, 10_000.0),
+            (
+                "artefact.uncertainty.mirror_normal_sigma_arcsec",
+                self.mirror_normal_sigma_arcsec,
+                36_000.0,
+            ),
+            (
+                "artefact.uncertainty.square_scale_rel_sigma",
+                self.square_scale_rel_sigma,
+                0.1,
+            ),
+        ] {
+            if let Some(v) = v {
+                finite(key, v)?;
+                if v < 0.0 {
+                    return Err(ConfigError::Definition(format!("{key} must be >= 0 (got {v})")));
+                }
+                if v > max {
+                    return Err(ConfigError::Range(format!(
+                        "{key} = {v}; must be <= {max} for a first-order budget"
+                    )));
                 }
             }
         }
@@ -419,6 +504,9 @@ pub struct ArtefactSection {
     /// Reference nests for a laser tracker.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub nests: Vec<NestSection>,
+    /// What the artefact's calibration leaves uncertain (`[artefact.uncertainty]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uncertainty: Option<ArtefactUncertaintySection>,
 }
 
 /// `sigma_px` as written: a number or `"estimate"`.
@@ -610,6 +698,11 @@ pub struct SystemConfig {
     /// The covariance of the camera's intrinsics from `[camera.uncertainty]` (`None`: the
     /// configuration treats the intrinsics as exact, and reports say so).
     pub camera_covariance: Option<IntrinsicsCovariance>,
+    /// `[autocollimator.uncertainty]` as validated (`None`: the channel's calibration is taken
+    /// as exact beyond `sigma_arcsec`, and reports say so).
+    pub autocollimator_uncertainty: Option<AutocollimatorUncertaintySection>,
+    /// `[artefact.uncertainty]` as validated (`None`: points, mirror normal and scale exact).
+    pub artefact_uncertainty: Option<ArtefactUncertaintySection>,
 }
 
 fn finite(key: &'static str, v: f64) -> Result<f64, ConfigError> {
@@ -942,6 +1035,13 @@ impl SystemFile {
         crate::validate::autocollimator_geometry(&ac, "autocollimator.").map_err(ConfigError::Range)?;
         if let Some(u) = &a.uncertainty {
             u.validate()?;
+            if let Some(s) = u.focal_px
+                && s > 0.1 * a.focal_px
+            {
+                return Err(ConfigError::Range(format!(
+                    "autocollimator.uncertainty.focal_px = {s}; must be <= 10 % of focal_px for a first-order budget"
+                )));
+            }
         }
         let sigma_tilt_rad = positive("autocollimator.sigma_arcsec", a.sigma_arcsec)? / ARCSEC_PER_RAD;
 
@@ -981,6 +1081,9 @@ impl SystemFile {
         crate::validate::board_points(&points_mm, board.cols, source).map_err(ConfigError::Range)?;
         let mirror_normal_artefact = unit_normal(art.mirror_normal)?;
         let nests = nests(&art.nests)?;
+        if let Some(u) = &art.uncertainty {
+            u.validate()?;
+        }
 
         let noise = match &self.noise.sigma_px {
             SigmaPxSection::Value(v) => CornerNoise::SigmaPx(positive("noise.sigma_px", *v)?),
@@ -1008,6 +1111,8 @@ impl SystemFile {
             noise,
             spot,
             camera_covariance: self.camera.uncertainty.as_ref().map(|u| u.covariance()).transpose()?,
+            autocollimator_uncertainty: a.uncertainty.clone(),
+            artefact_uncertainty: art.uncertainty.clone(),
         })
     }
 }

@@ -11,6 +11,7 @@
 //! key table, the standard-uncertainty and correlation JSON and the expanded uncertainty.
 
 pub mod atomic;
+pub mod budget;
 pub mod calibrate;
 pub mod camera_files;
 pub mod commands;

@@ -25,10 +25,11 @@ use acv_core::pose::Pose;
 use acv_core::resection::{CornerStatus, Mode};
 use acv_core::rotation::euler_xyz;
 use acv_core::sequence::{self, Artefact, CornerStore, Instant, Measurement, Sequence, SequenceConfig, SequenceError};
-use acv_core::uncertainty::{PoseDifference, pose_difference};
+use acv_core::uncertainty::{PoseCovariance, PoseDifference, pose_difference};
 use acv_frames::{Frame, FrameError, read_frame};
 use serde_json::{Value, json};
 
+use crate::budget::{self, Budget, BudgetError, Observation};
 use crate::config::{ConfigError, CornerNoise, SystemConfig};
 use crate::report::{Verdict, corner_status_json, correlation_json, keyed, screening_json, std_json, u_k2};
 
@@ -133,6 +134,10 @@ pub enum MeasureError {
     /// The noise estimate from the residuals is not usable (no degrees of freedom, or zero).
     #[error("NoiseEstimate: {0}")]
     NoiseEstimate(String),
+    /// A calibration uncertainty could not be propagated (a re-solve with a calibration moved
+    /// by 1σ failed): no U is reported rather than one without it.
+    #[error("{0}")]
+    Budget(#[from] BudgetError),
     /// The result contradicts its model: the message names the failing test and its numbers
     /// ([`Verdict::message`]); `--keep-inconsistent` reports it instead.
     #[error("{0}")]
@@ -299,8 +304,29 @@ pub struct Outcome {
     pub corners: Vec<Corner>,
     /// The resection's screening outcome per corner, in the same order.
     pub status: Vec<CornerStatus>,
-    /// The consistency tests of the result.
+    /// The consistency tests of the result (of its statistical part: see [`crate::budget`]).
     pub verdict: Verdict,
+    /// The uncertainty budget: the statistical part and every configured calibration
+    /// uncertainty, with their total (what U reports).
+    pub budget: Budget,
+}
+
+impl Outcome {
+    /// A measurement without its per-corner records (`acv run` keeps none): its verdict, and a
+    /// budget of the statistical part only ([`Budget::statistical_only`]).
+    pub fn without_corners(m: &Measurement, noise: NoiseSource, sigma_tilt_arcsec: f64) -> Outcome {
+        let verdict = Verdict::with_tilt(m.fit_test, m.agreement);
+        let budget = Budget::statistical_only(statistical_covariance(m, &verdict));
+        Outcome {
+            m: *m,
+            noise,
+            sigma_tilt_arcsec,
+            corners: Vec::new(),
+            status: Vec::new(),
+            verdict,
+            budget,
+        }
+    }
 }
 
 /// One run of the sequence: the measurement and the per-corner records.
@@ -414,14 +440,46 @@ pub fn measure(cfg: &SystemConfig, mode: Mode, ac_path: &Path, pg_path: &Path) -
         }
     };
     let m = run.m;
+    let verdict = Verdict::with_tilt(m.fit_test, m.agreement);
+    let obs = observation(&m, &run.corners, &run.status);
+    let budget = budget::budget(cfg, &obs, statistical_covariance(&m, &verdict))?;
     Ok(Outcome {
         m,
         noise,
         sigma_tilt_arcsec: cfg.sigma_tilt_arcsec(),
         corners: run.corners,
         status: run.status,
-        verdict: Verdict::with_tilt(m.fit_test, m.agreement),
+        verdict,
+        budget,
     })
+}
+
+/// What the estimator saw in a measurement, for re-solving it with a moved calibration
+/// ([`crate::budget`]): the corners with the screening's weights, the spot, the tilts and sigmas
+/// used, the pose.
+pub fn observation(m: &Measurement, corners: &[Corner], status: &[CornerStatus]) -> Observation {
+    Observation {
+        mode: m.mode(),
+        pixels: corners.iter().map(|c| [c.x, c.y]).collect(),
+        weights: status.iter().map(|s| if s.used() { s.weight } else { 0.0 }).collect(),
+        sigma_px: m.sigma_px,
+        spot_px: m.spot.centre(),
+        spot_cov_px2: m.spot.covariance(),
+        tilts_rad: [m.tilts.theta_rad, m.tilts.psi_rad],
+        sigma_tilt_used_rad: m.tilts.sigma_used_rad,
+        pose: *m.pose(),
+    }
+}
+
+/// The statistical part of U: the resection's covariance scaled by the verdict's factor
+/// ([`Verdict::u_scale`]; 1 unless the result is inconsistent and kept).
+pub fn statistical_covariance(m: &Measurement, verdict: &Verdict) -> PoseCovariance {
+    let (k, _) = verdict.u_scale();
+    let c = m.covariance();
+    PoseCovariance {
+        frame_a: c.frame_a * (k * k),
+        frame_b: c.frame_b * (k * k),
+    }
 }
 
 /// Measure the bundled demo scene in `mode`: the library form of `acv measure` without
@@ -438,23 +496,6 @@ fn euler_deg(r: &Mat3) -> [f64; 3] {
     let (rx, ry, rz) = euler_xyz(r);
     [rx.to_degrees(), ry.to_degrees(), rz.to_degrees()]
 }
-
-/// What the reported U is made of: the corner noise through the fit and the tilt statistics.
-pub const U_COVERS: [&str; 2] = [
-    "corner noise (sigma_px)",
-    "tilt statistics (autocollimator.sigma_arcsec, spot)",
-];
-
-/// What the reported U leaves out today, said in every report so that nobody reads U as complete:
-/// the calibration uncertainties are parsed (`[camera.uncertainty]`, `[autocollimator.uncertainty]`)
-/// but not yet propagated (issue 12, docs/calibrate.md).
-pub const U_EXCLUDES: [&str; 5] = [
-    "camera intrinsics",
-    "artefact points",
-    "mirror normal",
-    "autocollimator calibration",
-    "boresight",
-];
 
 /// The `--json` object.
 pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -> Value {
@@ -480,8 +521,8 @@ pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -
         "sigma_theta_arcsec": m.tilts.sigma_theta_rad * ARCSEC_PER_RAD,
         "sigma_psi_arcsec": m.tilts.sigma_psi_rad * ARCSEC_PER_RAD,
         "sigma_tilt_used_arcsec": m.tilts.sigma_used_rad * ARCSEC_PER_RAD,
-        "u_covers": U_COVERS,
-        "u_excludes": U_EXCLUDES,
+        "u_covers": o.budget.covers(),
+        "u_excludes": o.budget.excludes(),
         "sigma_tilt_config_arcsec": o.sigma_tilt_arcsec,
         "normal_camera": [m.tilts.normal_camera.x, m.tilts.normal_camera.y, m.tilts.normal_camera.z],
         "rms_px": r.rms_px,
@@ -510,6 +551,10 @@ pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -
         "corners": corners_json(o),
         "consistency": o.verdict.json(),
     });
+    v["budget"] = budget_json(&o.budget);
+    if !o.budget.source_names.is_empty() {
+        v["calibration_jacobian"] = calibration_jacobian_json(&o.budget);
+    }
     if let Some(p) = position {
         v["position"] = json!(p);
     }
@@ -534,15 +579,36 @@ pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -
     v
 }
 
-/// The pose covariance as reported: scaled by the verdict's factor ([`Verdict::u_scale`]; 1
-/// unless the result is inconsistent and kept).
-pub fn scaled_covariance(o: &Outcome) -> acv_core::uncertainty::PoseCovariance {
-    let (k, _) = o.verdict.u_scale();
-    let c = o.m.covariance();
-    acv_core::uncertainty::PoseCovariance {
-        frame_a: c.frame_a * (k * k),
-        frame_b: c.frame_b * (k * k),
+/// The pose covariance as reported: the budget's total (the statistical part scaled by the
+/// verdict's factor, [`Verdict::u_scale`], plus every configured calibration component).
+pub fn scaled_covariance(o: &Outcome) -> PoseCovariance {
+    o.budget.total
+}
+
+/// `{"statistical": {"a": {six keys}, "b": {six keys}}, "camera_intrinsics": ..., ...}`: the
+/// standard uncertainty (k = 1, µm and arcsec) each configured component contributes; the
+/// total's are `std_a` / `std_b` (their root sum of squares per DOF).
+pub fn budget_json(b: &Budget) -> Value {
+    let mut o = serde_json::Map::new();
+    for (c, cov) in &b.components {
+        o.insert(
+            c.key().to_string(),
+            json!({"a": std_json(&cov.frame_a), "b": std_json(&cov.frame_b)}),
+        );
     }
+    Value::Object(o)
+}
+
+/// `{"sources": [name...], "a": [[six values]...], "b": [...]}`: per independent unit source of
+/// the calibration, the pose change (µm, arcsec; report order) for +1σ of it. Two measurements
+/// with the same `system.toml` share these sources, so the covariance between their poses is
+/// `G_k G_lᵀ` (what `acv compare` uses for relative motions).
+pub fn calibration_jacobian_json(b: &Budget) -> Value {
+    json!({
+        "sources": b.source_names,
+        "a": b.sensitivity_a,
+        "b": b.sensitivity_b,
+    })
 }
 
 /// Every corner: its label, position, the detector's sigma and flags, and the screening's
@@ -595,6 +661,35 @@ pub fn result_csv(o: &Outcome, position: Option<&str>) -> String {
         m.screening.rejected,
         if o.verdict.ok() { "ok" } else { "inconsistent" }
     )
+}
+
+/// The budget per DOF in the text report: each component's U (k = 2) in both frames, and what
+/// U covers and leaves out.
+pub fn budget_text(b: &Budget) -> String {
+    let mut s = String::new();
+    if b.components.len() > 1 {
+        s += "budget, U (k = 2) per component (the total is their root sum of squares)\n";
+        for (name, pick) in [("frame A", 0usize), ("frame B", 1)] {
+            s += &format!("  {name}\n");
+            for (c, cov) in &b.components {
+                let cv = if pick == 0 { &cov.frame_a } else { &cov.frame_b };
+                s += &row(&format!("  {}", c.label()), &u_k2(cv), [2, 2]);
+                s += "\n";
+            }
+        }
+    }
+    let missing: Vec<String> = b
+        .missing
+        .iter()
+        .map(|c| format!("{} ({})", c.covers().join(", "), c.config_key()))
+        .chain(budget::NEVER_COVERED.iter().map(|x| x.to_string()))
+        .collect();
+    s += &format!(
+        "  U covers: {}; not in it: {}\n\n",
+        b.covers().join(", "),
+        missing.join(", ")
+    );
+    s
 }
 
 fn row(label: &str, v: &[f64; 6], prec: [usize; 2]) -> String {
@@ -654,11 +749,7 @@ pub fn result_text(o: &Outcome, what: &str, truth: Option<&Truth>) -> String {
     s += "\n";
     s += &row("frame B (camera centre)", &ub, [2, 2]);
     s += "\n";
-    s += &format!(
-        "  U covers: {}; not in it: {}\n\n",
-        U_COVERS.join(", "),
-        U_EXCLUDES.join(", ")
-    );
+    s += &budget_text(&o.budget);
     s += &format!(
         "quality  spot: SNR {:.0}, width {:.2} px, peak {:.0} DN, reduced chi2 {:.2}, at ({:.3}, {:.3}) px\n",
         m.spot.snr, m.spot.width_px, m.spot.peak_dn, m.spot.reduced_chi2, m.spot.x_px, m.spot.y_px

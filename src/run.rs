@@ -289,14 +289,9 @@ pub fn measurement_json(rm: &RunMeasurement, sys: &SystemConfig) -> Value {
     let m = &rm.m;
     // The consistency verdict is the measurement's own (its fit and tilt-agreement tests);
     // the per-corner records are not kept by the run loop (it keeps no per-frame allocation).
-    let o = Outcome {
-        m: *m,
-        noise: NoiseSource::Config,
-        sigma_tilt_arcsec: sys.sigma_tilt_arcsec(),
-        corners: Vec::new(),
-        status: Vec::new(),
-        verdict: crate::report::Verdict::with_tilt(m.fit_test, m.agreement),
-    };
+    // The calibration components need the corners to re-solve, so the line's U is the
+    // statistical part and `u_excludes` names every calibration component.
+    let o = Outcome::without_corners(m, NoiseSource::Config, sys.sigma_tilt_arcsec());
     let mut v = result_json(&o, None, None);
     if matches!(sys.noise, CornerNoise::Estimate) {
         v["sigma_px_source"] = json!("detector");
@@ -320,14 +315,9 @@ pub fn measurement_csv(rm: &RunMeasurement, sys: &SystemConfig) -> String {
     let m = &rm.m;
     // The consistency verdict is the measurement's own (its fit and tilt-agreement tests);
     // the per-corner records are not kept by the run loop (it keeps no per-frame allocation).
-    let o = Outcome {
-        m: *m,
-        noise: NoiseSource::Config,
-        sigma_tilt_arcsec: sys.sigma_tilt_arcsec(),
-        corners: Vec::new(),
-        status: Vec::new(),
-        verdict: crate::report::Verdict::with_tilt(m.fit_test, m.agreement),
-    };
+    // The calibration components need the corners to re-solve, so the line's U is the
+    // statistical part and `u_excludes` names every calibration component.
+    let o = Outcome::without_corners(m, NoiseSource::Config, sys.sigma_tilt_arcsec());
     let full = result_csv(&o, None);
     let row = full.lines().nth(1).unwrap_or("");
     let rest = row.split_once(',').map_or(row, |(_, r)| r);

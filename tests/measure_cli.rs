@@ -23,6 +23,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use acv_core::conventions::ARCSEC_PER_RAD;
 use acv_core::math::{Mat3, Vec3};
 use acv_core::pose::Pose;
 use acv_core::rotation::euler_xyz;
@@ -200,17 +201,60 @@ fn json_has_the_contract_keys_and_values() {
         "--position",
         "demo",
     ]);
-    // The report says what U leaves out (the calibration uncertainties are not yet propagated).
+    // The demo configures every calibration uncertainty: U covers them all (the boresight has
+    // no uncertainty section yet), and the budget has each with its six keys in both frames,
+    // the total (std_*) being their root sum of squares.
+    assert_eq!(v["u_excludes"], serde_json::json!(["boresight"]));
     assert_eq!(
-        v["u_excludes"],
+        v["u_covers"],
         serde_json::json!([
+            "corner noise (sigma_px)",
+            "tilt statistics (autocollimator.sigma_arcsec, spot)",
             "camera intrinsics",
-            "artefact points",
-            "mirror normal",
             "autocollimator calibration",
-            "boresight"
+            "mirror normal",
+            "artefact points",
+            "square scale"
         ])
     );
+    let budget = v["budget"].as_object().expect("budget");
+    let names: Vec<&str> = budget.keys().map(String::as_str).collect();
+    for c in [
+        "statistical",
+        "camera_intrinsics",
+        "autocollimator_calibration",
+        "mirror_normal",
+        "artefact_points",
+        "square_scale",
+    ] {
+        assert!(names.contains(&c), "budget lacks {c}: {names:?}");
+    }
+    for f in ["a", "b"] {
+        let total = std6(&v[format!("std_{f}")]);
+        for k in 0..6 {
+            let rss: f64 = budget.values().map(|c| std6(&c[f])[k].powi(2)).sum::<f64>().sqrt();
+            assert!(
+                (rss / total[k] - 1.0).abs() < 1e-9,
+                "frame {f} {}: budget RSS {rss} vs total {}",
+                KEYS6[k],
+                total[k]
+            );
+        }
+    }
+    // At 5 m with the focal length known to 0.05 %, U(tz) is the focal length's share of 5 m
+    // at k = 2: 2 x 5000 mm x 5e-4 = 5.0 mm (what the twin gives), the rest far below it.
+    let u_tz_mm = v["u_k2_a"]["tz_um"].as_f64().unwrap() / 1000.0;
+    assert!((4.9..5.2).contains(&u_tz_mm), "U(tz) = {u_tz_mm} mm");
+    let cam_tz_um = std6(&budget["camera_intrinsics"]["a"])[2];
+    assert!(
+        (cam_tz_um / 2500.0 - 1.0).abs() < 0.02,
+        "camera share of u(tz) {cam_tz_um} um"
+    );
+    // One sensitivity column per independent calibration source, in both frames.
+    let jac = &v["calibration_jacobian"];
+    let ns = jac["sources"].as_array().unwrap().len();
+    assert_eq!(jac["a"].as_array().unwrap().len(), ns);
+    assert_eq!(jac["b"].as_array().unwrap().len(), ns);
     for key in [
         "R",
         "t_mm",
@@ -247,9 +291,14 @@ fn json_has_the_contract_keys_and_values() {
         assert_eq!(row.as_array().unwrap().len(), 6);
         assert!((row[i].as_f64().unwrap() - 1.0).abs() < 1e-12);
     }
-    // 4-DOF: the tilts carry the autocollimator's 7.5″ (⊕ 0.03″ statistics), in both frames.
-    let sa = std6(&v["std_a"]);
+    // 4-DOF: the tilts' statistical part carries the autocollimator's 7.5″ (⊕ 0.03″ statistics);
+    // the total adds the channel's calibration (zero 0.2 px: 1.42″) and the mirror normal (1″).
+    let sa = std6(&v["budget"]["statistical"]["a"]);
     assert!((sa[3] - 7.5).abs() < 0.01 && (sa[4] - 7.5).abs() < 0.01, "{sa:?}");
+    let ta = std6(&v["std_a"]);
+    let zero_arcsec = 0.2 / (2.0 * 14492.753623188406) * ARCSEC_PER_RAD;
+    let expect = (7.5f64.powi(2) + zero_arcsec.powi(2) + 1.0).sqrt();
+    assert!((ta[3] / expect - 1.0).abs() < 0.01, "total rx {} vs {expect}", ta[3]);
     let r = mat3(&v["R"]);
     assert!((r.transpose() * r - Mat3::identity()).amax() < 1e-12);
     let e = v["euler_deg"].as_array().unwrap();
@@ -364,7 +413,11 @@ fn modes_differ_as_the_physics_says() {
                 sb[k]
             );
         }
-        tilt_std.push((sa[3], sa[4], sb[0]));
+        // The modes differ in how they use the noise of this measurement: the statistical part
+        // of the budget (the calibration components are the same errors seen by each mode).
+        let qa = std6(&v["budget"]["statistical"]["a"]);
+        let qb = std6(&v["budget"]["statistical"]["b"]);
+        tilt_std.push((qa[3], qa[4], qb[0]));
     }
     let (four, six, soft) = (tilt_std[0], tilt_std[1], tilt_std[2]);
     // 6-DOF at σ = 0.002 px: the image alone gives the tilts to about 400″ × 0.002/0.05 = 16″
@@ -446,6 +499,21 @@ fn sequence_through_compare_against_the_tracker() {
             "--position",
             p,
         ]);
+        // This configuration has no uncertainty sections: U is the statistical part, and the
+        // report names every calibration component it leaves out.
+        assert_eq!(
+            v["u_excludes"],
+            serde_json::json!([
+                "camera intrinsics",
+                "autocollimator calibration",
+                "mirror normal",
+                "artefact points",
+                "square scale",
+                "boresight"
+            ])
+        );
+        assert_eq!(v["budget"].as_object().unwrap().len(), 1, "statistical only");
+        assert!(v.get("calibration_jacobian").is_none());
         // Each pose against its rendered truth (4 σ, frame A).
         let t: Value =
             serde_json::from_str(&std::fs::read_to_string(seq.join(format!("{l}-pg.truth.json"))).unwrap()).unwrap();

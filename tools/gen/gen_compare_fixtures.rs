@@ -29,7 +29,8 @@ use acv_core::rotation::{from_euler_xyz, log_so3};
 use acv_sim::{AutocollimatorSpec, Board, BoardScene, CameraSpec, PoseSpec, Sensor, SpotScene};
 use acvision::compare::{NestReading, RelativeRow, read_paper_tables, write_nests_csv, write_relative_csv};
 use acvision::config::{
-    ArtefactSection, AutocollimatorSection, CameraSection, NestSection, NoiseSection, SigmaPxSection, SystemFile,
+    ArtefactSection, ArtefactUncertaintySection, AutocollimatorSection, AutocollimatorUncertaintySection,
+    CameraSection, CameraUncertaintySection, NestSection, NoiseSection, SigmaPxSection, SystemFile,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -320,6 +321,7 @@ pub fn system_file(cam: &CameraSpec, ac: &AutocollimatorSpec, with_nests: bool) 
             square_mm: Some(30.0),
             points_file: None,
             mirror_normal: [0.0, 0.0, -1.0],
+            uncertainty: None,
             nests: if with_nests {
                 nests()
                     .into_iter()
@@ -336,6 +338,56 @@ pub fn system_file(cam: &CameraSpec, ac: &AutocollimatorSpec, with_nests: bool) 
         simulate: None,
         devices: None,
     }
+}
+
+/// Relative standard uncertainty of the demo camera's focal length, common to `fx` and `fy`
+/// (the "known to 0.05 %", the twin's `focal_rel_sigma`).
+pub const DEMO_FOCAL_REL_SIGMA: f64 = 5e-4;
+
+/// The demo's calibration uncertainties, realistic for this instrument so that its report names
+/// every component: the camera as a bundle calibration leaves it (focal length to 0.05 %, fx and
+/// fy fully correlated as one focal length; principal point 0.5 px; k1 0.002, k2 0.02, p1 and p2
+/// 2e-5; k3 fixed), the channel as an angle-generator run leaves it (focal 0.05 %, zero 0.2 px,
+/// roll 30 arcsec, cross-talk 1e-4), the artefact as a CMM leaves it (2 µm per coordinate, the
+/// mirror normal to 1 arcsec, the scale to 10 ppm: about 1 K of thermal expansion).
+pub fn with_demo_uncertainty(mut f: SystemFile) -> SystemFile {
+    let fx = f.camera.fx.expect("inline camera");
+    let fy = f.camera.fy.expect("inline camera");
+    let sd = [
+        DEMO_FOCAL_REL_SIGMA * fx,
+        DEMO_FOCAL_REL_SIGMA * fy,
+        0.5,
+        0.5,
+        0.002,
+        0.02,
+        2e-5,
+        2e-5,
+        0.0,
+    ];
+    let mut cov = vec![vec![0.0; 9]; 9];
+    for (i, row) in cov.iter_mut().enumerate() {
+        row[i] = sd[i] * sd[i];
+    }
+    cov[0][1] = sd[0] * sd[1];
+    cov[1][0] = sd[0] * sd[1];
+    f.camera.uncertainty = Some(CameraUncertaintySection {
+        covariance: Some(cov),
+        ..Default::default()
+    });
+    let focal = f.autocollimator.focal_px;
+    f.autocollimator.uncertainty = Some(AutocollimatorUncertaintySection {
+        focal_px: Some(DEMO_FOCAL_REL_SIGMA * focal),
+        zero_px: Some([0.2, 0.2]),
+        roll_arcsec: Some(30.0),
+        coupling: Some(1e-4),
+        ..Default::default()
+    });
+    f.artefact.uncertainty = Some(ArtefactUncertaintySection {
+        points_sigma_um: Some(2.0),
+        mirror_normal_sigma_arcsec: Some(1.0),
+        square_scale_rel_sigma: Some(1e-5),
+    });
+    f
 }
 
 /// The header comment of a generated system file.
@@ -418,7 +470,7 @@ pub fn text_files() -> Vec<(String, String)> {
         "measure/demo/system.toml".into(),
         system_text(
             "The demo of `acv measure`: the instrument at 5 m (2448x2048, f = 50 mm / 3.45 um, k1 = -0.08, 9x6 board).",
-            &system_file(&board.camera, &spot.autocollimator, false),
+            &with_demo_uncertainty(system_file(&board.camera, &spot.autocollimator, false)),
         ),
     ));
     out.push((

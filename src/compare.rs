@@ -23,7 +23,10 @@
 //! **Poses JSON** (the ACVISION side as measured): an array with one object per position, first
 //! the reference position, each `{"position", "R" (3×3), "t_mm", "cov_a" (6×6, mm² / rad²)}` or,
 //! instead of `cov_a`, `acv resect`'s `"std_a"` (µm / arcsec) and `"correlation_a"` (nulls, for a
-//! zero variance, read as 0). The covariance is frame A (see docs/conventions.md).
+//! zero variance, read as 0). The covariance is frame A (see docs/conventions.md). With
+//! `acv measure`'s `"calibration_jacobian"` on every entry (the same sources: one calibration),
+//! the calibration errors are common to all positions: the covariance between positions k and l
+//! is `Σ_s g_k,s g_l,sᵀ`, and the relative motion gets its cross terms (they partly cancel).
 //!
 //! **Nests CSV** (the tracker side as measured):
 //!
@@ -284,8 +287,48 @@ pub struct PoseEntry {
     pub position: String,
     /// The pose (artefact → observer).
     pub pose: Pose,
-    /// Frame-A covariance, mm² / rad².
+    /// Frame-A covariance, mm² / rad² (the total: statistical and calibration parts).
     pub cov_a: Cov6,
+    /// `acv measure`'s `"calibration_jacobian"` when present: the names of the calibration's
+    /// independent unit sources and, per source, the frame-A pose change for +1σ of it (mm,
+    /// rad). Positions measured with one calibration share these sources, so the covariance
+    /// between positions k and l is `Σ_s g_k,s g_l,sᵀ`.
+    pub calibration: Option<(Vec<String>, Vec<[f64; 6]>)>,
+}
+
+/// The `"calibration_jacobian"` of a poses entry: sources and their frame-A columns in SI.
+fn read_calibration(v: &Value, what: &str) -> Result<(Vec<String>, Vec<[f64; 6]>), CompareError> {
+    let bad = |m: &str| CompareError::Format(format!("{what}.calibration_jacobian: {m}"));
+    let names: Vec<String> = v
+        .get("sources")
+        .and_then(Value::as_array)
+        .ok_or_else(|| bad("\"sources\" (an array of names) missing"))?
+        .iter()
+        .map(|x| {
+            x.as_str()
+                .map(str::to_string)
+                .ok_or_else(|| bad("a source name is not a string"))
+        })
+        .collect::<Result<_, _>>()?;
+    let cols = v
+        .get("a")
+        .and_then(Value::as_array)
+        .filter(|a| a.len() == names.len())
+        .ok_or_else(|| bad("\"a\" must have one column of six values per source"))?;
+    let mut out = Vec::with_capacity(cols.len());
+    for (s, c) in cols.iter().enumerate() {
+        let c = c
+            .as_array()
+            .filter(|a| a.len() == 6)
+            .ok_or_else(|| bad(&format!("a[{s}] must have six values")))?;
+        let mut g = [0.0; 6];
+        for (k, x) in c.iter().enumerate() {
+            let x = json_f64(x, &format!("{what}.calibration_jacobian.a[{s}][{k}]"))?;
+            g[k] = if k < 3 { x / UM_PER_MM } else { x / ARCSEC_PER_RAD };
+        }
+        out.push(g);
+    }
+    Ok((names, out))
 }
 
 fn json_f64(v: &Value, what: &str) -> Result<f64, CompareError> {
@@ -361,16 +404,31 @@ pub fn read_poses_json(text: &str) -> Result<Vec<PoseEntry>, CompareError> {
             )));
         }
         crate::validate::covariance6(&cov_a, &format!("{what}.cov_a")).map_err(CompareError::Format)?;
+        let calibration = obj
+            .get("calibration_jacobian")
+            .map(|c| read_calibration(c, &what))
+            .transpose()?;
         out.push(PoseEntry {
             position,
             pose: Pose { r, t_mm: Vec3::from(t) },
             cov_a,
+            calibration,
         });
     }
     if out.len() < 2 {
         return Err(CompareError::Format(
             "poses: need the reference position and at least one more".into(),
         ));
+    }
+    // The calibration is common to all positions or to none: one position with another
+    // calibration (other sources), or without one, would make the joint covariance a guess.
+    let first = out[0].calibration.as_ref().map(|(n, _)| n);
+    for (k, e) in out.iter().enumerate().skip(1) {
+        if e.calibration.as_ref().map(|(n, _)| n) != first {
+            return Err(CompareError::Format(format!(
+                "poses[{k}]: calibration_jacobian sources differ from poses[0]'s: every position must be measured with the same system.toml (or none carry one)"
+            )));
+        }
     }
     Ok(out)
 }
@@ -412,16 +470,32 @@ fn cov_from_std_corr(s: &Value, c: &Value, what: &str) -> Result<Cov6, CompareEr
     Ok(cov)
 }
 
-fn relative_rows(entries: &[(String, Pose, Cov6)]) -> Result<Vec<RelativeRow>, CompareError> {
-    let (_, p0, c0) = &entries[0];
+/// One position for [`relative_rows`]: label, pose, frame-A covariance, calibration columns.
+type Entry<'a> = (String, Pose, Cov6, Option<&'a [[f64; 6]]>);
+
+fn relative_rows(entries: &[Entry<'_>]) -> Result<Vec<RelativeRow>, CompareError> {
+    let (_, p0, c0, g0) = &entries[0];
     entries[1..]
         .iter()
-        .map(|(name, pk, ck)| {
+        .map(|(name, pk, ck, gk)| {
             let err = |error| CompareError::Relative {
                 position: name.clone(),
                 error,
             };
-            let rel = relative_pose(p0, c0, pk, ck).map_err(err)?;
+            let mut rel = relative_pose(p0, c0, pk, ck).map_err(err)?;
+            if let (Some(g0), Some(gk)) = (g0, gk) {
+                // The calibration's share is common: cov(P0, Pk) = Σ_s g0_s gk_sᵀ enters
+                // D = P0⁻¹ ∘ Pk as J0 C0k Jkᵀ + Jk Ck0 J0ᵀ, and cancels where the motion
+                // leaves the calibration's effect unchanged.
+                let mut c0k = Cov6::zeros();
+                for (a, b) in g0.iter().zip(gk.iter()) {
+                    c0k += acv_core::nalgebra::Vector6::from(*a) * acv_core::nalgebra::Vector6::from(*b).transpose();
+                }
+                let (j0, jk) = acv_core::relative::relative_jacobians(p0, pk);
+                let cross = j0 * c0k * jk.transpose();
+                let cov = rel.cov + cross + cross.transpose();
+                rel.cov = (cov + cov.transpose()) * 0.5;
+            }
             let rep = rel.report().map_err(err)?;
             Ok(RelativeRow::from_report(name, &rep))
         })
@@ -433,7 +507,17 @@ pub fn relatives_from_poses(poses: &[PoseEntry]) -> Result<Vec<RelativeRow>, Com
     if poses.len() < 2 {
         return Err(CompareError::Positions("need at least two positions".into()));
     }
-    let e: Vec<_> = poses.iter().map(|p| (p.position.clone(), p.pose, p.cov_a)).collect();
+    let e: Vec<Entry<'_>> = poses
+        .iter()
+        .map(|p| {
+            (
+                p.position.clone(),
+                p.pose,
+                p.cov_a,
+                p.calibration.as_ref().map(|(_, g)| g.as_slice()),
+            )
+        })
+        .collect();
     relative_rows(&e)
 }
 
@@ -690,7 +774,7 @@ pub fn reference_from_nests(nests: &[Nest], readings: &[NestReading]) -> Result<
             "the nests file needs at least two positions".into(),
         ));
     }
-    let e: Vec<_> = fits.into_iter().map(|(p, f)| (p, f.pose, f.cov)).collect();
+    let e: Vec<Entry<'_>> = fits.into_iter().map(|(p, f)| (p, f.pose, f.cov, None)).collect();
     relative_rows(&e)
 }
 

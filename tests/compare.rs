@@ -651,3 +651,78 @@ fn tracker_nest_fits_are_checked() {
     assert_eq!(v["consistency"]["tests"]["nests:P3"]["worst_nest"], "N2");
     assert_eq!(v["consistency"]["tests"]["nests:P1"]["pass"], true);
 }
+
+/// The calibration is common to all positions: with `acv measure`'s calibration Jacobian on
+/// every entry, its share cancels in a relative motion as the physics says. A focal-length
+/// error of 0.05 % scales both poses' distance (5 m: 2.5 mm each, fully correlated) and a 10 mm
+/// lateral motion by the same factor (5 µm): the motion's tz then carries only the two
+/// statistical parts (1 µm each: √2 µm), its tx the 5 µm scale error with them (√27 µm), where
+/// independent positions would give tz √2 × 2.5 mm.
+#[test]
+fn common_calibration_cancels_in_relative_motion() {
+    let id = json!([[1, 0, 0], [0, 1, 0], [0, 0, 1]]);
+    let stat_mm2 = 1e-6;
+    let entry = |p: &str, t: [f64; 3], g_um: [f64; 3], with: bool| {
+        let mut cov = [[0.0; 6]; 6];
+        for i in 0..6 {
+            for j in 0..6 {
+                let gi = if i < 3 { g_um[i] / 1000.0 } else { 0.0 };
+                let gj = if j < 3 { g_um[j] / 1000.0 } else { 0.0 };
+                // Statistical: 1 µm per coordinate, 0.002 arcsec per rotation (so that the
+                // 10 mm lever of the rotations adds nothing visible to the motion's U).
+                let stat = if i < 3 { stat_mm2 } else { 1e-16 };
+                cov[i][j] = gi * gj + if i == j { stat } else { 0.0 };
+            }
+        }
+        let mut v = json!({"position": p, "R": id, "t_mm": t, "cov_a": cov});
+        if with {
+            v["calibration_jacobian"] = json!({
+                "sources": ["camera_intrinsics/fx"],
+                "a": [[g_um[0], g_um[1], g_um[2], 0.0, 0.0, 0.0]],
+                "b": [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0]],
+            });
+        }
+        v
+    };
+    let eps = 5e-4;
+    let a = |with| entry("A", [0.0, 0.0, 5000.0], [0.0, 0.0, 5000.0 * eps * 1000.0], with);
+    let b = |with| {
+        entry(
+            "B",
+            [10.0, 0.0, 5000.0],
+            [10.0 * eps * 1000.0, 0.0, 5000.0 * eps * 1000.0],
+            with,
+        )
+    };
+    let common = relatives_from_poses(&read_poses_json(&json!([a(true), b(true)]).to_string()).unwrap()).unwrap();
+    let indep = relatives_from_poses(&read_poses_json(&json!([a(false), b(false)]).to_string()).unwrap()).unwrap();
+    let u = |r: &RelativeRow, k: usize| r.u_k2[k] / 2.0;
+    let s = (2.0f64).sqrt();
+    assert!(
+        (u(&common[0], 2) / s - 1.0).abs() < 1e-6,
+        "tz common {}",
+        u(&common[0], 2)
+    );
+    assert!(
+        (u(&common[0], 0) / 27f64.sqrt() - 1.0).abs() < 1e-6,
+        "tx common {}",
+        u(&common[0], 0)
+    );
+    let tz_indep = (2.0 * (2500.0f64.powi(2) + 1.0)).sqrt();
+    assert!(
+        (u(&indep[0], 2) / tz_indep - 1.0).abs() < 1e-6,
+        "tz independent {}",
+        u(&indep[0], 2)
+    );
+    // A calibration on some entries only (or other sources) is refused, not guessed.
+    let e = read_poses_json(&json!([a(true), b(false)]).to_string())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("calibration_jacobian sources differ"), "{e}");
+    let mut other = b(true);
+    other["calibration_jacobian"]["sources"] = json!(["camera_intrinsics/fy"]);
+    let e = read_poses_json(&json!([a(true), other]).to_string())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("calibration_jacobian sources differ"), "{e}");
+}

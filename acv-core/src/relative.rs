@@ -22,9 +22,11 @@
 //!                           [  0     −R0ᵀ           ]                                 [ 0   R0ᵀ ]
 //! ```
 //!
-//! and the two positions are taken as independent measurements (errors common to both — the
-//! camera calibration, the scale of the artefact — partly cancel in `D` and are not in the
-//! inputs' covariances anyway).
+//! and [`relative_pose`] takes the two positions as independent measurements. Errors common to
+//! both (the camera calibration, the scale of the artefact) partly cancel in `D`: a caller that
+//! has their cross-covariance `C0k` adds `J0 C0k Jkᵀ + (J0 C0k Jkᵀ)ᵀ` with
+//! [`relative_jacobians`] (the host's `acv compare` does, from `acv measure`'s calibration
+//! Jacobian).
 //!
 //! For reports `R_D` is given as the Euler angles of [`crate::rotation::euler_xyz`]
 //! (`R = Rz Ry Rx`); a left perturbation `δ` moves them by `E⁻¹ δ` with

@@ -19,7 +19,8 @@
 //! changes; analytic `∂r/∂(calibration)` for nine intrinsics, four channel parameters, the
 //! normal and every point would be new code in the core for each of the three estimators. The
 //! cost is two refinements per source (about 180 for a 9×6 board with every component), each a
-//! few Levenberg–Marquardt iterations from the measured pose: milliseconds on the host. Central
+//! few Levenberg–Marquardt iterations from the measured pose: within the timing noise of the
+//! demo's detection (docs/measure.md). Central
 //! differences with a `1σ` step make the error of `g` third order in `σ`; the seeded Monte Carlo
 //! test (`tests/measure_lib.rs`) checks it against brute force per component.
 //!

@@ -96,13 +96,20 @@ fn demo_measured_by_the_library_is_within_u() {
 /// measurement: it reproduces the measured pose, and a full re-measurement with a moved focal
 /// length). The sample standard deviation of `M` normal draws has a relative standard error of
 /// `1 / √(2 (M − 1))` (2.2 % for M = 1000); the tolerance is 4.5 of those (a false failure
-/// over the 60 comparisons below has probability < 1e-3 before seeding; seeded, the outcome is
-/// fixed). First-order error of the budget is far below that at these sigmas (0.05 % focal).
+/// over the 180 comparisons below, three modes, has probability about 1e-3 before seeding;
+/// seeded, the outcome is fixed). First-order error of the budget is far below that at these sigmas (0.05 % focal).
 #[test]
 fn gum_budget_agrees_with_monte_carlo_per_component() {
+    for mode in acv_core::resection::Mode::ALL {
+        budget_against_monte_carlo(mode);
+    }
+}
+
+/// [`gum_budget_agrees_with_monte_carlo_per_component`] in one mode (6-DOF: the channel and the
+/// mirror normal do not enter, and the Monte Carlo must see no effect of them either).
+fn budget_against_monte_carlo(mode: acv_core::resection::Mode) {
     use acv_core::math::Vec3;
     use acv_core::nalgebra::SMatrix;
-    use acv_core::resection::Mode;
     use acv_core::rotation::exp_so3;
     use acvision::budget::{Calibration, Component, solve};
     use acvision::config::SystemConfig;
@@ -116,7 +123,7 @@ fn gum_budget_agrees_with_monte_carlo_per_component() {
         root.join("fixtures/frames/spot-5m-full.png"),
         root.join("fixtures/frames/board-5m-full.png"),
     );
-    let o = measure(&cfg, Mode::FourDof, &ac, &pg).expect("the demo measures");
+    let o = measure(&cfg, mode, &ac, &pg).expect("the demo measures");
     let b = &o.budget;
     for c in Component::ALL {
         assert!(b.component(c).is_some(), "the demo configures {}", c.key());
@@ -139,7 +146,7 @@ fn gum_budget_agrees_with_monte_carlo_per_component() {
     let cov = cfg.camera_covariance.unwrap();
     let mut moved = cfg.clone();
     moved.camera.intrinsics.fx += 3.0 * cov[0][0].sqrt();
-    let full = measure(&moved, Mode::FourDof, &ac, &pg).unwrap();
+    let full = measure(&moved, mode, &ac, &pg).unwrap();
     let mut cal = nominal.clone();
     cal.intrinsics.fx = moved.camera.intrinsics.fx;
     let re = solve(&obs, &cal, &cfg.autocollimator).unwrap();
@@ -150,10 +157,15 @@ fn gum_budget_agrees_with_monte_carlo_per_component() {
         "3 sigma of fx moves tz by mm: {}",
         moved_by.frame_a[2]
     );
-    // Agreement to 1e-2 µm / arcsec: the LM's convergence, 1e-6 of the 7.5 mm move.
+    // Agreement within 5 % of the statistical standard uncertainty per DOF: the two solves
+    // start from different poses (closed form / the measured pose) and stop at the LM's
+    // convergence tests, which leave differences far below the noise (0.03 µm of tz in 6-DOF,
+    // against a 7.5 mm move); a re-solve that were another estimator would differ by its bias.
+    let u_stat = acvision::report::std6(&o.budget.component(Component::Statistical).unwrap().frame_a);
+    eprintln!("{mode}: re-solve vs re-measure {:?} (u_stat {u_stat:?})", d.frame_a);
     for k in 0..6 {
         assert!(
-            d.frame_a[k].abs() < 1e-2,
+            d.frame_a[k].abs() < 0.05 * u_stat[k],
             "re-solve vs re-measure {}: {}",
             STD_KEYS[k],
             d.frame_a[k]
@@ -256,7 +268,7 @@ fn gum_budget_agrees_with_monte_carlo_per_component() {
                 worst = worst.max((s / u[k] - 1.0).abs());
                 assert!(
                     (s / u[k] - 1.0).abs() <= tol,
-                    "{} frame {} {}: MC std {s} vs GUM {} (ratio {}, tolerance {tol})",
+                    "{mode} {} frame {} {}: MC std {s} vs GUM {} (ratio {}, tolerance {tol})",
                     c.key(),
                     ["a", "b"][f],
                     STD_KEYS[k],
@@ -265,7 +277,10 @@ fn gum_budget_agrees_with_monte_carlo_per_component() {
                 );
             }
         }
-        eprintln!("{}: worst |MC / GUM - 1| = {worst:.4} (tolerance {tol:.4})", c.key());
+        eprintln!(
+            "{mode}: {}: worst |MC / GUM - 1| = {worst:.4} (tolerance {tol:.4})",
+            c.key()
+        );
     }
 }
 

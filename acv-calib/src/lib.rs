@@ -22,15 +22,23 @@
 //!    residual variance), its correlation matrix, the projection-uncertainty map over the image
 //!    at a working distance, and a split-half cross-validation that checks the covariance
 //!    against what two independent calibrations actually disagree by.
+//!
+//! Beside the camera: [`autocollimator`] characterises the autocollimation channel against an
+//! angle reference, and [`mirror`] estimates the mirror normal in the artefact frame and the
+//! boresight between the channel and the camera from combined views (or the normal from a CMM).
 
 pub mod autocollimator;
 pub mod bundle;
+pub mod mirror;
 pub mod uncertainty;
 pub mod view;
 pub mod zhang;
 
 pub use autocollimator::{AcCalibration, AcPoint, calibrate_autocollimator, validate_autocollimator};
 pub use bundle::{Calibration, CornerRejection, Free, Options, RejectReason, ViewRejection, calibrate};
+pub use mirror::{
+    CmmInput, CmmNormal, MirrorCalibration, MirrorError, MirrorOptions, MirrorView, calibrate_mirror, mirror_from_cmm,
+};
 pub use uncertainty::{CrossValidation, UncertaintyMap, cross_validate, projection_uncertainty};
 pub use view::View;
 

@@ -690,3 +690,552 @@ pub fn run_autocollimator(args: &AutocollimatorArgs) -> Result<String, AcCalibra
     }
     Ok(s.trim_end().to_string())
 }
+
+/// Which standard uncertainty of the channel's tilts weights a view in `acv calibrate mirror`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TiltSigma {
+    /// The spot's statistics (`sigma_theta_arcsec`, `sigma_psi_arcsec`): the per-view random
+    /// error. A common zero error of the channel is absorbed by the boresight.
+    Statistics,
+    /// What the fusion used (`sigma_tilt_used_arcsec`: the characterisation ⊕ the statistics),
+    /// conservative.
+    Used,
+}
+
+/// Command-line arguments of `acv calibrate mirror`.
+#[derive(clap::Args, Debug)]
+pub struct MirrorArgs {
+    /// A JSON array of `acv measure --mode 6dof --json` outputs (one per view), or a CMM result
+    /// `{"cmm": {...}}` (docs/calibrate.md).
+    pub views: PathBuf,
+    /// The system.toml: the boresight to start from (or to keep), the board's nominal corners
+    /// for a CMM result, and the file --out rewrites.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Write the --config system.toml with mirror_normal, boresight_rotation_vector_rad and
+    /// [artefact.uncertainty] mirror_normal_sigma_arcsec replaced.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// One JSON object instead of the text report.
+    #[arg(long)]
+    pub json: bool,
+    /// Keep the boresight of --config (identity without it): estimate the normal only.
+    #[arg(long)]
+    pub fix_boresight: bool,
+    /// Keep the boresight's roll about the channel axis (its rotation vector's z).
+    #[arg(long)]
+    pub fix_boresight_roll: bool,
+    /// Which tilt uncertainty weights the views.
+    #[arg(long, value_enum, default_value_t = TiltSigma::Statistics)]
+    pub tilt_sigma: TiltSigma,
+    /// Report an inconsistent fit (chi2 test failed) with its uncertainties scaled by the Birge
+    /// ratio, instead of refusing it.
+    #[arg(long)]
+    pub keep_inconsistent: bool,
+}
+
+/// Why `acv calibrate mirror` produced no estimate.
+#[derive(Debug, thiserror::Error)]
+pub enum MirrorCalibrateError {
+    /// A bad argument.
+    #[error("InvalidArgument: {0}")]
+    Argument(String),
+    /// The views (or CMM) file.
+    #[error("ViewsFile: {0}")]
+    Views(String),
+    /// The configuration.
+    #[error("{0}")]
+    Config(#[from] crate::config::ConfigError),
+    /// The estimator refused.
+    #[error("Calibration: {0}")]
+    Calib(#[from] acv_calib::MirrorError),
+    /// The residuals are not explained by the input covariances.
+    #[error(
+        "Inconsistent: chi2 {chi2:.3} on {dof} dof, p = {p:.3e} < {alpha} (Birge ratio {birge:.3}): the views' covariances do not explain the residuals (--keep-inconsistent reports it with scaled uncertainties)"
+    )]
+    Inconsistent {
+        /// The statistic.
+        chi2: f64,
+        /// Its degrees of freedom.
+        dof: usize,
+        /// Its p-value.
+        p: f64,
+        /// The test's level.
+        alpha: f64,
+        /// `√(χ²/dof)`.
+        birge: f64,
+    },
+    /// The output could not be written.
+    #[error("Output: cannot write {path}: {source}")]
+    Output {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+}
+
+/// Level of the χ² consistency test of `acv calibrate mirror` (the instrument's, as in
+/// `acv measure`).
+pub const MIRROR_ALPHA: f64 = 1e-3;
+
+fn json_num(v: Option<&Value>, key: &str) -> Result<f64, String> {
+    let x = v
+        .and_then(Value::as_f64)
+        .ok_or_else(|| format!("{key}: missing or not a number"))?;
+    if !x.is_finite() {
+        return Err(format!("{key}: not finite"));
+    }
+    Ok(x)
+}
+
+fn json_vec3(v: Option<&Value>, key: &str) -> Result<[f64; 3], String> {
+    let a = v
+        .and_then(Value::as_array)
+        .filter(|a| a.len() == 3)
+        .ok_or_else(|| format!("{key}: expected 3 numbers"))?;
+    Ok([
+        json_num(a.first(), key)?,
+        json_num(a.get(1), key)?,
+        json_num(a.get(2), key)?,
+    ])
+}
+
+/// One view from an `acv measure --mode 6dof --json` object.
+pub fn mirror_view_from_json(v: &Value, what: &str, tilt_sigma: TiltSigma) -> Result<acv_calib::MirrorView, String> {
+    use acv_core::conventions::ARCSEC_PER_RAD;
+    use acv_core::math::Mat3;
+    let obj = v.as_object().ok_or_else(|| format!("{what}: not an object"))?;
+    match obj.get("mode").and_then(Value::as_str) {
+        Some("6dof") => {}
+        Some(m) => {
+            return Err(format!(
+                "{what}: mode {m:?}: the attitude must come from the image alone (acv measure --mode 6dof); a {m} attitude already assumes the mirror normal"
+            ));
+        }
+        None => return Err(format!("{what}: \"mode\" missing (expected \"6dof\")")),
+    }
+    let rows = obj
+        .get("R")
+        .and_then(Value::as_array)
+        .filter(|a| a.len() == 3)
+        .ok_or_else(|| format!("{what}.R: expected 3 rows"))?;
+    let mut r = Mat3::zeros();
+    for (i, row) in rows.iter().enumerate() {
+        let x = json_vec3(Some(row), &format!("{what}.R[{i}]"))?;
+        for j in 0..3 {
+            r[(i, j)] = x[j];
+        }
+    }
+    let std = obj.get("std_a").ok_or_else(|| format!("{what}.std_a missing"))?;
+    let keys = ["rx_arcsec", "ry_arcsec", "rz_arcsec"];
+    let mut sd = [0.0; 3];
+    for (k, key) in keys.iter().enumerate() {
+        sd[k] = json_num(std.get(key), &format!("{what}.std_a.{key}"))?;
+        if sd[k] < 0.0 {
+            return Err(format!("{what}.std_a.{key} is negative"));
+        }
+        sd[k] /= ARCSEC_PER_RAD;
+    }
+    let corr = obj
+        .get("correlation_a")
+        .and_then(Value::as_array)
+        .filter(|a| a.len() == 6)
+        .ok_or_else(|| format!("{what}.correlation_a: expected 6 rows"))?;
+    let mut cov = Mat3::zeros();
+    for a in 0..3 {
+        let row = corr[a + 3]
+            .as_array()
+            .filter(|r| r.len() == 6)
+            .ok_or_else(|| format!("{what}.correlation_a[{}]: expected 6 values", a + 3))?;
+        for b in 0..3 {
+            let rho = match &row[b + 3] {
+                Value::Null => 0.0,
+                x => {
+                    let key = format!("{what}.correlation_a[{}][{}]", a + 3, b + 3);
+                    crate::validate::correlation(json_num(Some(x), &key)?, &key)?
+                }
+            };
+            cov[(a, b)] = if a == b { sd[a] * sd[a] } else { rho * sd[a] * sd[b] };
+        }
+    }
+    if cov.cholesky().is_none() {
+        return Err(format!(
+            "{what}: the rotations' covariance (std_a, correlation_a) is not positive definite"
+        ));
+    }
+    let th = json_num(obj.get("theta_arcsec"), &format!("{what}.theta_arcsec"))?;
+    let ps = json_num(obj.get("psi_arcsec"), &format!("{what}.psi_arcsec"))?;
+    let (st, sp) = match tilt_sigma {
+        TiltSigma::Statistics => (
+            json_num(obj.get("sigma_theta_arcsec"), &format!("{what}.sigma_theta_arcsec"))?,
+            json_num(obj.get("sigma_psi_arcsec"), &format!("{what}.sigma_psi_arcsec"))?,
+        ),
+        TiltSigma::Used => {
+            let s = json_num(
+                obj.get("sigma_tilt_used_arcsec"),
+                &format!("{what}.sigma_tilt_used_arcsec"),
+            )?;
+            (s, s)
+        }
+    };
+    if !(st > 0.0 && sp > 0.0) {
+        return Err(format!("{what}: the tilts' standard uncertainties must be > 0"));
+    }
+    Ok(acv_calib::MirrorView {
+        r,
+        rotation_cov_rad2: cov,
+        tilts_rad: [th / ARCSEC_PER_RAD, ps / ARCSEC_PER_RAD],
+        // measure's JSON has no theta-psi covariance: the tilts are taken as uncorrelated.
+        tilt_cov_rad2: acv_core::nalgebra::Matrix2::new(st * st, 0.0, 0.0, sp * sp) / (ARCSEC_PER_RAD * ARCSEC_PER_RAD),
+    })
+}
+
+/// A CMM result `{"cmm": {...}}` with the board's nominal corners from `sys`.
+pub fn cmm_from_json(v: &Value, sys: Option<&crate::config::SystemConfig>) -> Result<acv_calib::CmmInput, String> {
+    let c = v.get("cmm").and_then(Value::as_object).ok_or("cmm: not an object")?;
+    let sys = sys.ok_or("cmm: the board's nominal corners come from --config: give it")?;
+    let known = ["mirror_points_mm", "mirror_u_k2_um", "board_points", "board_u_k2_um"];
+    if let Some(k) = c.keys().find(|k| !known.contains(&k.as_str())) {
+        return Err(format!("cmm.{k}: unknown key (expected {})", known.join(", ")));
+    }
+    let pts = |key: &str| -> Result<&Vec<Value>, String> {
+        c.get(key)
+            .and_then(Value::as_array)
+            .ok_or_else(|| format!("cmm.{key}: expected an array"))
+    };
+    let mirror = pts("mirror_points_mm")?
+        .iter()
+        .enumerate()
+        .map(|(k, p)| json_vec3(Some(p), &format!("cmm.mirror_points_mm[{k}]")))
+        .collect::<Result<Vec<_>, _>>()?;
+    let u = |key: &str| -> Result<f64, String> {
+        let x = json_num(c.get(key), &format!("cmm.{key}"))?;
+        if !(x > 0.0) {
+            return Err(format!("cmm.{key} must be > 0 (got {x})"));
+        }
+        Ok(x)
+    };
+    let (um, ub) = (u("mirror_u_k2_um")?, u("board_u_k2_um")?);
+    let (mut cmm, mut art) = (Vec::new(), Vec::new());
+    let mut seen = std::collections::HashSet::new();
+    for (k, p) in pts("board_points")?.iter().enumerate() {
+        let what = format!("cmm.board_points[{k}]");
+        let idx = |key: &str| -> Result<usize, String> {
+            p.get(key)
+                .and_then(Value::as_u64)
+                .map(|x| x as usize)
+                .ok_or_else(|| format!("{what}.{key}: expected a non-negative integer"))
+        };
+        let (i, j) = (idx("i")?, idx("j")?);
+        if i >= sys.board.cols || j >= sys.board.rows {
+            return Err(format!(
+                "{what}: corner ({i}, {j}) is not on the {}x{} board",
+                sys.board.cols, sys.board.rows
+            ));
+        }
+        if !seen.insert((i, j)) {
+            return Err(format!("{what}: corner ({i}, {j}) twice"));
+        }
+        cmm.push(json_vec3(p.get("xyz_mm"), &format!("{what}.xyz_mm"))?);
+        art.push(sys.points_mm[j * sys.board.cols + i]);
+    }
+    Ok(acv_calib::CmmInput {
+        mirror_points_mm: mirror,
+        mirror_sigma_mm: um / 2.0 / 1000.0,
+        board_cmm_mm: cmm,
+        board_artefact_mm: art,
+        board_sigma_mm: ub / 2.0 / 1000.0,
+    })
+}
+
+/// What `acv calibrate mirror` estimated, from either source.
+pub struct MirrorReport {
+    /// Views used (0 for a CMM result).
+    pub views: usize,
+    /// Unit normal, artefact frame.
+    pub normal: acv_core::math::Vec3,
+    /// Standard uncertainties of its two tilts, arcsec (scaled by `u_scale`).
+    pub normal_std_arcsec: [f64; 2],
+    /// The boresight's rotation vector and its standard uncertainties (arcsec, scaled), when
+    /// the source determines it.
+    pub boresight: Option<([f64; 3], [f64; 3])>,
+    /// The boresight components kept fixed.
+    pub boresight_fixed: Vec<&'static str>,
+    /// The estimate from views (for the JSON's details).
+    pub views_fit: Option<acv_calib::MirrorCalibration>,
+    /// The estimate from a CMM.
+    pub cmm_fit: Option<acv_calib::CmmNormal>,
+    /// The χ² test.
+    pub chi2: f64,
+    /// Its degrees of freedom.
+    pub dof: usize,
+    /// Its p-value.
+    pub p_value: f64,
+    /// The factor applied to the uncertainties (1, or the Birge ratio of a kept inconsistent fit).
+    pub u_scale: f64,
+    /// Which tilt sigma weighted the views.
+    pub tilt_sigma: TiltSigma,
+}
+
+impl MirrorReport {
+    fn verdict(&self) -> &'static str {
+        if self.p_value < MIRROR_ALPHA {
+            "inconsistent"
+        } else {
+            "ok"
+        }
+    }
+}
+
+/// Estimate the normal (and boresight) of `acv calibrate mirror`.
+pub fn calibrate_mirror_cmd(args: &MirrorArgs) -> Result<MirrorReport, MirrorCalibrateError> {
+    use crate::config::{SystemConfig, SystemFile};
+    use acv_core::conventions::ARCSEC_PER_RAD as A;
+    if args.out.is_some() && args.config.is_none() {
+        return Err(MirrorCalibrateError::Argument(
+            "--out rewrites the --config system.toml: give --config".into(),
+        ));
+    }
+    let sys = match &args.config {
+        Some(p) => {
+            let text = crate::limits::read_to_string(p).map_err(|e| crate::config::ConfigError::Io {
+                path: p.clone(),
+                message: e.to_string(),
+            })?;
+            let base = p.parent().unwrap_or(Path::new("."));
+            Some(SystemFile::parse(&text)?.resolve(base)?) as Option<SystemConfig>
+        }
+        None => None,
+    };
+    let name = args.views.display().to_string();
+    let bad = |m: String| MirrorCalibrateError::Views(format!("{name}: {m}"));
+    let text = crate::limits::read_to_string(&args.views).map_err(|e| bad(e.to_string()))?;
+    let v: Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    let birge = |chi2: f64, dof: usize| (chi2 / dof as f64).sqrt();
+    let check = |chi2: f64, dof: usize, p: f64| -> Result<f64, MirrorCalibrateError> {
+        if p < MIRROR_ALPHA {
+            if !args.keep_inconsistent {
+                return Err(MirrorCalibrateError::Inconsistent {
+                    chi2,
+                    dof,
+                    p,
+                    alpha: MIRROR_ALPHA,
+                    birge: birge(chi2, dof),
+                });
+            }
+            return Ok(birge(chi2, dof).max(1.0));
+        }
+        Ok(1.0)
+    };
+    if let Some(arr) = v.as_array() {
+        let views = arr
+            .iter()
+            .enumerate()
+            .map(|(k, e)| mirror_view_from_json(e, &format!("views[{k}]"), args.tilt_sigma))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(bad)?;
+        let options = acv_calib::MirrorOptions {
+            boresight_start: sys
+                .as_ref()
+                .map_or(acv_core::math::Mat3::identity(), |s| s.autocollimator.boresight),
+            fix_boresight: args.fix_boresight,
+            fix_boresight_roll: args.fix_boresight_roll,
+            ..acv_calib::MirrorOptions::default()
+        };
+        let c = acv_calib::calibrate_mirror(&views, &options)?;
+        let u_scale = check(c.chi2, c.dof, c.p_value)?;
+        let s = |i: usize| c.std_rad[i] * A * u_scale;
+        let b = c.boresight_rotation_vector_rad;
+        let fixed: Vec<&'static str> = ["x", "y", "z"]
+            .into_iter()
+            .enumerate()
+            .filter(|(i, _)| !c.free[i + 2])
+            .map(|(_, n)| n)
+            .collect();
+        Ok(MirrorReport {
+            views: views.len(),
+            normal: c.normal_artefact,
+            normal_std_arcsec: [s(0), s(1)],
+            boresight: Some(([b.x, b.y, b.z], [s(2), s(3), s(4)])),
+            boresight_fixed: fixed,
+            chi2: c.chi2,
+            dof: c.dof,
+            p_value: c.p_value,
+            views_fit: Some(c),
+            cmm_fit: None,
+            u_scale,
+            tilt_sigma: args.tilt_sigma,
+        })
+    } else if v.get("cmm").is_some() {
+        if args.fix_boresight || args.fix_boresight_roll {
+            return Err(MirrorCalibrateError::Argument(
+                "a CMM result gives the normal only: --fix-boresight and --fix-boresight-roll do not apply".into(),
+            ));
+        }
+        let input = cmm_from_json(&v, sys.as_ref()).map_err(bad)?;
+        let c = acv_calib::mirror_from_cmm(&input)?;
+        let u_scale = check(c.chi2, c.dof, c.p_value)?;
+        Ok(MirrorReport {
+            views: 0,
+            normal: c.normal_artefact,
+            normal_std_arcsec: [c.std_rad[0] * A * u_scale, c.std_rad[1] * A * u_scale],
+            boresight: None,
+            boresight_fixed: Vec::new(),
+            chi2: c.chi2,
+            dof: c.dof,
+            p_value: c.p_value,
+            views_fit: None,
+            cmm_fit: Some(c),
+            u_scale,
+            tilt_sigma: args.tilt_sigma,
+        })
+    } else {
+        Err(bad(
+            "expected a JSON array of acv measure --mode 6dof --json outputs, or {\"cmm\": {...}}".into(),
+        ))
+    }
+}
+
+/// The JSON report of `acv calibrate mirror` (docs/calibrate.md lists every key).
+pub fn mirror_json(r: &MirrorReport) -> Value {
+    use acv_core::conventions::ARCSEC_PER_RAD as A;
+    let n = r.normal;
+    let mut j = json!({
+        "source": if r.cmm_fit.is_some() { "cmm" } else { "views" },
+        "mirror_normal": [n.x, n.y, n.z],
+        "mirror_normal_std_arcsec": r.normal_std_arcsec,
+        "boresight_rotation_vector_rad": r.boresight.map(|b| json!(b.0)).unwrap_or(Value::Null),
+        "boresight_std_arcsec": r.boresight.map(|b| json!(b.1)).unwrap_or(Value::Null),
+        "boresight_fixed": r.boresight_fixed,
+        "views": r.views,
+        "chi2": r.chi2,
+        "dof": r.dof,
+        "p_value": r.p_value,
+        "alpha": MIRROR_ALPHA,
+        "verdict": r.verdict(),
+        "u_scale": r.u_scale,
+    });
+    if let Some(c) = &r.views_fit {
+        j["residual_rms_arcsec"] = json!(c.residual_rms_rad * A);
+        j["residuals_arcsec"] = json!(c.residuals_rad.iter().map(|x| [x[0] * A, x[1] * A]).collect::<Vec<_>>());
+        let cov: Vec<Vec<f64>> = (0..5)
+            .map(|a| {
+                (0..5)
+                    .map(|b| c.covariance[(a, b)] * A * A * r.u_scale * r.u_scale)
+                    .collect()
+            })
+            .collect();
+        j["covariance_arcsec2"] = json!(cov);
+        j["parameters"] = json!(acv_calib::mirror::PARAMETER_NAMES);
+        j["tilt_sigma"] = json!(match r.tilt_sigma {
+            TiltSigma::Statistics => "statistics",
+            TiltSigma::Used => "used",
+        });
+        j["iterations"] = json!(c.iterations);
+    } else if let Some(c) = &r.cmm_fit {
+        j["residual_rms_arcsec"] = Value::Null;
+        j["plane_rms_um"] = json!(c.plane_rms_mm * 1000.0);
+        j["board_rms_um"] = json!(c.board_rms_mm * 1000.0);
+        let cov: Vec<Vec<f64>> = (0..2)
+            .map(|a| {
+                (0..2)
+                    .map(|b| c.covariance[(a, b)] * A * A * r.u_scale * r.u_scale)
+                    .collect()
+            })
+            .collect();
+        j["covariance_arcsec2"] = json!(cov);
+    }
+    j
+}
+
+/// The text report of `acv calibrate mirror`.
+pub fn mirror_text(r: &MirrorReport) -> String {
+    use acv_core::conventions::ARCSEC_PER_RAD as A;
+    let n = r.normal;
+    let (t, p) = acv_core::autocollimation::tilts_from_normal(&n);
+    let mut s = match (&r.views_fit, &r.cmm_fit) {
+        (Some(_), _) => format!("mirror calibration from {} views\n", r.views),
+        _ => "mirror normal from a CMM measurement\n".to_string(),
+    };
+    s.push_str(&format!(
+        "  mirror_normal = [{:.9}, {:.9}, {:.9}]   (artefact tilts {:.2} / {:.2} arcsec ± {:.3} / {:.3} arcsec)\n",
+        n.x,
+        n.y,
+        n.z,
+        t * A,
+        p * A,
+        r.normal_std_arcsec[0],
+        r.normal_std_arcsec[1]
+    ));
+    if let Some((b, sd)) = r.boresight {
+        s.push_str(&format!(
+            "  boresight_rotation_vector_rad = [{:.4e}, {:.4e}, {:.4e}]   ({:.2}, {:.2}, {:.2} arcsec ± {:.3}, {:.3}, {:.3} arcsec)\n",
+            b[0], b[1], b[2], b[0] * A, b[1] * A, b[2] * A, sd[0], sd[1], sd[2]
+        ));
+        if !r.boresight_fixed.is_empty() {
+            s.push_str(&format!("  boresight fixed: {}\n", r.boresight_fixed.join(", ")));
+        }
+    }
+    if let Some(c) = &r.views_fit {
+        s.push_str(&format!(
+            "  residuals: RMS {:.3} arcsec over {} tilts\n",
+            c.residual_rms_rad * A,
+            2 * r.views
+        ));
+    }
+    if let Some(c) = &r.cmm_fit {
+        s.push_str(&format!(
+            "  plane RMS {:.3} um, board fit RMS {:.3} um\n",
+            c.plane_rms_mm * 1000.0,
+            c.board_rms_mm * 1000.0
+        ));
+    }
+    s.push_str(&format!(
+        "consistency: {} (chi2 {:.3}/{} p {:.3}; alpha {})",
+        r.verdict(),
+        r.chi2,
+        r.dof,
+        r.p_value,
+        MIRROR_ALPHA
+    ));
+    if r.u_scale != 1.0 {
+        s.push_str(&format!("; uncertainties scaled by the Birge ratio {:.3}", r.u_scale));
+    }
+    s
+}
+
+/// Run `acv calibrate mirror` and return its output.
+pub fn run_mirror(args: &MirrorArgs) -> Result<String, MirrorCalibrateError> {
+    let r = calibrate_mirror_cmd(args)?;
+    if let (Some(out), Some(cfg)) = (&args.out, &args.config) {
+        use crate::config::{ArtefactUncertaintySection, SystemFile};
+        let text = crate::limits::read_to_string(cfg).map_err(|e| crate::config::ConfigError::Io {
+            path: cfg.clone(),
+            message: e.to_string(),
+        })?;
+        let mut f = SystemFile::parse(&text)?;
+        f.artefact.mirror_normal = [r.normal.x, r.normal.y, r.normal.z];
+        if let Some((b, _)) = r.boresight
+            && r.boresight_fixed.len() < 3
+        {
+            f.autocollimator.boresight_rotation_vector_rad = Some(b);
+        }
+        let mut u = f
+            .artefact
+            .uncertainty
+            .clone()
+            .unwrap_or(ArtefactUncertaintySection::default());
+        u.mirror_normal_sigma_arcsec = Some(r.normal_std_arcsec[0].max(r.normal_std_arcsec[1]));
+        f.artefact.uncertainty = Some(u);
+        crate::atomic::write(out, f.to_toml().as_bytes()).map_err(|source| MirrorCalibrateError::Output {
+            path: out.display().to_string(),
+            source,
+        })?;
+    }
+    Ok(if args.json {
+        mirror_json(&r).to_string()
+    } else {
+        mirror_text(&r)
+    })
+}

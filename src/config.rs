@@ -419,6 +419,51 @@ pub struct ArtefactSection {
     /// Reference nests for a laser tracker.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub nests: Vec<NestSection>,
+    /// What the artefact's characterisation left uncertain (`[artefact.uncertainty]`; `acv
+    /// calibrate mirror` writes `mirror_normal_sigma_arcsec`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uncertainty: Option<ArtefactUncertaintySection>,
+}
+
+/// `[artefact.uncertainty]`: standard uncertainties of the artefact's calibration (all
+/// optional, each finite and >= 0).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArtefactUncertaintySection {
+    /// Of each coordinate of each corner point, µm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub points_sigma_um: Option<f64>,
+    /// Of the mirror normal, per axis (its two tilts in the artefact frame), arcsec.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mirror_normal_sigma_arcsec: Option<f64>,
+    /// Relative standard uncertainty of the square size (the board's scale), unitless.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub square_scale_rel_sigma: Option<f64>,
+}
+
+impl ArtefactUncertaintySection {
+    /// Every value finite and non-negative.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (key, v) in [
+            ("artefact.uncertainty.points_sigma_um", self.points_sigma_um),
+            (
+                "artefact.uncertainty.mirror_normal_sigma_arcsec",
+                self.mirror_normal_sigma_arcsec,
+            ),
+            (
+                "artefact.uncertainty.square_scale_rel_sigma",
+                self.square_scale_rel_sigma,
+            ),
+        ] {
+            if let Some(v) = v {
+                finite(key, v)?;
+                if v < 0.0 {
+                    return Err(ConfigError::Definition(format!("{key} must be >= 0 (got {v})")));
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 /// `sigma_px` as written: a number or `"estimate"`.
@@ -952,6 +997,9 @@ impl SystemFile {
                     "{key} = {v}; must be 2..={MAX_SIDE} inner corners"
                 )));
             }
+        }
+        if let Some(u) = &art.uncertainty {
+            u.validate()?;
         }
         let board = Board::new(art.cols as usize, art.rows as usize);
         let points_mm = match (&art.square_mm, &art.points_file) {

@@ -110,7 +110,8 @@ enum Command {
     /// Continuous measurement on the [devices] of a system.toml (or over a recording): one JSON
     /// line or CSV row per measurement, status on stderr, Ctrl-C stops cleanly.
     Run(run_cmd::Args),
-    /// Offline characterisation: the camera's intrinsics and distortion from chessboard photos.
+    /// Offline characterisation: the camera, the autocollimation channel, the mirror normal and
+    /// the boresight.
     Calibrate {
         #[command(subcommand)]
         what: CalibrateWhat,
@@ -124,6 +125,9 @@ enum CalibrateWhat {
     /// Zero, focal length and coupling of the autocollimation channel from a run against an
     /// angle reference.
     Autocollimator(calibrate::AutocollimatorArgs),
+    /// The mirror normal in the artefact frame and the boresight channel -> camera from
+    /// combined 6-DOF views (or the normal from a CMM result).
+    Mirror(calibrate::MirrorArgs),
 }
 
 #[derive(Subcommand)]
@@ -193,6 +197,7 @@ fn run(cli: Cli) -> Result<String, String> {
             CalibrateWhat::Autocollimator(args) => {
                 calibrate::run_autocollimator(&args).map_err(|e| format!("calibrate autocollimator: {e}"))
             }
+            CalibrateWhat::Mirror(args) => calibrate::run_mirror(&args).map_err(|e| format!("calibrate mirror: {e}")),
         },
         Command::Devices { json } => Ok(devices::run(json)),
         // Streams its lines itself; nothing is left to print.

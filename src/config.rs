@@ -1116,6 +1116,77 @@ impl SystemFile {
         let mut uncertainty = sim.uncertainty.clone();
         uncertainty.corner_sigma_px = corner_sigma_px;
         uncertainty.autocollimation_u_k2_arcsec = 2.0 * self.autocollimator.sigma_arcsec;
+        // The calibration uncertainties the instrument states are the twin's calibration-error
+        // inputs; [simulate.uncertainty] may add only what they do not state (docs/simulate.md).
+        let u = &sim.uncertainty;
+        if let Some(c) = sys.camera_covariance {
+            for (key, v) in [
+                ("focal_rel_sigma", u.focal_rel_sigma),
+                ("principal_point_sigma_px", u.principal_point_sigma_px),
+                ("k1_sigma", u.k1_sigma),
+                ("k2_sigma", u.k2_sigma),
+                ("p1_sigma", u.p1_sigma),
+                ("p2_sigma", u.p2_sigma),
+                ("k3_sigma", u.k3_sigma),
+            ] {
+                if v != 0.0 {
+                    return Err(given_elsewhere(&format!("uncertainty.{key}"), "camera.uncertainty"));
+                }
+            }
+            if u.intrinsics_covariance.is_some() {
+                return Err(given_elsewhere(
+                    "uncertainty.intrinsics_covariance",
+                    "camera.uncertainty",
+                ));
+            }
+            uncertainty.intrinsics_covariance = Some(c);
+        }
+        if let Some(acu) = &self.autocollimator.uncertainty {
+            if let Some(f) = acu.focal_px {
+                if u.autocollimator_focal_rel_sigma != 0.0 {
+                    return Err(given_elsewhere(
+                        "uncertainty.autocollimator_focal_rel_sigma",
+                        "autocollimator.uncertainty.focal_px",
+                    ));
+                }
+                uncertainty.autocollimator_focal_rel_sigma = f / ac.focal_px;
+            }
+            if let Some(z) = acu.zero_px {
+                if u.autocollimator_zero_sigma_px != 0.0 {
+                    return Err(given_elsewhere(
+                        "uncertainty.autocollimator_zero_sigma_px",
+                        "autocollimator.uncertainty.zero_px",
+                    ));
+                }
+                // The twin has one sigma for both coordinates: the larger.
+                uncertainty.autocollimator_zero_sigma_px = z[0].max(z[1]);
+            }
+        }
+        if let Some(au) = &self.artefact.uncertainty {
+            if let Some(m) = au.mirror_normal_sigma_arcsec {
+                if u.mirror_normal_sigma_arcsec != 0.0 {
+                    return Err(given_elsewhere(
+                        "uncertainty.mirror_normal_sigma_arcsec",
+                        "artefact.uncertainty.mirror_normal_sigma_arcsec",
+                    ));
+                }
+                uncertainty.mirror_normal_sigma_arcsec = m;
+            }
+            if let Some(p) = au.points_sigma_um {
+                if u.point_u_k2_um != 0.0 {
+                    return Err(given_elsewhere(
+                        "uncertainty.point_U_k2_um",
+                        "artefact.uncertainty.points_sigma_um",
+                    ));
+                }
+                uncertainty.point_u_k2_um = 2.0 * p;
+            }
+            if au.square_scale_rel_sigma.is_some_and(|v| v != 0.0) {
+                return Err(ConfigError::Definition(
+                    "artefact.uncertainty.square_scale_rel_sigma: acv simulate does not model the board's scale error yet; leave it out (or 0) for a study".into(),
+                ));
+            }
+        }
         let mut spot = sim.spot.clone();
         spot.focal_px = Some(ac.focal_px);
         spot.zero_px = Some([ac.zero_px.x, ac.zero_px.y]);

@@ -208,6 +208,26 @@ pub struct UncertaintyConfig {
     /// is what `autocollimation_U_k2_arcsec` describes.
     #[serde(default)]
     pub autocollimator_roll_sigma_arcsec: f64,
+    /// Camera calibration as a full covariance of `fx, fy, cx, cy, k1, k2, p1, p2, k3` (px² and
+    /// unitless, the order of `acv calibrate camera` and `[camera.uncertainty]`), drawn
+    /// correlated. Exclusive with `focal_rel_sigma`, `principal_point_sigma_px` and the
+    /// distortion sigmas (two descriptions of one error).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub intrinsics_covariance: Option<[[f64; 9]; 9]>,
+}
+
+impl UncertaintyConfig {
+    /// A factor `L` with `L Lᵀ = intrinsics_covariance` (the symmetric square root
+    /// `V √Λ Vᵀ`, defined for a positive semi-definite covariance with the zero rows of fixed
+    /// parameters, where a Cholesky factor is not), or `None` without a covariance.
+    pub fn intrinsics_sqrt(&self) -> Option<[[f64; 9]; 9]> {
+        let c = self.intrinsics_covariance?;
+        let m = nalgebra::SMatrix::<f64, 9, 9>::from_fn(|i, j| 0.5 * (c[i][j] + c[j][i]));
+        let e = m.symmetric_eigen();
+        let d = nalgebra::SMatrix::<f64, 9, 9>::from_diagonal(&e.eigenvalues.map(|l| l.max(0.0).sqrt()));
+        let l = e.eigenvectors * d * e.eigenvectors.transpose();
+        Some(core::array::from_fn(|i| core::array::from_fn(|j| l[(i, j)])))
+    }
 }
 
 /// Sampling level.
@@ -591,6 +611,44 @@ impl SimConfig {
             ),
         ] {
             non_negative(k, v)?;
+        }
+        if let Some(c) = &u.intrinsics_covariance {
+            let key = "uncertainty.intrinsics_covariance";
+            let scalars = [
+                u.focal_rel_sigma,
+                u.principal_point_sigma_px,
+                u.k1_sigma,
+                u.k2_sigma,
+                u.p1_sigma,
+                u.p2_sigma,
+                u.k3_sigma,
+            ];
+            if scalars.iter().any(|v| *v != 0.0) {
+                return Err(invalid(
+                    key,
+                    "give either the covariance or focal_rel_sigma / principal_point_sigma_px / k1..k3 sigmas, not both",
+                ));
+            }
+            let amax = c.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
+            for (i, row) in c.iter().enumerate() {
+                for (j, v) in row.iter().enumerate() {
+                    finite(key, *v)?;
+                    if (v - c[j][i]).abs() > 1e-9 * amax {
+                        return Err(invalid(key, "must be symmetric"));
+                    }
+                }
+                if row[i] < 0.0 {
+                    return Err(invalid(key, "variances must be >= 0"));
+                }
+            }
+            let m = nalgebra::SMatrix::<f64, 9, 9>::from_fn(|i, j| c[i][j]);
+            let min = m.symmetric_eigenvalues().iter().fold(f64::INFINITY, |a, v| a.min(*v));
+            if min < -1e-9 * amax {
+                return Err(invalid(key, "must be positive semi-definite"));
+            }
+            if (c[0][0].sqrt() / self.camera.fx).max(c[1][1].sqrt() / self.camera.fy) >= 0.1 {
+                return Err(invalid(key, "fx, fy standard uncertainties must be < 10 % of fx, fy"));
+            }
         }
         if u.focal_rel_sigma >= 0.1 {
             return Err(invalid(

@@ -57,6 +57,10 @@ pub const N_GROUPS: usize = 6;
 /// elements `(0, 1)` and `(1, 0)`.
 pub const AC_CAL_INPUTS: usize = 6;
 
+/// Inputs of a full intrinsics covariance: nine unit normals, appended after the autocollimator
+/// calibration in [`Perturbation::component_mut`] order.
+pub const N_INTRINSICS_COV: usize = 9;
+
 impl Group {
     /// All groups in report order.
     pub const ALL: [Group; N_GROUPS] = [
@@ -110,6 +114,10 @@ pub struct Sigmas {
     pub ac_coupling: f64,
     /// Autocollimator roll about its axis, rad.
     pub ac_roll_rad: f64,
+    /// Factor `L` (`L Lᵀ` = the intrinsics' 9×9 covariance, order fx, fy, cx, cy, k1, k2, p1,
+    /// p2, k3) when the camera's uncertainty is a full covariance: the draw is `L z` with `z`
+    /// nine independent unit normals ([`Perturbation::intrinsics_z`]).
+    pub intrinsics_sqrt: Option<[[f64; 9]; 9]>,
 }
 
 impl Sigmas {
@@ -118,7 +126,12 @@ impl Sigmas {
         match g {
             Group::Corners => self.corner_px > 0.0,
             Group::Intrinsics => {
-                self.focal_rel > 0.0 || self.principal_px > 0.0 || self.distortion.iter().any(|s| *s > 0.0)
+                self.focal_rel > 0.0
+                    || self.principal_px > 0.0
+                    || self.distortion.iter().any(|s| *s > 0.0)
+                    || self
+                        .intrinsics_sqrt
+                        .is_some_and(|l| l.iter().flatten().any(|v| *v != 0.0))
             }
             Group::Autocollimation => self.ac_rad > 0.0,
             Group::Mirror => self.mirror_rad > 0.0,
@@ -268,6 +281,7 @@ impl Model {
             ac_focal_rel: u.autocollimator_focal_rel_sigma,
             ac_coupling: u.autocollimator_coupling_sigma,
             ac_roll_rad: u.autocollimator_roll_sigma_arcsec / ARCSEC_PER_RAD,
+            intrinsics_sqrt: u.intrinsics_sqrt(),
         };
         let mut model = Model {
             cam,
@@ -328,16 +342,22 @@ impl Model {
     /// The camera the estimators believe in for a given draw.
     pub fn believed_camera(&self, p: &Perturbation) -> Intrinsics {
         let s = 1.0 + p.focal_rel;
+        let mut d = [0.0; N_INTRINSICS_COV];
+        if let Some(l) = &self.sigmas.intrinsics_sqrt {
+            for (i, di) in d.iter_mut().enumerate() {
+                *di = (0..N_INTRINSICS_COV).map(|j| l[i][j] * p.intrinsics_z[j]).sum();
+            }
+        }
         Intrinsics {
-            fx: self.cam.fx * s,
-            fy: self.cam.fy * s,
-            cx: self.cam.cx + p.principal_px[0],
-            cy: self.cam.cy + p.principal_px[1],
-            k1: self.cam.k1 + p.distortion[0],
-            k2: self.cam.k2 + p.distortion[1],
-            p1: self.cam.p1 + p.distortion[2],
-            p2: self.cam.p2 + p.distortion[3],
-            k3: self.cam.k3 + p.distortion[4],
+            fx: self.cam.fx * s + d[0],
+            fy: self.cam.fy * s + d[1],
+            cx: self.cam.cx + p.principal_px[0] + d[2],
+            cy: self.cam.cy + p.principal_px[1] + d[3],
+            k1: self.cam.k1 + p.distortion[0] + d[4],
+            k2: self.cam.k2 + p.distortion[1] + d[5],
+            p1: self.cam.p1 + p.distortion[2] + d[6],
+            p2: self.cam.p2 + p.distortion[3] + d[7],
+            k3: self.cam.k3 + p.distortion[4] + d[8],
         }
     }
 
@@ -408,6 +428,11 @@ impl Model {
         if k < AC_CAL_INPUTS {
             return Some((Group::AutocollimatorCalibration, s.ac_cal()[k]));
         }
+        k -= AC_CAL_INPUTS;
+        if k < N_INTRINSICS_COV {
+            // A unit normal: one standard uncertainty is 1 (its effect is the column of `L`).
+            return Some((Group::Intrinsics, if s.intrinsics_sqrt.is_some() { 1.0 } else { 0.0 }));
+        }
         None
     }
 }
@@ -432,6 +457,9 @@ pub struct Perturbation {
     /// Autocollimator calibration errors ([`AC_CAL_INPUTS`] order: zero x, y px, relative focal,
     /// roll rad, coupling (0, 1), (1, 0)).
     pub ac_cal: [f64; AC_CAL_INPUTS],
+    /// The nine unit normals `z` of a full intrinsics covariance (the camera believed is moved
+    /// by `L z`, [`Sigmas::intrinsics_sqrt`]); zero without one.
+    pub intrinsics_z: [f64; N_INTRINSICS_COV],
 }
 
 impl Perturbation {
@@ -446,17 +474,19 @@ impl Perturbation {
             mirror_rad: [0.0; 2],
             point_mm: vec![[0.0; 3]; n_points],
             ac_cal: [0.0; AC_CAL_INPUTS],
+            intrinsics_z: [0.0; N_INTRINSICS_COV],
         }
     }
 
     /// Number of scalar inputs for `n_points` points.
     pub fn len(n_points: usize) -> usize {
-        2 * n_points + 8 + 2 + 2 + 3 * n_points + AC_CAL_INPUTS
+        2 * n_points + 8 + 2 + 2 + 3 * n_points + AC_CAL_INPUTS + N_INTRINSICS_COV
     }
 
     /// The scalar input `k` in the order corners (u, v per point), focal, cx, cy, k1, k2, p1,
     /// p2, k3, autocollimation (2), mirror (2), points (x, y, z per point), autocollimator
-    /// calibration ([`AC_CAL_INPUTS`]).
+    /// calibration ([`AC_CAL_INPUTS`]), the full-covariance intrinsics' unit normals
+    /// ([`N_INTRINSICS_COV`]).
     pub fn component_mut(&mut self, k: usize) -> Option<&mut f64> {
         let n = self.pixel_px.len();
         let mut k = k;
@@ -486,6 +516,10 @@ impl Perturbation {
         k -= 3 * n;
         if k < AC_CAL_INPUTS {
             return Some(&mut self.ac_cal[k]);
+        }
+        k -= AC_CAL_INPUTS;
+        if k < N_INTRINSICS_COV {
+            return Some(&mut self.intrinsics_z[k]);
         }
         None
     }
@@ -525,10 +559,20 @@ impl Perturbation {
             for (d, sd) in self.distortion.iter_mut().zip(s.distortion) {
                 *d = sd * normal(&mut r);
             }
+            // Drawn after the scalar inputs from the same stream: without a covariance the
+            // stream, and every earlier draw, is what it was.
+            if s.intrinsics_sqrt.is_some() {
+                for z in &mut self.intrinsics_z {
+                    *z = normal(&mut r);
+                }
+            } else {
+                self.intrinsics_z = [0.0; N_INTRINSICS_COV];
+            }
         } else {
             self.focal_rel = 0.0;
             self.principal_px = [0.0; 2];
             self.distortion = [0.0; 5];
+            self.intrinsics_z = [0.0; N_INTRINSICS_COV];
         }
         self.ac_rad = if on(Group::Autocollimation) {
             let mut r = rng_for(Group::Autocollimation);

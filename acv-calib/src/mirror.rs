@@ -620,10 +620,10 @@ pub fn mirror_from_cmm(input: &CmmInput) -> Result<CmmNormal, MirrorError> {
         v3(&input.board_artefact_mm),
     );
     let finite = |p: &[Vec3]| p.iter().all(|x| x.iter().all(|c| c.is_finite()));
-    if !finite(&mirror) || !(input.mirror_sigma_mm.is_finite() && input.mirror_sigma_mm > 0.0) {
+    if !(finite(&mirror) && input.mirror_sigma_mm.is_finite() && input.mirror_sigma_mm > 0.0) {
         return bad(0, "mirror points or their uncertainty non-finite or not positive");
     }
-    if !finite(&cmm) || !finite(&art) || !(input.board_sigma_mm.is_finite() && input.board_sigma_mm > 0.0) {
+    if !(finite(&cmm) && finite(&art) && input.board_sigma_mm.is_finite() && input.board_sigma_mm > 0.0) {
         return bad(1, "board points or their uncertainty non-finite or not positive");
     }
     if mirror.len() < 3 {

@@ -488,6 +488,10 @@ pub struct AutocollimatorArgs {
     /// One JSON object instead of the text report.
     #[arg(long)]
     pub json: bool,
+    /// Also fit the channel's radial cubic non-linearity and report it (system.toml has no key
+    /// for it: --out writes the linear model).
+    #[arg(long)]
+    pub cubic: bool,
 }
 
 /// Why `acv calibrate autocollimator` produced no calibration.
@@ -617,6 +621,11 @@ pub fn run_autocollimator(args: &AutocollimatorArgs) -> Result<String, AcCalibra
         }
         None => None,
     };
+    let cubic = if args.cubic {
+        Some(acv_calib::calibrate_autocollimator_cubic(&points).map_err(|e| AcCalibrateError::Calib(e.to_string()))?)
+    } else {
+        None
+    };
     let a = acv_core::conventions::ARCSEC_PER_RAD;
     let ac = &c.autocollimator;
     let coupling = [
@@ -658,6 +667,13 @@ pub fn run_autocollimator(args: &AutocollimatorArgs) -> Result<String, AcCalibra
         if let Some((rms, max, n)) = validation {
             j["validation"] = json!({"rms_arcsec": rms * a, "max_arcsec": max * a, "n": n});
         }
+        if let Some(cf) = &cubic {
+            j["nonlinearity"] = json!({"kappa": cf.kappa, "kappa_std": cf.kappa_std,
+                "at_range_arcsec": cf.at_range_rad.0 * a, "at_range_std_arcsec": cf.at_range_rad.1 * a,
+                "residual_rms_arcsec": cf.residual_rms_rad * a, "sigma0": cf.sigma0,
+                "focal_px": cf.autocollimator.focal_px,
+                "zero_px": [cf.autocollimator.zero_px.x, cf.autocollimator.zero_px.y]});
+        }
         return Ok(j.to_string());
     }
     let mut s = format!(
@@ -686,6 +702,17 @@ pub fn run_autocollimator(args: &AutocollimatorArgs) -> Result<String, AcCalibra
             "  hold-out ({n} points): RMS {:.3} arcsec, max {:.3} arcsec\n",
             rms * a,
             max * a
+        ));
+    }
+    if let Some(cf) = &cubic {
+        s.push_str(&format!(
+            "  radial cubic non-linearity: kappa {:.4} ± {:.4}, {:.3} ± {:.3} arcsec at the range edge ({}); residual RMS with it {:.3} arcsec (not in system.toml: the core's channel is linear)\n",
+            cf.kappa,
+            cf.kappa_std,
+            cf.at_range_rad.0 * a,
+            cf.at_range_rad.1 * a,
+            if (cf.kappa / cf.kappa_std).abs() > 3.0 { "significant" } else { "not significant" },
+            cf.residual_rms_rad * a
         ));
     }
     Ok(s.trim_end().to_string())

@@ -269,3 +269,118 @@ pub fn validate_autocollimator(ac: &Autocollimator, points: &[AcPoint]) -> Optio
     }
     (!points.is_empty()).then(|| ((ss / (2.0 * points.len() as f64)).sqrt(), mx, points.len()))
 }
+
+/// The optional non-linearity of the channel: a radial cubic term of the bundle direction,
+///
+/// ```text
+/// (a, b) = A s + c + κ s' |s'|²,    s' = (s − z) / f,
+/// ```
+///
+/// (`s'` is the spot offset in direction units, about twice the tilt), the lowest-order odd
+/// term a rotationally symmetric lens adds to the channel's linear model. It is fitted only when
+/// asked ([`calibrate_autocollimator_cubic`]): `s'` is taken from the linear fit's zero and focal
+/// length and the seven parameters `(A, c, κ)` refitted, twice (the term is small, so this
+/// fixed point converges at once). The core's channel model has no such term, so `system.toml`
+/// cannot carry it: the report says how large it is, and whether it is significant, so the user
+/// knows what the linear model leaves in the tilts.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CubicFit {
+    /// The channel's linear part from the seven-parameter fit.
+    pub autocollimator: Autocollimator,
+    /// `κ` (dimensionless).
+    pub kappa: f64,
+    /// Its standard uncertainty (scaled by the variance factor when above 1).
+    pub kappa_std: f64,
+    /// The term's effect on a tilt at the edge of the calibrated range,
+    /// `κ (2 θ_max)³ / 2`, rad, and its standard uncertainty.
+    pub at_range_rad: (f64, f64),
+    /// `√(χ²/dof)` of the seven-parameter fit.
+    pub sigma0: f64,
+    /// RMS over both tilts of its residuals, rad.
+    pub residual_rms_rad: f64,
+}
+
+/// The tilts for a bundle direction `(a, b)` (the channel's exact geometry, boresight identity).
+fn tilts_from_direction(a: f64, b: f64) -> (f64, f64) {
+    let q = Vec3::new(a, b, 1.0);
+    let u = q / q.norm();
+    let s = Vec3::z() + u;
+    tilts_from_normal(&(-(s / s.norm())))
+}
+
+/// Fit the channel with the radial cubic term ([`CubicFit`]); the linear fit
+/// ([`calibrate_autocollimator`]) is its start and is unchanged by it.
+pub fn calibrate_autocollimator_cubic(points: &[AcPoint]) -> Result<CubicFit, CalibError> {
+    const Q: usize = 7;
+    let lin = calibrate_autocollimator(points)?;
+    if points.len() < 5 {
+        return Err(CalibError::TooFewViews {
+            usable: points.len(),
+            needed: 5,
+        });
+    }
+    let (mut z, mut f) = (lin.autocollimator.zero_px, lin.autocollimator.focal_px);
+    let n = points.len() as f64;
+    let (mx, my) = points
+        .iter()
+        .fold((0.0, 0.0), |(a, b), p| (a + p.spot_px[0] / n, b + p.spot_px[1] / n));
+    let mut result = None;
+    for _ in 0..3 {
+        let rows = |p: &AcPoint| {
+            let (x, y) = (p.spot_px[0] - mx, p.spot_px[1] - my);
+            let (sx, sy) = ((p.spot_px[0] - z.x) / f, (p.spot_px[1] - z.y) / f);
+            let r2 = sx * sx + sy * sy;
+            let d = direction(p.theta_ref_rad, p.psi_ref_rad);
+            let w = 1.0 / (2.0 * p.u_ref_rad).powi(2);
+            (
+                [
+                    SVector::<f64, Q>::from([x, y, 0.0, 0.0, 1.0, 0.0, sx * r2]),
+                    SVector::<f64, Q>::from([0.0, 0.0, x, y, 0.0, 1.0, sy * r2]),
+                ],
+                d,
+                w,
+            )
+        };
+        let mut ata = SMatrix::<f64, Q, Q>::zeros();
+        let mut atb = SVector::<f64, Q>::zeros();
+        for p in points {
+            let (r, d, w) = rows(p);
+            for k in 0..2 {
+                ata += r[k] * r[k].transpose() * w;
+                atb += r[k] * d[k] * w;
+            }
+        }
+        let inv = ata.cholesky().ok_or(CalibError::Singular)?.inverse();
+        let pc = inv * atb;
+        let mut chi2 = 0.0;
+        let mut ss = 0.0;
+        for p in points {
+            let (r, d, w) = rows(p);
+            let a = r[0].dot(&pc);
+            let b = r[1].dot(&pc);
+            chi2 += ((d[0] - a).powi(2) + (d[1] - b).powi(2)) * w;
+            let (th, ps) = tilts_from_direction(a, b);
+            ss += (th - p.theta_ref_rad).powi(2) + (ps - p.psi_ref_rad).powi(2);
+        }
+        let dof = 2 * points.len() - Q;
+        let sigma0 = (chi2 / dof as f64).sqrt();
+        let scale = sigma0.max(1.0);
+        let mut lin6 = SVector::<f64, P>::from_fn(|k, _| pc[k]);
+        lin6[4] = pc[4] - pc[0] * mx - pc[1] * my;
+        lin6[5] = pc[5] - pc[2] * mx - pc[3] * my;
+        let (ac, _) = channel(&lin6).ok_or(CalibError::Singular)?;
+        z = ac.zero_px;
+        f = ac.focal_px;
+        let kappa_std = inv[(Q - 1, Q - 1)].max(0.0).sqrt() * scale;
+        let e = (2.0 * lin.range_rad).powi(3) / 2.0;
+        result = Some(CubicFit {
+            autocollimator: ac,
+            kappa: pc[Q - 1],
+            kappa_std,
+            at_range_rad: (pc[Q - 1] * e, kappa_std * e),
+            sigma0,
+            residual_rms_rad: (ss / (2.0 * n)).sqrt(),
+        });
+    }
+    result.ok_or(CalibError::Singular)
+}

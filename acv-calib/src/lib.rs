@@ -34,7 +34,9 @@ pub mod uncertainty;
 pub mod view;
 pub mod zhang;
 
-pub use autocollimator::{AcCalibration, AcPoint, calibrate_autocollimator, validate_autocollimator};
+pub use autocollimator::{
+    AcCalibration, AcPoint, CubicFit, calibrate_autocollimator, calibrate_autocollimator_cubic, validate_autocollimator,
+};
 pub use bundle::{Calibration, CornerRejection, Free, Options, RejectReason, ViewRejection, calibrate};
 pub use mirror::{
     CmmInput, CmmNormal, MirrorCalibration, MirrorError, MirrorOptions, MirrorView, calibrate_mirror, mirror_from_cmm,

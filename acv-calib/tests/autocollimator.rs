@@ -121,3 +121,72 @@ fn degenerate_runs_are_refused() {
         Err(CalibError::BadView { view: 5, .. })
     ));
 }
+
+/// A 7 x 7 run over +-600 arcsec of a channel whose bundle direction has the radial cubic term
+/// `kappa s' |s'|^2` (`s' = (s - z) / f`): the spots solved from the model by fixed point.
+fn cubic_run(rng: &mut ChaCha8Rng, ac: &Autocollimator, kappa: f64, u_ref_arcsec: f64) -> Vec<AcPoint> {
+    let e = Normal::new(0.0, u_ref_arcsec * ARCSEC).unwrap();
+    let ci = ac.coupling.try_inverse().unwrap();
+    let mut out = Vec::new();
+    for i in -3..=3 {
+        for j in -3..=3 {
+            let (th, ps) = (i as f64 * 200.0 * ARCSEC, j as f64 * 200.0 * ARCSEC);
+            let n = normal_from_tilts(th + e.sample(rng), ps + e.sample(rng));
+            let u = n * (2.0 * n.z) - acv_core::math::Vec3::z();
+            let d = Vector2::new(u.x / u.z, u.y / u.z);
+            let mut s = ac.zero_px + ci * d * ac.focal_px;
+            for _ in 0..8 {
+                let sp = (s - ac.zero_px) / ac.focal_px;
+                s = ac.zero_px + ci * (d - sp * (kappa * sp.norm_squared())) * ac.focal_px;
+            }
+            out.push(AcPoint {
+                theta_ref_rad: th,
+                psi_ref_rad: ps,
+                u_ref_rad: u_ref_arcsec * ARCSEC,
+                spot_px: [s.x, s.y],
+            });
+        }
+    }
+    out
+}
+
+#[test]
+fn cubic_nonlinearity_is_recovered_only_when_asked() {
+    // kappa = 50 moves a tilt at the 600 arcsec edge by 50 (2 x 600")^3 / 2 = 1.0 arcsec, five
+    // times the reference's 0.2 arcsec. Over 200 runs the cubic fit's kappa error over its sigma
+    // has unit variance (spread of the variance 0.1, bound 3 of those) and its residuals are at
+    // the reference's level; the linear fit (the default, which never fits the term) is left
+    // with the non-linearity in its residuals. With kappa = 0 the fitted kappa is within 4 sigma
+    // of 0.
+    use acv_calib::calibrate_autocollimator_cubic;
+    let (ac, _) = truth();
+    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    let kappa = 50.0;
+    let n = 200;
+    let (mut s2, mut rms_cubic, mut rms_lin, mut edge) = (0.0, 0.0, 0.0, 0.0);
+    for _ in 0..n {
+        let pts = cubic_run(&mut rng, &ac, kappa, 0.2);
+        let c = calibrate_autocollimator_cubic(&pts).unwrap();
+        let z = (c.kappa - kappa) / c.kappa_std;
+        s2 += z * z / n as f64;
+        rms_cubic += c.residual_rms_rad / ARCSEC / n as f64;
+        edge += c.at_range_rad.0 / ARCSEC / n as f64;
+        rms_lin += calibrate_autocollimator(&pts).unwrap().residual_rms_rad / ARCSEC / n as f64;
+    }
+    println!(
+        "kappa: normalised variance {s2:.3}; residual RMS cubic {rms_cubic:.3}, linear {rms_lin:.3} arcsec; edge {edge:.3} arcsec"
+    );
+    assert!((s2 - 1.0).abs() < 0.3, "normalised variance {s2}");
+    assert!((edge - 1.0).abs() < 0.05, "edge effect {edge} arcsec");
+    // The reference's 0.2 arcsec per tilt less the 7 fitted of 98 numbers: 0.19 arcsec.
+    assert!(rms_cubic < 0.21, "{rms_cubic}");
+    assert!(rms_lin > 1.5 * rms_cubic, "{rms_lin} vs {rms_cubic}");
+    let pts = cubic_run(&mut rng, &ac, 0.0, 0.2);
+    let c = calibrate_autocollimator_cubic(&pts).unwrap();
+    assert!(
+        (c.kappa / c.kappa_std).abs() < 4.0,
+        "kappa {} +- {}",
+        c.kappa,
+        c.kappa_std
+    );
+}

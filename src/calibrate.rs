@@ -42,6 +42,10 @@ pub struct CameraArgs {
     /// `[camera.uncertainty]`, `.yaml`/`.yml` OpenCV FileStorage YAML.
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
+    /// Also write the figures (residual vectors, residual histogram, view coverage, the
+    /// uncertainty map; SVG) into this directory.
+    #[arg(long, value_name = "DIR")]
+    pub plots: Option<PathBuf>,
     /// The photographs (PGM, PNG, JPEG or TIFF), all of one camera at one focus.
     #[arg(required = true, value_name = "IMAGES")]
     pub images: Vec<PathBuf>,
@@ -89,6 +93,9 @@ pub enum CalibrateError {
         /// Why.
         source: std::io::Error,
     },
+    /// A figure could not be drawn or written.
+    #[error("Plots: {0}")]
+    Plots(String),
 }
 
 /// The detections of a set of photographs: the views and the refused images.
@@ -460,6 +467,9 @@ pub fn run_camera(args: &CameraArgs) -> Result<String, CalibrateError> {
     let r = calibrate_camera(args)?;
     if let Some(out) = &args.out {
         write_out(out, &r)?;
+    }
+    if let Some(dir) = &args.plots {
+        crate::calibrate_plots::write_plots(&r, dir).map_err(CalibrateError::Plots)?;
     }
     Ok(if args.json {
         report_json(&r).to_string()

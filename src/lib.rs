@@ -12,6 +12,7 @@
 
 pub mod atomic;
 pub mod calibrate;
+pub mod calibrate_plots;
 pub mod camera_files;
 pub mod commands;
 pub mod compare;

@@ -13,6 +13,7 @@
 pub mod atomic;
 pub mod budget;
 pub mod calibrate;
+pub mod calibrate_plots;
 pub mod camera_files;
 pub mod commands;
 pub mod compare;

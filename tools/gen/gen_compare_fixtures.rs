@@ -330,7 +330,6 @@ pub fn system_file(cam: &CameraSpec, ac: &AutocollimatorSpec, with_nests: bool) 
             } else {
                 Vec::new()
             },
-            uncertainty: None,
         },
         noise: NoiseSection {
             sigma_px: SigmaPxSection::Value(SIGMA_PX),

@@ -36,6 +36,8 @@
 //! settle_timeout_us = 200000
 //! led_settle_us = 1000
 //! period_us = 0                 # least time between two autocollimation frames
+//! tracking = true               # search only the predicted regions (whole frame when lost)
+//! tracking_full_frame_every = 8 # ... and the whole frame every 8th frame anyway
 //! ```
 //!
 //! Every value is checked when the file is loaded ([`DevicesSection::validate`], called by
@@ -182,6 +184,15 @@ pub struct RunSettings {
     /// Least time between two autocollimation frames, µs (0: as fast as the hardware goes).
     #[serde(default)]
     pub period_us: u64,
+    /// Search each frame only where the board / the spot is predicted from the last one, the
+    /// whole frame when that fails (`acv_core::tracking`; docs/run.md, "Tracking").
+    #[serde(default = "default_tracking")]
+    pub tracking: bool,
+    /// With tracking, every this many frames of a channel are searched whole anyway: the
+    /// latency in frames with which a second board or spot outside the tracked region is
+    /// refused (≥ 1).
+    #[serde(default = "default_full_frame_every")]
+    pub tracking_full_frame_every: u32,
 }
 
 fn default_failures() -> u32 {
@@ -196,6 +207,12 @@ fn default_settle_timeout() -> u64 {
 fn default_led_settle() -> u64 {
     1_000
 }
+fn default_tracking() -> bool {
+    true
+}
+fn default_full_frame_every() -> u32 {
+    acv_core::tracking::TrackingConfig::default().full_frame_every
+}
 
 impl Default for RunSettings {
     fn default() -> Self {
@@ -205,6 +222,8 @@ impl Default for RunSettings {
             settle_timeout_us: default_settle_timeout(),
             led_settle_us: default_led_settle(),
             period_us: 0,
+            tracking: default_tracking(),
+            tracking_full_frame_every: default_full_frame_every(),
         }
     }
 }
@@ -351,6 +370,9 @@ impl DevicesSection {
             }
             if r.max_consecutive_failures == 0 {
                 return Err(range("run.max_consecutive_failures", 0, ">= 1"));
+            }
+            if r.tracking_full_frame_every == 0 {
+                return Err(range("run.tracking_full_frame_every", 0, ">= 1"));
             }
         }
         Ok(())

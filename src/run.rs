@@ -179,6 +179,8 @@ pub fn sequence_config(sys: &SystemConfig, dev: &DevicesSection, mode: Mode) -> 
     sc.settle_timeout = Duration::from_micros(r.settle_timeout_us);
     sc.led_settle = Duration::from_micros(r.led_settle_us);
     sc.period = Duration::from_micros(r.period_us);
+    sc.tracking.enabled = r.tracking;
+    sc.tracking.full_frame_every = r.tracking_full_frame_every;
     Ok(sc)
 }
 
@@ -305,6 +307,8 @@ pub fn measurement_json(rm: &RunMeasurement, sys: &SystemConfig) -> Value {
     v["ac_timestamps_us"] = json!([m.ac_times[0].as_micros(), m.ac_times[1].as_micros()]);
     v["pg_timestamp_us"] = json!(m.pg_time.as_micros());
     v["frame_sequences"] = json!({"ac": [rm.sequences[0], rm.sequences[1]], "pg": rm.sequences[2]});
+    // Which search found the spot and the board (see docs/run.md, "Tracking").
+    v["search"] = json!({"ac": m.search.spot.name(), "pg": m.search.board.name()});
     v
 }
 
@@ -312,7 +316,7 @@ pub fn measurement_json(rm: &RunMeasurement, sys: &SystemConfig) -> Value {
 pub fn csv_header() -> String {
     let base = crate::measure::CSV_HEADER;
     let rest = base.split_once(',').map_or(base, |(_, r)| r);
-    format!("index,ac0_us,ac1_us,pg_us,ac0_seq,ac1_seq,pg_seq,{rest}")
+    format!("index,ac0_us,ac1_us,pg_us,ac0_seq,ac1_seq,pg_seq,ac_search,pg_search,{rest}")
 }
 
 /// The CSV row of a measurement.
@@ -333,14 +337,16 @@ pub fn measurement_csv(rm: &RunMeasurement, sys: &SystemConfig) -> String {
     let rest = row.split_once(',').map_or(row, |(_, r)| r);
     let q = |s: Option<u32>| s.map(|x| x.to_string()).unwrap_or_default();
     format!(
-        "{},{},{},{},{},{},{},{rest}",
+        "{},{},{},{},{},{},{},{},{},{rest}",
         rm.index,
         m.ac_times[0].as_micros(),
         m.ac_times[1].as_micros(),
         m.pg_time.as_micros(),
         q(rm.sequences[0]),
         q(rm.sequences[1]),
-        q(rm.sequences[2])
+        q(rm.sequences[2]),
+        m.search.spot.name(),
+        m.search.board.name()
     )
 }
 

@@ -55,6 +55,66 @@ fn the_bundled_recording_replays_bit_for_bit() {
     }
 }
 
+/// The recording was measured with tracking on (the default): after the first pair, spot and
+/// board were searched in their predicted regions. The same recording replayed with
+/// `[devices.run] tracking = false` searches every frame whole; the spots are the same to the
+/// rounding of their coordinates (the region uses the whole frame's background estimate) and the
+/// boards to the detector's convergence (its fits stop at 1e-5 px steps; the window's candidate
+/// positions differ from the whole frame's in their `f32` rounding): at most 1e-5 px against a
+/// corner sigma of about 0.005 px here, 2e-3 sigma, so every pose agrees to 1e-3 of its U
+/// (k = 2; the recording's differ by at most 2e-5 of U, from corners 1e-7 px apart).
+#[test]
+fn tracking_changes_the_replayed_poses_by_less_than_1e_3_of_u() {
+    let recorded: Vec<Value> = read_lines(&fixture().join("measurements.jsonl"))
+        .iter()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let paths: Vec<(&str, &str)> = recorded
+        .iter()
+        .map(|l| (l["search"]["ac"].as_str().unwrap(), l["search"]["pg"].as_str().unwrap()))
+        .collect();
+    // Measurement k: the board of PG frame k (the first searched whole), the spot of the AC
+    // frame after it (already tracked from the first AC frame).
+    assert_eq!(
+        paths,
+        [
+            ("tracked", "full_frame"),
+            ("tracked", "tracked"),
+            ("tracked", "tracked"),
+            ("tracked", "tracked")
+        ]
+    );
+    let dir = std::env::temp_dir().join(format!("acv-run-untracked-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = std::fs::read_to_string(fixture().join("system.toml")).unwrap();
+    let cfg = dir.join("system.toml");
+    std::fs::write(&cfg, format!("{text}\n[devices.run]\ntracking = false\n")).unwrap();
+    let full = replay_lines(&fixture(), Some(&cfg), None).expect("a faithful replay");
+    let _ = std::fs::remove_dir_all(&dir);
+    assert_eq!(full.len(), recorded.len());
+    for (f, r) in full.iter().zip(&recorded) {
+        assert_eq!(f["search"], serde_json::json!({"ac": "full_frame", "pg": "full_frame"}));
+        let (a, b) = (pose_of(f), pose_of(r));
+        let d = pose_difference(&a, &b);
+        for (frame, diff) in [("u_k2_a", d.frame_a), ("u_k2_b", d.frame_b)] {
+            for (k, key) in STD_KEYS.iter().enumerate() {
+                let u = r[frame][key].as_f64().unwrap();
+                assert!(
+                    u > 0.0 && diff[k].abs() <= 1e-3 * u,
+                    "{frame} {key}: {} vs U {u}",
+                    diff[k]
+                );
+            }
+        }
+        let spot = |v: &Value, k: &str| v["quality"]["spot"][k].as_f64().unwrap();
+        for k in ["x_px", "y_px"] {
+            assert!((spot(f, k) - spot(r, k)).abs() < 1e-9, "spot {k}");
+        }
+        assert_eq!(spot(f, "noise_dn"), spot(r, "noise_dn"));
+    }
+}
+
 #[test]
 fn replayed_poses_agree_with_the_simulation_truth_within_u() {
     let truth = read_lines(&fixture().join("truth.jsonl"));

@@ -58,6 +58,7 @@ pub mod rotation;
 pub mod sequence;
 pub mod spot;
 pub mod time;
+pub mod tracking;
 pub mod uncertainty;
 
 pub use nalgebra;

@@ -63,7 +63,8 @@ use crate::resection::{
     CornerStatus, Correspondences, Estimator, Mode, ResectError, ResectOptions, Resection, RobustOptions,
     RobustStorage, Screening, Start, resect, resect_robust,
 };
-use crate::spot::{Spot, SpotConfig, SpotError, find_spot};
+use crate::spot::{Spot, SpotConfig, SpotError, estimate_background, find_spot, find_spot_with_background};
+use crate::tracking::{SearchPath, SearchPaths, Tracker, TrackingConfig};
 use crate::uncertainty::PoseCovariance;
 
 mod offline;
@@ -251,12 +252,16 @@ pub struct SequenceConfig {
     /// Continuous mode: the bracketing autocollimation frames may be at most this far apart
     /// (linear interpolation over a longer gap is not trusted).
     pub max_interpolation_gap: Duration,
+    /// Continuous mode: search the next frames only where the board and the spot are predicted
+    /// ([`crate::tracking`]), the whole frame when that fails and periodically.
+    pub tracking: TrackingConfig,
 }
 
 impl SequenceConfig {
     /// A configuration with the instrument's usual timing: 4-DOF, single measurement, the
     /// spot finder's defaults, 1 ms / 5 ms exposures, 100 ms capture and 200 ms settle
-    /// timeouts, 1 ms LED settling, 2 dropped frames tolerated, 200 ms interpolation gap.
+    /// timeouts, 1 ms LED settling, 2 dropped frames tolerated, 200 ms interpolation gap,
+    /// tracking on ([`TrackingConfig::default`]).
     pub fn new(camera: Intrinsics, autocollimator: Autocollimator, sigma_tilt_rad: f64) -> Self {
         SequenceConfig {
             mode: Mode::FourDof,
@@ -275,6 +280,7 @@ impl SequenceConfig {
             max_dropped_frames: 2,
             period: Duration::ZERO,
             max_interpolation_gap: Duration::from_millis(200),
+            tracking: TrackingConfig::default(),
         }
     }
 }
@@ -304,6 +310,8 @@ pub enum ConfigError {
     Sigma,
     /// A timeout or an exposure is zero, or an exposure exceeds `u32::MAX` µs.
     Timing,
+    /// A tracking setting is out of range ([`TrackingConfig::is_valid`]).
+    Tracking,
     /// The corner or pixel buffer holds fewer than `board.corners()` entries.
     BufferTooSmall {
         /// Entries needed.
@@ -332,6 +340,10 @@ impl core::fmt::Display for ConfigError {
             MirrorNormal => write!(f, "the artefact's mirror normal must be finite and non-zero"),
             Sigma => write!(f, "sigma_tilt_rad must be >= 0 and sigma_px > 0, both finite"),
             Timing => write!(f, "exposures and timeouts must be non-zero"),
+            Tracking => write!(
+                f,
+                "tracking: full_frame_every must be >= 1, the margins finite and >= 0, max_area_fraction in (0, 1]"
+            ),
             BufferTooSmall { needed } => write!(f, "corner and pixel buffers must hold {needed} entries"),
         }
     }
@@ -566,6 +578,9 @@ pub struct Measurement {
     pub ac_times: [Instant; 2],
     /// Timestamp of the photogrammetry frame: the instant of the pose.
     pub pg_time: Instant,
+    /// How the spot and the board were searched: whole frame, tracked region, or reacquired
+    /// in the whole frame after the region failed ([`crate::tracking`]).
+    pub search: SearchPaths,
 }
 
 impl Measurement {
@@ -672,6 +687,7 @@ impl<const N: usize> CornerStore<N> {
 struct AcSample {
     reading: TiltReading,
     spot: Spot,
+    path: SearchPath,
 }
 
 /// A photogrammetry frame waiting for its second bracketing autocollimation frame.
@@ -680,6 +696,7 @@ struct PgSample {
     time: Instant,
     detection: Detection,
     sigma_px: f64,
+    path: SearchPath,
 }
 
 /// What the machine waits for.
@@ -736,6 +753,7 @@ pub struct Sequence<'s> {
     seen_spot: bool,
     cycle_start: Option<Instant>,
     count: u32,
+    tracker: Tracker,
 }
 
 impl<'s> Sequence<'s> {
@@ -775,6 +793,9 @@ impl<'s> Sequence<'s> {
         {
             return Err(ConfigError::Timing);
         }
+        if !cfg.tracking.is_valid() {
+            return Err(ConfigError::Tracking);
+        }
         if buf.corners.len() < n || buf.pixels.len() < n || buf.weights.len() < n || buf.status.len() < n {
             return Err(ConfigError::BufferTooSmall { needed: n });
         }
@@ -796,6 +817,7 @@ impl<'s> Sequence<'s> {
             seen_spot: false,
             cycle_start: None,
             count: 0,
+            tracker: Tracker::new(),
         })
     }
 
@@ -1098,8 +1120,47 @@ impl<'s> Sequence<'s> {
         }
     }
 
+    /// The spot of an autocollimation frame: in the tracked region when there is one and its
+    /// result passes the checks, else in the whole frame.
+    fn search_spot<P: Pixel>(
+        &mut self,
+        stamp: Instant,
+        view: &ImageView<'_, P>,
+    ) -> Result<(Spot, SearchPath), SpotError> {
+        let window = match self.cfg.run {
+            RunMode::Continuous => {
+                self.tracker
+                    .spot_window(&self.cfg.tracking, stamp, view.origin(), view.width(), view.height())
+            }
+            RunMode::Single => None,
+        };
+        let mut path = SearchPath::FullFrame;
+        if let Some(w) = window
+            && let Ok(sub) = view.roi(w.roi)
+        {
+            // The background of the whole frame (a sparse grid, cheap): the region's spot is then
+            // the full frame's.
+            let bg = estimate_background(view);
+            if let Ok(spot) = find_spot_with_background(&sub, &bg, &self.cfg.spot)
+                && Tracker::spot_accepted(&w, &spot)
+            {
+                return Ok((spot, SearchPath::Tracked));
+            }
+            path = SearchPath::Reacquired;
+        }
+        find_spot(view, &self.cfg.spot).map(|s| (s, path))
+    }
+
     fn process_ac<P: Pixel>(&mut self, stamp: Instant, view: &ImageView<'_, P>) -> Result<(), SequenceError> {
-        let spot = find_spot(view, &self.cfg.spot).map_err(|e| self.spot_error(e))?;
+        let found = self.search_spot(stamp, view);
+        let (spot, path) = match found {
+            Ok(f) => f,
+            Err(e) => {
+                self.tracker.record_spot(stamp, SearchPath::FullFrame, None);
+                return Err(self.spot_error(e));
+            }
+        };
+        self.tracker.record_spot(stamp, path, Some(&spot));
         self.seen_spot = true;
         let reading = self
             .cfg
@@ -1114,6 +1175,7 @@ impl<'s> Sequence<'s> {
                 time: stamp,
             },
             spot,
+            path,
         };
         match self.cfg.run {
             RunMode::Single => {
@@ -1127,7 +1189,7 @@ impl<'s> Sequence<'s> {
                         .map_err(|_| SequenceError::Interpolation)?;
                     let tilts = self.tilts(&at, true);
                     let ac_times = [prev.reading.time, sample.reading.time];
-                    self.measurement = Some(self.fuse(tilts, &sample.spot, pg, ac_times)?);
+                    self.measurement = Some(self.fuse(tilts, &sample.spot, sample.path, pg, ac_times)?);
                 }
                 self.ac_prev = Some(sample);
                 self.start_led(Channel::Photogrammetry);
@@ -1143,7 +1205,15 @@ impl<'s> Sequence<'s> {
         view: &ImageView<'_, P>,
     ) -> Result<(), SequenceError> {
         let board = self.artefact.board;
-        let det = chessboard::detect(view, board, self.buf.scratch, self.buf.corners).map_err(|e| match e {
+        let found = self.search_board(stamp, view);
+        match &found {
+            Ok((det, path)) if !det.ambiguous => {
+                let corners = &self.buf.corners[..board.corners()];
+                self.tracker.record_board(stamp, *path, Some((det, corners)));
+            }
+            _ => self.tracker.record_board(stamp, SearchPath::FullFrame, None),
+        }
+        let (det, path) = found.map_err(|e| match e {
             ChessboardError::NotFound => SequenceError::BoardNotFound,
             ChessboardError::PartiallyVisible { found, expected } => {
                 SequenceError::BoardPartiallyVisible { found, expected }
@@ -1166,12 +1236,13 @@ impl<'s> Sequence<'s> {
             time: stamp,
             detection: det,
             sigma_px,
+            path,
         };
         match self.cfg.run {
             RunMode::Single => {
                 let ac = self.ac_prev.ok_or(SequenceError::Interpolation)?;
                 let tilts = self.tilts(&ac.reading, false);
-                self.held = Some(self.fuse(tilts, &ac.spot, pg, [ac.reading.time, ac.reading.time])?);
+                self.held = Some(self.fuse(tilts, &ac.spot, ac.path, pg, [ac.reading.time, ac.reading.time])?);
                 self.end(Ending::Completed);
             }
             RunMode::Continuous => {
@@ -1180,6 +1251,36 @@ impl<'s> Sequence<'s> {
             }
         }
         Ok(())
+    }
+
+    /// The board of a photogrammetry frame: in the tracked region when there is one and its
+    /// result passes the checks, else in the whole frame (see [`crate::tracking`]).
+    fn search_board<P: Pixel>(
+        &mut self,
+        stamp: Instant,
+        view: &ImageView<'_, P>,
+    ) -> Result<(Detection, SearchPath), ChessboardError> {
+        let board = self.artefact.board;
+        let window = match self.cfg.run {
+            RunMode::Continuous => {
+                self.tracker
+                    .board_window(&self.cfg.tracking, stamp, view.origin(), view.width(), view.height())
+            }
+            RunMode::Single => None,
+        };
+        let mut path = SearchPath::FullFrame;
+        if let Some(w) = window
+            && let Ok(sub) = view.roi(w.roi)
+        {
+            if let Ok(det) = chessboard::detect(&sub, board, self.buf.scratch, self.buf.corners) {
+                let corners = &self.buf.corners[..board.corners()];
+                if Tracker::board_accepted(&w, &det, corners, view.origin(), view.width(), view.height()) {
+                    return Ok((det, SearchPath::Tracked));
+                }
+            }
+            path = SearchPath::Reacquired;
+        }
+        chessboard::detect(view, board, self.buf.scratch, self.buf.corners).map(|d| (d, path))
     }
 
     /// The tilts of `reading` through the configured channel and characterisation.
@@ -1191,6 +1292,7 @@ impl<'s> Sequence<'s> {
         &mut self,
         tilts: Tilts,
         spot: &Spot,
+        spot_path: SearchPath,
         pg: PgSample,
         ac_times: [Instant; 2],
     ) -> Result<Measurement, SequenceError> {
@@ -1267,6 +1369,10 @@ impl<'s> Sequence<'s> {
             agreement,
             ac_times,
             pg_time: pg.time,
+            search: SearchPaths {
+                spot: spot_path,
+                board: pg.path,
+            },
         };
         self.count += 1;
         Ok(m)

@@ -140,7 +140,21 @@ impl Spot {
 /// method and the failures). Never panics; the work is bounded by the frame size.
 pub fn find_spot<P: Pixel>(img: &ImageView<'_, P>, cfg: &SpotConfig) -> Result<Spot, SpotError> {
     cfg.validate()?;
-    let bg = estimate_background(img);
+    find_spot_with_background(img, &estimate_background(img), cfg)
+}
+
+/// [`find_spot`] with the background and noise already estimated, typically on the whole frame
+/// when `img` is a region of interest of it ([`crate::tracking`]): the threshold and the noise
+/// model are then the full frame's, and the spot found in the region is the one the full frame
+/// gives, to the rounding of its coordinates (a region's own estimate, from fewer pixels
+/// and with the spot in them, would weight the fit differently).
+pub fn find_spot_with_background<P: Pixel>(
+    img: &ImageView<'_, P>,
+    bg: &Background,
+    cfg: &SpotConfig,
+) -> Result<Spot, SpotError> {
+    cfg.validate()?;
+    let bg = *bg;
     let saturation = cfg.saturation_dn.unwrap_or(img.max_value());
     let contrast = (cfg.threshold_sigmas * bg.noise_dn).max(cfg.min_contrast_dn);
     let thr_f = libm::floor(bg.level_dn + contrast);

@@ -103,7 +103,11 @@ fn continuous_measurement_allocates_nothing_per_frame_after_warm_up() {
     };
     let mut seq = Sequence::new(cfg, artefact, st.corners.buffers(&mut st.scratch)).unwrap();
     let (mut count, mut at_warm_up, mut fds_at_warm_up) = (0u64, 0u64, 0usize);
-    let mut pose0 = None;
+    // Tracking (on by default) searches the board whole on the first frame and every 8th, in
+    // its predicted stripe otherwise: the two paths differ by ~1e-7 px in the corners, so the
+    // same frames must give the same pose bit for bit *per search path* (and both must occur).
+    // (A fixed table: the measuring thread must not allocate.)
+    let mut pose0: [Option<(acv_core::tracking::SearchPaths, acv_core::math::Vec3)>; 9] = [None; 9];
     let mut same_pose = true;
     let t0 = std::time::Instant::now();
     let ending = inst.run(&mut seq, &mut st.frame, |m| {
@@ -114,9 +118,13 @@ fn continuous_measurement_allocates_nothing_per_frame_after_warm_up() {
             at_warm_up = at_warm_up.max(allocs()); // reading the fds allocates; not the loop's
         }
         let p = m.pose().t_mm;
-        match pose0 {
-            None => pose0 = Some(p),
-            Some(p0) => same_pose &= p0 == p,
+        match pose0.iter().flatten().find(|(k, _)| *k == m.search) {
+            Some((_, p0)) => same_pose &= *p0 == p,
+            None => {
+                if let Some(slot) = pose0.iter_mut().find(|e| e.is_none()) {
+                    *slot = Some((m.search, p));
+                }
+            }
         }
         if count >= n {
             ControlFlow::Break(())
@@ -128,7 +136,17 @@ fn continuous_measurement_allocates_nothing_per_frame_after_warm_up() {
     let secs = t0.elapsed().as_secs_f64();
     assert_eq!(ending, Ending::Stopped);
     assert_eq!(count, n);
-    assert!(same_pose, "the same frames must give the same pose every time");
+    assert!(
+        same_pose,
+        "the same frames must give the same pose every time (per search path)"
+    );
+    assert!(
+        pose0
+            .iter()
+            .flatten()
+            .any(|(k, _)| k.board == acv_core::tracking::SearchPath::Tracked),
+        "tracked: {pose0:?}"
+    );
     let per_frame = (after - at_warm_up) as f64 / (2 * (n - WARM_UP)) as f64;
     println!(
         "{n} measurements ({} frames) in {secs:.1} s ({:.0} measurements/s): {} allocations after warm-up ({per_frame} per frame), fds {} -> {}",

@@ -329,6 +329,10 @@ fn bad_device_values_get_typed_errors_naming_the_key() {
         key(devices_error("[devices.run]\nmax_consecutive_failures = 0\n")),
         "run.max_consecutive_failures"
     );
+    assert_eq!(
+        key(devices_error("[devices.run]\ntracking_full_frame_every = 0\n")),
+        "run.tracking_full_frame_every"
+    );
     // An unknown key is a syntax error, as in every section.
     let base = std::fs::read_to_string(fixture().join("system.toml")).unwrap();
     let r = SystemConfig::from_toml(&base.replace("bits = 12", "bits = 12\nbitz = 3"), Path::new("."));

@@ -11,8 +11,9 @@
 //! exposure_pg_us = 5000         # the photogrammetry frame (LED off, working focus)
 //! gain_ac = 0                   # optional: V4L2 gain per channel (driver units)
 //! gain_pg = 0
-//! exposure_control = "absolute" # or "exposure" (V4L2_CID_EXPOSURE, with exposure_unit_us)
-//! exposure_unit_us = 14.8       # only with "exposure": µs per control unit (the line time)
+//! exposure_control = "absolute" # or "exposure" (V4L2_CID_EXPOSURE, with exposure_unit_us),
+//!                               # or another integer control by id, e.g. "0x00980929"
+//! exposure_unit_us = 14.8       # only with "exposure" or an id: µs per control unit (the line time)
 //! readout_us = 20000            # optional: sensor readout (end-of-frame stamps), default the frame interval
 //!
 //! [devices.led]
@@ -36,6 +37,7 @@
 //! settle_timeout_us = 200000
 //! led_settle_us = 1000
 //! period_us = 0                 # least time between two autocollimation frames
+//! max_interpolation_gap_us = 200000 # the two autocollimation frames of a measurement at most this far apart
 //! ```
 //!
 //! Every value is checked when the file is loaded ([`DevicesSection::validate`], called by
@@ -104,8 +106,10 @@ pub struct CameraDevice {
     /// Gain of the photogrammetry frame.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gain_pg: Option<i64>,
-    /// `"absolute"` (`V4L2_CID_EXPOSURE_ABSOLUTE`, 100 µs units) or `"exposure"`
-    /// (`V4L2_CID_EXPOSURE` in units of `exposure_unit_us`).
+    /// `"absolute"` (`V4L2_CID_EXPOSURE_ABSOLUTE`, 100 µs units), `"exposure"`
+    /// (`V4L2_CID_EXPOSURE` in units of `exposure_unit_us`) or the id of another integer control
+    /// in hex (`"0x00980929"`, also in units of `exposure_unit_us`): a sensor driver's own
+    /// exposure control, or a stand-in where a test device has none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub exposure_control: Option<String>,
     /// µs per unit of `V4L2_CID_EXPOSURE`.
@@ -182,6 +186,12 @@ pub struct RunSettings {
     /// Least time between two autocollimation frames, µs (0: as fast as the hardware goes).
     #[serde(default)]
     pub period_us: u64,
+    /// Longest time between the two autocollimation frames that bracket a photogrammetry
+    /// frame, µs: the tilt is interpolated linearly between them, which is trusted only over a
+    /// gap in which the artefact's motion is linear. A lens that settles slowly, or a slow host,
+    /// needs more than the default 200 ms (then the artefact must move more slowly).
+    #[serde(default = "default_interpolation_gap")]
+    pub max_interpolation_gap_us: u64,
 }
 
 fn default_failures() -> u32 {
@@ -191,6 +201,9 @@ fn default_capture_timeout() -> u64 {
     100_000
 }
 fn default_settle_timeout() -> u64 {
+    200_000
+}
+fn default_interpolation_gap() -> u64 {
     200_000
 }
 fn default_led_settle() -> u64 {
@@ -205,6 +218,28 @@ impl Default for RunSettings {
             settle_timeout_us: default_settle_timeout(),
             led_settle_us: default_led_settle(),
             period_us: 0,
+            max_interpolation_gap_us: default_interpolation_gap(),
+        }
+    }
+}
+
+/// `V4L2_CID_EXPOSURE`.
+const CID_EXPOSURE: u32 = 0x0098_0911;
+
+/// A V4L2 control id written in hex (`"0x00980929"`).
+fn parse_control_id(s: &str) -> Option<u32> {
+    let hex = s.strip_prefix("0x").or_else(|| s.strip_prefix("0X"))?;
+    u32::from_str_radix(hex, 16).ok().filter(|&id| id != 0)
+}
+
+impl CameraDevice {
+    /// The exposure control counted in `exposure_unit_us` (`None`: `V4L2_CID_EXPOSURE_ABSOLUTE`,
+    /// 100 µs units).
+    pub fn exposure_control_id(&self) -> Option<u32> {
+        match self.exposure_control.as_deref() {
+            Some("exposure") => Some(CID_EXPOSURE),
+            Some(id) => parse_control_id(id),
+            None => None,
         }
     }
 }
@@ -274,7 +309,12 @@ impl DevicesSection {
                     return Err(range(key, g, "0..=2147483647 (driver units)"));
                 }
             }
-            match (c.exposure_control.as_deref(), c.exposure_unit_us) {
+            let by_unit = match c.exposure_control.as_deref() {
+                Some("exposure") => Some("exposure"),
+                Some(id) if parse_control_id(id).is_some() => Some("exposure"),
+                other => other,
+            };
+            match (by_unit, c.exposure_unit_us) {
                 (None | Some("absolute"), None) => {}
                 (None | Some("absolute"), Some(_)) => {
                     return Err(def(
@@ -291,7 +331,11 @@ impl DevicesSection {
                     ));
                 }
                 (Some(other), _) => {
-                    return Err(range("camera.exposure_control", other, "\"absolute\" or \"exposure\""));
+                    return Err(range(
+                        "camera.exposure_control",
+                        other,
+                        "\"absolute\", \"exposure\" or a control id (\"0x00980929\")",
+                    ));
                 }
             }
         }
@@ -344,6 +388,7 @@ impl DevicesSection {
             for (key, v) in [
                 ("run.capture_timeout_us", r.capture_timeout_us),
                 ("run.settle_timeout_us", r.settle_timeout_us),
+                ("run.max_interpolation_gap_us", r.max_interpolation_gap_us),
             ] {
                 if v == 0 {
                     return Err(range(key, v, "> 0 µs"));
@@ -490,4 +535,36 @@ pub fn list_text(v: &Value) -> String {
 pub fn run(json_out: bool) -> String {
     let v = list_json();
     if json_out { v.to_string() } else { list_text(&v) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn camera(control: Option<&str>, unit: Option<f64>) -> DevicesSection {
+        let text = format!(
+            "[camera]\npath = \"/dev/video0\"\nbits = 8\nexposure_ac_us = 1000\nexposure_pg_us = 5000\n{}{}",
+            control.map_or(String::new(), |c| format!("exposure_control = \"{c}\"\n")),
+            unit.map_or(String::new(), |u| format!("exposure_unit_us = {u:?}\n")),
+        );
+        toml::from_str(&text).unwrap()
+    }
+
+    /// A control id in hex counts in `exposure_unit_us`, like "exposure"; a bad id or a
+    /// missing unit is refused by name.
+    #[test]
+    fn exposure_control_by_id_needs_its_unit() {
+        let d = camera(Some("0x00980929"), Some(100.0));
+        d.validate().unwrap();
+        assert_eq!(d.camera.as_ref().unwrap().exposure_control_id(), Some(0x0098_0929));
+        let d = camera(Some("exposure"), Some(14.8));
+        assert_eq!(d.camera.as_ref().unwrap().exposure_control_id(), Some(CID_EXPOSURE));
+        assert_eq!(camera(None, None).camera.unwrap().exposure_control_id(), None);
+        let e = camera(Some("0x00980929"), None).validate().unwrap_err().to_string();
+        assert!(e.contains("camera.exposure_unit_us"), "{e}");
+        for bad in ["0x", "0xzz", "0x0", "980929"] {
+            let e = camera(Some(bad), Some(100.0)).validate().unwrap_err().to_string();
+            assert!(e.contains("camera.exposure_control"), "{bad}: {e}");
+        }
+    }
 }

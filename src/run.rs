@@ -179,6 +179,7 @@ pub fn sequence_config(sys: &SystemConfig, dev: &DevicesSection, mode: Mode) -> 
     sc.settle_timeout = Duration::from_micros(r.settle_timeout_us);
     sc.led_settle = Duration::from_micros(r.led_settle_us);
     sc.period = Duration::from_micros(r.period_us);
+    sc.max_interpolation_gap = Duration::from_micros(r.max_interpolation_gap_us);
     Ok(sc)
 }
 
@@ -759,7 +760,7 @@ mod linux {
     use acv_linux::focus::{FocusPositions, SettleModel, V4l2Focus};
     use acv_linux::led::{GpioLed, Polarity};
     use acv_linux::sensor::{MonoPixel, V4l2Sensor};
-    use acv_linux::v4l2::{CID_EXPOSURE, Camera, ControlNode, ExposureControl};
+    use acv_linux::v4l2::{Camera, ControlNode, ExposureControl};
 
     use super::RunError;
     use crate::config::SystemConfig;
@@ -782,9 +783,9 @@ mod linux {
             _ => return Err(RunError::Device("camera: no path, name or bus_info".into())),
         };
         let mut cam = Camera::open(&path).map_err(|e| dev_err("camera")(e.to_string()))?;
-        if c.exposure_control.as_deref() == Some("exposure") {
+        if let Some(id) = c.exposure_control_id() {
             cam.set_exposure_control(ExposureControl::Control {
-                id: CID_EXPOSURE,
+                id,
                 us_per_unit: c.exposure_unit_us.unwrap_or(1.0),
             })
             .map_err(|e| dev_err("camera exposure control")(e.to_string()))?;

@@ -12,6 +12,7 @@
 //! error stops the stream and frees the buffers, so the next capture starts afresh (this is the
 //! recovery V4L2 documents for `EIO` after a fatal driver error).
 
+pub mod output;
 pub mod sys;
 
 use std::fs::{File, OpenOptions};
@@ -110,6 +111,14 @@ pub enum CameraError {
     /// The node is not a streaming video capture device.
     #[error("{path} is not a streaming video capture device (device caps {caps:#010x})")]
     NotACaptureDevice {
+        /// The node.
+        path: PathBuf,
+        /// Its device capabilities.
+        caps: u32,
+    },
+    /// The node is not a video output that accepts `write(2)` ([`output::VideoOutput`]).
+    #[error("{path} is not a video output device with write() (device caps {caps:#010x})")]
+    NotAnOutputDevice {
         /// The node.
         path: PathBuf,
         /// Its device capabilities.
@@ -465,6 +474,13 @@ impl Camera {
     /// The device's name (`VIDIOC_QUERYCAP`).
     pub fn card(&self) -> &str {
         &self.card
+    }
+
+    /// Selects the DV timings preset of `width` × `height` (the first the driver lists) on a
+    /// node with an HDMI-like input, before [`Camera::set_format`]; returns its pixel clock, Hz.
+    /// `FormatRefused` when the node lists no such preset.
+    pub fn set_dv_timings(&mut self, width: u32, height: u32) -> Result<u64, CameraError> {
+        output::set_dv_timings(self.fd(), width, height)
     }
 
     /// Where the device is attached (`VIDIOC_QUERYCAP`'s `bus_info`, e.g. `usb-0000:00:14.0-2`):

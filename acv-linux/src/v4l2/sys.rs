@@ -25,6 +25,8 @@ compile_error!("acv-linux's V4L2 layouts are written for 64-bit Linux (struct ti
 
 /// `V4L2_BUF_TYPE_VIDEO_CAPTURE`.
 pub const BUF_TYPE_VIDEO_CAPTURE: u32 = 1;
+/// `V4L2_BUF_TYPE_VIDEO_OUTPUT`.
+pub const BUF_TYPE_VIDEO_OUTPUT: u32 = 2;
 /// `V4L2_MEMORY_MMAP`.
 pub const MEMORY_MMAP: u32 = 1;
 /// `V4L2_FIELD_NONE` (progressive frames).
@@ -34,6 +36,10 @@ pub const FIELD_NONE: u32 = 1;
 pub const CAP_VIDEO_CAPTURE: u32 = 0x0000_0001;
 /// `V4L2_CAP_STREAMING`.
 pub const CAP_STREAMING: u32 = 0x0400_0000;
+/// `V4L2_CAP_VIDEO_OUTPUT`.
+pub const CAP_VIDEO_OUTPUT: u32 = 0x0000_0002;
+/// `V4L2_CAP_READWRITE`.
+pub const CAP_READWRITE: u32 = 0x0100_0000;
 /// `V4L2_CAP_DEVICE_CAPS`.
 pub const CAP_DEVICE_CAPS: u32 = 0x8000_0000;
 
@@ -291,6 +297,43 @@ struct StreamParm {
     rest: [u8; 200 - 40],
 }
 
+/// `struct v4l2_dv_timings` (packed in the header, 132 bytes) kept as its bytes: it is only
+/// read for the active size (`bt.width` at 4, `bt.height` at 8) and handed back to the driver.
+#[repr(C)]
+#[derive(Clone, Copy)]
+pub struct DvTimings {
+    raw: [u8; 132],
+}
+
+impl DvTimings {
+    /// `bt.width`, px.
+    pub fn width(&self) -> u32 {
+        u32::from_ne_bytes([self.raw[4], self.raw[5], self.raw[6], self.raw[7]])
+    }
+
+    /// `bt.height`, px.
+    pub fn height(&self) -> u32 {
+        u32::from_ne_bytes([self.raw[8], self.raw[9], self.raw[10], self.raw[11]])
+    }
+
+    /// `bt.pixelclock`, Hz.
+    pub fn pixelclock_hz(&self) -> u64 {
+        let mut b = [0u8; 8];
+        b.copy_from_slice(&self.raw[20..28]);
+        u64::from_ne_bytes(b)
+    }
+}
+
+/// `struct v4l2_enum_dv_timings`.
+#[repr(C)]
+#[derive(Clone, Copy)]
+struct EnumDvTimings {
+    index: u32,
+    pad: u32,
+    reserved: [u32; 2],
+    timings: DvTimings,
+}
+
 // The layouts, checked against <linux/videodev2.h> (x86-64 / aarch64).
 const _: () = {
     use std::mem::{offset_of, size_of};
@@ -312,6 +355,8 @@ const _: () = {
     assert!(size_of::<QueryMenu>() == 44);
     assert!(size_of::<CaptureParm>() == 40);
     assert!(size_of::<StreamParm>() == 204);
+    assert!(size_of::<DvTimings>() == 132);
+    assert!(size_of::<EnumDvTimings>() == 148);
 };
 
 mod ioctls {
@@ -333,6 +378,8 @@ mod ioctls {
     nix::ioctl_readwrite!(queryctrl, b'V', 36, QueryCtrl);
     nix::ioctl_readwrite!(querymenu, b'V', 37, QueryMenu);
     nix::ioctl_readwrite!(enum_framesizes, b'V', 74, FrmSizeEnum);
+    nix::ioctl_readwrite!(s_dv_timings, b'V', 87, DvTimings);
+    nix::ioctl_readwrite!(enum_dv_timings, b'V', 98, EnumDvTimings);
 }
 
 /// Calls an ioctl again while it is interrupted by a signal.
@@ -407,8 +454,14 @@ pub fn enum_framesizes(fd: BorrowedFd<'_>, fourcc: u32, index: u32) -> nix::Resu
 
 /// `VIDIOC_S_FMT` on the capture queue; returns what the driver chose.
 pub fn s_fmt(fd: BorrowedFd<'_>, pix: PixFormat) -> nix::Result<PixFormat> {
+    s_fmt_of(fd, BUF_TYPE_VIDEO_CAPTURE, pix)
+}
+
+/// `VIDIOC_S_FMT` on the queue of buffer type `type_` (capture or output); returns what the
+/// driver chose.
+pub fn s_fmt_of(fd: BorrowedFd<'_>, type_: u32, pix: PixFormat) -> nix::Result<PixFormat> {
     let mut f = Format {
-        type_: BUF_TYPE_VIDEO_CAPTURE,
+        type_,
         fmt: FormatUnion {
             pix,
             rest: [0; 152],
@@ -612,6 +665,126 @@ pub fn querymenu(fd: BorrowedFd<'_>, id: u32, index: u32) -> nix::Result<Option<
     }
 }
 
+/// `VIDIOC_REQBUFS` (MMAP) on the output queue: the number of buffers allocated.
+pub fn reqbufs_out(fd: BorrowedFd<'_>, count: u32) -> nix::Result<u32> {
+    let mut r = RequestBuffers {
+        count,
+        type_: BUF_TYPE_VIDEO_OUTPUT,
+        memory: MEMORY_MMAP,
+        ..Default::default()
+    };
+    retry(|| unsafe { ioctls::reqbufs(fd.as_raw_fd(), &mut r) })?;
+    Ok(r.count)
+}
+
+/// `VIDIOC_QUERYBUF` on the output queue: the mmap offset and length of buffer `index`.
+pub fn querybuf_out(fd: BorrowedFd<'_>, index: u32) -> nix::Result<(u32, u32)> {
+    let mut b = Buffer::new(index);
+    b.type_ = BUF_TYPE_VIDEO_OUTPUT;
+    retry(|| unsafe { ioctls::querybuf(fd.as_raw_fd(), &mut b) })?;
+    // SAFETY: for MMAP buffers the kernel fills `m.offset`.
+    Ok((unsafe { b.m.offset }, b.length))
+}
+
+/// `VIDIOC_QBUF` of output MMAP buffer `index` holding `bytesused` bytes of a progressive
+/// frame.
+pub fn qbuf_out(fd: BorrowedFd<'_>, index: u32, bytesused: u32) -> nix::Result<()> {
+    let mut b = Buffer::new(index);
+    b.type_ = BUF_TYPE_VIDEO_OUTPUT;
+    b.bytesused = bytesused;
+    b.field = FIELD_NONE;
+    retry(|| unsafe { ioctls::qbuf(fd.as_raw_fd(), &mut b) })?;
+    Ok(())
+}
+
+/// `VIDIOC_DQBUF` on the output queue: the index of a buffer the device is done with.
+pub fn dqbuf_out(fd: BorrowedFd<'_>) -> nix::Result<u32> {
+    let mut b = Buffer::new(0);
+    b.type_ = BUF_TYPE_VIDEO_OUTPUT;
+    retry(|| unsafe { ioctls::dqbuf(fd.as_raw_fd(), &mut b) })?;
+    Ok(b.index)
+}
+
+/// `VIDIOC_STREAMON` / `VIDIOC_STREAMOFF` on the output queue.
+pub fn stream_out(fd: BorrowedFd<'_>, on: bool) -> nix::Result<()> {
+    let t = BUF_TYPE_VIDEO_OUTPUT as i32;
+    if on {
+        retry(|| unsafe { ioctls::streamon(fd.as_raw_fd(), &t) })?;
+    } else {
+        retry(|| unsafe { ioctls::streamoff(fd.as_raw_fd(), &t) })?;
+    }
+    Ok(())
+}
+
+/// One V4L2 output buffer mapped writable into this process (`MAP_SHARED`), unmapped on drop.
+#[derive(Debug)]
+pub struct WritableMapping {
+    ptr: NonNull<c_void>,
+    len: usize,
+}
+
+// SAFETY: the mapping is plain memory owned by this value; nothing in it is thread-affine.
+unsafe impl Send for WritableMapping {}
+
+impl WritableMapping {
+    /// Maps output buffer memory at `offset` (from [`querybuf_out`]) of `len` bytes.
+    pub fn new(fd: BorrowedFd<'_>, offset: u32, len: u32) -> nix::Result<WritableMapping> {
+        let n = NonZeroUsize::new(len as usize).ok_or(Errno::EINVAL)?;
+        // SAFETY: a fresh mapping chosen by the kernel (no address hint), so no existing memory
+        // is affected; offset and length come from VIDIOC_QUERYBUF for this fd.
+        let ptr = unsafe {
+            nix::sys::mman::mmap(
+                None,
+                n,
+                ProtFlags::PROT_READ | ProtFlags::PROT_WRITE,
+                MapFlags::MAP_SHARED,
+                fd.as_fd(),
+                offset as i64,
+            )?
+        };
+        Ok(WritableMapping { ptr, len: len as usize })
+    }
+
+    /// The buffer's bytes to fill. Callers write it only while the buffer is not queued
+    /// (owned by user space), which `VideoOutput` guarantees: it fills a buffer before its
+    /// first queueing and after each dequeue.
+    pub fn bytes_mut(&mut self) -> &mut [u8] {
+        // SAFETY: `ptr` is a live, writable mapping of `len` bytes for as long as `self`
+        // exists, and `&mut self` makes this the only slice of it.
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.as_ptr() as *mut u8, self.len) }
+    }
+}
+
+impl Drop for WritableMapping {
+    fn drop(&mut self) {
+        // SAFETY: unmaps exactly the region `new` mapped; no slice of it outlives `self`.
+        let _ = unsafe { nix::sys::mman::munmap(self.ptr, self.len) };
+    }
+}
+
+/// `VIDIOC_ENUM_DV_TIMINGS` (on a video node with an HDMI-like input or output): preset
+/// `index`, or `None` past the last one (or where the node has no DV timings).
+pub fn enum_dv_timings(fd: BorrowedFd<'_>, index: u32) -> nix::Result<Option<DvTimings>> {
+    let mut e = EnumDvTimings {
+        index,
+        pad: 0,
+        reserved: [0; 2],
+        timings: DvTimings { raw: [0; 132] },
+    };
+    match retry(|| unsafe { ioctls::enum_dv_timings(fd.as_raw_fd(), &mut e) }) {
+        Ok(_) => Ok(Some(e.timings)),
+        Err(Errno::EINVAL) | Err(Errno::ENOTTY) | Err(Errno::ENODATA) => Ok(None),
+        Err(err) => Err(err),
+    }
+}
+
+/// `VIDIOC_S_DV_TIMINGS` with a preset from [`enum_dv_timings`].
+pub fn s_dv_timings(fd: BorrowedFd<'_>, timings: DvTimings) -> nix::Result<DvTimings> {
+    let mut t = timings;
+    retry(|| unsafe { ioctls::s_dv_timings(fd.as_raw_fd(), &mut t) })?;
+    Ok(t)
+}
+
 /// One V4L2 buffer mapped into this process (`MAP_SHARED`, read-only), unmapped on drop.
 #[derive(Debug)]
 pub struct Mapping {
@@ -685,6 +858,8 @@ mod tests {
         assert_eq!(rw(36, size_of::<QueryCtrl>()), 0xc044_5624);
         assert_eq!(rw(37, size_of::<QueryMenu>()), 0xc02c_5625);
         assert_eq!(rw(74, size_of::<FrmSizeEnum>()), 0xc02c_564a);
+        assert_eq!(rw(87, size_of::<DvTimings>()), 0xc084_5657);
+        assert_eq!(rw(98, size_of::<EnumDvTimings>()), 0xc094_5662);
     }
 
     #[test]

@@ -710,6 +710,151 @@ fn stuck_led_pin_shows_on_the_read_back() {
     assert!(led.is_set_high().unwrap(), "released: the latch drives the pin again");
 }
 
+/// The DW9714 lens driver of acv-hal over linux-embedded-hal's `I2cdev` on the I²C adapter
+/// that hid-cp2112 registers for the emulated chip: the words on the bus (the emulator's lens
+/// log) are the calibrated codes in the DW9714's format, read back through the kernel too; a
+/// repeated move writes nothing; another address is NACKed, a typed error.
+#[test]
+#[ignore = "needs uhid + hid-cp2112 + i2c-dev: run by acv-linux/vm/run.sh"]
+fn dw9714_lens_over_the_cp2112_i2c_adapter() {
+    use acv_hal::dw9714::Dw9714Positions;
+    use embedded_hal::i2c::I2c;
+    let emu = support::cp2112::get();
+    let t0 = StdInstant::now();
+    let bus = loop {
+        if let Some(b) = acv_linux::discover::i2c_buses()
+            .into_iter()
+            .find(|b| b.name.starts_with("CP2112 SMBus Bridge"))
+        {
+            break b;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "no CP2112 I2C adapter");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert_eq!(acv_linux::discover::find_i2c_bus(&bus.name), Some(bus.path.clone()));
+    let words = || -> Vec<u16> { emu.lens.lock().unwrap().writes.iter().map(|w| w.1).collect() };
+    let n0 = words().len();
+    let pos = Dw9714Positions {
+        infinity: 100,
+        working: 700,
+    };
+    let mut lens = acv_linux::i2c::open_dw9714(&bus.path, 0x0c, pos, 3, 20_000).unwrap();
+    assert_eq!(words().len(), n0, "nothing is written before the first move");
+    lens.move_to(FocusTarget::Working).unwrap();
+    assert!(!lens.is_settled().unwrap(), "settling right after the write");
+    assert_eq!(words()[n0..], [700 << 4 | 3]);
+    std::thread::sleep(Duration::from_millis(25));
+    assert!(lens.is_settled().unwrap(), "settled after settle_us");
+    lens.move_to(FocusTarget::Infinity).unwrap();
+    lens.move_to(FocusTarget::Infinity).unwrap();
+    assert_eq!(
+        words()[n0..],
+        [700 << 4 | 3, 100 << 4 | 3],
+        "a repeated move writes nothing"
+    );
+    assert_eq!(emu.lens.lock().unwrap().code().map(|c| c.0), Some(100));
+    lens.power_down().unwrap();
+    assert_eq!(*words().last().unwrap(), 0x8000);
+    assert_eq!(emu.lens.lock().unwrap().code(), None, "powered down");
+    let (mut i2c, _) = lens.release();
+    // The register read back through the kernel's I2C path (a read transfer).
+    let mut back = [0u8; 2];
+    i2c.read(0x0cu8, &mut back).unwrap();
+    assert_eq!(u16::from_be_bytes(back), 0x8000);
+    // Nobody at 0x0d: the emulator NACKs, the driver and linux-embedded-hal report it.
+    let nacks = emu.lens.lock().unwrap().nacks;
+    let e = i2c.write(0x0du8, &[0x12, 0x34]).unwrap_err();
+    assert_eq!(emu.lens.lock().unwrap().nacks, nacks + 1, "{e:?}");
+    let mut bad = acv_linux::i2c::open_dw9714(&bus.path, 0x0d, pos, 0, 0).unwrap();
+    assert!(bad.move_to(FocusTarget::Working).is_err());
+    assert_eq!(*words().last().unwrap(), 0x8000, "a NACKed word changes nothing");
+}
+
+/// Thread CPU time, µs (`CLOCK_THREAD_CPUTIME_ID`): the work of this thread without its waits.
+fn thread_cpu_us() -> f64 {
+    let t = nix::time::clock_gettime(nix::time::ClockId::CLOCK_THREAD_CPUTIME_ID).unwrap();
+    t.tv_sec() as f64 * 1e6 + t.tv_nsec() as f64 * 1e-3
+}
+
+fn open_fds() -> usize {
+    std::fs::read_dir("/proc/self/fd").unwrap().count()
+}
+
+/// 10³ frames through vivid and the V4L2 adapter into the core (its background estimate on
+/// every frame), with the checkerboard verified in each: no file-descriptor growth during the
+/// run, and none left after the sensor is dropped. Prints the rate and the adapter's CPU time
+/// per frame beside a plain copy of the same bytes (the numbers of docs/benchmarks.md; TCG
+/// makes both lower bounds of what hardware does).
+#[test]
+#[ignore = "needs vivid: run by acv-linux/vm/run.sh"]
+fn soak_a_thousand_frames_without_fd_growth() {
+    const N: usize = 1000;
+    let (w, h) = (320u32, 180u32);
+    let fds_before = open_fds();
+    let mut cam = Camera::open_by_name(VIVID).unwrap();
+    cam.set_format(w, h, FourCc::GREY, 0).unwrap();
+    let fps = cam
+        .set_frame_interval(Fract {
+            numerator: 1,
+            denominator: 60,
+        })
+        .unwrap();
+    set(&cam, "OSD Text Mode", 2);
+    set(&cam, "Percentage of Dropped Buffers", 0);
+    pattern(&cam, "16x16 Checkers");
+    let mut s = V4l2Sensor::<u8>::new(cam);
+    s.set_format(FrameFormat::packed(w, h, 8)).unwrap();
+    // vivid has no readout: a frame is fresh when it completes after the call.
+    s.set_readout_us(Some(1));
+    let mut buf = vec![0u8; s.format().buffer_len()];
+    for _ in 0..5 {
+        s.capture(&mut buf, 2_000_000).unwrap();
+    }
+    let fds_streaming = open_fds();
+    let (wall0, cpu0) = (StdInstant::now(), thread_cpu_us());
+    let mut last_seq = None;
+    let mut background = 0.0;
+    for i in 0..N {
+        let info = s.capture(&mut buf, 2_000_000).unwrap();
+        assert!(
+            last_seq.is_none_or(|q| info.sequence > q),
+            "frame {i}: sequence {}",
+            info.sequence
+        );
+        last_seq = Some(info.sequence);
+        let first = buf[0];
+        assert!(first == 0 || first as u32 == WHITE, "frame {i}: top-left {first}");
+        assert_eq!(buf[16] as u32, WHITE - first as u32, "frame {i}: the next square");
+        let view = acv_core::image::ImageView::new(&buf, w as usize, h as usize, w as usize).unwrap();
+        background += acv_core::spot::estimate_background(&view).level_dn;
+        if i % 100 == 0 {
+            assert_eq!(open_fds(), fds_streaming, "frame {i}: descriptors grew");
+        }
+    }
+    let (wall_s, cpu_us) = (wall0.elapsed().as_secs_f64(), thread_cpu_us() - cpu0);
+    assert_eq!(open_fds(), fds_streaming, "descriptors grew");
+    assert!(background.is_finite());
+    // The same bytes copied N times: the floor of any adapter that hands over a copy.
+    let src = buf.clone();
+    let cpu1 = thread_cpu_us();
+    for _ in 0..N {
+        buf.copy_from_slice(std::hint::black_box(&src));
+        std::hint::black_box(&buf);
+    }
+    let copy_us = thread_cpu_us() - cpu1;
+    println!(
+        "bench vivid {w}x{h} GREY at {}/{} s: {N} frames in {wall_s:.2} s = {:.1} frames/s; adapter + core CPU {:.1} µs/frame, memcpy {:.2} µs/frame ({} B)",
+        fps.numerator,
+        fps.denominator,
+        N as f64 / wall_s,
+        cpu_us / N as f64,
+        copy_us / N as f64,
+        buf.len()
+    );
+    drop(s);
+    assert_eq!(open_fds(), fds_before, "descriptors left after the sensor is dropped");
+}
+
 /// Last (tests run in name order): vivid's "Disconnect" unregisters the device; every call is
 /// then a typed Disconnected, and dropping everything does not panic.
 #[test]

@@ -1,15 +1,20 @@
 #!/usr/bin/env bash
 # Runs acv-linux's device tests against real kernel drivers inside a throw-away VM.
 #
-#   bash acv-linux/vm/run.sh                 # build the `vm` test binary, boot, run it, exit with its code
+#   bash acv-linux/vm/run.sh                 # build the test binaries, boot once, run them, exit with
+#                                            # the first failing status (0 when all pass)
 #   bash acv-linux/vm/run.sh BINARY [ARGS]   # run any statically known test binary in the guest instead
+#
+# The default run is two test binaries in one boot: acv-linux's `vm` (the adapters against vivid
+# instance 0, hid-cp2112's GPIO and I2C) and the host tool's `hil` (the `acv` binary, shipped too,
+# measuring through vivid instance 1, whose HDMI output is looped to its HDMI input).
 #
 # The guest is Debian's stock amd64 kernel (fetched with `apt-get download`, resolved at run time
 # because Debian drops old ABIs) booted by qemu-system-x86_64 under TCG, with an initramfs made of
-# busybox-static, the module closure of vivid (camera), uhid + hid-cp2112 (GPIO through the CP2112
-# emulator in tests/support/cp2112.rs) and the test binary with its shared libraries.
-# The binary's stdout/stderr go to a second serial port (a file on the host), which is printed when
-# the guest powers off; the script exits with the binary's exit status (99 when the guest never
+# busybox-static, the module closure of vivid (camera), uhid + hid-cp2112 (GPIO and I2C through the
+# CP2112 emulator in tests/support/cp2112.rs), i2c-dev, and the binaries with their shared libraries.
+# The binaries' stdout/stderr go to a second serial port (a file on the host), which is printed when
+# the guest powers off; the script exits with the first nonzero exit status (99 when the guest never
 # reported one, e.g. a kernel panic or the wall-clock limit ACV_VM_TIMEOUT_S, default 600 s).
 #
 # Downloads and the extracted kernel are cached in $ACV_VM_CACHE (default: $CARGO_TARGET_DIR/vm-cache
@@ -88,22 +93,32 @@ if [ ! -s "$kernel" ]; then
   fi
 fi
 
-# --- the test binary ---------------------------------------------------------------------------
+# --- the test binaries ---------------------------------------------------------------------------
+# progs: "BINARY<TAB>ARGS" lines, run in this order in one guest.
+progs=()
+acv_bin=""
 if [ $# -gt 0 ]; then
-  bin="$1"; shift; args=("$@")
+  [ -x "$1" ] || die "test binary $1 is not executable"
+  bin1="$1"; shift
+  progs+=("$bin1"$'\t'"$*")
 else
   command -v cargo >/dev/null 2>&1 || die "cargo not found"
-  log "building the acv-linux vm test binary"
+  log "building the vm and hil test binaries and acv"
   # --workspace: the same feature set as `cargo test --workspace`, so after it (as in CI) nothing
   # is rebuilt.
-  bin="$(cd "$repo" && cargo test --workspace --no-run --message-format=json 2>/dev/null \
-        | grep '"reason":"compiler-artifact"' | grep 'acv-linux' | grep '"name":"vm"' \
-        | sed -n 's/.*"executable":"\([^"]*\)".*/\1/p' | tail -1 || true)"
-  [ -n "$bin" ] || { (cd "$repo" && cargo test --workspace --no-run) >&2; die "building the vm test failed"; }
+  json="$(cd "$repo" && cargo test --workspace --no-run --message-format=json 2>/dev/null \
+        | grep '"reason":"compiler-artifact"' || true)"
+  exe() { sed -n 's/.*"executable":"\([^"]*\)".*/\1/p' | tail -1; }
+  vm_bin="$(grep 'acv-linux' <<<"$json" | grep '"kind":\["test"\]' | grep '"name":"vm"' | exe || true)"
+  hil_bin="$(grep '"kind":\["test"\]' <<<"$json" | grep '"name":"hil"' | exe || true)"
+  acv_bin="$(grep '"kind":\["bin"\]' <<<"$json" | grep '"name":"acv"' | grep '"test":false' | exe || true)"
+  if [ -z "$vm_bin" ] || [ -z "$hil_bin" ] || [ -z "$acv_bin" ]; then
+    (cd "$repo" && cargo test --workspace --no-run) >&2; die "building the vm / hil tests or acv failed"
+  fi
   # The device tests are #[ignore]d on the host (no devices there); in the guest they are the point.
-  args=(--ignored --test-threads=1)
+  progs+=("$vm_bin"$'\t'"--ignored --test-threads=1 --nocapture")
+  progs+=("$hil_bin"$'\t'"--ignored --exact acv_run_measures_a_moving_artefact_through_the_kernel_drivers --nocapture")
 fi
-[ -x "$bin" ] || die "test binary $bin is not executable"
 
 # --- initramfs -------------------------------------------------------------------------------
 work="$(mktemp -d "${TMPDIR:-/tmp}/acv-vm.XXXXXX")"
@@ -133,9 +148,13 @@ add_module() { # NAME [PARAMS...]
     fi
   done < <(modprobe -d "$kroot" -S "$kver" --show-depends "$name" 2>&1 || echo "error $name")
 }
-add_module vivid node_types=0x1 n_devs=1
+# Instance 0: a capture node (the adapter tests). Instance 1: one HDMI input, one HDMI output, no
+# crop/compose/scale, so that its output can be looped to its capture (the HIL test).
+add_module vivid n_devs=2 node_types=0x1,0x101 num_inputs=4,1 input_types=0xe4,0x3 \
+  num_outputs=2,1 output_types=0x2,0x1 ccs_cap_mode=-1,0 ccs_out_mode=-1,0
 add_module uhid
 add_module hid-cp2112
+add_module i2c-dev
 
 cat >"$root/init" <<'EOF'
 #!/bin/busybox sh
@@ -149,9 +168,16 @@ while read -r mod params; do
   insmod "/mods/$mod" $params || echo "acv-vm: insmod $mod failed" >/dev/ttyS1
 done </mods/load
 export RUST_BACKTRACE=1
+[ -x /acv/acv ] && export ACV_BIN=/acv/acv
+[ -d /acv/hil-frames ] && export ACV_HIL_FRAMES=/acv/hil-frames
 cd /acv
-./test $(cat /acv/args) >/dev/ttyS1 2>&1
-rc=$?
+rc=0
+for n in $(cat /acv/progs); do
+  echo "--- acv-vm: test$n $(cat /acv/args$n) ---" >/dev/ttyS1
+  ./test$n $(cat /acv/args$n) >/dev/ttyS1 2>&1
+  r=$?
+  [ "$r" != 0 ] && [ "$rc" = 0 ] && rc=$r
+done
 if [ "$rc" != 0 ]; then
   echo "--- guest dmesg (tail) ---" >/dev/ttyS1
   dmesg | tail -n 60 >/dev/ttyS1
@@ -163,23 +189,42 @@ EOF
 chmod +x "$root/init"
 (cd "$root" && find . | cpio -o -H newc --quiet) >"$work/initrd"
 
-# Second archive: the test binary and its shared libraries at their absolute paths.
+# Second archive: the test binaries (and acv) with their shared libraries at their absolute paths.
 prog="$work/prog"
 mkdir -p "$prog/acv"
-cp "$bin" "$prog/acv/test"
-printf '%s ' "${args[@]}" >"$prog/acv/args"
+all_bins=()
+: >"$prog/acv/progs"
+# Debug info is most of a test binary (130 MB for `hil` and `acv`): stripped copies keep the
+# initramfs, unpacked into the guest's RAM, small.
+ship() { # SRC DEST
+  if command -v strip >/dev/null 2>&1; then strip --strip-debug -o "$2" "$1"; else cp "$1" "$2"; fi
+}
+i=0
+for p in "${progs[@]}"; do
+  i=$((i + 1))
+  ship "${p%%$'\t'*}" "$prog/acv/test$i"
+  printf '%s' "${p#*$'\t'}" >"$prog/acv/args$i"
+  echo "$i" >>"$prog/acv/progs"
+  all_bins+=("${p%%$'\t'*}")
+done
+if [ -n "$acv_bin" ]; then ship "$acv_bin" "$prog/acv/acv"; all_bins+=("$acv_bin"); fi
+# The HIL scene's frames, rendered here by acv-sim (a minute under TCG, a second on the host).
+if [ -n "${hil_bin:-}" ]; then
+  ACV_HIL_FRAMES_OUT="$prog/acv/hil-frames" "$hil_bin" --ignored --exact hil_write_scene_frames -q >/dev/null \
+    || die "rendering the HIL frames failed"
+fi
 while read -r lib; do
   [ -n "$lib" ] || continue
   mkdir -p "$prog$(dirname "$lib")"
   cp -L "$lib" "$prog$lib"
-done < <(ldd "$bin" | grep -oE '/[^ ]+' | sort -u)
+done < <(for b in "${all_bins[@]}"; do ldd "$b"; done | grep -oE '/[^ ]+' | sort -u)
 (cd "$prog" && find . | cpio -o -H newc --quiet) >>"$work/initrd"
 
 # --- boot ------------------------------------------------------------------------------------
 accel="tcg,thread=multi"
 # KVM only where it is real hardware virtualisation (a paravirtual kvm_pvm hangs the stock kernel).
 if [ -w /dev/kvm ] && grep -qE '\b(vmx|svm)\b' /proc/cpuinfo && [ ! -d /sys/module/kvm_pvm ]; then accel=kvm; fi
-log "booting $kver under ${accel%%,*} with $(basename "$bin") ${args[*]}"
+log "booting $kver under ${accel%%,*} with ${#progs[@]} test binaries"
 start=$(date +%s.%N)
 set +e
 timeout --foreground "$timeout_s" qemu-system-x86_64 -nodefaults -no-user-config -nographic \

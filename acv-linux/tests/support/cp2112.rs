@@ -6,6 +6,12 @@
 //!
 //! The "board": line 1 is wired to line 0 (an LED monitor photodiode reads the LED), every
 //! other input line is pulled high, and a line can be made stuck at a level (a broken driver).
+//!
+//! The SMBus side answers the driver's I²C reports (data write, read, write-read, force-send,
+//! transfer status; AN495 §5–6) for one device on the bus: a DW9714-style voice-coil lens driver
+//! at 0x0C that takes two-byte words (`PD · FLAG · D9..D0 · S3..S0`, MSB first) and reads back
+//! the last one; every other address NACKs. Every word the lens receives is logged with its
+//! `CLOCK_MONOTONIC` time, so a test sees what the kernel's driver put on the bus.
 
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Write};
@@ -26,6 +32,22 @@ const UHID_SET_REPORT_REPLY: u32 = 14;
 const EVENT_SIZE: usize = 4 + 128 + 64 + 64 + 2 + 2 + 4 + 4 + 4 + 4 + 4096;
 const BUS_USB: u16 = 3;
 const EIO: u16 = 5;
+
+const UHID_INPUT2: u32 = 12;
+
+const DATA_READ_REQUEST: u8 = 0x10;
+const DATA_WRITE_READ_REQUEST: u8 = 0x11;
+const DATA_READ_FORCE_SEND: u8 = 0x12;
+const DATA_READ_RESPONSE: u8 = 0x13;
+const DATA_WRITE_REQUEST: u8 = 0x14;
+const TRANSFER_STATUS_REQUEST: u8 = 0x15;
+const TRANSFER_STATUS_RESPONSE: u8 = 0x16;
+const CANCEL_TRANSFER: u8 = 0x17;
+const STATUS0_COMPLETE: u8 = 0x02;
+const STATUS0_ERROR: u8 = 0x03;
+const STATUS1_TIMEOUT_NACK: u8 = 0x00;
+/// The lens driver's 7-bit address.
+pub const DW9714_ADDRESS: u8 = 0x0c;
 
 const GPIO_CONFIG: u8 = 0x02;
 const GPIO_GET: u8 = 0x03;
@@ -98,6 +120,71 @@ const REPORT_DESCRIPTOR: &[u8] = &[
     0x01,
     0xb1,
     0x02, // Feature: 1 byte
+    // The SMBus reports: requests out, responses in.
+    0x85,
+    DATA_READ_REQUEST,
+    0x95,
+    0x03,
+    0x09,
+    0x01,
+    0x91,
+    0x02, // Output: 3 bytes
+    0x85,
+    DATA_WRITE_READ_REQUEST,
+    0x95,
+    0x3f,
+    0x09,
+    0x01,
+    0x91,
+    0x02, // Output: 63 bytes
+    0x85,
+    DATA_READ_FORCE_SEND,
+    0x95,
+    0x02,
+    0x09,
+    0x01,
+    0x91,
+    0x02, // Output: 2 bytes
+    0x85,
+    DATA_READ_RESPONSE,
+    0x95,
+    0x3f,
+    0x09,
+    0x01,
+    0x81,
+    0x02, // Input: 63 bytes
+    0x85,
+    DATA_WRITE_REQUEST,
+    0x95,
+    0x3f,
+    0x09,
+    0x01,
+    0x91,
+    0x02, // Output: 63 bytes
+    0x85,
+    TRANSFER_STATUS_REQUEST,
+    0x95,
+    0x01,
+    0x09,
+    0x01,
+    0x91,
+    0x02, // Output: 1 byte
+    0x85,
+    TRANSFER_STATUS_RESPONSE,
+    0x95,
+    0x06,
+    0x09,
+    0x01,
+    0x81,
+    0x02, // Input: 6 bytes
+    0x85,
+    CANCEL_TRANSFER,
+    0x95,
+    0x01,
+    0x09,
+    0x01,
+    0x91,
+    0x02, // Output: 1 byte
     0xc0, // End Collection
 ];
 
@@ -116,6 +203,42 @@ pub struct Pins {
     pub line0_levels: Vec<bool>,
     /// GPIO_SET reports received.
     pub sets: usize,
+    /// Every level change of line 0 while it is an output: (`CLOCK_MONOTONIC` µs, level).
+    pub line0_timed: Vec<(u64, bool)>,
+}
+
+/// The lens on the emulated chip's I²C bus.
+#[derive(Debug, Default)]
+pub struct Lens {
+    /// Every word written to it: (`CLOCK_MONOTONIC` µs, word).
+    pub writes: Vec<(u64, u16)>,
+    /// Transfers to other addresses (NACKed).
+    pub nacks: usize,
+}
+
+impl Lens {
+    /// The last word received, if any.
+    pub fn word(&self) -> Option<u16> {
+        self.writes.last().map(|w| w.1)
+    }
+
+    /// The 10-bit code the coil is driven to, and when it was written (`None`: never written,
+    /// or powered down).
+    pub fn code(&self) -> Option<(u16, u64)> {
+        self.writes
+            .last()
+            .filter(|(_, w)| w & 0x8000 == 0)
+            .map(|&(t, w)| ((w >> 4) & 0x3ff, t))
+    }
+}
+
+/// What the bus state machine holds between a request and the driver's status / force-send.
+#[derive(Debug, Default)]
+struct Bus {
+    /// Status of the last transfer: complete with this many bytes, or NACK.
+    status: Option<Result<u16, ()>>,
+    /// Bytes of the last read, waiting for DATA_READ_FORCE_SEND.
+    read: Vec<u8>,
 }
 
 impl Pins {
@@ -135,6 +258,91 @@ impl Pins {
 pub struct Cp2112 {
     /// Its pin state.
     pub pins: Arc<Mutex<Pins>>,
+    /// The lens on its I²C bus.
+    pub lens: Arc<Mutex<Lens>>,
+}
+
+fn now_us() -> u64 {
+    acv_linux::clock::monotonic_us()
+}
+
+fn input(data: &[u8]) -> Vec<u8> {
+    let mut ev = vec![0u8; EVENT_SIZE];
+    ev[0..4].copy_from_slice(&UHID_INPUT2.to_le_bytes());
+    ev[4..6].copy_from_slice(&(data.len() as u16).to_le_bytes());
+    ev[6..6 + data.len()].copy_from_slice(data);
+    ev
+}
+
+/// Read `len` bytes from the device at 7-bit `addr`.
+fn bus_read(lens: &Lens, addr: u8, len: usize) -> Option<Vec<u8>> {
+    (addr == DW9714_ADDRESS).then(|| {
+        let w = lens.word().unwrap_or(0).to_be_bytes();
+        (0..len).map(|i| w[i % 2]).collect()
+    })
+}
+
+/// An output report of the SMBus side: the input reports that answer it.
+fn smbus(report: &[u8], bus: &mut Bus, lens: &Mutex<Lens>) -> Vec<Vec<u8>> {
+    let mut lens = lens.lock().unwrap();
+    match report {
+        [DATA_WRITE_REQUEST, addr, len, data @ ..] => {
+            let (addr, len) = (addr >> 1, (*len as usize).min(data.len()));
+            if addr == DW9714_ADDRESS && len == 2 {
+                lens.writes.push((now_us(), u16::from_be_bytes([data[0], data[1]])));
+                bus.status = Some(Ok(len as u16));
+            } else {
+                lens.nacks += 1;
+                bus.status = Some(Err(()));
+            }
+            vec![]
+        }
+        [DATA_READ_REQUEST, addr, hi, lo, ..] | [DATA_WRITE_READ_REQUEST, addr, hi, lo, ..] => {
+            let len = u16::from_be_bytes([*hi, *lo]) as usize;
+            match bus_read(&lens, addr >> 1, len.min(61)) {
+                Some(d) => {
+                    bus.status = Some(Ok(d.len() as u16));
+                    bus.read = d;
+                }
+                None => {
+                    lens.nacks += 1;
+                    bus.status = Some(Err(()));
+                }
+            }
+            vec![]
+        }
+        [TRANSFER_STATUS_REQUEST, ..] => {
+            let r = match bus.status {
+                Some(Ok(n)) => {
+                    let n = n.to_be_bytes();
+                    [TRANSFER_STATUS_RESPONSE, STATUS0_COMPLETE, 0x05, 0, 0, n[0], n[1]]
+                }
+                _ => [
+                    TRANSFER_STATUS_RESPONSE,
+                    STATUS0_ERROR,
+                    STATUS1_TIMEOUT_NACK,
+                    0,
+                    0,
+                    0,
+                    0,
+                ],
+            };
+            vec![r.to_vec()]
+        }
+        [DATA_READ_FORCE_SEND, ..] => {
+            let d = std::mem::take(&mut bus.read);
+            // The full 64-byte report, as the chip sends it (the HID core checks the size).
+            let mut r = vec![0u8; 64];
+            r[..3].copy_from_slice(&[DATA_READ_RESPONSE, STATUS0_COMPLETE, d.len() as u8]);
+            r[3..3 + d.len()].copy_from_slice(&d);
+            vec![r]
+        }
+        [CANCEL_TRANSFER, ..] => {
+            bus.status = None;
+            vec![]
+        }
+        _ => vec![],
+    }
 }
 
 fn le16(b: &[u8], at: usize) -> u16 {
@@ -171,8 +379,9 @@ fn reply(kind: u32, id: u32, err: u16, data: &[u8]) -> Vec<u8> {
     ev
 }
 
-fn serve(mut dev: File, pins: Arc<Mutex<Pins>>) {
+fn serve(mut dev: File, pins: Arc<Mutex<Pins>>, lens: Arc<Mutex<Lens>>) {
     let mut ev = vec![0u8; EVENT_SIZE];
+    let mut bus = Bus::default();
     loop {
         let n = match dev.read(&mut ev) {
             Ok(n) => n,
@@ -228,11 +437,21 @@ fn serve(mut dev: File, pins: Arc<Mutex<Pins>>) {
                 let after = p.levels() & 1 != 0;
                 if p.direction & 1 != 0 && (after != before || p.line0_levels.last() != Some(&after)) {
                     p.line0_levels.push(after);
+                    p.line0_timed.push((now_us(), after));
                 }
                 reply(UHID_SET_REPORT_REPLY, id, err, &[])
             }
-            // SMBus transfers would arrive as output reports; the GPIO tests make none.
-            UHID_START | UHID_OPEN | UHID_CLOSE | UHID_STOP | UHID_OUTPUT => continue,
+            // The SMBus side: `struct uhid_output_req` is the data, then its u16 size.
+            UHID_OUTPUT => {
+                let size = (le16(&ev, 4 + 4096) as usize).min(4096);
+                for r in smbus(&ev[4..4 + size], &mut bus, &lens) {
+                    if let Err(e) = dev.write_all(&input(&r)) {
+                        panic!("cp2112 emulator: write /dev/uhid: {e}");
+                    }
+                }
+                continue;
+            }
+            UHID_START | UHID_OPEN | UHID_CLOSE | UHID_STOP => continue,
             _ => continue,
         };
         if let Err(e) = dev.write_all(&out) {
@@ -255,8 +474,9 @@ pub fn get() -> &'static Cp2112 {
             push_pull: 0xff,
             ..Pins::default()
         }));
-        let p = pins.clone();
-        std::thread::spawn(move || serve(dev, p));
+        let lens = Arc::new(Mutex::new(Lens::default()));
+        let (p, l) = (pins.clone(), lens.clone());
+        std::thread::spawn(move || serve(dev, p, l));
         let t0 = Instant::now();
         while acv_linux::led::find_chip("cp2112_gpio").is_err() {
             assert!(
@@ -265,6 +485,6 @@ pub fn get() -> &'static Cp2112 {
             );
             std::thread::sleep(Duration::from_millis(20));
         }
-        Cp2112 { pins }
+        Cp2112 { pins, lens }
     })
 }

@@ -814,6 +814,7 @@ fn soak_a_thousand_frames_without_fd_growth() {
     let (wall0, cpu0) = (StdInstant::now(), thread_cpu_us());
     let mut last_seq = None;
     let mut background = 0.0;
+    let mut core_us = 0.0;
     for i in 0..N {
         let info = s.capture(&mut buf, 2_000_000).unwrap();
         assert!(
@@ -825,8 +826,10 @@ fn soak_a_thousand_frames_without_fd_growth() {
         let first = buf[0];
         assert!(first == 0 || first as u32 == WHITE, "frame {i}: top-left {first}");
         assert_eq!(buf[16] as u32, WHITE - first as u32, "frame {i}: the next square");
+        let c0 = thread_cpu_us();
         let view = acv_core::image::ImageView::new(&buf, w as usize, h as usize, w as usize).unwrap();
         background += acv_core::spot::estimate_background(&view).level_dn;
+        core_us += thread_cpu_us() - c0;
         if i % 100 == 0 {
             assert_eq!(open_fds(), fds_streaming, "frame {i}: descriptors grew");
         }
@@ -843,11 +846,12 @@ fn soak_a_thousand_frames_without_fd_growth() {
     }
     let copy_us = thread_cpu_us() - cpu1;
     println!(
-        "bench vivid {w}x{h} GREY at {}/{} s: {N} frames in {wall_s:.2} s = {:.1} frames/s; adapter + core CPU {:.1} µs/frame, memcpy {:.2} µs/frame ({} B)",
+        "bench vivid {w}x{h} GREY at {}/{} s: {N} frames in {wall_s:.2} s = {:.1} frames/s; CPU per frame: adapter {:.1} µs, core (background estimate) {:.1} µs, memcpy of the frame {:.1} µs ({} B)",
         fps.numerator,
         fps.denominator,
         N as f64 / wall_s,
-        cpu_us / N as f64,
+        (cpu_us - core_us) / N as f64,
+        core_us / N as f64,
         copy_us / N as f64,
         buf.len()
     );

@@ -18,7 +18,7 @@
 # reported one, e.g. a kernel panic or the wall-clock limit ACV_VM_TIMEOUT_S, default 600 s).
 #
 # Downloads and the extracted kernel are cached in $ACV_VM_CACHE (default: $CARGO_TARGET_DIR/vm-cache
-# or target/vm-cache). Needs: qemu-system-x86 busybox-static cpio kmod xz-utils; installs them with
+# or target/vm-cache). Needs: qemu-system-x86 busybox-static cpio kmod xz-utils binutils; installs them with
 # apt-get when run as root and they are missing, and fails loudly otherwise.
 set -euo pipefail
 export LC_ALL=C
@@ -40,6 +40,7 @@ command -v qemu-system-x86_64 >/dev/null 2>&1 || need+=(qemu-system-x86)
 command -v cpio >/dev/null 2>&1 || need+=(cpio)
 command -v depmod >/dev/null 2>&1 && command -v modprobe >/dev/null 2>&1 || need+=(kmod)
 command -v xz >/dev/null 2>&1 || need+=(xz-utils)
+command -v strip >/dev/null 2>&1 || need+=(binutils)
 command -v dpkg-deb >/dev/null 2>&1 || die "dpkg-deb not found: this harness needs a Debian-based host"
 apt_updated=0
 apt_update() { [ "$apt_updated" = 1 ] || { apt-get update -qq; apt_updated=1; }; }
@@ -197,7 +198,7 @@ all_bins=()
 # Debug info is most of a test binary (130 MB for `hil` and `acv`): stripped copies keep the
 # initramfs, unpacked into the guest's RAM, small.
 ship() { # SRC DEST
-  if command -v strip >/dev/null 2>&1; then strip --strip-debug -o "$2" "$1"; else cp "$1" "$2"; fi
+  strip --strip-debug -o "$2" "$1"
 }
 i=0
 for p in "${progs[@]}"; do

@@ -10,6 +10,7 @@
 use nalgebra::{SVector, Vector2};
 
 use super::covariance;
+use super::linearity::{self, Linearisation};
 use super::sums::{Blocks, Columns, along, cross_lanes};
 use super::{
     Constraint, Correspondences, MirrorConstraint, Mode, ResectError, ResectOptions, Resection, check_fit, init,
@@ -132,6 +133,7 @@ pub(super) fn finish(
     let used = c.used();
     let (rms, chi2, normal) = check_fit(&rep, &pose, used, 0.0, opts)?;
     let cov = covariance::four_dof(cam, &c, k, &pose, &normal, lmo.loss == Loss::Squared, opts.sigma_px)?;
+    let (cov, lin) = four_dof_linearisation(&problem, &rep.state, chi2, &normal, &cov, opts);
     Ok(Resection {
         pose,
         mode: Mode::FourDof,
@@ -142,7 +144,46 @@ pub(super) fn finish(
         termination: rep.termination,
         ambiguity_ratio: None,
         covariance: PoseCovariance::from_frame_a(cov, &pose),
+        linearisation: lin,
     })
+}
+
+/// The curvature probe of [`super::linearity`] on the 4-parameter fit (`φ`, `t`). The tilt part
+/// of the covariance is the autocollimator's, linear by construction; when the probe grows the
+/// fitted part (`N⁻¹` → `N'`), the six-DOF covariance gets `M (N' − N⁻¹) Mᵀ` added, `M` the map
+/// of `(t, φ)` into frame A. Returns the covariance to report and the test.
+fn four_dof_linearisation(
+    problem: &FourDof<'_>,
+    state: &(f64, Vec3),
+    chi2: f64,
+    normal: &lm::Accumulator<4>,
+    cov: &crate::uncertainty::Cov6,
+    opts: &ResectOptions,
+) -> (crate::uncertainty::Cov6, Linearisation) {
+    let unprobed = (*cov, Linearisation::unprobed(*cov));
+    if opts.huber_sigmas.is_some() {
+        return unprobed;
+    }
+    let Ok(c4) = covariance::invert_spd(normal.jtj()) else {
+        return unprobed;
+    };
+    let p = linearity::probe(problem, state, chi2, &c4);
+    let lin = Linearisation {
+        curved: p.curved,
+        sigma_growth: p.growth,
+        curvature_ratio: p.ratio,
+        ..Linearisation::unprobed(*cov)
+    };
+    if !p.curved {
+        return (*cov, lin);
+    }
+    let mut m = nalgebra::SMatrix::<f64, 6, 4>::zeros();
+    for a in 0..3 {
+        m[(a, a)] = 1.0;
+        m[(3 + a, 3)] = problem.n_c[a];
+    }
+    let grown = cov + m * (p.cov - c4) * m.transpose();
+    ((grown + grown.transpose()) * 0.5, lin)
 }
 
 /// The 4-DOF resection of ACVISION from the linear start: the tilt comes from the measured

@@ -35,6 +35,7 @@
 mod covariance;
 mod four_dof;
 mod init;
+pub mod linearity;
 pub mod robust;
 mod six_dof;
 mod soft;
@@ -49,6 +50,7 @@ use crate::uncertainty::PoseCovariance;
 use sums::Blocks;
 
 pub use four_dof::constrained_rotation;
+pub use linearity::{Linearisation, OtherSolution};
 pub use robust::{CornerStatus, Rejection, RobustOptions, RobustResection, RobustStorage, Screening, resect_robust};
 
 /// Point correspondences: calibrated artefact points (mm) and their observed pixels, in the same
@@ -277,8 +279,13 @@ pub struct Resection {
     /// when there is no distinct second minimum (non-planar set, both starts converged to the
     /// same pose, or the other start failed) and in the constrained modes.
     pub ambiguity_ratio: Option<f64>,
-    /// Pose covariance in both reporting frames.
+    /// Pose covariance in both reporting frames: the first-order one when
+    /// [`Linearisation::valid`], else the one that covers what the linearisation misses (the
+    /// grown axes of a curved cost, the mixture with the other planar minimum; see
+    /// [`linearity`]).
     pub covariance: PoseCovariance,
+    /// The linearisation test: whether the first-order covariance is honest, and if not why.
+    pub linearisation: Linearisation,
 }
 
 /// Why a resection failed.

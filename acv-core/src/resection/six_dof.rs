@@ -8,6 +8,7 @@
 use nalgebra::{SMatrix, SVector, Vector2};
 
 use super::covariance::invert_spd;
+use super::linearity::{self, Linearisation, OtherSolution};
 use super::soft::Prior;
 use super::sums::{Blocks, Columns};
 use super::{
@@ -142,6 +143,21 @@ pub(super) fn finish(
     let (rms, chi2, normal) = check_fit(&rep, &rep.state, used, prior_chi2, opts)?;
     // The solver's normal equations are those at the final state.
     let cov = invert_spd(normal.jtj())?;
+    // The curvature probe of `linearity` (least squares only: a robust fit is never reported).
+    let (cov_used, lin) = if opts.huber_sigmas.is_none() {
+        let p = linearity::probe(&problem, &rep.state, chi2, &cov);
+        (
+            p.cov,
+            Linearisation {
+                curved: p.curved,
+                sigma_growth: p.growth,
+                curvature_ratio: p.ratio,
+                ..Linearisation::unprobed(cov)
+            },
+        )
+    } else {
+        (cov, Linearisation::unprobed(cov))
+    };
     Ok(Resection {
         pose: rep.state,
         mode: if prior.is_some() { Mode::Soft } else { Mode::SixDof },
@@ -151,7 +167,8 @@ pub(super) fn finish(
         iterations: rep.iterations,
         termination: rep.termination,
         ambiguity_ratio: None,
-        covariance: PoseCovariance::from_frame_a(cov, &rep.state),
+        covariance: PoseCovariance::from_frame_a(cov_used, &rep.state),
+        linearisation: lin,
     })
 }
 
@@ -202,6 +219,22 @@ pub(super) fn resect(
                     || norm3(&(best.pose.t_mm - o.pose.t_mm)) > 1e-6 * norm3(&best.pose.t_mm);
                 if distinct {
                     best.ambiguity_ratio = Some(o.chi2 / best.chi2.max(f64::MIN_POSITIVE));
+                    let delta = o.chi2 - best.chi2;
+                    best.linearisation.delta_chi2 = Some(delta);
+                    // The other minimum is not excluded by the data (and is another minimum,
+                    // not the same one to within the solver's tolerance): U covers both.
+                    if delta < linearity::AMBIGUITY_DELTA_CHI2
+                        && opts.huber_sigmas.is_none()
+                        && linearity::separated(&best.pose, &o.pose, &best.linearisation.local_frame_a)
+                    {
+                        best.linearisation.ambiguous = true;
+                        best.linearisation.other = Some(OtherSolution {
+                            pose: o.pose,
+                            chi2: o.chi2,
+                            covariance: o.covariance,
+                        });
+                        best.covariance = linearity::mixture(&best.pose, &best.covariance, &o.pose, &o.covariance);
+                    }
                 }
             }
             Ok(best)

@@ -9,10 +9,11 @@ use crate::camera_files::{self as cf, CameraFormat};
 use crate::compare as cmp;
 use crate::config::SystemConfig;
 
-/// `acv resect CASE [--keep-inconsistent]`: the result object of the case (see
-/// [`crate::resect`]). An inconsistent result is an error naming the failing test unless
-/// `keep_inconsistent`.
-pub fn resect(case: &Path, keep_inconsistent: bool) -> Result<String, String> {
+/// `acv resect CASE [--keep-inconsistent] [--refuse-nonlinear]`: the result object of the case
+/// (see [`crate::resect`]). An inconsistent result is an error naming the failing test unless
+/// `keep_inconsistent`; a result whose first-order covariance is not valid is reported with the
+/// covering U unless `refuse_nonlinear` (then a `LinearisationInvalid` error).
+pub fn resect(case: &Path, keep_inconsistent: bool, refuse_nonlinear: bool) -> Result<String, String> {
     let text = crate::limits::read_to_string(case).map_err(|e| format!("cannot read {}: {e}", case.display()))?;
     let c = crate::resect::parse_case(&text).map_err(|e| e.to_string())?;
     crate::validate::resect_case(&c).map_err(|m| format!("invalid case file: {m}"))?;
@@ -33,6 +34,8 @@ pub fn resect(case: &Path, keep_inconsistent: bool) -> Result<String, String> {
     r.verdict
         .enforce(keep_inconsistent)
         .map_err(|m| crate::resect::ResectCliError::Inconsistent(m).to_string())?;
+    crate::report::enforce_linearisation(&r.resection, refuse_nonlinear)
+        .map_err(|m| crate::resect::ResectCliError::LinearisationInvalid(m).to_string())?;
     Ok(crate::report::resection_json(&r).to_string())
 }
 
@@ -114,6 +117,6 @@ fn compare_inner(
         }
         v.to_string()
     } else {
-        cmp::comparison_csv(&rows).trim_end().to_string()
+        cmp::comparison_csv_with(&rows, verdict.as_ref()).trim_end().to_string()
     })
 }

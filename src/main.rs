@@ -29,6 +29,10 @@ enum Command {
         /// failing.
         #[arg(long)]
         keep_inconsistent: bool,
+        /// Refuse (exit 1, LinearisationInvalid) a result whose first-order covariance is not
+        /// valid (planar ambiguity, curved cost) instead of reporting it with the covering U.
+        #[arg(long)]
+        refuse_nonlinear: bool,
     },
     /// Render an acv-sim scene ({"board": ...} or {"spot": ...}) to a PGM or PNG frame.
     Render {
@@ -156,7 +160,8 @@ fn run(cli: Cli) -> Result<String, String> {
         Command::Resect {
             case,
             keep_inconsistent,
-        } => commands::resect(&case, keep_inconsistent),
+            refuse_nonlinear,
+        } => commands::resect(&case, keep_inconsistent, refuse_nonlinear),
         Command::Render { scene, out, truth } => render::run(&scene, &out, truth.as_deref())
             .map(|v| v.to_string())
             .map_err(|e| format!("render: {e}")),

@@ -66,6 +66,10 @@ pub struct Args {
     /// the Birge ratio where that is honest) instead of failing.
     #[arg(long)]
     pub keep_inconsistent: bool,
+    /// Refuse (exit 1, LinearisationInvalid) a result whose first-order covariance is not valid
+    /// (6-DOF planar ambiguity, curved cost) instead of reporting it with the covering U.
+    #[arg(long)]
+    pub refuse_nonlinear: bool,
 }
 
 /// `--mode`: the core's [`Mode`] on the command line, with its names from [`Mode::name`] (the
@@ -137,6 +141,10 @@ pub enum MeasureError {
     /// ([`Verdict::message`]); `--keep-inconsistent` reports it instead.
     #[error("{0}")]
     Inconsistent(String),
+    /// The first-order covariance is not valid and `--refuse-nonlinear` asked for a refusal
+    /// ([`crate::report::linearisation_message`]).
+    #[error("{0}")]
+    LinearisationInvalid(String),
 }
 
 /// The two frames with one pixel type (the sequence takes one). An 8-bit frame beside a deeper
@@ -510,6 +518,8 @@ pub fn result_json(o: &Outcome, position: Option<&str>, truth: Option<&Truth>) -
         "corners": corners_json(o),
         "consistency": o.verdict.json(),
     });
+    v["linearisation"] = json!(crate::report::linearisation_status(r));
+    v["linearisation_test"] = crate::report::linearisation_json(r);
     if let Some(p) = position {
         v["position"] = json!(p);
     }
@@ -567,7 +577,7 @@ pub fn corners_json(o: &Outcome) -> Vec<Value> {
 pub const CSV_HEADER: &str = "position,mode,tx_mm,ty_mm,tz_mm,rx_deg,ry_deg,rz_deg,\
 u_a_tx_um,u_a_ty_um,u_a_tz_um,u_a_rx_arcsec,u_a_ry_arcsec,u_a_rz_arcsec,\
 u_b_tx_um,u_b_ty_um,u_b_tz_um,u_b_rx_arcsec,u_b_ry_arcsec,u_b_rz_arcsec,\
-theta_arcsec,psi_arcsec,rms_px,sigma_px,corners,spot_snr,rejected,verdict";
+theta_arcsec,psi_arcsec,rms_px,sigma_px,corners,spot_snr,rejected,verdict,linearisation";
 
 /// The `--csv` output: the header and one row (U at k = 2; floats round-trip exactly).
 pub fn result_csv(o: &Outcome, position: Option<&str>) -> String {
@@ -586,14 +596,15 @@ pub fn result_csv(o: &Outcome, position: Option<&str>) -> String {
     ]);
     let nums: Vec<String> = f.iter().map(|x| format!("{x:?}")).collect();
     format!(
-        "{CSV_HEADER}\n{},{},{},{},{:?},{},{}",
+        "{CSV_HEADER}\n{},{},{},{},{:?},{},{},{}",
         crate::csv_out::field(position.unwrap_or("")),
         m.mode().name(),
         nums.join(","),
         m.board.count,
         m.spot.snr,
         m.screening.rejected,
-        if o.verdict.ok() { "ok" } else { "inconsistent" }
+        if o.verdict.ok() { "ok" } else { "inconsistent" },
+        crate::report::linearisation_status(&m.resection)
     )
 }
 
@@ -696,6 +707,8 @@ pub fn result_text(o: &Outcome, what: &str, truth: Option<&Truth>) -> String {
     }
     s += &o.verdict.text();
     s += "\n";
+    s += &crate::report::linearisation_text(&m.resection);
+    s += "\n";
     if let Some(t) = truth {
         let PoseDifference {
             frame_a: da,
@@ -737,6 +750,8 @@ pub fn run(args: &Args) -> Result<String, MeasureError> {
     o.verdict
         .enforce(args.keep_inconsistent)
         .map_err(MeasureError::Inconsistent)?;
+    crate::report::enforce_linearisation(&o.m.resection, args.refuse_nonlinear)
+        .map_err(MeasureError::LinearisationInvalid)?;
     let position = args.position.as_deref();
     Ok(if args.json {
         result_json(&o, position, truth.as_ref()).to_string()

@@ -10,7 +10,10 @@
 use acv_core::chessboard::CornerQuality;
 use acv_core::consistency::{Chi2Test, DEFAULT_ALPHA, TiltAgreement};
 use acv_core::conventions::ARCSEC_PER_RAD;
-use acv_core::resection::{CornerStatus, Screening};
+use acv_core::resection::linearity::{AMBIGUITY_DELTA_CHI2, MAX_SIGMA_GROWTH};
+use acv_core::resection::{CornerStatus, Resection, Screening};
+use acv_core::rotation::angle_between;
+use acv_core::uncertainty::PoseCovariance;
 use acv_core::uncertainty::{Cov6, correlation, expanded, standard_uncertainties};
 use serde_json::{Value, json};
 
@@ -106,6 +109,8 @@ pub fn resection_json(solved: &Solved) -> Value {
         "iterations": r.iterations,
         "termination": format!("{:?}", r.termination),
         "ambiguity_ratio": r.ambiguity_ratio.map(num).unwrap_or(Value::Null),
+        "linearisation": linearisation_status(r),
+        "linearisation_test": linearisation_json(r),
         "std_a": std_json(&cov_a),
         "std_b": std_json(&cov_b),
         "correlation_a": correlation_json(&r.covariance.frame_a),
@@ -114,6 +119,112 @@ pub fn resection_json(solved: &Solved) -> Value {
         "corners": corners,
         "consistency": solved.verdict.json(),
     })
+}
+
+/// `"valid"` when the first-order covariance is the reported U, `"invalid"` when the
+/// linearisation test ([`acv_core::resection::linearity`]) found that it would not cover and U
+/// was widened.
+pub fn linearisation_status(r: &Resection) -> &'static str {
+    if r.linearisation.valid() { "valid" } else { "invalid" }
+}
+
+/// The reasons of an invalid linearisation, as they appear in `"reasons"`.
+fn linearisation_reasons(r: &Resection) -> Vec<&'static str> {
+    let l = &r.linearisation;
+    let mut v = Vec::new();
+    if l.ambiguous {
+        v.push("ambiguity");
+    }
+    if l.curved {
+        v.push("curvature");
+    }
+    v
+}
+
+/// The linearisation test's object: its statistics, the other planar solution when it enters
+/// U, and the first-order standard uncertainties that U replaced.
+pub fn linearisation_json(r: &Resection) -> Value {
+    let l = &r.linearisation;
+    let first = PoseCovariance::from_frame_a(l.local_frame_a, &r.pose);
+    let other = l.other.map(|o| {
+        json!({
+            "R": (0..3).map(|i| (0..3).map(|j| o.pose.r[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>(),
+            "t_mm": [o.pose.t_mm.x, o.pose.t_mm.y, o.pose.t_mm.z],
+            "chi2": num(o.chi2),
+            "angle_arcsec": num(angle_between(&o.pose.r, &r.pose.r) * ARCSEC_PER_RAD),
+            "std_a": std_json(&o.covariance.frame_a),
+            "std_b": std_json(&o.covariance.frame_b),
+        })
+    });
+    json!({
+        "verdict": linearisation_status(r),
+        "reasons": linearisation_reasons(r),
+        "sigma_growth": num(l.sigma_growth),
+        "max_sigma_growth": MAX_SIGMA_GROWTH,
+        "curvature_ratio": num(l.curvature_ratio),
+        "delta_chi2": l.delta_chi2.map(num).unwrap_or(Value::Null),
+        "ambiguity_delta_chi2": AMBIGUITY_DELTA_CHI2,
+        "other": other.unwrap_or(Value::Null),
+        "std_first_order_a": std_json(&first.frame_a),
+        "std_first_order_b": std_json(&first.frame_b),
+        "note": linearisation_note(r),
+    })
+}
+
+/// What the test found, in words.
+fn linearisation_note(r: &Resection) -> String {
+    let l = &r.linearisation;
+    if l.valid() {
+        return "the cost is quadratic over U: the first-order covariance is U".into();
+    }
+    let mut parts = Vec::new();
+    if let (true, Some(o)) = (l.ambiguous, l.other) {
+        parts.push(format!(
+            "the other planar solution ({:.0} arcsec away) has chi2 only {:.3} above this one (< {AMBIGUITY_DELTA_CHI2}): U covers both",
+            angle_between(&o.pose.r, &r.pose.r) * ARCSEC_PER_RAD,
+            o.chi2 - r.chi2
+        ));
+    }
+    if l.curved {
+        parts.push(format!(
+            "the cost is flatter than quadratic: an axis's sigma grows {:.2}x (> {MAX_SIGMA_GROWTH}) and U with it",
+            l.sigma_growth
+        ));
+    }
+    format!(
+        "first-order covariance not valid: {}; the pose is the better minimum, its U the covering one",
+        parts.join("; ")
+    )
+}
+
+/// One line for the text reports: `linearisation: valid` or `linearisation: INVALID (…)`.
+pub fn linearisation_text(r: &Resection) -> String {
+    if r.linearisation.valid() {
+        format!(
+            "linearisation: valid (sigma growth {:.3} <= {MAX_SIGMA_GROWTH}; the first-order U)",
+            r.linearisation.sigma_growth
+        )
+    } else {
+        format!("linearisation: INVALID ({})", linearisation_note(r))
+    }
+}
+
+/// The message of a result refused for its linearisation (`--refuse-nonlinear`).
+pub fn linearisation_message(r: &Resection) -> String {
+    format!(
+        "LinearisationInvalid: {} ({}) (without --refuse-nonlinear it is reported with the covering U)",
+        linearisation_reasons(r).join(", "),
+        linearisation_note(r)
+    )
+}
+
+/// `Err(message)` when `refuse` and the linearisation is invalid.
+pub fn enforce_linearisation(r: &Resection, refuse: bool) -> Result<(), String> {
+    if refuse && !r.linearisation.valid() {
+        Err(linearisation_message(r))
+    } else {
+        Ok(())
+    }
 }
 
 /// The names of the detector's quality bits ([`CornerQuality`]), in bit order: what

@@ -88,6 +88,10 @@ pub enum ResectCliError {
     /// reports it instead.
     #[error("{0}")]
     Inconsistent(String),
+    /// The first-order covariance is not valid (planar ambiguity or a curved cost) and
+    /// `--refuse-nonlinear` asked for a refusal ([`crate::report::linearisation_message`]).
+    #[error("{0}")]
+    LinearisationInvalid(String),
 }
 
 /// A solved case: the screened fit, every corner's outcome and the consistency tests.

@@ -233,3 +233,70 @@ fn ten_times_the_declared_noise_is_caught() {
         assert_eq!(v["screening"]["screened"], false, "{name}");
     }
 }
+
+/// Issue 11 item 2 through the command: the 6-DOF fixture (the paper's board at 5 m) re-noised
+/// at 5 px with `sigma_px = 5` (consistent, but weak geometry: the tilt then rests on the
+/// foreshortening and the planar ambiguity's two minima are nearly equal). The result says
+/// `"linearisation": "invalid"`, carries the other solution and the first-order std it
+/// replaced, its U covers the truth in every DOF, and `--refuse-nonlinear` refuses it with a
+/// typed one-line error. The fixtures themselves stay `"valid"` (their U unchanged).
+#[test]
+fn weak_geometry_is_flagged_with_a_covering_u() {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    let dir = root().join("fixtures/resect");
+    for (name, _, _) in generator::cases() {
+        let out = resect_file(&dir.join(format!("{name}.json")));
+        assert_eq!(out["linearisation"], "valid", "{name}");
+        assert_eq!(
+            out["linearisation_test"]["reasons"].as_array().unwrap().len(),
+            0,
+            "{name}"
+        );
+        assert_eq!(out["std_a"], out["linearisation_test"]["std_first_order_a"], "{name}");
+    }
+    let truth: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("paper-5m-6dof.truth.json")).unwrap()).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xAC11_0002);
+    let g = Normal::new(0.0, 5.0).unwrap();
+    let mut flagged = 0;
+    for trial in 0..10 {
+        let mut case: Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("paper-5m-6dof.json")).unwrap()).unwrap();
+        case["sigma_px"] = Value::from(5.0);
+        for p in case["pixels"].as_array_mut().unwrap() {
+            for x in p.as_array_mut().unwrap() {
+                *x = Value::from(x.as_f64().unwrap() + g.sample(&mut rng));
+            }
+        }
+        let p = write_case(&format!("weak-5px-{trial}.json"), &case.to_string());
+        let v = resect_file(&p);
+        assert_eq!(v["consistency"]["verdict"], "ok", "{trial}");
+        let sa = &v["std_a"];
+        let re = rot_err_arcsec(&v["R"], &truth["R"]);
+        for (k, axis) in ["rx_arcsec", "ry_arcsec", "rz_arcsec"].iter().enumerate() {
+            let s = sa[axis].as_f64().unwrap();
+            assert!(
+                re[k].abs() <= 2.0 * s,
+                "{trial}: {axis} error {:.0} vs U {:.0}",
+                re[k],
+                2.0 * s
+            );
+        }
+        if v["linearisation"] == "invalid" {
+            flagged += 1;
+            let l = &v["linearisation_test"];
+            assert!(l["note"].as_str().unwrap().contains("not valid"), "{l}");
+            let first = l["std_first_order_a"]["rx_arcsec"].as_f64().unwrap();
+            assert!(sa["rx_arcsec"].as_f64().unwrap() >= first, "U never shrinks: {l}");
+            if l["reasons"].as_array().unwrap().contains(&Value::from("ambiguity")) {
+                assert!(l["other"]["t_mm"].is_array(), "{l}");
+            }
+            let (ok, out, err) = acv(&["resect", p.to_str().unwrap(), "--refuse-nonlinear"]);
+            assert!(!ok && out.is_empty(), "{out}");
+            assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+            assert!(err.contains("LinearisationInvalid"), "{err}");
+        }
+    }
+    assert!(flagged >= 7, "only {flagged} of 10 weak boards flagged");
+}

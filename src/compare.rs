@@ -774,11 +774,22 @@ pub fn comparison_header() -> Vec<String> {
     for (d, _, _) in DOFS {
         h.push(format!("en_{d}"));
     }
+    h.push("nests_p_value".into());
+    h.push("consistency".into());
     h
 }
 
-/// The comparison as CSV.
+/// The comparison as CSV, without a nest-fit verdict (`--ref`): the two verdict columns
+/// (`nests_p_value`, `consistency`) are empty.
 pub fn comparison_csv(rows: &[ComparisonRow]) -> String {
+    comparison_csv_with(rows, None)
+}
+
+/// The comparison as CSV with the verdict of the tracker's nest fits (`--ref-nests`, see
+/// [`nests_verdict`]): per row the p-value of its position's rigid fit (`nests_p_value`) and the
+/// verdict of the whole reference (`consistency`: `ok` or `inconsistent`; every row's relative
+/// motion shares the first position's fit, so one failing fit makes every row suspect).
+pub fn comparison_csv_with(rows: &[ComparisonRow], verdict: Option<&Verdict>) -> String {
     let mut s = comparison_header().join(",") + "\n";
     for r in rows {
         let mut f = vec![crate::csv_out::field(&r.position).into_owned()];
@@ -790,6 +801,19 @@ pub fn comparison_csv(rows: &[ComparisonRow]) -> String {
                 .iter()
                 .map(|v| if v.is_finite() { format!("{v:?}") } else { String::new() }),
         );
+        match verdict {
+            Some(v) => {
+                let name = format!("nests:{}", r.position);
+                let p = v.tests.iter().find(|t| t.name == name).map(|t| t.test.p_value);
+                f.push(
+                    p.filter(|x| x.is_finite())
+                        .map(|x| format!("{x:?}"))
+                        .unwrap_or_default(),
+                );
+                f.push(if v.ok() { "ok" } else { "inconsistent" }.into());
+            }
+            None => f.extend([String::new(), String::new()]),
+        }
         s += &(f.join(",") + "\n");
     }
     s

@@ -186,14 +186,11 @@ fn normalised_error_by_hand() {
     assert_eq!(c[0].e_n[5], 0.0);
     let csv = comparison_csv(&c);
     let line = csv.lines().nth(1).unwrap();
-    let en: Vec<&str> = line
-        .split(',')
-        .rev()
-        .take(6)
-        .collect::<Vec<_>>()
-        .into_iter()
-        .rev()
-        .collect();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let first = header.iter().position(|h| *h == "en_tx").unwrap();
+    let en: Vec<&str> = line.split(',').skip(first).take(6).collect();
+    // No nest-fit verdict with a relative reference: its columns are empty.
+    assert!(line.ends_with(",,"), "{line}");
     assert!((en[0].parse::<f64>().unwrap() - 2.0).abs() < 1e-12, "{line}");
     assert_eq!(&en[1..], ["", "", "0.8", "", "0.0"], "{line}");
 }
@@ -650,4 +647,17 @@ fn tracker_nest_fits_are_checked() {
     assert_eq!(v["consistency"]["verdict"], "inconsistent");
     assert_eq!(v["consistency"]["tests"]["nests:P3"]["worst_nest"], "N2");
     assert_eq!(v["consistency"]["tests"]["nests:P1"]["pass"], true);
+    // The CSV carries the verdict too: per row its position's fit p-value, and the verdict.
+    let csv_args: Vec<&str> = keep.iter().copied().filter(|a| *a != "--json").collect();
+    let (ok, out, err) = acv(&csv_args);
+    assert!(ok, "{err}");
+    let header: Vec<&str> = out.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (pc, vc) = (col("nests_p_value"), col("consistency"));
+    for line in out.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        assert_eq!(f[vc], "inconsistent", "{line}");
+        let p: f64 = f[pc].parse().unwrap();
+        assert_eq!(p < 1e-3, f[0] == "P3", "{line}");
+    }
 }

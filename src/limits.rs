@@ -68,11 +68,29 @@ pub struct TooLarge {
     pub limit: u64,
 }
 
-/// Read a file whole, at most `limit` bytes (reads `limit + 1` at most, so `/dev/zero` and
-/// FIFOs are refused too).
+/// A FIFO or a socket given as an input file: refused unopened (opening a FIFO waits for a
+/// writer, forever if there is none).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("NotRegular: {path} is {kind}: opening it would wait for a writer; give a regular file")]
+pub struct NotRegular {
+    /// The file.
+    pub path: String,
+    /// What it is (`"a FIFO (named pipe)"`, `"a socket"`).
+    pub kind: &'static str,
+}
+
+/// Read a file whole, at most `limit` bytes (reads `limit + 1` at most, so `/dev/zero` is
+/// refused too); a FIFO or a socket is refused before it is opened ([`NotRegular`]).
 pub fn read_bytes_limited(path: &Path, limit: u64) -> io::Result<Vec<u8>> {
     acv_frames::size::read_bounded(path, limit).map_err(|e| match e {
         acv_frames::size::ReadError::Io(e) => e,
+        acv_frames::size::ReadError::NotRegular { kind } => io::Error::new(
+            io::ErrorKind::InvalidInput,
+            NotRegular {
+                path: path.display().to_string(),
+                kind,
+            },
+        ),
         acv_frames::size::ReadError::TooLarge { size, limit } => io::Error::new(
             io::ErrorKind::InvalidData,
             TooLarge {

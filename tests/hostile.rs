@@ -188,7 +188,43 @@ fn endless_files_are_refused_at_the_input_limit() {
     );
 }
 
-/// A FIFO fed without end (another process writing zeros) is refused like `/dev/zero`.
+/// A FIFO with no writer: opening it would wait forever (`acv spot some.fifo` hung); it is
+/// refused unopened, naming the path, for a frame and for a text input. Run under `timeout`, so
+/// that a regression fails instead of hanging.
+#[test]
+fn a_fifo_without_writer_is_refused_not_waited_on() {
+    let d = tmp("fifo-nowriter");
+    let fifo = d.join("some.fifo");
+    let _ = std::fs::remove_file(&fifo);
+    assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let sys = root().join(SYSTEM);
+    let frame = root().join("fixtures/frames/spot-5m-full.png");
+    for args in [
+        vec!["spot", s(&fifo)],
+        vec!["detect", s(&fifo), "--board", "9x6"],
+        vec!["config", s(&fifo)],
+        vec!["resect", s(&fifo)],
+        vec!["measure", "--config", s(&sys), "--ac", s(&fifo), "--pg", s(&frame)],
+    ] {
+        let out = Command::new("timeout")
+            .arg("60")
+            .arg(env!("CARGO_BIN_EXE_acv"))
+            .args(&args)
+            .output()
+            .expect("run acv under timeout");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert!(out.stdout.is_empty(), "{args:?}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+        assert!(
+            err.contains("NotRegular") && err.contains(s(&fifo)) && err.contains("FIFO"),
+            "{args:?}: {err}"
+        );
+    }
+}
+
+/// A FIFO fed without end (another process writing zeros) is refused too, unopened: whether a
+/// FIFO has a writer cannot be told without opening it.
 #[test]
 fn a_fifo_without_end_is_refused() {
     let d = tmp("fifo");
@@ -200,7 +236,7 @@ fn a_fifo_without_end_is_refused() {
         .arg(format!("cat /dev/zero > '{}' 2>/dev/null", s(&fifo)))
         .spawn()
         .unwrap();
-    refused(&["config", s(&fifo)], &["TooLarge", "more than 67108864 bytes"]);
+    refused(&["config", s(&fifo)], &["NotRegular", "FIFO"]);
     let _ = writer.kill();
     let _ = writer.wait();
 }

@@ -36,6 +36,14 @@ pub enum FrameError {
         /// The limit, bytes.
         limit: u64,
     },
+    /// The path is a FIFO or a socket: opening it would wait (for a FIFO's writer, forever if
+    /// there is none), so it is refused unopened ([`crate::size::ReadError::NotRegular`]).
+    NotRegular {
+        /// The file.
+        path: String,
+        /// What it is.
+        kind: &'static str,
+    },
     /// None of the formats read: binary PGM (`P5`), PNG, JPEG, TIFF.
     UnknownFormat {
         /// The file.
@@ -79,6 +87,10 @@ impl fmt::Display for FrameError {
                 "TooLarge: {path} is {} bytes, over the input limit of {limit} bytes (set {} to change it)",
                 size.map_or_else(|| format!("more than {limit}"), |s| s.to_string()),
                 crate::size::MAX_INPUT_BYTES_ENV
+            ),
+            FrameError::NotRegular { path, kind } => write!(
+                f,
+                "NotRegular: {path} is {kind}: opening it would wait for a writer; give a regular file"
             ),
             FrameError::UnknownFormat { path } => {
                 write!(f, "UnknownFormat: {path} is not a binary PGM (P5), PNG, JPEG or TIFF")

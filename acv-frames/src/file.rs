@@ -29,6 +29,7 @@ fn read(path: &Path) -> Result<Vec<u8>, FrameError> {
             size,
             limit,
         },
+        crate::size::ReadError::NotRegular { kind } => FrameError::NotRegular { path: name(path), kind },
     })
 }
 

@@ -67,13 +67,43 @@ pub enum ReadError {
         /// The limit, bytes.
         limit: u64,
     },
+    /// Not a file that can be read without waiting: a named pipe (FIFO) or a socket. Opening a
+    /// FIFO for reading waits for a writer, forever if there is none (`acv spot some.fifo`).
+    NotRegular {
+        /// What it is: `"a FIFO (named pipe)"` or `"a socket"`.
+        kind: &'static str,
+    },
+}
+
+/// `Some(kind)` when `path` is a FIFO or a socket (see [`ReadError::NotRegular`]), from its
+/// metadata (which never blocks; symbolic links are followed, as `open` would).
+#[cfg(unix)]
+fn would_block(path: &std::path::Path) -> Option<&'static str> {
+    use std::os::unix::fs::FileTypeExt;
+    let t = std::fs::metadata(path).ok()?.file_type();
+    if t.is_fifo() {
+        Some("a FIFO (named pipe)")
+    } else if t.is_socket() {
+        Some("a socket")
+    } else {
+        None
+    }
+}
+
+#[cfg(not(unix))]
+fn would_block(_: &std::path::Path) -> Option<&'static str> {
+    None
 }
 
 /// Read at most `limit` bytes of a file: the whole file, or [`ReadError::TooLarge`] after
 /// reading `limit + 1` bytes. Works on pipes and devices (`/dev/zero`), whose size the metadata
-/// does not tell; never allocates more than the limit allows.
+/// does not tell; never allocates more than the limit allows. A FIFO or a socket is refused
+/// before it is opened ([`ReadError::NotRegular`]): opening a FIFO waits for a writer.
 pub fn read_bounded(path: &std::path::Path, limit: u64) -> Result<Vec<u8>, ReadError> {
     use std::io::Read;
+    if let Some(kind) = would_block(path) {
+        return Err(ReadError::NotRegular { kind });
+    }
     let f = std::fs::File::open(path).map_err(ReadError::Io)?;
     let meta_len = f.metadata().ok().filter(|m| m.is_file()).map(|m| m.len());
     if let Some(n) = meta_len

@@ -539,6 +539,7 @@ mod tests {
         Detection {
             count,
             ambiguous: false,
+            inverted: false,
             square_px,
             rms_sigma_px: 0.02,
             decimation: 1,

@@ -45,7 +45,7 @@ use super::fastfit::{self, Runs, Source};
 use super::identify::Labelling;
 use super::model::{CornerModel, Window};
 use super::verify::CornerQuality;
-use super::{Board, ChessboardError, Corner, Detection};
+use super::{Board, ChessboardError, Corner, Detection, MAX_SIDE};
 use crate::image::{ImageView, Pixel};
 use crate::lm::{self, Accumulator, InvalidState, Problem};
 use crate::math::sqrt;
@@ -512,17 +512,63 @@ pub fn refine_corner_from<P: Pixel>(
     start: CornerModel,
     step_px: f64,
 ) -> Result<CornerFit, RefineFailure> {
-    let primary = match full_model(img, small, start, step_px) {
-        Ok(f) => return Ok(f),
-        Err(e) => e,
-    };
     let half = window_half_width(step_px);
-    for s_px in FALLBACK_BLURS_PX {
-        if let Ok(f) = fixed_blur(img, start, half, s_px) {
-            return Ok(f);
+    let fallback = || {
+        FALLBACK_BLURS_PX
+            .iter()
+            .find_map(|&s_px| fixed_blur(img, start, half, s_px).ok())
+    };
+    // A near-step full fit is kept unless it is degenerate against the fixed-blur fit.
+    let choose = |f: CornerFit, g: Option<CornerFit>| match g {
+        Some(g) if f.model.s < SHARP_PX && worst_sigma(&f) > DEGENERATE_RATIO * worst_sigma(&g) => g,
+        _ => f,
+    };
+    match full_model(img, small, start, step_px) {
+        Ok(f) if f.model.s >= SHARP_PX => Ok(f),
+        Ok(f) => Ok(choose(f, fallback())),
+        Err(primary) => {
+            let g = fallback().ok_or(primary)?;
+            Ok(match full_from(img, g, &start, half) {
+                Some(f) => choose(f, Some(g)),
+                None => g,
+            })
         }
     }
-    Err(primary)
+}
+
+/// The full model once more, from the fallback's converged fit: whether the full model
+/// converges from the lattice start is decided on a knife's edge on sharpened photographs (the
+/// same corner of the same frame rotated converges or does not), while from a start at the
+/// corner it converges wherever the model has a minimum there. A corner the full model fits
+/// from here is not a fallback, so the outcome does not depend on the start.
+fn full_from<P: Pixel>(
+    img: &ImageView<'_, P>,
+    fallback: CornerFit,
+    start: &CornerModel,
+    half: i64,
+) -> Option<CornerFit> {
+    let win = window_for(img, &fallback.model, half, fallback.model.s);
+    let f = fit_once(img, fallback.model, win, false, FINAL_TOL_PX, false).ok()?;
+    check_pass(&f, start, half as f64, half as f64).ok()?;
+    Some(settle(img, f, win, start, half, false))
+}
+
+/// A full-model fit with a blur below this (px) is sharper than the pixel box alone can make an
+/// edge (`1/√12 = 0.29` px): a sharpened photograph, where the model is close to a step sampled
+/// at pixel centres and its cost can be ragged in the corner position. Such a fit is compared
+/// with the fixed-blur fallback (see [`DEGENERATE_RATIO`]).
+const SHARP_PX: f64 = 0.2;
+/// A near-step full-model fit (see [`SHARP_PX`]) whose position uncertainty exceeds this many
+/// times the fixed-blur fit's is degenerate — the ragged cost let the solver stop anywhere
+/// within pixels (measured: σ of 7–300 px against 0.03 px for the fixed blur on the same
+/// corner), and whether it converges at all depends on the start, so on the frame's
+/// orientation — and the fixed-blur fit is returned instead, flagged as the fallback. Sound
+/// near-step fits on the real sets have σ within 1.5× of the fixed blur's; degenerate ones 100×.
+const DEGENERATE_RATIO: f64 = 3.0;
+
+/// The larger of a fit's two position uncertainties, px.
+fn worst_sigma(f: &CornerFit) -> f64 {
+    f.sigma_xy[0].max(f.sigma_xy[1])
 }
 
 /// The blurs (px) the fallback tries in turn, each held fixed: a sharp edge (a sharpened phone
@@ -552,7 +598,65 @@ fn fixed_blur<P: Pixel>(
     model.m += model.gx * (x0 - ref_x) + model.gy * (y0 - ref_y);
     let f = fit_once(img, model, win, false, FINAL_TOL_PX, true)?;
     check_pass(&f, &start, half as f64, f64::INFINITY)?;
-    Ok(f)
+    Ok(settle(img, f, win, &start, half, true))
+}
+
+/// Most re-fits [`settle`] makes before it keeps what it has.
+const MAX_SETTLE: usize = 3;
+/// A change of the band half-width (px) below which [`settle`] does not re-fit: the band's
+/// outer pixels are `4 s + 2` px from both edges, where the model is flat to `e^{-8}` of its
+/// contrast and carries no information about the corner.
+const BAND_SETTLE_PX: f64 = 0.5;
+/// How far (px of geometry, see `step_size`) the fit may be from the model whose edges placed
+/// its band before [`settle`] places the band again.
+const REFERENCE_SETTLE_PX: f64 = 0.01;
+
+/// The final pass made independent of where it started: the window of a final fit is placed by
+/// the pass before it (the nearest pixel to the first pass's corner, the first pass's blur for
+/// the band), which depends on the decimation's phase and on the lattice start, so the same
+/// corner in a rotated or mirrored frame would be fitted on other pixels and land up to tenths
+/// of a px elsewhere on real photographs (model mismatch makes a fit depend on its window). Here
+/// the window is placed again from the final fit itself and, if that moved its centre pixel or
+/// its band by [`BAND_SETTLE_PX`] or more, the fit is repeated on it (from where it converged:
+/// one or two iterations), up to [`MAX_SETTLE`] times; the result is a fit whose window is its own,
+/// the same whatever the start. A re-fit that fails its checks keeps the fit before it.
+fn settle<P: Pixel>(
+    img: &ImageView<'_, P>,
+    mut f: CornerFit,
+    mut win: Window,
+    start: &CornerModel,
+    half: i64,
+    fixed: bool,
+) -> CornerFit {
+    let s_limit = if fixed { f64::INFINITY } else { half as f64 };
+    for _ in 0..MAX_SETTLE {
+        let next = window_for(img, &f.model, half, f.model.s);
+        let (ox, oy) = (img.origin().0 as f64, img.origin().1 as f64);
+        let reference = CornerModel {
+            cx: win.reference.cx + ox,
+            cy: win.reference.cy + oy,
+            ..win.reference
+        };
+        let moved = step_size(&(f.model.to_vec() - reference.to_vec()), half as f64);
+        if next.x0 == win.x0
+            && next.y0 == win.y0
+            && crate::math::abs(next.band - win.band) < BAND_SETTLE_PX
+            && moved < REFERENCE_SETTLE_PX
+        {
+            break;
+        }
+        let mut model = f.model;
+        // The levels refer to the window centre, which moved.
+        model.m += model.gx * (next.x0 - win.x0) as f64 + model.gy * (next.y0 - win.y0) as f64;
+        match fit_once(img, model, next, false, FINAL_TOL_PX, fixed) {
+            Ok(g) if check_pass(&g, start, half as f64, s_limit).is_ok() => {
+                f = g;
+                win = next;
+            }
+            _ => break,
+        }
+    }
+    f
 }
 
 /// The full nine-parameter model in two passes (see [`refine_corner_from`]).
@@ -615,7 +719,7 @@ fn full_model<P: Pixel>(
     model.m += model.gx * (x0 - ref_x) + model.gy * (y0 - ref_y);
     let f = fit_once(img, model, win, false, FINAL_TOL_PX, false)?;
     check_pass(&f, &start, half as f64, half as f64)?;
-    Ok(f)
+    Ok(settle(img, f, win, &start, half, false))
 }
 
 /// Cramér–Rao bound of the corner position for the model `truth` observed with Gaussian noise
@@ -645,6 +749,77 @@ fn norm2(v: (f64, f64)) -> f64 {
     sqrt(v.0 * v.0 + v.1 * v.1)
 }
 
+/// The output corner `(i, j)` of a fit.
+fn corner_of(i: usize, j: usize, fit: &CornerFit) -> Corner {
+    let sigma = sqrt(0.5 * (fit.sigma_xy[0] * fit.sigma_xy[0] + fit.sigma_xy[1] * fit.sigma_xy[1]));
+    Corner {
+        i: i as u16,
+        j: j as u16,
+        x: fit.model.cx,
+        y: fit.model.cy,
+        sigma_px: sigma,
+        half_window_px: fit.half_window_px,
+        quality: CornerQuality {
+            noise2: (fit.noise * fit.noise) as f32,
+            dof: fit.pixels.saturating_sub(9) as u32,
+            theta: [fit.model.theta1 as f32, fit.model.theta2 as f32],
+            blur: fit.model.s as f32,
+            sigma_theta: [fit.sigma_theta[0] as f32, fit.sigma_theta[1] as f32],
+            polarity: if fit.model.a < 0.0 { -1 } else { 1 },
+            flags: if fit.fallback { CornerQuality::FALLBACK } else { 0 },
+            ..CornerQuality::default()
+        },
+    }
+}
+
+/// The shorter local lattice step (px) at corner `(i, j)` from the refined corners in `out`:
+/// central differences of its neighbours, one-sided on the border (as
+/// [`super::grid::Lattice::central_vectors`] on the lattice).
+fn refined_step(out: &[Corner], board: Board, i: usize, j: usize) -> Option<f64> {
+    let at = |ii: usize, jj: usize| out.get(jj * board.cols + ii).map(|c| (c.x, c.y));
+    let diff = |a: Option<(f64, f64)>, b: Option<(f64, f64)>, k: f64| {
+        a.zip(b).map(|(a, b)| norm2(((b.0 - a.0) / k, (b.1 - a.1) / k)))
+    };
+    let here = at(i, j);
+    let (im, ip) = (
+        i.checked_sub(1).and_then(|ii| at(ii, j)),
+        (i + 1 < board.cols).then(|| at(i + 1, j)).flatten(),
+    );
+    let (jm, jp) = (
+        j.checked_sub(1).and_then(|jj| at(i, jj)),
+        (j + 1 < board.rows).then(|| at(i, j + 1)).flatten(),
+    );
+    let a_i = diff(im, ip, 2.0).or(diff(here, ip, 1.0)).or(diff(im, here, 1.0))?;
+    let a_j = diff(jm, jp, 2.0).or(diff(here, jp, 1.0)).or(diff(jm, here, 1.0))?;
+    Some(a_i.min(a_j))
+}
+
+/// A refined corner fitted again in a window of half-width `half`, from where it converged
+/// (its levels solved for again), with the same model (free or fixed blur), settled on its own
+/// window like every final pass.
+fn refit<P: Pixel>(img: &ImageView<'_, P>, c: &Corner, half: i64) -> Result<CornerFit, RefineFailure> {
+    let fixed = c.quality.has(CornerQuality::FALLBACK);
+    let start = CornerModel {
+        cx: c.x,
+        cy: c.y,
+        theta1: c.quality.theta[0] as f64,
+        theta2: c.quality.theta[1] as f64,
+        s: c.quality.blur as f64,
+        m: 0.0,
+        a: 0.0,
+        gx: 0.0,
+        gy: 0.0,
+    };
+    let win = window_for(img, &start, half, start.s);
+    let f = fit_once(img, start, win, true, FINAL_TOL_PX, fixed)?;
+    let s_limit = if fixed { f64::INFINITY } else { half as f64 };
+    check_pass(&f, &start, half as f64, s_limit)?;
+    Ok(settle(img, f, win, &start, half, fixed))
+}
+
+/// Rounds of [`refine_all`]'s window sweep (see there).
+const WINDOW_ROUNDS: usize = 2;
+
 /// Refine every labelled corner and write the output (first passes on `small`, the working
 /// image, where [`refine_corner_from`] can).
 pub fn refine_all<P: Pixel>(
@@ -660,7 +835,6 @@ pub fn refine_all<P: Pixel>(
     let mut steps = [0.0f64; SAMPLES];
     let mut ns = 0usize;
     let (ox, oy) = (img.origin().0 as f64, img.origin().1 as f64);
-    let mut sum_var = 0.0;
     let n = board.corners();
     for j in 0..board.rows {
         for i in 0..board.cols {
@@ -687,26 +861,7 @@ pub fn refine_all<P: Pixel>(
             // lattice prediction of its neighbours (see `verify`), flagged; it is refused there
             // with this failure when too few neighbours remain to predict it.
             let corner = match refine_corner_from(img, small, start, step) {
-                Ok(fit) => {
-                    let sigma = sqrt(0.5 * (fit.sigma_xy[0] * fit.sigma_xy[0] + fit.sigma_xy[1] * fit.sigma_xy[1]));
-                    Corner {
-                        i: i as u16,
-                        j: j as u16,
-                        x: fit.model.cx,
-                        y: fit.model.cy,
-                        sigma_px: sigma,
-                        half_window_px: fit.half_window_px,
-                        quality: CornerQuality {
-                            noise2: (fit.noise * fit.noise) as f32,
-                            dof: fit.pixels.saturating_sub(9) as u32,
-                            theta: [fit.model.theta1 as f32, fit.model.theta2 as f32],
-                            sigma_theta: [fit.sigma_theta[0] as f32, fit.sigma_theta[1] as f32],
-                            polarity: if fit.model.a < 0.0 { -1 } else { 1 },
-                            flags: if fit.fallback { CornerQuality::FALLBACK } else { 0 },
-                            ..CornerQuality::default()
-                        },
-                    }
-                }
+                Ok(fit) => corner_of(i, j, &fit),
                 Err(_) if l.predicted => {
                     return Err(ChessboardError::PartiallyVisible {
                         found: lab.detected(),
@@ -727,7 +882,6 @@ pub fn refine_all<P: Pixel>(
                     });
                 }
             };
-            let sigma = corner.sigma_px;
             if let Some(o) = out.get_mut(k) {
                 *o = corner;
             }
@@ -737,8 +891,64 @@ pub fn refine_all<P: Pixel>(
                 *s = step;
                 ns += 1;
             }
-            sum_var += sigma * sigma;
         }
+    }
+    // The window half-width of every corner again, from the refined corners instead of the
+    // lattice: the lattice's positions come from the decimated working image (whose blocks'
+    // phase changes when the frame is rotated or mirrored) and from the growth, so its step can
+    // put the same corner of a rotated frame in a window one px wider or narrower, and on a real
+    // photograph a fit moves by hundredths of a px with its window. The refined corners are the
+    // same whatever the orientation (each fit settles on its own window, `settle`), so the
+    // half-widths they give are too; a corner whose half-width changes is fitted again from its
+    // refined position (all half-widths of a round are taken before any corner moves, so the
+    // order of the corners does not matter). A re-fit that fails keeps the first fit.
+    for _ in 0..WINDOW_ROUNDS {
+        let mut want = [0u16; MAX_SIDE * MAX_SIDE];
+        for j in 0..board.rows {
+            for i in 0..board.cols {
+                if let (Some(w), Some(step)) = (want.get_mut(j * board.cols + i), refined_step(out, board, i, j)) {
+                    *w = window_half_width(step) as u16;
+                }
+            }
+        }
+        let mut changed = 0usize;
+        for j in 0..board.rows {
+            for i in 0..board.cols {
+                let k = j * board.cols + i;
+                let (Some(&w), Some(c)) = (want.get(k), out.get(k).copied()) else {
+                    continue;
+                };
+                if w == 0 || w == c.half_window_px {
+                    continue;
+                }
+                let refit = refit(img, &c, w as i64).or_else(|_| {
+                    let start = CornerModel {
+                        cx: c.x,
+                        cy: c.y,
+                        theta1: c.quality.theta[0] as f64,
+                        theta2: c.quality.theta[1] as f64,
+                        s: 1.0,
+                        m: 0.0,
+                        a: 0.0,
+                        gx: 0.0,
+                        gy: 0.0,
+                    };
+                    // The step whose half-width is `w` (the inverse of `window_half_width`).
+                    refine_corner_from(img, small, start, (w as f64 + 0.5) / 0.45)
+                });
+                if let (Ok(fit), Some(o)) = (refit, out.get_mut(k)) {
+                    *o = corner_of(i, j, &fit);
+                    changed += 1;
+                }
+            }
+        }
+        if changed == 0 {
+            break;
+        }
+    }
+    let mut sum_var = 0.0;
+    for c in out.iter().take(n) {
+        sum_var += c.sigma_px * c.sigma_px;
     }
     // Two refined corners must not have converged onto the same junction: neighbours stay at
     // least a quarter of the local step apart (else a fit slid to its neighbour's corner).

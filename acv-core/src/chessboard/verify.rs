@@ -82,6 +82,8 @@ pub struct CornerQuality {
     pub(crate) noise2: f32,
     pub(crate) dof: u32,
     pub(crate) theta: [f32; 2],
+    // The fitted blur, px (a re-fit starts from it).
+    pub(crate) blur: f32,
     pub(crate) sigma_theta: [f32; 2],
     pub(crate) polarity: i8,
     pub(crate) edge_stat: f32,

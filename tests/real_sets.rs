@@ -391,7 +391,7 @@ const DEGRADED_RATCHET: [usize; 12] = [81, 83, 82, 81, 82, 82, 82, 83, 83, 80, 8
 
 /// Ratchet per pixel permutation: boards whose corners come back to [`EXACT_PX`] (issue 10
 /// item 2 must raise each to the found count; 0 for the other degradations).
-const EXACT_RATCHET: [usize; 12] = [62, 63, 63, 63, 0, 0, 0, 0, 0, 0, 0, 0];
+const EXACT_RATCHET: [usize; 12] = [79, 83, 82, 81, 0, 0, 0, 0, 0, 0, 0, 0];
 
 /// Ratchet per degradation: boards returned with a corner more than [`WRONG_CORNER_PX`] from the
 /// reference (the wrong corner in silence; issue 10 must bring each to 0, never above today's).

@@ -31,9 +31,14 @@
 //!    Fisher information evaluated at the truth is the Cramér–Rao bound ([`corner_crb`]).
 //!    The first of the two passes runs on the working image of step 1; the pixel loop is `f32`
 //!    SIMD (`fastfit`). The model and
-//!    its pixel window live in `model`, which both the exact and the SIMD path use. A corner
-//!    whose fit fails is not a failed detection: it falls back to the lattice (step 5).
-//! 5. `verify` — every corner is checked against its own fit (residuals against the board's
+//!    its pixel window live in `model`, which both the exact and the SIMD path use. When the
+//!    full model does not converge the corner is fitted with its blur held fixed (0.7 px, then
+//!    2.5 px) and flagged [`CornerQuality::FALLBACK`]; a corner that no model fits refuses the
+//!    detection (`RefinementFailed`): a lattice prediction is never returned as a corner
+//!    (`PREDICTED` is not set today). The final fit is repeated on the window its own result
+//!    places, and window sizes are re-derived from the refined corners, so the pixels a corner is
+//!    fitted on do not depend on the decimation phase or the frame's orientation.
+//! 6. `verify` — every corner is checked against its own fit (residuals against the board's
 //!    noise), against the local homography of its neighbours (position and edge directions) and
 //!    against its label's polarity; a corner that fails keeps its place in the output but is
 //!    flagged in [`Corner::quality`] with the reason and its `sigma_px` says how far it can be

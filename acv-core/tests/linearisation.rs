@@ -205,6 +205,31 @@ fn weak_geometry_six_dof_is_flagged_and_its_u_covers() {
     }
 }
 
+/// Intermediate weak geometry, 6-DOF, where the cost has a single minimum in a curved valley
+/// (the tilt trading against the lateral translation): the board at 5 m with 1 px, and at 20 m
+/// with 0.05 px. The straight-line probe saw growths of 1.06-1.20 there and left the
+/// first-order U (tilt coverage 0.79-0.82); the profile probe follows the valley. U covers
+/// (>= 0.9 per DOF, both frames); the first-order U of the same trials is refused.
+#[test]
+fn intermediate_geometry_six_dof_u_covers() {
+    for (name, z, sigma, seed) in [("5 m 1 px", 5000.0, 1.0, 21), ("20 m", 20_000.0, 0.05, 22)] {
+        let o = run(z, sigma, Mode::SixDof, seed);
+        println!(
+            "{name} 6dof: flagged {} ambiguous {} of {TRIALS}; inside U: A {:?} B {:?}; first-order U: A {:?} B {:?}",
+            o.flagged, o.ambiguous, o.reported[0], o.reported[1], o.first_order[0], o.first_order[1]
+        );
+        assert!(
+            refused(&o.reported).is_empty(),
+            "{name}: U too small: {:?}",
+            refused(&o.reported)
+        );
+        assert!(
+            !refused(&o.first_order).is_empty(),
+            "{name}: the first-order U should fail the coverage test here"
+        );
+    }
+}
+
 /// 4-DOF and soft in the same weak geometry: honest already, so never flagged, U unchanged.
 #[test]
 fn weak_geometry_constrained_modes_are_unchanged() {
@@ -239,8 +264,9 @@ fn good_geometry_nothing_changes() {
         assert_eq!(o.flagged, 0, "{mode}");
         assert_eq!(o.ambiguous, 0, "{mode}");
         assert_eq!(o.reported, o.first_order, "{mode}");
-        // Measured: 1.13 at most over 3000 boards in 6-DOF (the cost is 13 % flatter than
-        // quadratic on one side of the tilt axis even here), 1.00 in the constrained modes.
+        // Measured: 1.14 at most here in 6-DOF with the profile probe (1.13 on the straight
+        // line over 3000 boards: the cost is 13 % flatter than quadratic on one side of the
+        // tilt axis even here), 1.00 in the constrained modes.
         assert!(
             o.max_growth < 1.2,
             "{mode}: growth {} (limit {MAX_SIGMA_GROWTH})",

@@ -11,7 +11,9 @@
 //! Two tests, both on the cost itself (no extra fit):
 //!
 //! - **Curvature** ([`probe`]): the cost is evaluated at `±K σ` along each principal axis of the
-//!   covariance (Jacobi-scaled), where the quadratic model predicts `Δχ² = K²`. Where it is
+//!   covariance (Jacobi-scaled), minimised over the other axes there (the profile: it follows a
+//!   curved valley, which the straight line leaves), where the quadratic model predicts
+//!   `Δχ² = K²`. Where it is
 //!   flatter, the step is doubled (at most [`MAX_DOUBLINGS`] times) until the cost has risen by
 //!   `K²`, and the axis gets the secant standard uncertainty `s / √Δχ²(s)` of the widest step
 //!   tried (the σ of the parabola through the origin and that point; equal to σ for a quadratic
@@ -25,8 +27,9 @@
 //!   the two poses (in each frame exactly, not through the first-order frame map), so that
 //!   `U = 2 u` reaches beyond the other solution (by the factor `2/√2`) in every DOF.
 //!
-//! Everything is fixed-size (no allocation); the probe costs `2N` cost-only evaluations of the
-//! residuals (`N` = 6 or 4 parameters), more only along an axis that is flatter than quadratic.
+//! Everything is fixed-size (no allocation); the probe costs `2N` profile minimisations (a few
+//! Gauss–Newton iterations each, `N` = 6 or 4 parameters), more only along an axis that is
+//! flatter than quadratic.
 
 use nalgebra::{SMatrix, SVector};
 
@@ -172,12 +175,94 @@ fn jacobi_eigen<const N: usize>(mut a: SMatrix<f64, N, N>) -> Option<(SVector<f6
     None
 }
 
-/// The cost-only χ² of `problem` at `state` (least squares), `None` if the state is refused.
-fn chi2_at<P: Problem<N>, const N: usize>(problem: &P, state: &P::State) -> Option<f64> {
-    let mut acc = Accumulator::<N>::new(false, Loss::Squared);
-    problem.evaluate(state, &mut acc).ok()?;
-    let c = acc.sum_squares();
-    c.is_finite().then_some(c)
+/// Gauss–Newton iterations of the profile minimisation at one probe step, and the step (σ units)
+/// below which it has converged. The profile only ever lowers `Δχ²` from the straight-line value
+/// (its first evaluation), so a non-converged profile errs towards a smaller U growth, never a
+/// larger one than the data support.
+const PROFILE_ITERATIONS: usize = 6;
+const PROFILE_TOL_SIGMA: f64 = 1e-3;
+
+/// The profile `Δχ²` at coordinate `t` (σ units) along principal axis `a` (a column of `axes`,
+/// one standard uncertainty each): the cost minimised over the other axes' coordinates
+/// (`others`, updated in place: the warm start of the next step), minus the optimum's `chi2`.
+///
+/// Why a profile and not the cost on the straight line: in intermediate weak geometry the
+/// valley of the cost is curved (the tilt trades against the lateral translation through a
+/// rotation, not a linear map), so the straight line along an axis leaves the valley and the
+/// cost rises as if the axis were well determined, while the estimator wanders along the valley
+/// (measured at 5 m with 1 px: straight-line growth 1.06–1.20, unflagged, tilt errors of 3–5
+/// first-order sigma). The profile follows the valley: the likelihood interval of the axis.
+/// Gauss–Newton in the base chart (`retract(state, axes · z)` with the Jacobian of the retracted
+/// state standing in for the chart's, exact to first order in the step), the axis's own
+/// coordinate held at `t`; a step that does not lower the cost is halved (three times at most).
+fn profile<P: Problem<N>, const N: usize>(
+    problem: &P,
+    state: &P::State,
+    chi2: f64,
+    axes: &SMatrix<f64, N, N>,
+    a: usize,
+    t: f64,
+    others: &mut SVector<f64, N>,
+) -> Option<f64> {
+    let mut z = *others;
+    z[a] = t;
+    let eval = |z: &SVector<f64, N>, jac: bool| -> Option<(f64, SMatrix<f64, N, N>, SVector<f64, N>)> {
+        let x = problem.retract(state, &(axes * z));
+        let mut acc = Accumulator::<N>::new(jac, Loss::Squared);
+        problem.evaluate(&x, &mut acc).ok()?;
+        let c = acc.sum_squares();
+        c.is_finite().then(|| (c, *acc.jtj(), *acc.jtr()))
+    };
+    let (mut cost, mut jtj, mut jtr) = match eval(&z, true) {
+        Some(v) => v,
+        None => {
+            // The warm start is refused: start from the straight line.
+            let mut z0 = SVector::<f64, N>::zeros();
+            z0[a] = t;
+            z = z0;
+            eval(&z, true)?
+        }
+    };
+    for _ in 0..PROFILE_ITERATIONS {
+        // Normal equations in the axes' coordinates, the held coordinate decoupled.
+        let mut h = axes.transpose() * jtj * axes;
+        let mut g = axes.transpose() * jtr;
+        for i in 0..N {
+            h[(a, i)] = 0.0;
+            h[(i, a)] = 0.0;
+        }
+        h[(a, a)] = 1.0;
+        g[a] = 0.0;
+        let Some(step) = h.cholesky().map(|c| c.solve(&(-g))) else {
+            break;
+        };
+        if !step.iter().all(|v| v.is_finite()) {
+            break;
+        }
+        let mut scale = 1.0;
+        let mut accepted = None;
+        for _ in 0..4 {
+            let trial = z + step * scale;
+            if let Some(v) = eval(&trial, true) {
+                if v.0 < cost {
+                    accepted = Some((trial, v));
+                    break;
+                }
+            }
+            scale *= 0.5;
+        }
+        let Some((trial, v)) = accepted else {
+            break;
+        };
+        z = trial;
+        (cost, jtj, jtr) = v;
+        if (step * scale).amax() < PROFILE_TOL_SIGMA {
+            break;
+        }
+    }
+    *others = z;
+    others[a] = 0.0;
+    Some(cost - chi2)
 }
 
 /// The curvature probe of the module docs on `problem` at its least-squares optimum `state`
@@ -208,24 +293,32 @@ pub(super) fn probe<P: Problem<N>, const N: usize>(
     let Some((values, vectors)) = jacobi_eigen(scaled) else {
         return unchanged(f64::NAN, f64::NAN);
     };
+    // One standard uncertainty along each principal axis (columns), in the problem's
+    // parametrisation.
+    let mut axes = SMatrix::<f64, N, N>::zeros();
+    for a in 0..N {
+        if !(values[a] > 0.0) {
+            return unchanged(f64::NAN, f64::NAN);
+        }
+        for i in 0..N {
+            axes[(i, a)] = d[i] * vectors[(i, a)] * sqrt(values[a]);
+        }
+    }
     let k2 = PROBE_K * PROBE_K;
     let mut growth_max = 1.0f64;
     let mut ratio_min = f64::INFINITY;
     let mut grown = values;
     for a in 0..N {
         let lambda = values[a];
-        if !(lambda > 0.0) {
-            return unchanged(f64::NAN, f64::NAN);
-        }
-        // One standard uncertainty along the axis, in the problem's parametrisation.
-        let axis = SVector::<f64, N>::from_fn(|i, _| d[i] * vectors[(i, a)]) * sqrt(lambda);
         let mut axis_growth = 1.0f64;
         for sign in [1.0, -1.0] {
             let mut s = PROBE_K;
+            // The other axes' coordinates (σ units) of the profile minimum at the last step,
+            // the warm start of the next (scaled with the step: the valley is followed).
+            let mut others = SVector::<f64, N>::zeros();
             for j in 0..=MAX_DOUBLINGS {
-                let step = axis * (sign * s);
-                let dchi2 = match chi2_at(problem, &problem.retract(state, &step)) {
-                    Some(c) => c - chi2,
+                let dchi2 = match profile(problem, state, chi2, &axes, a, sign * s, &mut others) {
+                    Some(c) => c,
                     // A refused state (a point behind the camera) is a wall: the cost is
                     // bounded there, treat it as reached.
                     None => k2,
@@ -242,6 +335,7 @@ pub(super) fn probe<P: Problem<N>, const N: usize>(
                     break;
                 }
                 s *= 2.0;
+                others *= 2.0;
             }
         }
         growth_max = growth_max.max(axis_growth);

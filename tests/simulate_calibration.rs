@@ -95,9 +95,11 @@ fn camera_covariance_drives_the_depth() {
 
 #[test]
 fn autocollimator_and_mirror_uncertainty_drive_the_tilts() {
-    // The channel's zero known to (2, 1) px (the twin takes the larger per coordinate: a tilt
-    // error of 2 / (2 f) = 14.23 arcsec) and the mirror normal to 20 arcsec per tilt, over the
-    // stated 7.5 arcsec: the 4-DOF tilts' u = sqrt(7.5^2 + 14.23^2 + 20^2) = 25.66 arcsec.
+    // The channel's zero known to (2, 1) px (per coordinate: tilt errors of 2 / (2 f) =
+    // 14.23 arcsec about the camera's y, ry, and 1 / (2 f) = 7.12 arcsec about x, rx) and the
+    // mirror normal to 20 arcsec per tilt, over the stated 7.5 arcsec: the 4-DOF tilts'
+    // u = sqrt(7.5^2 + 14.23^2 + 20^2) = 25.66 arcsec (ry), sqrt(7.5^2 + 7.12^2 + 20^2) =
+    // 22.52 arcsec (rx).
     let text = base()
         .replace(
             "sigma_arcsec = 7.5       # per tilt, standard: the paper's U(k = 2) = 15 arcsec",
@@ -109,9 +111,9 @@ fn autocollimator_and_mirror_uncertainty_drive_the_tilts() {
         );
     assert!(text.contains("[autocollimator.uncertainty]") && text.contains("[artefact.uncertainty]"));
     let v = study(&write("tilts.toml", &text));
-    let zero = 2.0 / (2.0 * 14492.75) * 206264.806;
-    let want = (7.5f64.powi(2) + zero * zero + 20.0f64.powi(2)).sqrt();
-    for dof in ["rx_arcsec", "ry_arcsec"] {
+    for (dof, zero_px) in [("rx_arcsec", 1.0), ("ry_arcsec", 2.0)] {
+        let zero = zero_px / (2.0 * 14492.75) * 206264.806;
+        let want = (7.5f64.powi(2) + zero * zero + 20.0f64.powi(2)).sqrt();
         let got = u(&v, "a", "4dof", dof);
         println!("4dof {dof}: {got:.3} arcsec (hand GUM {want:.3})");
         assert!(
@@ -125,12 +127,29 @@ fn autocollimator_and_mirror_uncertainty_drive_the_tilts() {
         let (a, b) = (u(&v, "a", "6dof", dof), u(&v0, "a", "6dof", dof));
         assert!((a / b - 1.0).abs() < 1e-9, "6dof {dof}: {a} vs {b}");
     }
-    // The board's scale error is not modelled by the twin: refused, not ignored.
+    // The board's scale known to 1e-4: every believed point scaled about the board's origin,
+    // so the distance with it: u(Tz) = sqrt(u0^2 + (5000 mm x 1e-4)^2) in frame A, u0 the
+    // study's without it (the tilts unchanged).
     let scale = text.replace(
         "mirror_normal_sigma_arcsec = 20.0",
-        "mirror_normal_sigma_arcsec = 20.0\nsquare_scale_rel_sigma = 1e-5",
+        "mirror_normal_sigma_arcsec = 20.0\nsquare_scale_rel_sigma = 1e-4",
     );
-    let (ok, _, err) = acv(&["simulate", "--config", &write("scale.toml", &scale), "--trials", "200"]);
+    let vs = study(&write("scale.toml", &scale));
+    for solver in ["6dof", "4dof"] {
+        let u0 = u(&v, "a", solver, "tz_um");
+        let want = (u0 * u0 + 500.0f64.powi(2)).sqrt();
+        let got = u(&vs, "a", solver, "tz_um");
+        println!("{solver}: u(Tz) with the scale {got:.1} um (hand GUM {want:.1})");
+        assert!((got / want - 1.0).abs() < TOL, "{solver}: u(Tz) {got}, hand GUM {want}");
+        let g = vs["gum"]["frames"]["a"][solver]["u"]["tz_um"].as_f64().unwrap();
+        assert!((g / want - 1.0).abs() < 0.01, "{solver}: GUM u(Tz) = {g}");
+    }
+    // Stated twice: refused.
+    let twice = scale.replace(
+        "[simulate.mc]",
+        "[simulate.uncertainty]\nsquare_scale_rel_sigma = 1e-4\n\n[simulate.mc]",
+    );
+    let (ok, _, err) = acv(&["simulate", "--config", &write("scale2.toml", &twice), "--trials", "200"]);
     assert!(!ok);
     assert!(err.contains("square_scale_rel_sigma"), "{err}");
 }

@@ -208,6 +208,21 @@ pub struct UncertaintyConfig {
     /// is what `autocollimation_U_k2_arcsec` describes.
     #[serde(default)]
     pub autocollimator_roll_sigma_arcsec: f64,
+    /// Autocollimator calibration: zero position per coordinate `[x, y]`, px (standard), when the
+    /// two differ (`acv calibrate autocollimator` states them apart). Exclusive with
+    /// `autocollimator_zero_sigma_px` (two descriptions of one error).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub autocollimator_zero_sigma_xy_px: Option<[f64; 2]>,
+    /// Autocollimator calibration: the boresight (channel → camera) rotation's standard
+    /// uncertainty about the camera's `x, y, z` axes, arcsec (what `acv calibrate mirror`
+    /// states). The true channel's boresight is turned by the drawn rotation vector; its `z`
+    /// part and `autocollimator_roll_sigma_arcsec` describe one rotation (give one).
+    #[serde(default, skip_serializing_if = "is_zero3")]
+    pub autocollimator_boresight_sigma_arcsec: [f64; 3],
+    /// Relative standard uncertainty of the board's scale (every believed point scaled about
+    /// the board origin by `1 + ε`, one `ε` per trial: the square size, thermal expansion).
+    #[serde(default)]
+    pub square_scale_rel_sigma: f64,
     /// Camera calibration as a full covariance of `fx, fy, cx, cy, k1, k2, p1, p2, k3` (px² and
     /// unitless, the order of `acv calibrate camera` and `[camera.uncertainty]`), drawn
     /// correlated. Exclusive with `focal_rel_sigma`, `principal_point_sigma_px` and the
@@ -216,7 +231,17 @@ pub struct UncertaintyConfig {
     pub intrinsics_covariance: Option<[[f64; 9]; 9]>,
 }
 
+fn is_zero3(v: &[f64; 3]) -> bool {
+    v.iter().all(|x| *x == 0.0)
+}
+
 impl UncertaintyConfig {
+    /// The autocollimator zero's standard uncertainty per coordinate, px.
+    pub fn autocollimator_zero_xy_px(&self) -> [f64; 2] {
+        self.autocollimator_zero_sigma_xy_px
+            .unwrap_or([self.autocollimator_zero_sigma_px; 2])
+    }
+
     /// A factor `L` with `L Lᵀ = intrinsics_covariance` (the symmetric square root
     /// `V √Λ Vᵀ`, defined for a positive semi-definite covariance with the zero rows of fixed
     /// parameters, where a Cholesky factor is not), or `None` without a covariance.
@@ -373,6 +398,14 @@ pub struct SpotTableConfig {
     /// Spot position for a mirror square to the beam, px (default `[camera.cx, camera.cy]`).
     #[serde(default)]
     pub zero_px: Option<[f64; 2]>,
+    /// The channel's 2×2 coupling, row-major (default identity; the instrument's
+    /// `autocollimator.coupling`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coupling: Option<[[f64; 2]; 2]>,
+    /// The channel's boresight (channel → camera) as a rotation vector, rad (default none; the
+    /// instrument's `autocollimator.boresight_rotation_vector_rad`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub boresight_rotation_vector_rad: Option<[f64; 3]>,
     /// Gaussian spot standard deviation, px (default 1.5); with `airy_first_zero_radius_px` the
     /// Gaussian blur the Airy pattern is convolved with (default 0).
     #[serde(default)]
@@ -609,8 +642,41 @@ impl SimConfig {
                 "uncertainty.autocollimator_roll_sigma_arcsec",
                 u.autocollimator_roll_sigma_arcsec,
             ),
+            ("uncertainty.square_scale_rel_sigma", u.square_scale_rel_sigma),
         ] {
             non_negative(k, v)?;
+        }
+        if let Some(z) = u.autocollimator_zero_sigma_xy_px {
+            for v in z {
+                non_negative("uncertainty.autocollimator_zero_sigma_xy_px", v)?;
+            }
+            if u.autocollimator_zero_sigma_px != 0.0 {
+                return Err(invalid(
+                    "uncertainty.autocollimator_zero_sigma_xy_px",
+                    "give either it or autocollimator_zero_sigma_px, not both",
+                ));
+            }
+        }
+        for v in u.autocollimator_boresight_sigma_arcsec {
+            non_negative("uncertainty.autocollimator_boresight_sigma_arcsec", v)?;
+            if v > 36_000.0 {
+                return Err(invalid(
+                    "uncertainty.autocollimator_boresight_sigma_arcsec",
+                    "must be <= 36000 (10 degrees)",
+                ));
+            }
+        }
+        if u.autocollimator_boresight_sigma_arcsec[2] != 0.0 && u.autocollimator_roll_sigma_arcsec != 0.0 {
+            return Err(invalid(
+                "uncertainty.autocollimator_boresight_sigma_arcsec",
+                "its z and autocollimator_roll_sigma_arcsec describe one rotation (the channel's roll against the camera): give one",
+            ));
+        }
+        if u.square_scale_rel_sigma >= 0.1 {
+            return Err(invalid(
+                "uncertainty.square_scale_rel_sigma",
+                "must be < 0.1 (a relative error)",
+            ));
         }
         if let Some(c) = &u.intrinsics_covariance {
             let key = "uncertainty.intrinsics_covariance";
@@ -698,6 +764,16 @@ impl SimConfig {
         if let Some(z) = sp.zero_px {
             for v in z {
                 finite("spot.zero_px", v)?;
+            }
+        }
+        if let Some(c) = sp.coupling {
+            for v in c.iter().flatten() {
+                finite("spot.coupling", *v)?;
+            }
+        }
+        if let Some(b) = sp.boresight_rotation_vector_rad {
+            for v in b {
+                finite("spot.boresight_rotation_vector_rad", v)?;
             }
         }
         if let Some(s) = sp.sigma_px {

@@ -47,10 +47,16 @@ pub enum Group {
     /// Calibration of the autocollimation channel: zero, focal length (scale), coupling and
     /// roll about its axis (the boresight about `x`, `y` is the `Autocollimation` group).
     AutocollimatorCalibration,
+    /// Calibration of the board's scale: every believed point scaled about the board origin by
+    /// `1 + ε` (the square size, thermal expansion).
+    SquareScale,
+    /// Calibration of the boresight (channel → camera): the true boresight's rotation vector
+    /// differs from the believed one by the drawn `δ` (what `acv calibrate mirror` states).
+    Boresight,
 }
 
-/// Number of input groups.
-pub const N_GROUPS: usize = 6;
+/// Number of input groups (the per-trial streams are `8 · trial + group`: at most 8).
+pub const N_GROUPS: usize = 8;
 
 /// Scalar inputs of the autocollimator calibration group, in [`Perturbation::ac_cal`] order:
 /// zero `x`, zero `y` (px), relative focal error, roll about the channel axis (rad), coupling
@@ -70,6 +76,8 @@ impl Group {
         Group::Mirror,
         Group::Artefact,
         Group::AutocollimatorCalibration,
+        Group::SquareScale,
+        Group::Boresight,
     ];
 
     /// Key in reports.
@@ -81,6 +89,8 @@ impl Group {
             Group::Mirror => "mirror",
             Group::Artefact => "artefact",
             Group::AutocollimatorCalibration => "autocollimator_calibration",
+            Group::SquareScale => "square_scale",
+            Group::Boresight => "boresight",
         }
     }
 
@@ -106,14 +116,18 @@ pub struct Sigmas {
     pub mirror_rad: f64,
     /// Each artefact point coordinate, mm.
     pub point_mm: f64,
-    /// Autocollimator zero, per coordinate, px.
-    pub ac_zero_px: f64,
+    /// Autocollimator zero, `x` and `y`, px.
+    pub ac_zero_px: [f64; 2],
     /// Autocollimator relative focal error.
     pub ac_focal_rel: f64,
     /// Autocollimator coupling, each off-diagonal element.
     pub ac_coupling: f64,
     /// Autocollimator roll about its axis, rad.
     pub ac_roll_rad: f64,
+    /// Relative scale of the board (believed points `× (1 + ε)`).
+    pub scale_rel: f64,
+    /// The boresight's rotation vector, per component (camera `x, y, z`), rad.
+    pub boresight_rad: [f64; 3],
     /// Factor `L` (`L Lᵀ` = the intrinsics' 9×9 covariance, order fx, fy, cx, cy, k1, k2, p1,
     /// p2, k3) when the camera's uncertainty is a full covariance: the draw is `L z` with `z`
     /// nine independent unit normals ([`Perturbation::intrinsics_z`]).
@@ -137,14 +151,16 @@ impl Sigmas {
             Group::Mirror => self.mirror_rad > 0.0,
             Group::Artefact => self.point_mm > 0.0,
             Group::AutocollimatorCalibration => self.ac_cal().iter().any(|s| *s > 0.0),
+            Group::SquareScale => self.scale_rel > 0.0,
+            Group::Boresight => self.boresight_rad.iter().any(|s| *s > 0.0),
         }
     }
 
     /// Standard uncertainties of the [`AC_CAL_INPUTS`] calibration inputs, in order.
     pub fn ac_cal(&self) -> [f64; AC_CAL_INPUTS] {
         [
-            self.ac_zero_px,
-            self.ac_zero_px,
+            self.ac_zero_px[0],
+            self.ac_zero_px[1],
             self.ac_focal_rel,
             self.ac_roll_rad,
             self.ac_coupling,
@@ -187,8 +203,8 @@ pub struct Model {
     /// uncertainty from the calibration inputs at the nominal normal. At the image level the
     /// spot's statistical uncertainty is added in quadrature, as the core's sequence does.
     pub solver_sigma_tilt_rad: f64,
-    /// The channel the instrument believes in (nominal: `[spot]` focal length and zero, no
-    /// coupling, no boresight).
+    /// The channel the instrument believes in (nominal: `[spot]` focal length, zero, coupling
+    /// (default identity) and boresight (default none)).
     pub channel: Autocollimator,
     /// The spot frame of the image level.
     pub spot: SpotTableConfig,
@@ -196,6 +212,8 @@ pub struct Model {
     pub n_basis: (Vec3, Vec3),
     /// Tilt directions of the calibrated mirror normal (`tangent_basis(m_a)`).
     pub m_basis: (Vec3, Vec3),
+    /// The believed boresight's rotation vector, rad (`[spot] boresight_rotation_vector_rad`).
+    pub boresight_vector_rad: Vec3,
 }
 
 impl Model {
@@ -244,7 +262,13 @@ impl Model {
         let sp = &cfg.spot;
         let focal = sp.focal_px.unwrap_or(c.fx);
         let zero = sp.zero_px.unwrap_or([c.cx, c.cy]);
-        let channel = Autocollimator::new(focal, Vector2::new(zero[0], zero[1]));
+        let mut channel = Autocollimator::new(focal, Vector2::new(zero[0], zero[1]));
+        if let Some(c) = sp.coupling {
+            channel.coupling = Matrix2::new(c[0][0], c[0][1], c[1][0], c[1][1]);
+        }
+        if let Some(b) = sp.boresight_rotation_vector_rad {
+            channel.boresight = exp_so3(&Vec3::from(b));
+        }
         channel
             .validate()
             .map_err(|e| McError::Invalid(format!("spot: invalid autocollimation channel ({e:?})")))?;
@@ -277,10 +301,12 @@ impl Model {
             ac_rad: 0.5 * u.autocollimation_u_k2_arcsec / ARCSEC_PER_RAD,
             mirror_rad: u.mirror_normal_sigma_arcsec / ARCSEC_PER_RAD,
             point_mm: 0.5 * u.point_u_k2_um / 1000.0,
-            ac_zero_px: u.autocollimator_zero_sigma_px,
+            ac_zero_px: u.autocollimator_zero_xy_px(),
             ac_focal_rel: u.autocollimator_focal_rel_sigma,
             ac_coupling: u.autocollimator_coupling_sigma,
             ac_roll_rad: u.autocollimator_roll_sigma_arcsec / ARCSEC_PER_RAD,
+            scale_rel: u.square_scale_rel_sigma,
+            boresight_rad: u.autocollimator_boresight_sigma_arcsec.map(|v| v / ARCSEC_PER_RAD),
             intrinsics_sqrt: u.intrinsics_sqrt(),
         };
         let mut model = Model {
@@ -301,26 +327,36 @@ impl Model {
             spot: sp.clone(),
             n_basis: tangent_basis(&n_c),
             m_basis: tangent_basis(&m_a),
+            boresight_vector_rad: sp.boresight_rotation_vector_rad.map_or(Vec3::zeros(), Vec3::from),
         };
         let cal = model.calibration_tilt_sigma_rad()?;
         model.solver_sigma_tilt_rad = sigmas.ac_rad.hypot(cal);
         Ok(model)
     }
 
-    /// The larger of the two tilts' standard uncertainties from the calibration inputs alone,
-    /// linearised at the nominal normal by central differences through the channel geometry
-    /// (one standard uncertainty per step), rad.
+    /// The larger of the two tilts' standard uncertainties from the calibration inputs alone
+    /// (the channel's calibration and the boresight), linearised at the nominal normal by
+    /// central differences through the channel geometry (one standard uncertainty per step),
+    /// rad.
     pub fn calibration_tilt_sigma_rad(&self) -> Result<f64, McError> {
         let mut var = [0.0f64; 2];
         let mut p = Perturbation::zero(self.n_points());
-        for (k, u) in self.sigmas.ac_cal().into_iter().enumerate() {
+        let inputs = self.sigmas.ac_cal().into_iter().chain(self.sigmas.boresight_rad);
+        for (k, u) in inputs.enumerate() {
             if !(u > 0.0) {
                 continue;
             }
             let mut tilt = |h: f64| -> Result<(f64, f64), McError> {
-                p.ac_cal[k] = h;
+                let set = |p: &mut Perturbation, v: f64| {
+                    if k < AC_CAL_INPUTS {
+                        p.ac_cal[k] = v;
+                    } else {
+                        p.boresight_rad[k - AC_CAL_INPUTS] = v;
+                    }
+                };
+                set(&mut p, h);
                 let n = self.measured_normal(&p);
-                p.ac_cal[k] = 0.0;
+                set(&mut p, 0.0);
                 let n = n.map_err(|e| {
                     McError::Invalid(format!("uncertainty: autocollimator calibration input {k} ± u: {e:?}"))
                 })?;
@@ -362,8 +398,9 @@ impl Model {
     }
 
     /// The true autocollimation channel of a draw: the believed one with the calibration errors
-    /// (`f (1 + ε)`, zero `+ d`, coupling `I + [[0, c₁], [c₂, 0]]`, boresight roll `ρ` about its
-    /// axis) and the characterisation error as a boresight rotation `exp(−w)`,
+    /// (`f (1 + ε)`, zero `+ d`, coupling `C + [[0, c₁], [c₂, 0]]`, boresight `exp(β + δ)` for
+    /// the believed `exp(β)`, roll `ρ` about its axis) and the characterisation error as a
+    /// boresight rotation `exp(−w)`,
     /// `w = b₁ a₁ + b₂ a₂` about the tangent basis of the true normal: decoding the true
     /// channel's spot with the believed channel then gives `Rz(−ρ) exp(w) n_c` up to the other
     /// calibration errors — the true normal tilted by exactly the drawn tilts `(a₁, a₂)`.
@@ -374,8 +411,15 @@ impl Model {
         let mut ch = self.channel;
         ch.focal_px *= 1.0 + c[2];
         ch.zero_px += Vector2::new(c[0], c[1]);
-        ch.coupling = Matrix2::new(1.0, c[4], c[5], 1.0) * self.channel.coupling;
-        ch.boresight = exp_so3(&(-w)) * self.channel.boresight * exp_so3(&Vec3::new(0.0, 0.0, c[3]));
+        // Additive, as the coupling's uncertainty is stated (per element); with the identity
+        // coupling the same bits as the product `(I + E) C` of before.
+        ch.coupling = self.channel.coupling + Matrix2::new(0.0, c[4], c[5], 0.0);
+        let b = if p.boresight_rad.iter().all(|v| *v == 0.0) {
+            self.channel.boresight
+        } else {
+            exp_so3(&(self.boresight_vector_rad + Vec3::from(p.boresight_rad)))
+        };
+        ch.boresight = exp_so3(&(-w)) * b * exp_so3(&Vec3::new(0.0, 0.0, c[3]));
         ch
     }
 
@@ -433,6 +477,14 @@ impl Model {
             // A unit normal: one standard uncertainty is 1 (its effect is the column of `L`).
             return Some((Group::Intrinsics, if s.intrinsics_sqrt.is_some() { 1.0 } else { 0.0 }));
         }
+        k -= N_INTRINSICS_COV;
+        if k == 0 {
+            return Some((Group::SquareScale, s.scale_rel));
+        }
+        k -= 1;
+        if k < 3 {
+            return Some((Group::Boresight, s.boresight_rad[k]));
+        }
         None
     }
 }
@@ -460,6 +512,10 @@ pub struct Perturbation {
     /// The nine unit normals `z` of a full intrinsics covariance (the camera believed is moved
     /// by `L z`, [`Sigmas::intrinsics_sqrt`]); zero without one.
     pub intrinsics_z: [f64; N_INTRINSICS_COV],
+    /// Relative scale error of the believed board.
+    pub scale_rel: f64,
+    /// The boresight's rotation-vector error (true minus believed), rad.
+    pub boresight_rad: [f64; 3],
 }
 
 impl Perturbation {
@@ -475,18 +531,20 @@ impl Perturbation {
             point_mm: vec![[0.0; 3]; n_points],
             ac_cal: [0.0; AC_CAL_INPUTS],
             intrinsics_z: [0.0; N_INTRINSICS_COV],
+            scale_rel: 0.0,
+            boresight_rad: [0.0; 3],
         }
     }
 
     /// Number of scalar inputs for `n_points` points.
     pub fn len(n_points: usize) -> usize {
-        2 * n_points + 8 + 2 + 2 + 3 * n_points + AC_CAL_INPUTS + N_INTRINSICS_COV
+        2 * n_points + 8 + 2 + 2 + 3 * n_points + AC_CAL_INPUTS + N_INTRINSICS_COV + 1 + 3
     }
 
     /// The scalar input `k` in the order corners (u, v per point), focal, cx, cy, k1, k2, p1,
     /// p2, k3, autocollimation (2), mirror (2), points (x, y, z per point), autocollimator
     /// calibration ([`AC_CAL_INPUTS`]), the full-covariance intrinsics' unit normals
-    /// ([`N_INTRINSICS_COV`]).
+    /// ([`N_INTRINSICS_COV`]), the board's scale, the boresight (3).
     pub fn component_mut(&mut self, k: usize) -> Option<&mut f64> {
         let n = self.pixel_px.len();
         let mut k = k;
@@ -520,6 +578,14 @@ impl Perturbation {
         k -= AC_CAL_INPUTS;
         if k < N_INTRINSICS_COV {
             return Some(&mut self.intrinsics_z[k]);
+        }
+        k -= N_INTRINSICS_COV;
+        if k == 0 {
+            return Some(&mut self.scale_rel);
+        }
+        k -= 1;
+        if k < 3 {
+            return Some(&mut self.boresight_rad[k]);
         }
         None
     }
@@ -604,5 +670,19 @@ impl Perturbation {
         } else {
             self.ac_cal = [0.0; AC_CAL_INPUTS];
         }
+        // Groups added later draw from streams of their own (6 and 7), so every earlier
+        // group's draws are what they were.
+        self.scale_rel = if on(Group::SquareScale) {
+            s.scale_rel * normal(&mut rng_for(Group::SquareScale))
+        } else {
+            0.0
+        };
+        self.boresight_rad = if on(Group::Boresight) {
+            let mut r = rng_for(Group::Boresight);
+            let b = s.boresight_rad;
+            [b[0] * normal(&mut r), b[1] * normal(&mut r), b[2] * normal(&mut r)]
+        } else {
+            [0.0; 3]
+        };
     }
 }

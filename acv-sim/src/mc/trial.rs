@@ -117,13 +117,16 @@ pub fn solve(
                 .map(|(q, e)| [q[0] + e[0], q[1] + e[1]]),
         ),
     }
+    // The believed points: calibration errors, then the board's scale about its origin (a
+    // factor of exactly 1 without a scale error, so the bits are those of before).
+    let f = 1.0 + p.scale_rel;
     points.clear();
     points.extend(
         model
             .points_mm
             .iter()
             .zip(&p.point_mm)
-            .map(|(q, e)| [q[0] + e[0], q[1] + e[1], q[2] + e[2]]),
+            .map(|(q, e)| [(q[0] + e[0]) * f, (q[1] + e[1]) * f, (q[2] + e[2]) * f]),
     );
     let mut out = TrialOutput {
         failure: [None; 3],

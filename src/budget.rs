@@ -43,7 +43,7 @@ use acv_core::math::{Mat3, Vec3, tangent_basis};
 use acv_core::nalgebra::{Matrix2, Vector2};
 use acv_core::pose::Pose;
 use acv_core::resection::{Correspondences, Mode, ResectOptions, Start, resect};
-use acv_core::rotation::exp_so3;
+use acv_core::rotation::{exp_so3, log_so3};
 use acv_core::uncertainty::{Cov6, PoseCovariance, pose_difference};
 
 use crate::config::SystemConfig;
@@ -65,17 +65,21 @@ pub enum Component {
     ArtefactPoints,
     /// `artefact.uncertainty.square_scale_rel_sigma`.
     SquareScale,
+    /// `autocollimator.uncertainty.boresight_sigma_arcsec`: the boresight (channel → camera)
+    /// rotation vector, per component.
+    Boresight,
 }
 
 impl Component {
     /// Every component in report order.
-    pub const ALL: [Component; 6] = [
+    pub const ALL: [Component; 7] = [
         Component::Statistical,
         Component::CameraIntrinsics,
         Component::AutocollimatorCalibration,
         Component::MirrorNormal,
         Component::ArtefactPoints,
         Component::SquareScale,
+        Component::Boresight,
     ];
 
     /// The key in `"budget"` and the prefix of the source names.
@@ -87,6 +91,7 @@ impl Component {
             Component::MirrorNormal => "mirror_normal",
             Component::ArtefactPoints => "artefact_points",
             Component::SquareScale => "square_scale",
+            Component::Boresight => "boresight",
         }
     }
 
@@ -99,6 +104,7 @@ impl Component {
             Component::MirrorNormal => "mirror normal",
             Component::ArtefactPoints => "artefact points",
             Component::SquareScale => "square scale",
+            Component::Boresight => "boresight",
         }
     }
 
@@ -111,6 +117,7 @@ impl Component {
             Component::MirrorNormal => &["mirror normal"],
             Component::ArtefactPoints => &["artefact points"],
             Component::SquareScale => &["square scale"],
+            Component::Boresight => &["boresight"],
         }
     }
 
@@ -125,6 +132,7 @@ impl Component {
             Component::MirrorNormal => "artefact.uncertainty.mirror_normal_sigma_arcsec",
             Component::ArtefactPoints => "artefact.uncertainty.points_sigma_um",
             Component::SquareScale => "artefact.uncertainty.square_scale_rel_sigma",
+            Component::Boresight => "autocollimator.uncertainty.boresight_sigma_arcsec",
         }
     }
 }
@@ -134,10 +142,6 @@ pub const STATISTICAL: [&str; 2] = [
     "corner noise (sigma_px)",
     "tilt statistics (autocollimator.sigma_arcsec, spot)",
 ];
-
-/// What no section of `system.toml` describes yet, so no budget can contain it: listed in every
-/// `u_excludes`.
-pub const NEVER_COVERED: [&str; 1] = ["boresight"];
 
 /// Why the budget could not be computed (a re-solve with a calibration moved by 1σ failed:
 /// then the first-order budget is meaningless and no U is reported).
@@ -238,6 +242,8 @@ enum Step {
     Point(usize, usize, f64),
     /// Scale every point by `1 + s`.
     Scale(f64),
+    /// Add to the boresight's rotation vector, rad: `B = exp(β + δ)`.
+    Boresight(Vec3),
 }
 
 impl Step {
@@ -278,6 +284,10 @@ impl Step {
                         *v *= 1.0 + sign * s;
                     }
                 }
+            }
+            Step::Boresight(d) => {
+                let beta = log_so3(&c.autocollimator.boresight);
+                c.autocollimator.boresight = exp_so3(&(beta + d * sign));
             }
         }
         c
@@ -425,6 +435,25 @@ fn sources(cfg: &SystemConfig, obs: &Observation) -> (Vec<Source>, Vec<Component
             }
         }
     }
+    if let Some(b) = cfg
+        .autocollimator_uncertainty
+        .as_ref()
+        .and_then(|u| u.boresight_sigma_arcsec)
+    {
+        configured.push(Component::Boresight);
+        for (axis, (name, s)) in ["x", "y", "z"].iter().zip(b).enumerate() {
+            if s > 0.0 {
+                let mut d = Vec3::zeros();
+                d[axis] = s / ARCSEC_PER_RAD;
+                out.push(Source {
+                    component: Component::Boresight,
+                    name: format!("boresight/{name}"),
+                    step: Step::Boresight(d),
+                    active: true,
+                });
+            }
+        }
+    }
     (out, configured)
 }
 
@@ -457,27 +486,9 @@ impl Budget {
             .collect()
     }
 
-    /// What the total leaves out: the calibration components without an uncertainty section and
-    /// [`NEVER_COVERED`].
+    /// What the total leaves out: the calibration components without an uncertainty key.
     pub fn excludes(&self) -> Vec<&'static str> {
-        self.missing
-            .iter()
-            .flat_map(|c| c.covers().iter().copied())
-            .chain(NEVER_COVERED)
-            .collect()
-    }
-
-    /// A budget of the statistical part alone, every calibration component missing: for a
-    /// caller that cannot re-run the estimator (`acv run` keeps no per-frame corners).
-    pub fn statistical_only(statistical: PoseCovariance) -> Budget {
-        Budget {
-            components: vec![(Component::Statistical, statistical)],
-            missing: Component::ALL[1..].to_vec(),
-            total: statistical,
-            source_names: Vec::new(),
-            sensitivity_a: Vec::new(),
-            sensitivity_b: Vec::new(),
-        }
+        self.missing.iter().flat_map(|c| c.covers().iter().copied()).collect()
     }
 
     /// The covariance of a component (`None` when not configured).

@@ -655,6 +655,14 @@ pub fn run_autocollimator(args: &AutocollimatorArgs) -> Result<String, AcCalibra
             zero_px: Some([c.std[1], c.std[2]]),
             roll_arcsec: Some(c.std[3] * a),
             coupling: None,
+            // The boresight's x, y uncertainty (acv calibrate mirror's) is kept; its roll is now
+            // the characterisation's roll_arcsec (one rotation, stated once).
+            boresight_sigma_arcsec: file
+                .autocollimator
+                .uncertainty
+                .as_ref()
+                .and_then(|u| u.boresight_sigma_arcsec)
+                .map(|b| [b[0], b[1], 0.0]),
         });
         std::fs::write(out, f.to_toml()).map_err(|source| AcCalibrateError::Output {
             path: out.display().to_string(),
@@ -1255,10 +1263,19 @@ pub fn run_mirror(args: &MirrorArgs) -> Result<String, MirrorCalibrateError> {
         })?;
         let mut f = SystemFile::parse(&text)?;
         f.artefact.mirror_normal = [r.normal.x, r.normal.y, r.normal.z];
-        if let Some((b, _)) = r.boresight
+        if let Some((b, sd)) = r.boresight
             && r.boresight_fixed.len() < 3
         {
             f.autocollimator.boresight_rotation_vector_rad = Some(b);
+            // The boresight's uncertainty (fixed components 0). Its roll, when estimated here,
+            // is the channel's roll against the camera as the channel is calibrated: it
+            // supersedes the characterisation's `roll_arcsec` (one rotation, stated once).
+            let mut au = f.autocollimator.uncertainty.clone().unwrap_or_default();
+            au.boresight_sigma_arcsec = Some(sd);
+            if sd[2] > 0.0 {
+                au.roll_arcsec = None;
+            }
+            f.autocollimator.uncertainty = Some(au);
         }
         let mut u = f
             .artefact

@@ -370,6 +370,12 @@ pub struct AutocollimatorUncertaintySection {
     /// dimensionless.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub coupling: Option<f64>,
+    /// Of the boresight's rotation vector (`boresight_rotation_vector_rad`), per component
+    /// `[x, y, z]` about the camera axes, arcsec: what `acv calibrate mirror` reports as
+    /// `boresight_std_arcsec` (and `--out` writes). Its `z` and `roll_arcsec` describe one
+    /// rotation, the channel's roll against the camera: give one of them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub boresight_sigma_arcsec: Option<[f64; 3]>,
 }
 
 impl AutocollimatorUncertaintySection {
@@ -388,6 +394,18 @@ impl AutocollimatorUncertaintySection {
             ("autocollimator.uncertainty.zero_px", Some(z[1])),
             ("autocollimator.uncertainty.roll_arcsec", self.roll_arcsec),
             ("autocollimator.uncertainty.coupling", self.coupling),
+            (
+                "autocollimator.uncertainty.boresight_sigma_arcsec",
+                self.boresight_sigma_arcsec.map(|b| b[0]),
+            ),
+            (
+                "autocollimator.uncertainty.boresight_sigma_arcsec",
+                self.boresight_sigma_arcsec.map(|b| b[1]),
+            ),
+            (
+                "autocollimator.uncertainty.boresight_sigma_arcsec",
+                self.boresight_sigma_arcsec.map(|b| b[2]),
+            ),
         ] {
             if let Some(v) = v {
                 finite(key, v)?;
@@ -402,6 +420,11 @@ impl AutocollimatorUncertaintySection {
             ("autocollimator.uncertainty.zero_px", Some(z[0].max(z[1])), 1e3),
             ("autocollimator.uncertainty.roll_arcsec", self.roll_arcsec, 36_000.0),
             ("autocollimator.uncertainty.coupling", self.coupling, 0.1),
+            (
+                "autocollimator.uncertainty.boresight_sigma_arcsec",
+                self.boresight_sigma_arcsec.map(|b| b[0].max(b[1]).max(b[2])),
+                36_000.0,
+            ),
         ] {
             if let Some(v) = v
                 && v > max
@@ -410,6 +433,14 @@ impl AutocollimatorUncertaintySection {
                     "{key} = {v}; must be <= {max} for a first-order budget"
                 )));
             }
+        }
+        if let Some(b) = self.boresight_sigma_arcsec
+            && b[2] > 0.0
+            && self.roll_arcsec.is_some_and(|r| r > 0.0)
+        {
+            return Err(ConfigError::Definition(
+                "autocollimator.uncertainty: boresight_sigma_arcsec's z and roll_arcsec describe one rotation (the channel's roll against the camera): give one of them (0 for the other)".into(),
+            ));
         }
         Ok(())
     }
@@ -1151,9 +1182,13 @@ impl SystemFile {
             return Err(given_elsewhere("spot.zero_px", "autocollimator.zero_px"));
         }
         let ac = &sys.autocollimator;
-        if ac.coupling != Matrix2::identity() || ac.boresight != acv_core::math::Mat3::identity() {
-            return Err(ConfigError::Definition(
-                "acv simulate models the channel by its focal length and zero only: leave autocollimator.coupling and boresight_rotation_vector_rad out (or at identity)".into(),
+        if sim.spot.coupling.is_some() {
+            return Err(given_elsewhere("spot.coupling", "autocollimator.coupling"));
+        }
+        if sim.spot.boresight_rotation_vector_rad.is_some() {
+            return Err(given_elsewhere(
+                "spot.boresight_rotation_vector_rad",
+                "autocollimator.boresight_rotation_vector_rad",
             ));
         }
         let corner_sigma_px = match sys.noise {
@@ -1212,14 +1247,46 @@ impl SystemFile {
                 uncertainty.autocollimator_focal_rel_sigma = f / ac.focal_px;
             }
             if let Some(z) = acu.zero_px {
-                if u.autocollimator_zero_sigma_px != 0.0 {
+                if u.autocollimator_zero_sigma_px != 0.0 || u.autocollimator_zero_sigma_xy_px.is_some() {
                     return Err(given_elsewhere(
-                        "uncertainty.autocollimator_zero_sigma_px",
+                        "uncertainty.autocollimator_zero_sigma_px (or _xy_px)",
                         "autocollimator.uncertainty.zero_px",
                     ));
                 }
-                // The twin has one sigma for both coordinates: the larger.
-                uncertainty.autocollimator_zero_sigma_px = z[0].max(z[1]);
+                // Per coordinate; one sigma for both when they are equal (the sim TOML's
+                // scalar key, so such a study converts to what its sim TOML form parses to).
+                if z[0] == z[1] {
+                    uncertainty.autocollimator_zero_sigma_px = z[0];
+                } else {
+                    uncertainty.autocollimator_zero_sigma_xy_px = Some(z);
+                }
+            }
+            if let Some(r) = acu.roll_arcsec {
+                if u.autocollimator_roll_sigma_arcsec != 0.0 {
+                    return Err(given_elsewhere(
+                        "uncertainty.autocollimator_roll_sigma_arcsec",
+                        "autocollimator.uncertainty.roll_arcsec",
+                    ));
+                }
+                uncertainty.autocollimator_roll_sigma_arcsec = r;
+            }
+            if let Some(c) = acu.coupling {
+                if u.autocollimator_coupling_sigma != 0.0 {
+                    return Err(given_elsewhere(
+                        "uncertainty.autocollimator_coupling_sigma",
+                        "autocollimator.uncertainty.coupling",
+                    ));
+                }
+                uncertainty.autocollimator_coupling_sigma = c;
+            }
+            if let Some(b) = acu.boresight_sigma_arcsec {
+                if u.autocollimator_boresight_sigma_arcsec.iter().any(|v| *v != 0.0) {
+                    return Err(given_elsewhere(
+                        "uncertainty.autocollimator_boresight_sigma_arcsec",
+                        "autocollimator.uncertainty.boresight_sigma_arcsec",
+                    ));
+                }
+                uncertainty.autocollimator_boresight_sigma_arcsec = b;
             }
         }
         if let Some(au) = &self.artefact.uncertainty {
@@ -1241,15 +1308,30 @@ impl SystemFile {
                 }
                 uncertainty.point_u_k2_um = 2.0 * p;
             }
-            if au.square_scale_rel_sigma.is_some_and(|v| v != 0.0) {
-                return Err(ConfigError::Definition(
-                    "artefact.uncertainty.square_scale_rel_sigma: acv simulate does not model the board's scale error yet; leave it out (or 0) for a study".into(),
-                ));
+            if let Some(v) = au.square_scale_rel_sigma {
+                if u.square_scale_rel_sigma != 0.0 {
+                    return Err(given_elsewhere(
+                        "uncertainty.square_scale_rel_sigma",
+                        "artefact.uncertainty.square_scale_rel_sigma",
+                    ));
+                }
+                uncertainty.square_scale_rel_sigma = v;
             }
         }
         let mut spot = sim.spot.clone();
         spot.focal_px = Some(ac.focal_px);
         spot.zero_px = Some([ac.zero_px.x, ac.zero_px.y]);
+        // The channel's coupling and boresight are the twin's true (and believed) channel; at
+        // identity they are left at the twin's default (the same study as its sim TOML form).
+        if ac.coupling != Matrix2::identity() {
+            let c = ac.coupling;
+            spot.coupling = Some([[c[(0, 0)], c[(0, 1)]], [c[(1, 0)], c[(1, 1)]]]);
+        }
+        if let Some(b) = self.autocollimator.boresight_rotation_vector_rad
+            && b.iter().any(|v| *v != 0.0)
+        {
+            spot.boresight_rotation_vector_rad = Some(b);
+        }
         Ok(SimConfig {
             camera: CameraConfig::from_camera(&sys.camera, self.camera.pixel_um),
             artefact: ArtefactConfig {

@@ -320,11 +320,10 @@ pub struct Outcome {
 }
 
 impl Outcome {
-    /// A measurement without its per-corner records (`acv run` keeps none): its verdict, and a
-    /// budget of the statistical part only ([`Budget::statistical_only`]).
-    pub fn without_corners(m: &Measurement, noise: NoiseSource, sigma_tilt_arcsec: f64) -> Outcome {
+    /// A measurement without its per-corner records (`acv run` prints none) with its budget:
+    /// its verdict from `m`.
+    pub fn without_corners(m: &Measurement, noise: NoiseSource, sigma_tilt_arcsec: f64, budget: Budget) -> Outcome {
         let verdict = Verdict::with_tilt(m.fit_test, m.agreement);
-        let budget = Budget::statistical_only(statistical_covariance(m, &verdict));
         Outcome {
             m: *m,
             noise,
@@ -693,13 +692,19 @@ pub fn budget_text(b: &Budget) -> String {
         .missing
         .iter()
         .map(|c| format!("{} ({})", c.covers().join(", "), c.config_key()))
-        .chain(budget::NEVER_COVERED.iter().map(|x| x.to_string()))
         .collect();
-    s += &format!(
-        "  U covers: {}; not in it: {}\n\n",
-        b.covers().join(", "),
-        missing.join(", ")
-    );
+    s += &if missing.is_empty() {
+        format!(
+            "  U covers: {}; no component of the budget is missing\n\n",
+            b.covers().join(", ")
+        )
+    } else {
+        format!(
+            "  U covers: {}; not in it: {}\n\n",
+            b.covers().join(", "),
+            missing.join(", ")
+        )
+    };
     s
 }
 

@@ -42,10 +42,12 @@ use embedded_hal::delay::DelayNs;
 use embedded_hal::digital::OutputPin;
 use serde_json::{Value, json};
 
+use crate::budget::{self, Budget};
 use crate::config::{ConfigError, CornerNoise, SystemConfig, SystemFile};
 use crate::devices::{DevicesError, DevicesSection};
-use crate::measure::{ModeArg, NoiseSource, Outcome, result_csv, result_json};
+use crate::measure::{ModeArg, NoiseSource, Outcome, observation, result_csv, result_json, statistical_covariance};
 use crate::record::{FrameFormatFile, RecordError, Tap, TapClock, TapFocus, TapLed, TapSensor, load_session};
+use crate::report::Verdict;
 
 /// Command-line arguments of `acv run`.
 #[derive(clap::Args, Debug)]
@@ -138,7 +140,7 @@ impl StopReason {
 }
 
 /// One measurement with the frames it came from.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 pub struct RunMeasurement {
     /// Running number over the whole run (0 for the first).
     pub index: u64,
@@ -146,6 +148,9 @@ pub struct RunMeasurement {
     pub m: Measurement,
     /// Sensor sequence numbers of the two autocollimation frames and the photogrammetry frame.
     pub sequences: [Option<u32>; 3],
+    /// Its uncertainty budget (the statistical part and every calibration component of
+    /// `system.toml`, re-solved on this measurement's corners as `acv measure` does).
+    pub budget: Budget,
 }
 
 /// What the loop needs besides the instrument.
@@ -221,8 +226,19 @@ where
     loop {
         let mut seq = Sequence::new(lc.seq, artefact, store.buffers(&mut scratch)).map_err(RunError::SequenceConfig)?;
         let mut reason = None;
-        let ending = inst.run(&mut seq, &mut frame, |m| {
+        let ending = inst.run_with_sequence(&mut seq, &mut frame, |m, sq| {
             in_a_row = 0;
+            // The budget of `acv measure` on this measurement's own corners and screening.
+            let verdict = Verdict::with_tilt(m.fit_test, m.agreement);
+            let obs = observation(m, sq.corners(), sq.corner_status());
+            let budget = match budget::budget(sys, &obs, statistical_covariance(m, &verdict)) {
+                Ok(b) => b,
+                Err(e) => {
+                    // No line without its U: the measurement is reported as failed.
+                    eprintln!("acv run: measurement {index} has no uncertainty budget: {e}");
+                    return ControlFlow::Continue(());
+                }
+            };
             let rm = RunMeasurement {
                 index,
                 m: *m,
@@ -231,6 +247,7 @@ where
                     tap.sequence_at(m.ac_times[1]),
                     tap.sequence_at(m.pg_time),
                 ],
+                budget,
             };
             index += 1;
             reason = if !emit(&rm) {
@@ -291,10 +308,8 @@ where
 pub fn measurement_json(rm: &RunMeasurement, sys: &SystemConfig) -> Value {
     let m = &rm.m;
     // The consistency verdict is the measurement's own (its fit and tilt-agreement tests);
-    // the per-corner records are not kept by the run loop (it keeps no per-frame allocation).
-    // The calibration components need the corners to re-solve, so the line's U is the
-    // statistical part and `u_excludes` names every calibration component.
-    let o = Outcome::without_corners(m, NoiseSource::Config, sys.sigma_tilt_arcsec());
+    // U is the budget's total, as in `acv measure` (the per-corner records are not printed).
+    let o = Outcome::without_corners(m, NoiseSource::Config, sys.sigma_tilt_arcsec(), rm.budget.clone());
     let mut v = result_json(&o, None, None);
     if matches!(sys.noise, CornerNoise::Estimate) {
         v["sigma_px_source"] = json!("detector");
@@ -318,11 +333,8 @@ pub fn csv_header() -> String {
 /// The CSV row of a measurement.
 pub fn measurement_csv(rm: &RunMeasurement, sys: &SystemConfig) -> String {
     let m = &rm.m;
-    // The consistency verdict is the measurement's own (its fit and tilt-agreement tests);
-    // the per-corner records are not kept by the run loop (it keeps no per-frame allocation).
-    // The calibration components need the corners to re-solve, so the line's U is the
-    // statistical part and `u_excludes` names every calibration component.
-    let o = Outcome::without_corners(m, NoiseSource::Config, sys.sigma_tilt_arcsec());
+    // U is the budget's total, as in `acv measure` and the JSON line.
+    let o = Outcome::without_corners(m, NoiseSource::Config, sys.sigma_tilt_arcsec(), rm.budget.clone());
     let full = result_csv(&o, None);
     let row = full.lines().nth(1).unwrap_or("");
     let rest = row.split_once(',').map_or(row, |(_, r)| r);

@@ -174,6 +174,19 @@ fn demo_object_agrees_with_the_model_and_a_synthetic_set_is_recovered() {
     assert!(text.contains("mirror_normal_sigma_arcsec"), "{text}");
     assert!(text.contains("boresight_rotation_vector_rad"), "{text}");
     assert!(cfg.contains("boresight"), "{cfg}");
+    // The boresight's uncertainty is written as acv measure's key, the roll estimated here
+    // replacing the characterisation's roll_arcsec (one rotation, stated once).
+    let sys = acvision::config::SystemConfig::load(&out).unwrap();
+    let au = sys.autocollimator_uncertainty.clone().unwrap();
+    let sd = au.boresight_sigma_arcsec.expect("boresight_sigma_arcsec written");
+    for k in 0..3 {
+        assert_eq!(
+            sd[k],
+            v["boresight_std_arcsec"][k].as_f64().unwrap(),
+            "boresight sigma {k}"
+        );
+    }
+    assert!(sd[2] > 0.0 && au.roll_arcsec.is_none(), "{au:?}");
 
     // Text report.
     let (ok, text, err) = acv(&["calibrate", "mirror", &file]);

@@ -201,10 +201,9 @@ fn json_has_the_contract_keys_and_values() {
         "--position",
         "demo",
     ]);
-    // The demo configures every calibration uncertainty: U covers them all (the boresight has
-    // no uncertainty section yet), and the budget has each with its six keys in both frames,
-    // the total (std_*) being their root sum of squares.
-    assert_eq!(v["u_excludes"], serde_json::json!(["boresight"]));
+    // The demo configures every calibration uncertainty: U covers them all, and the budget has
+    // each with its six keys in both frames, the total (std_*) being their root sum of squares.
+    assert_eq!(v["u_excludes"], serde_json::json!([]));
     assert_eq!(
         v["u_covers"],
         serde_json::json!([
@@ -214,7 +213,8 @@ fn json_has_the_contract_keys_and_values() {
             "autocollimator calibration",
             "mirror normal",
             "artefact points",
-            "square scale"
+            "square scale",
+            "boresight"
         ])
     );
     let budget = v["budget"].as_object().expect("budget");
@@ -226,6 +226,7 @@ fn json_has_the_contract_keys_and_values() {
         "mirror_normal",
         "artefact_points",
         "square_scale",
+        "boresight",
     ] {
         assert!(names.contains(&c), "budget lacks {c}: {names:?}");
     }

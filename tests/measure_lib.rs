@@ -237,6 +237,12 @@ fn budget_against_monte_carlo(mode: acv_core::resection::Mode) {
                         }
                     }
                 }
+                Component::Boresight => {
+                    let b = au.boresight_sigma_arcsec.unwrap();
+                    let beta = acv_core::rotation::log_so3(&cal.autocollimator.boresight);
+                    let d = Vec3::new(b[0] * n(), b[1] * n(), b[2] * n()) / arc;
+                    cal.autocollimator.boresight = exp_so3(&(beta + d));
+                }
                 Component::Statistical => unreachable!(),
             }
             let p = solve(&obs, &cal, &cfg.autocollimator).unwrap();

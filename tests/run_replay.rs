@@ -340,3 +340,71 @@ fn bad_device_values_get_typed_errors_naming_the_key() {
     // The bundled one is valid.
     assert!(SystemConfig::from_toml(&base, Path::new(".")).is_ok());
 }
+
+/// `acv run`'s lines carry the same budget as `acv measure`: the bundled recording replayed with
+/// every calibration uncertainty in its `system.toml` gives lines whose U is the total of the
+/// statistical part (bit-identical to the recorded lines' U, which had no calibration
+/// uncertainty) and every calibration component, re-solved on each measurement's own corners;
+/// nothing is left in `u_excludes`. The camera's focal length known to 0.05 % (fx, fy fully
+/// correlated) gives u(tz) = tz · 5e-4 within 2 % (the board at about 0.6 m here).
+#[test]
+fn run_lines_carry_the_calibration_budget() {
+    let recorded: Vec<Value> = read_lines(&fixture().join("measurements.jsonl"))
+        .iter()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let dir = std::env::temp_dir().join(format!("acv-run-budget-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = std::fs::read_to_string(fixture().join("system.toml")).unwrap();
+    let f2 = (1811.5942028985507f64 * 5e-4).powi(2);
+    let mut cov = vec![vec![0.0f64; 9]; 9];
+    cov[0][0] = f2;
+    cov[0][1] = f2;
+    cov[1][0] = f2;
+    cov[1][1] = f2;
+    cov[2][2] = 0.01;
+    cov[3][3] = 0.01;
+    let cov = serde_json::to_string(&cov).unwrap();
+    let cfg = dir.join("system.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "{text}\n[camera.uncertainty]\ncovariance = {cov}\n\n[autocollimator.uncertainty]\nfocal_px = 0.9\nzero_px = [0.05, 0.05]\nroll_arcsec = 30.0\ncoupling = 1e-4\nboresight_sigma_arcsec = [1.0, 1.0, 0.0]\n\n[artefact.uncertainty]\npoints_sigma_um = 2.0\nmirror_normal_sigma_arcsec = 1.0\nsquare_scale_rel_sigma = 1e-5\n"
+        ),
+    )
+    .unwrap();
+    let lines = replay_lines(&fixture(), Some(&cfg), None).expect("a faithful replay");
+    let _ = std::fs::remove_dir_all(&dir);
+    assert_eq!(lines.len(), recorded.len());
+    for (l, r) in lines.iter().zip(&recorded) {
+        assert_eq!(l["u_excludes"], serde_json::json!([]));
+        let b = l["budget"].as_object().unwrap();
+        assert_eq!(b.len(), 7, "{:?}", b.keys().collect::<Vec<_>>());
+        assert_eq!(l["budget"]["statistical"], r["budget"]["statistical"]);
+        assert_eq!(l["R"], r["R"]);
+        assert!(l["calibration_jacobian"]["sources"].as_array().unwrap().len() > 100);
+        for f in ["a", "b"] {
+            for key in STD_KEYS {
+                let rss = b
+                    .values()
+                    .map(|c| c[f][key].as_f64().unwrap().powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                let total = l[format!("std_{f}")][key].as_f64().unwrap();
+                assert!((rss / total - 1.0).abs() < 1e-9, "{f} {key}: {rss} vs {total}");
+                let stat = r[format!("std_{f}")][key].as_f64().unwrap();
+                assert!(
+                    total >= stat,
+                    "{f} {key}: the total {total} below the statistical {stat}"
+                );
+            }
+        }
+        let tz_mm = l["t_mm"][2].as_f64().unwrap();
+        let cam = l["budget"]["camera_intrinsics"]["a"]["tz_um"].as_f64().unwrap();
+        assert!(
+            (cam / (tz_mm * 1000.0 * 5e-4) - 1.0).abs() < 0.02,
+            "camera u(tz) {cam} um at tz {tz_mm} mm"
+        );
+    }
+}

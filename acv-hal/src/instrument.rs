@@ -90,12 +90,24 @@ where
         frame: &mut [S::Pixel],
         mut on_measurement: impl FnMut(&Measurement) -> ControlFlow<()>,
     ) -> Ending {
+        self.run_with_sequence(seq, frame, |m, _| on_measurement(m))
+    }
+
+    /// [`Instrument::run`], with the sequence handed to `on_measurement` beside each
+    /// measurement: its corners and screening ([`Sequence::corners`],
+    /// [`Sequence::corner_status`]) are those of that measurement during the call.
+    pub fn run_with_sequence(
+        &mut self,
+        seq: &mut Sequence<'_>,
+        frame: &mut [S::Pixel],
+        mut on_measurement: impl FnMut(&Measurement, &Sequence<'_>) -> ControlFlow<()>,
+    ) -> Ending {
         loop {
             while let Some(ev) = seq.poll_event() {
                 match ev {
                     Event::Measurement(m) => {
                         debug!("measurement {:?} at {:?}", m.index, m.pg_time);
-                        if on_measurement(&m).is_break() {
+                        if on_measurement(&m, seq).is_break() {
                             seq.stop(self.clock.now());
                         }
                     }

@@ -380,6 +380,9 @@ pub fn with_demo_uncertainty(mut f: SystemFile) -> SystemFile {
         zero_px: Some([0.2, 0.2]),
         roll_arcsec: Some(30.0),
         coupling: Some(1e-4),
+        // What `acv calibrate mirror` states for the boresight's tilts (its roll is the
+        // channel's roll above: one rotation, stated once).
+        boresight_sigma_arcsec: Some([1.0, 1.0, 0.0]),
         ..Default::default()
     });
     f.artefact.uncertainty = Some(ArtefactUncertaintySection {

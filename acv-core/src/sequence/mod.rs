@@ -833,6 +833,13 @@ impl<'s> Sequence<'s> {
         &self.buf.status[..n]
     }
 
+    /// The corners the latest measurement was fitted to, row-major `(j, i)` (valid after an
+    /// [`Event::Measurement`], until the next photogrammetry frame is detected).
+    pub fn corners(&self) -> &[Corner] {
+        let n = self.artefact.board.corners().min(self.buf.corners.len());
+        &self.buf.corners[..n]
+    }
+
     /// The next action, or `None` while the machine waits for an answer (or has finished).
     /// Call it after construction and after every `handle_*` call until it returns `None`
     /// (it returns each action once; at most one is outstanding).

@@ -343,6 +343,31 @@ fn artefact_uncertainty_is_validated() {
             "coupling = 0.5",
             "Range: autocollimator.uncertainty.coupling",
         ),
+        (
+            "boresight_sigma_arcsec = [1.0, 1.0, 0.0]",
+            "boresight_sigma_arcsec = [1.0, -1.0, 0.0]",
+            "autocollimator.uncertainty.boresight_sigma_arcsec must be >= 0",
+        ),
+        (
+            "boresight_sigma_arcsec = [1.0, 1.0, 0.0]",
+            "boresight_sigma_arcsec = [1.0, inf, 0.0]",
+            "NonFinite: autocollimator.uncertainty.boresight_sigma_arcsec",
+        ),
+        (
+            "boresight_sigma_arcsec = [1.0, 1.0, 0.0]",
+            "boresight_sigma_arcsec = [1.0, 1.0, 4e4]",
+            "Range: autocollimator.uncertainty.boresight_sigma_arcsec",
+        ),
+        (
+            "boresight_sigma_arcsec = [1.0, 1.0, 0.0]",
+            "boresight_sigma_arcsec = [1.0, 1.0, 30.0]",
+            "Definition: autocollimator.uncertainty: boresight_sigma_arcsec's z and roll_arcsec describe one rotation",
+        ),
+        (
+            "boresight_sigma_arcsec = [1.0, 1.0, 0.0]",
+            "boresight_sigma_arcsec = [1.0, 1.0]",
+            "invalid length 2, expected an array of length 3",
+        ),
     ] {
         let text = with(line, by);
         assert_ne!(text, demo, "{line} is in the demo");

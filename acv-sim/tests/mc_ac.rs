@@ -329,6 +329,42 @@ fn config_errors_of_the_new_keys() {
             "spot.airy_first_zero_radius_px: must be > 0",
         ),
         (format!("{base}\n[spot]\nsigma = 1.0\n"), "unknown field `sigma`"),
+        (
+            with("autocollimator_zero_sigma_px = 0.1\nautocollimator_zero_sigma_xy_px = [0.1, 0.2]"),
+            "uncertainty.autocollimator_zero_sigma_xy_px: give either it or autocollimator_zero_sigma_px",
+        ),
+        (
+            with("autocollimator_zero_sigma_xy_px = [0.1, -0.2]"),
+            "uncertainty.autocollimator_zero_sigma_xy_px: must be >= 0",
+        ),
+        (
+            with("autocollimator_boresight_sigma_arcsec = [1.0, 1.0, 40000.0]"),
+            "uncertainty.autocollimator_boresight_sigma_arcsec: must be <= 36000",
+        ),
+        (
+            with("autocollimator_boresight_sigma_arcsec = [1.0, nan, 0.0]"),
+            "uncertainty.autocollimator_boresight_sigma_arcsec: must be a finite number",
+        ),
+        (
+            with("autocollimator_boresight_sigma_arcsec = [1.0, 1.0, 30.0]\nautocollimator_roll_sigma_arcsec = 30.0"),
+            "uncertainty.autocollimator_boresight_sigma_arcsec: its z and autocollimator_roll_sigma_arcsec describe one rotation",
+        ),
+        (
+            with("square_scale_rel_sigma = 0.2"),
+            "uncertainty.square_scale_rel_sigma: must be < 0.1",
+        ),
+        (
+            with("square_scale_rel_sigma = -1e-5"),
+            "uncertainty.square_scale_rel_sigma: must be >= 0",
+        ),
+        (
+            format!("{base}\n[spot]\ncoupling = [[1.0, inf], [0.0, 1.0]]\n"),
+            "spot.coupling: must be a finite number",
+        ),
+        (
+            format!("{base}\n[spot]\nboresight_rotation_vector_rad = [0.0, nan, 0.0]\n"),
+            "spot.boresight_rotation_vector_rad: must be a finite number",
+        ),
     ];
     for (text, want) in cases {
         let e = SimConfig::from_toml(&text).unwrap_err();

@@ -204,8 +204,9 @@ pub struct UncertaintyConfig {
     #[serde(default)]
     pub autocollimator_coupling_sigma: f64,
     /// Autocollimator calibration: boresight rotation of the channel about its own optical axis
-    /// (`z`) against the photogrammetry camera, arcsec (standard). The boresight about `x` and `y`
-    /// is what `autocollimation_U_k2_arcsec` describes.
+    /// (`z`) against the photogrammetry camera, arcsec (standard). The boresight's per-measurement
+    /// error about `x` and `y` is what `autocollimation_U_k2_arcsec` describes, its calibration
+    /// `autocollimator_boresight_sigma_arcsec`.
     #[serde(default)]
     pub autocollimator_roll_sigma_arcsec: f64,
     /// Autocollimator calibration: zero position per coordinate `[x, y]`, px (standard), when the

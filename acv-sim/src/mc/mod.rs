@@ -2,7 +2,8 @@
 //!
 //! Propagates the distributions of the instrument's inputs — corner noise, camera calibration
 //! errors, the autocollimator's tilt error and its calibration (zero, scale, coupling, roll),
-//! the calibration of the mirror normal and of the artefact points — through acv-core's **real** estimators (`resect` of
+//! the boresight's calibration, the calibration of the mirror normal, of the artefact points
+//! and of the board's scale — every component of `acv measure`'s budget — through acv-core's **real** estimators (`resect` of
 //! `acv_core::resection`; no second implementation), and reports the pose uncertainty of the
 //! plain 6-DOF resection, the paper's 4-DOF resection and the soft fusion side by side in both
 //! reporting frames of `acv_core::conventions`.

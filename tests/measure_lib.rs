@@ -237,6 +237,12 @@ fn budget_against_monte_carlo(mode: acv_core::resection::Mode) {
                         }
                     }
                 }
+                Component::Boresight => {
+                    let b = au.boresight_sigma_arcsec.unwrap();
+                    let beta = acv_core::rotation::log_so3(&cal.autocollimator.boresight);
+                    let d = Vec3::new(b[0] * n(), b[1] * n(), b[2] * n()) / arc;
+                    cal.autocollimator.boresight = exp_so3(&(beta + d));
+                }
                 Component::Statistical => unreachable!(),
             }
             let p = solve(&obs, &cal, &cfg.autocollimator).unwrap();
@@ -336,6 +342,31 @@ fn artefact_uncertainty_is_validated() {
             "coupling = 0.0001",
             "coupling = 0.5",
             "Range: autocollimator.uncertainty.coupling",
+        ),
+        (
+            "boresight_sigma_arcsec = [1.0, 1.0, 0.0]",
+            "boresight_sigma_arcsec = [1.0, -1.0, 0.0]",
+            "autocollimator.uncertainty.boresight_sigma_arcsec must be >= 0",
+        ),
+        (
+            "boresight_sigma_arcsec = [1.0, 1.0, 0.0]",
+            "boresight_sigma_arcsec = [1.0, inf, 0.0]",
+            "NonFinite: autocollimator.uncertainty.boresight_sigma_arcsec",
+        ),
+        (
+            "boresight_sigma_arcsec = [1.0, 1.0, 0.0]",
+            "boresight_sigma_arcsec = [1.0, 1.0, 4e4]",
+            "Range: autocollimator.uncertainty.boresight_sigma_arcsec",
+        ),
+        (
+            "boresight_sigma_arcsec = [1.0, 1.0, 0.0]",
+            "boresight_sigma_arcsec = [1.0, 1.0, 30.0]",
+            "Definition: autocollimator.uncertainty: boresight_sigma_arcsec's z and roll_arcsec describe one rotation",
+        ),
+        (
+            "boresight_sigma_arcsec = [1.0, 1.0, 0.0]",
+            "boresight_sigma_arcsec = [1.0, 1.0]",
+            "invalid length 2, expected an array of length 3",
         ),
     ] {
         let text = with(line, by);

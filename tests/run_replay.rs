@@ -55,16 +55,19 @@ fn the_bundled_recording_replays_bit_for_bit() {
     }
 }
 
-/// The recording was measured with tracking on (the default): after the first pair, spot and
-/// board were searched in their predicted regions. The same recording replayed with
+/// The recording was measured with tracking on (the default): after the first pair, the spot
+/// was searched in its predicted region and the board's corners refined again from the last
+/// frame's fits (`chessboard::track`). The same recording replayed with
 /// `[devices.run] tracking = false` searches every frame whole; the spots are the same to the
-/// rounding of their coordinates (the region uses the whole frame's background estimate) and the
-/// boards to the detector's convergence (its fits stop at 1e-5 px steps; the window's candidate
-/// positions differ from the whole frame's in their `f32` rounding): at most 1e-5 px against a
-/// corner sigma of about 0.005 px here, 2e-3 sigma, so every pose agrees to 1e-3 of its U
-/// (k = 2; the recording's differ by at most 2e-5 of U, from corners 1e-7 px apart).
+/// rounding of their coordinates (the region uses the whole frame's background estimate). The
+/// tracked corners are maximum-likelihood fits of the same model on bands of pixels placed from
+/// the previous frame's blur instead of this frame's: they differ from the whole frame's by an
+/// RMS below 0.32 of their sigma (`acv-sim/tests/tracking.rs` derives and measures it), and the
+/// poses by less than a tenth of their standard uncertainty, 0.05 of U (k = 2). (With the
+/// earlier tracked mode, the detector run on a window, the two were the same computation and
+/// agreed to 1e-3 of U.)
 #[test]
-fn tracking_changes_the_replayed_poses_by_less_than_1e_3_of_u() {
+fn tracking_changes_the_replayed_poses_by_less_than_a_tenth_of_sigma() {
     let recorded: Vec<Value> = read_lines(&fixture().join("measurements.jsonl"))
         .iter()
         .map(|l| serde_json::from_str(l).unwrap())
@@ -101,7 +104,7 @@ fn tracking_changes_the_replayed_poses_by_less_than_1e_3_of_u() {
             for (k, key) in STD_KEYS.iter().enumerate() {
                 let u = r[frame][key].as_f64().unwrap();
                 assert!(
-                    u > 0.0 && diff[k].abs() <= 1e-3 * u,
+                    u > 0.0 && diff[k].abs() <= 0.05 * u,
                     "{frame} {key}: {} vs U {u}",
                     diff[k]
                 );

@@ -1,6 +1,18 @@
 //! Tracking at frame rate: after a good measurement, search the next frame only where the board
 //! and the spot can be, and fall back to the whole frame when that fails.
 //!
+//! ## The board: the tracked detector
+//! The sequence does not search for the board again: [`Tracker::board_prediction`] gives the
+//! last good detection and its predicted image shift (the hull centre's velocity times the
+//! time since that frame), and [`chessboard::track`] refines each of its corners again on the
+//! new frame from its own fitted model moved by that shift, with the detector's checks (see
+//! there). [`Tracker::tracked_accepted`] then checks corner `(0, 0)` against its prediction and
+//! the square size; any failure sends the frame to the whole-frame search
+//! ([`SearchPath::Reacquired`]). There is no prediction (the whole frame is searched) when the
+//! board with its outer squares is predicted to reach outside the frame, at the periodic check,
+//! and after a loss. The region below ([`Tracker::board_window`]) is the search window of the
+//! earlier tracked mode (the detector run on a window of the frame), kept for comparison.
+//!
 //! ## What is predicted
 //! - **The board's region**: the hull of the last detection's corners (the projection of the
 //!   board by the last pose, to within the fit's residuals) moved by the hull centre's velocity
@@ -234,6 +246,22 @@ struct BoardState {
     square_px: f64,
     sigma_px: f64,
     motion: Motion,
+    /// The detection itself (its corners are the caller's: the sequence keeps them).
+    detection: Detection,
+}
+
+/// The board's predicted motion for the tracked detector ([`chessboard::track`]): the shift of
+/// the last detection to this frame and the detection to start from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BoardPrediction {
+    /// Predicted image shift since the last detection, full-frame px.
+    pub shift_px: (f64, f64),
+    /// The last good detection (its corners are the caller's).
+    pub detection: Detection,
+    /// Predicted corner `(0, 0)`, full-frame px.
+    first: (f64, f64),
+    margin_px: f64,
+    square_px: f64,
 }
 
 /// A predicted board region with what the checks of its result need.
@@ -313,6 +341,51 @@ impl Tracker {
     /// Forget both channels (after a failure: the next frames are searched whole).
     pub fn reset(&mut self) {
         *self = Self::new();
+    }
+
+    /// The prediction for the tracked detector on a `width × height` view at `origin` taken at
+    /// `t`; `None`: search the whole frame (nothing tracked, tracking off, the periodic
+    /// full-frame check, or the board with its outer squares predicted to reach outside the
+    /// frame, where the detector's own refusal must come). The checks are those of
+    /// [`Tracker::board_window`] without the region (there is none: every corner is fitted where
+    /// it is predicted).
+    pub fn board_prediction(
+        &self,
+        cfg: &TrackingConfig,
+        t: Instant,
+        origin: (usize, usize),
+        width: usize,
+        height: usize,
+    ) -> Option<BoardPrediction> {
+        let s = self.board?;
+        if !cfg.enabled || self.board_since_full + 1 >= cfg.full_frame_every || width == 0 || height == 0 {
+            return None;
+        }
+        let shift = s.motion.shift_to(t);
+        let (ox, oy) = (origin.0 as f64, origin.1 as f64);
+        let hull = s.hull.shifted(shift.0 - ox, shift.1 - oy);
+        let margin = cfg.min_margin_px + cfg.motion_factor * norm2(shift) + 3.0 * s.sigma_px;
+        if !hull.grown(s.square_px + margin).inside(width, height) {
+            return None;
+        }
+        Some(BoardPrediction {
+            shift_px: shift,
+            detection: s.detection,
+            first: (s.first.0 + shift.0, s.first.1 + shift.1),
+            margin_px: margin,
+            square_px: s.square_px,
+        })
+    }
+
+    /// True when the tracked detection `det` with `corners` (full-frame coordinates) is the
+    /// predicted board: corner `(0, 0)` within the margin of its prediction and the square size
+    /// within 20 % (the detector's own checks, [`chessboard::track`], come first).
+    pub fn tracked_accepted(p: &BoardPrediction, det: &Detection, corners: &[Corner]) -> bool {
+        let Some(first) = corners.first() else {
+            return false;
+        };
+        let ratio = det.square_px / p.square_px;
+        (0.8..=1.25).contains(&ratio) && norm2((first.x - p.first.0, first.y - p.first.1)) <= p.margin_px
     }
 
     /// Where to look for the board in a `width × height` view taken at `t`; `None`: search the
@@ -452,6 +525,7 @@ impl Tracker {
             square_px: det.square_px,
             sigma_px: det.rms_sigma_px,
             motion,
+            detection: *det,
         });
         self.board_since_full = match path {
             SearchPath::Tracked => self.board_since_full + 1,

@@ -2,13 +2,20 @@
 //! frames (2448×2048, 12 bit: the committed `fixtures/frames/spot-5m-full.png` and
 //! `board-5m-full.png`, 9×6 board at 5 m), single-threaded, tracked against whole-frame:
 //!
-//! - `pg/*`: the chessboard detector on the photogrammetry frame, whole or in the tracker's
-//!   window (a full-width stripe that keeps the detector's decimation, see the module docs);
+//! - `pg/*`: the chessboard detector on the photogrammetry frame, whole (`full_frame`) or in the
+//!   tracker's window (`window`: a full-width stripe that keeps the detector's decimation, the
+//!   search path before the tracked detector); `track_still`: the tracked detector
+//!   (`chessboard::track`, what the sequence uses now) on the same frame from its own detection;
+//! - `pg_moved/*`: on rendered frames of a board moving 3 mm per frame at 5 m (8.7 px): the whole
+//!   frame, the tracked detector from the previous frame with the tracker's constant-velocity
+//!   prediction (`track_predicted`), and with no prediction (`track_unpredicted`: the fits
+//!   follow the whole 8.7 px);
 //! - `ac/*`: the spot finder on the autocollimation frame, whole or in the tracker's window
 //!   (with the whole frame's background estimate, as the sequence does);
 //! - `pair/*`: one AC + PG measurement of a running continuous sequence (spot, board, 4-DOF
 //!   fusion, interpolation), steady state: `full_frame` with tracking off, `tracked` with the
-//!   periodic whole-frame check off, `tracked_check8` with the default check every 8th frame.
+//!   periodic whole-frame check off, `tracked_check8` with the default check every 8th frame
+//!   (the same still frames every time: the tracked detector's best case, see `pg/track_still`).
 //!
 //! Run: `cargo bench -p acv-sim --bench tracking`. Goal (issue 13): ≤ 2 ms per PG frame and
 //! ≤ 4 ms per pair tracked.
@@ -19,7 +26,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use acv_core::autocollimation::Autocollimator;
-use acv_core::chessboard::{self, Board, Corner};
+use acv_core::chessboard::{self, Board, Corner, Detection};
 use acv_core::image::ImageView;
 use acv_core::math::Vec3;
 use acv_core::nalgebra::Vector2;
@@ -76,6 +83,37 @@ impl Driver {
     }
 }
 
+/// Three rendered 2448×2048 12-bit frames of the 9×6 board at 5 m moving 3 mm and −1 mm per
+/// frame (k1 = −0.05; the scene of `acv-sim/tests/tracking.rs` at scale 1).
+fn moving_frames() -> Vec<acv_frames::Frame> {
+    let mut cam = acv_sim::CameraSpec::pinhole(2448, 2048, 50.0 / 3.45e-3);
+    cam.intrinsics.k1 = -0.05;
+    (0..3u64)
+        .map(|k| {
+            let mut sc =
+                acv_sim::BoardScene::new(cam, acv_sim::PoseSpec::facing(5000.0), acv_sim::Board::new(9, 6, 30.0));
+            sc.seed = 40 + k;
+            sc.pose.translation_mm = [3.0 * k as f64, -(k as f64), 5000.0];
+            sc.pose.rotation_vector_rad = [0.02, -0.01, 0.3];
+            acv_sim::render_board(&sc).expect("render")
+        })
+        .collect()
+}
+
+/// `chessboard::track` from a copy of `prev`'s corners (the copy is part of the timing: 54
+/// corners, negligible).
+fn track_from(
+    img: &ImageView<'_, u16>,
+    board: Board,
+    det: &Detection,
+    prev: &[Corner; 54],
+    shift: (f64, f64),
+    out: &mut [Corner; 54],
+) -> Detection {
+    *out = *prev;
+    chessboard::track(img, board, det, shift, out).expect("tracked")
+}
+
 fn bench(c: &mut Criterion) {
     let (acf, pgf) = (load("spot-5m-full.png"), load("board-5m-full.png"));
     let (w, h) = (pgf.width as usize, pgf.height as usize);
@@ -119,8 +157,44 @@ fn bench(c: &mut Criterion) {
     g.bench_function("pg/full_frame", |b| {
         b.iter(|| chessboard::detect(black_box(&pg), board, &mut scratch, &mut corners).unwrap())
     });
-    g.bench_function("pg/tracked", |b| {
+    g.bench_function("pg/window", |b| {
         b.iter(|| chessboard::detect(black_box(&pg_roi), board, &mut scratch, &mut corners).unwrap())
+    });
+    let still = corners;
+    let mut out = [Corner::default(); 54];
+    g.bench_function("pg/track_still", |b| {
+        b.iter(|| track_from(black_box(&pg), board, &det, &still, (0.0, 0.0), &mut out))
+    });
+    // The moving board: detections of frames 0 and 1, the prediction for frame 2.
+    let moving = moving_frames();
+    let mviews: Vec<_> = moving
+        .iter()
+        .map(|f| ImageView::packed(&f.data, w, h).unwrap().with_bits(f.bits).unwrap())
+        .collect();
+    let mut mc = [[Corner::default(); 54]; 2];
+    let md0 = chessboard::detect(&mviews[0], board, &mut scratch, &mut mc[0]).unwrap();
+    let md1 = chessboard::detect(&mviews[1], board, &mut scratch, &mut mc[1]).unwrap();
+    let mut mtr = Tracker::new();
+    mtr.record_board(Instant::from_micros(0), SearchPath::FullFrame, Some((&md0, &mc[0])));
+    mtr.record_board(
+        Instant::from_micros(50_000),
+        SearchPath::FullFrame,
+        Some((&md1, &mc[1])),
+    );
+    let shift = mtr
+        .board_prediction(&cfg.tracking, Instant::from_micros(100_000), (0, 0), w, h)
+        .expect("prediction")
+        .shift_px;
+    println!("moving board: predicted shift {shift:?} px");
+    g.bench_function("pg_moved/full_frame", |b| {
+        b.iter(|| chessboard::detect(black_box(&mviews[2]), board, &mut scratch, &mut corners).unwrap())
+    });
+    let prev = mc[1];
+    g.bench_function("pg_moved/track_predicted", |b| {
+        b.iter(|| track_from(black_box(&mviews[2]), board, &md1, &prev, shift, &mut out))
+    });
+    g.bench_function("pg_moved/track_unpredicted", |b| {
+        b.iter(|| track_from(black_box(&mviews[2]), board, &md1, &prev, (0.0, 0.0), &mut out))
     });
     g.bench_function("ac/full_frame", |b| {
         b.iter(|| find_spot(black_box(&ac), &cfg.spot).unwrap())

@@ -103,10 +103,13 @@ fn continuous_measurement_allocates_nothing_per_frame_after_warm_up() {
     };
     let mut seq = Sequence::new(cfg, artefact, st.corners.buffers(&mut st.scratch)).unwrap();
     let (mut count, mut at_warm_up, mut fds_at_warm_up) = (0u64, 0u64, 0usize);
-    // Tracking (on by default) searches the board whole on the first frame and every 8th, in
-    // its predicted stripe otherwise: the two paths differ by ~1e-7 px in the corners, so the
-    // same frames must give the same pose bit for bit *per search path* (and both must occur).
-    // (A fixed table: the measuring thread must not allocate.)
+    // Tracking (on by default) searches the board whole on the first frame and every 8th, and
+    // refines the last frame's corners again otherwise (`chessboard::track`, warm-started from
+    // the last result): the same frames must give the same pose bit for bit *per search path*
+    // for the whole-frame search, and for the tracked one within 1e-3 of the pose's standard
+    // uncertainty of the first tracked pose (each tracked fit starts where the last one ended and
+    // applies a last Gauss–Newton step below `TRACK_TOL_PX`, so it moves by far less than
+    // that); both paths must occur. (A fixed table: the measuring thread must not allocate.)
     let mut pose0: [Option<(acv_core::tracking::SearchPaths, acv_core::math::Vec3)>; 9] = [None; 9];
     let mut same_pose = true;
     let t0 = std::time::Instant::now();
@@ -119,6 +122,10 @@ fn continuous_measurement_allocates_nothing_per_frame_after_warm_up() {
         }
         let p = m.pose().t_mm;
         match pose0.iter().flatten().find(|(k, _)| *k == m.search) {
+            Some((k, p0)) if k.board == acv_core::tracking::SearchPath::Tracked => {
+                let cov = m.covariance();
+                same_pose &= (0..3).all(|i| (p0[i] - p[i]).abs() <= 1e-3 * cov.frame_a[(i, i)].sqrt());
+            }
             Some((_, p0)) => same_pose &= *p0 == p,
             None => {
                 if let Some(slot) = pose0.iter_mut().find(|e| e.is_none()) {

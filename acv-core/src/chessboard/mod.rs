@@ -44,6 +44,12 @@
 //!    flagged in [`Corner::quality`] with the reason and its `sigma_px` says how far it can be
 //!    off. Never a wrong corner in silence.
 //!
+//! **Tracked mode** (`track`, [`track()`]): on the next frame of a sequence, the corners of the
+//! last detection are refined again from their own fits moved by a predicted shift (stage 5's
+//! full-resolution fit only, warm-started and stopped at [`TRACK_TOL_PX`]) and verified by stage 6;
+//! none of stages 1–4 runs. Any failure is reported and the caller searches the whole frame
+//! ([`crate::tracking`]).
+//!
 //! No heap: the caller passes a scratch buffer of [`scratch_len`] `f32`s and an output slice of at
 //! least `cols · rows` [`Corner`]s.
 
@@ -53,6 +59,7 @@ pub(crate) mod grid;
 pub(crate) mod identify;
 pub(crate) mod model;
 pub(crate) mod refine;
+pub(crate) mod track;
 pub(crate) mod verify;
 pub(crate) mod window;
 
@@ -60,6 +67,8 @@ pub(crate) mod window;
 // the simulator's corner-accuracy tests compare the fit with the bound on rendered corners.
 pub use model::{CornerModel, Window};
 pub use refine::{CornerFit, RefineFailure, corner_crb, corner_crb_for_window, refine_corner};
+// The tracked mode: the previous detection refined again on the next frame.
+pub use track::{MAX_NEW_FLAGS, MAX_SCALE_CHANGE, TRACK_TOL_PX, TrackFailure, track};
 // The verification's verdict travels with every corner.
 pub use verify::{CornerQuality, FALSE_ALARM};
 

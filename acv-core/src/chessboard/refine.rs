@@ -170,6 +170,10 @@ pub struct CornerFit {
     pub pixels: usize,
     /// Half-width of the window, px.
     pub half_window_px: u16,
+    /// Half-width of the band around each edge the fit used, px.
+    pub band_px: f64,
+    /// The window's centre pixel (full-frame), to which the levels `m`, `gx`, `gy` refer.
+    pub centre_px: [i64; 2],
     /// True when the full model did not converge and this is the fallback fit with the blur
     /// held fixed (see [`refine_corner`]); the detector flags such a corner
     /// [`CornerQuality::FALLBACK`].
@@ -338,7 +342,7 @@ fn solve<S: Source>(
 
 /// Fit the model in the window once, from `start` (its levels are solved for first when
 /// `levels` is true), until the geometry moves by less than `tol_px`.
-fn fit_once<S: Source>(
+pub(super) fn fit_once<S: Source>(
     img: &S,
     start: CornerModel,
     win: Window,
@@ -384,6 +388,8 @@ fn fit_once<S: Source>(
         sigma_theta: [sqrt(vt[0]), sqrt(vt[1])],
         pixels: n,
         half_window_px: win.half as u16,
+        band_px: win.band,
+        centre_px: [win.x0 + img.origin().0 as i64, win.y0 + img.origin().1 as i64],
         fallback: fixed_blur,
     })
 }
@@ -484,7 +490,7 @@ fn full_blur_from_box_fit(fitted2: f64, d: f64) -> f64 {
 /// half-width of the start), the blur is plausible for the window, and the X is there: its
 /// contrast at least 10 of its own standard uncertainties (a featureless or edge-only window
 /// fails this; a real, imperfect print passes easily).
-fn check_pass(f: &CornerFit, start: &CornerModel, half: f64, s_limit: f64) -> Result<(), RefineFailure> {
+pub(super) fn check_pass(f: &CornerFit, start: &CornerModel, half: f64, s_limit: f64) -> Result<(), RefineFailure> {
     let (dx, dy) = (f.model.cx - start.cx, f.model.cy - start.cy);
     if sqrt(dx * dx + dy * dy) > 0.5 * half {
         return Err(RefineFailure::Moved);
@@ -606,7 +612,7 @@ const MAX_SETTLE: usize = 3;
 /// A change of the band half-width (px) below which [`settle`] does not re-fit: the band's
 /// outer pixels are `4 s + 2` px from both edges, where the model is flat to `e^{-8}` of its
 /// contrast and carries no information about the corner.
-const BAND_SETTLE_PX: f64 = 0.5;
+pub(super) const BAND_SETTLE_PX: f64 = 0.5;
 /// How far (px of geometry, see `step_size`) the fit may be from the model whose edges placed
 /// its band before [`settle`] places the band again.
 const REFERENCE_SETTLE_PX: f64 = 0.01;
@@ -745,12 +751,12 @@ pub fn corner_crb<P: Pixel>(
     }
 }
 
-fn norm2(v: (f64, f64)) -> f64 {
+pub(super) fn norm2(v: (f64, f64)) -> f64 {
     sqrt(v.0 * v.0 + v.1 * v.1)
 }
 
 /// The output corner `(i, j)` of a fit.
-fn corner_of(i: usize, j: usize, fit: &CornerFit) -> Corner {
+pub(super) fn corner_of(i: usize, j: usize, fit: &CornerFit) -> Corner {
     let sigma = sqrt(0.5 * (fit.sigma_xy[0] * fit.sigma_xy[0] + fit.sigma_xy[1] * fit.sigma_xy[1]));
     Corner {
         i: i as u16,
@@ -764,6 +770,14 @@ fn corner_of(i: usize, j: usize, fit: &CornerFit) -> Corner {
             dof: fit.pixels.saturating_sub(9) as u32,
             theta: [fit.model.theta1 as f32, fit.model.theta2 as f32],
             blur: fit.model.s as f32,
+            band: fit.band_px as f32,
+            levels: [
+                fit.model.m as f32,
+                fit.model.a as f32,
+                fit.model.gx as f32,
+                fit.model.gy as f32,
+            ],
+            centre: [fit.centre_px[0] as i32, fit.centre_px[1] as i32],
             sigma_theta: [fit.sigma_theta[0] as f32, fit.sigma_theta[1] as f32],
             polarity: if fit.model.a < 0.0 { -1 } else { 1 },
             flags: if fit.fallback { CornerQuality::FALLBACK } else { 0 },
@@ -775,7 +789,7 @@ fn corner_of(i: usize, j: usize, fit: &CornerFit) -> Corner {
 /// The shorter local lattice step (px) at corner `(i, j)` from the refined corners in `out`:
 /// central differences of its neighbours, one-sided on the border (as
 /// [`super::grid::Lattice::central_vectors`] on the lattice).
-fn refined_step(out: &[Corner], board: Board, i: usize, j: usize) -> Option<f64> {
+pub(super) fn refined_step(out: &[Corner], board: Board, i: usize, j: usize) -> Option<f64> {
     let at = |ii: usize, jj: usize| out.get(jj * board.cols + ii).map(|c| (c.x, c.y));
     let diff = |a: Option<(f64, f64)>, b: Option<(f64, f64)>, k: f64| {
         a.zip(b).map(|(a, b)| norm2(((b.0 - a.0) / k, (b.1 - a.1) / k)))

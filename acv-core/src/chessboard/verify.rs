@@ -84,6 +84,11 @@ pub struct CornerQuality {
     pub(crate) theta: [f32; 2],
     // The fitted blur, px (a re-fit starts from it).
     pub(crate) blur: f32,
+    // The band half-width of the final fit, px (a tracked re-fit uses the same pixels).
+    pub(crate) band: f32,
+    // The final fit's levels (m, a, gx, gy) and the window centre (full-frame px) they refer to.
+    pub(crate) levels: [f32; 4],
+    pub(crate) centre: [i32; 2],
     pub(crate) sigma_theta: [f32; 2],
     pub(crate) polarity: i8,
     pub(crate) edge_stat: f32,

@@ -1253,28 +1253,28 @@ impl<'s> Sequence<'s> {
         Ok(())
     }
 
-    /// The board of a photogrammetry frame: in the tracked region when there is one and its
-    /// result passes the checks, else in the whole frame (see [`crate::tracking`]).
+    /// The board of a photogrammetry frame: the last board's corners refined again where they are
+    /// predicted ([`chessboard::track`]) when there is a prediction and the result passes the
+    /// checks, else the whole frame (see [`crate::tracking`]). The corner buffer holds the last
+    /// good detection's corners whenever the tracker has a board (it is only written here).
     fn search_board<P: Pixel>(
         &mut self,
         stamp: Instant,
         view: &ImageView<'_, P>,
     ) -> Result<(Detection, SearchPath), ChessboardError> {
         let board = self.artefact.board;
-        let window = match self.cfg.run {
+        let prediction = match self.cfg.run {
             RunMode::Continuous => {
                 self.tracker
-                    .board_window(&self.cfg.tracking, stamp, view.origin(), view.width(), view.height())
+                    .board_prediction(&self.cfg.tracking, stamp, view.origin(), view.width(), view.height())
             }
             RunMode::Single => None,
         };
         let mut path = SearchPath::FullFrame;
-        if let Some(w) = window
-            && let Ok(sub) = view.roi(w.roi)
-        {
-            if let Ok(det) = chessboard::detect(&sub, board, self.buf.scratch, self.buf.corners) {
+        if let Some(p) = prediction {
+            if let Ok(det) = chessboard::track(view, board, &p.detection, p.shift_px, self.buf.corners) {
                 let corners = &self.buf.corners[..board.corners()];
-                if Tracker::board_accepted(&w, &det, corners, view.origin(), view.width(), view.height()) {
+                if Tracker::tracked_accepted(&p, &det, corners) {
                     return Ok((det, SearchPath::Tracked));
                 }
             }

@@ -1,0 +1,368 @@
+//! Tracked detection: the board of the previous frame refined again on this frame, corner by
+//! corner, from its own fitted junction models moved by a predicted image shift.
+//!
+//! What the whole-frame detector does and this does not: no working image (no downsampling), no
+//! X-junction response, no candidate search, no lattice growth or window choice, no labelling,
+//! and no first fit pass on the working image. What is left is the part of the detector that
+//! measures: each corner's full-resolution maximum-likelihood fit of the X-junction model
+//! (`refine`), warm-started from the previous fit (its edge directions and blur, the position
+//! moved by the shift, the levels solved for linearly on the new pixels), and stopped as soon
+//! as the Gauss–Newton step moves the geometry by less than [`TRACK_TOL_PX`]. The window is the
+//! one the whole-frame detector's final pass would use (half-width from the corners' own lattice
+//! step, the band from the fitted blur) and is placed again from the fit when the fit moved its
+//! centre pixel or its band, as the detector's final pass does.
+//!
+//! The same checks make a tracked corner trustworthy as a detected one:
+//! - every fit passes the refiner's own checks (the corner stayed within half its half-width of
+//!   the start, plausible blur, contrast above 10 of its standard uncertainties), else the whole
+//!   tracked detection fails at that corner;
+//! - neighbours stay more than a quarter of the local step apart (no fit slid onto its
+//!   neighbour's junction);
+//! - each corner is the junction of its label: its fit has the previous fit's polarity (the
+//!   sign of the contrast) and edges turned by less than 45° from the previous fit's (a jump by
+//!   one square puts every corner on a junction of the other polarity);
+//! - the verification of the detector (`verify`) runs unchanged: fit chi-square against the
+//!   board's noise, local homography of the neighbours (position and edge directions), label
+//!   polarity against the board's majority. Its flags are what the whole-frame detector would
+//!   give for the same fits, so a newly flagged corner is reported flagged with its sigma
+//!   raised, as there; but a new polarity flag, or more than [`MAX_NEW_FLAGS`] newly flagged
+//!   corners (each test flags 1e-3 of the corners by chance), refuses the tracked detection;
+//! - the labels are those of the previous detection, which must be a complete, unambiguous
+//!   detection of this board in row-major order;
+//! - the square size (median local step of the refined corners) within 20 % of the previous.
+//!
+//! Any failure is a [`TrackFailure`] and the caller searches the whole frame
+//! ([`crate::tracking`] does, and keeps its periodic whole-frame check: a second board or an
+//! occluder that does not touch a corner's window is not seen here).
+//!
+//! No heap: the corners are refined in place in the caller's slice (the previous detection in,
+//! this frame's out; after a failure its contents are unspecified), with about 3 KB of stack per
+//! call beyond the fit's own 11 KB.
+
+use super::model::CornerModel;
+use super::refine::{
+    BAND_SETTLE_PX, CornerFit, RefineFailure, check_pass, corner_of, fit_once, norm2, refined_step, window_for,
+    window_half_width,
+};
+use super::verify::{self, CornerQuality};
+use super::{Board, Corner, Detection, MAX_SIDE};
+use crate::image::{ImageView, Pixel};
+use crate::math::sqrt;
+use core::f64::consts::FRAC_1_SQRT_2;
+
+/// A tracked fit stops when the Gauss–Newton step moves the geometry (corner, edge ends, blur)
+/// by less than this, px: a twentieth of the smallest corner uncertainty the detector reports
+/// on the instrument's frames (0.02 px at 5 m), so the tracked corner is within about 1e-3 px of
+/// where the fit would converge (the whole-frame detector goes on to 1e-5 px).
+pub const TRACK_TOL_PX: f64 = 1e-3;
+
+/// Most window placements per corner (the first, and re-fits when the fit moved its window).
+const MAX_PLACEMENTS: usize = 3;
+
+/// Most corners the verification may flag anew (see [`track`]) before the tracked detection is
+/// refused.
+pub const MAX_NEW_FLAGS: usize = 2;
+
+/// Largest relative change of the square size between the previous detection and this one.
+pub const MAX_SCALE_CHANGE: f64 = 0.2;
+
+/// Why a tracked detection was not made (the caller then searches the whole frame).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum TrackFailure {
+    /// The previous detection cannot be tracked: not a complete, unambiguous detection of this
+    /// board (count, labels out of row-major order), or the output slice is too short.
+    InvalidPrevious,
+    /// The fit of corner `(i, j)` failed (see [`RefineFailure`]).
+    Fit {
+        /// `i` of the corner.
+        i: u16,
+        /// `j` of the corner.
+        j: u16,
+        /// What was wrong with the fit.
+        reason: RefineFailure,
+    },
+    /// The fit of corner `(i, j)` converged with the other polarity or with an edge turned by
+    /// 45° or more from the previous fit: not the junction of the previous label.
+    Label {
+        /// `i` of the corner.
+        i: u16,
+        /// `j` of the corner.
+        j: u16,
+    },
+    /// The verification flagged corner `(i, j)` with `flags` ([`CornerQuality`]) that the
+    /// previous detection did not have: a polarity flag, or more than [`MAX_NEW_FLAGS`] newly
+    /// flagged corners (the first of them).
+    Flagged {
+        /// `i` of the corner.
+        i: u16,
+        /// `j` of the corner.
+        j: u16,
+        /// The new flags.
+        flags: u8,
+    },
+    /// The square size changed by more than [`MAX_SCALE_CHANGE`].
+    Scale,
+}
+
+impl core::fmt::Display for TrackFailure {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            TrackFailure::InvalidPrevious => write!(f, "the previous detection cannot be tracked"),
+            TrackFailure::Fit { i, j, reason } => write!(f, "tracked fit of corner ({i}, {j}) failed: {reason}"),
+            TrackFailure::Flagged { i, j, flags } => {
+                write!(f, "tracked corner ({i}, {j}) newly flagged ({flags:#04x})")
+            }
+            TrackFailure::Label { i, j } => write!(f, "tracked corner ({i}, {j}) is not the previous junction"),
+            TrackFailure::Scale => write!(f, "the square size changed by more than 20 %"),
+        }
+    }
+}
+
+impl core::error::Error for TrackFailure {}
+
+/// Median over up to 64 evenly sampled corners of the shorter local lattice step of the refined
+/// corners, px (`None` when no corner has neighbours).
+fn median_step(corners: &[Corner], board: Board) -> Option<f64> {
+    const SAMPLES: usize = 64;
+    let mut steps = [0.0f64; SAMPLES];
+    let n = board.corners();
+    let mut ns = 0usize;
+    for k in 0..n {
+        if k * SAMPLES / n >= ns
+            && let Some(step) = refined_step(corners, board, k % board.cols, k / board.cols)
+            && let Some(s) = steps.get_mut(ns)
+        {
+            *s = step;
+            ns += 1;
+        }
+    }
+    let used = steps.get_mut(..ns)?;
+    used.sort_unstable_by(|a, b| a.total_cmp(b));
+    used.get(ns / 2).copied()
+}
+
+/// One corner fitted from `start` in windows of half-width `half`, placed first around the
+/// start and then around the fit until the fit stays in its window.
+fn fit_corner<P: Pixel>(
+    img: &ImageView<'_, P>,
+    start: &CornerModel,
+    half: i64,
+    band_px: f64,
+    fixed: bool,
+) -> Result<CornerFit, RefineFailure> {
+    let s_limit = if fixed { f64::INFINITY } else { half as f64 };
+    let mut win = window_for(img, start, half, start.s);
+    if band_px > 0.0 {
+        win.band = band_px.min(half as f64);
+    }
+    // The levels are the previous fit's (solved for again when there are none).
+    let levels = start.a == 0.0;
+    let mut f = fit_once(img, *start, win, levels, TRACK_TOL_PX, fixed)?;
+    check_pass(&f, start, half as f64, s_limit)?;
+    for _ in 1..MAX_PLACEMENTS {
+        let next = window_for(img, &f.model, half, f.model.s);
+        if next.x0 == win.x0 && next.y0 == win.y0 && crate::math::abs(next.band - win.band) < BAND_SETTLE_PX {
+            break;
+        }
+        let mut model = f.model;
+        // The levels refer to the window centre, which moved.
+        model.m += model.gx * (next.x0 - win.x0) as f64 + model.gy * (next.y0 - win.y0) as f64;
+        f = fit_once(img, model, next, false, TRACK_TOL_PX, fixed)?;
+        check_pass(&f, start, half as f64, s_limit)?;
+        win = next;
+    }
+    Ok(f)
+}
+
+/// The start model of a corner of the previous detection moved by `shift_px`: its geometry,
+/// blur and levels as fitted (the mean level `m` referred to the pixel nearest the new
+/// position, the window centre of the first placement).
+fn start_of(c: &Corner, shift_px: (f64, f64)) -> CornerModel {
+    let (cx, cy) = (c.x + shift_px.0, c.y + shift_px.1);
+    let [m, a, gx, gy] = c.quality.levels.map(|v| v as f64);
+    let (dx, dy) = (
+        libm::round(cx) - c.quality.centre[0] as f64,
+        libm::round(cy) - c.quality.centre[1] as f64,
+    );
+    CornerModel {
+        cx,
+        cy,
+        theta1: c.quality.theta[0] as f64,
+        theta2: c.quality.theta[1] as f64,
+        s: c.quality.blur as f64,
+        m: m + gx * dx + gy * dy,
+        a,
+        gx,
+        gy,
+    }
+}
+
+/// Refine the corners of the previous detection `prev` (in `corners`, row-major, as
+/// [`super::detect`] wrote them) on `img`, each started at its previous position moved by
+/// `shift_px` (full-frame px): see the module documentation. On success `corners` holds this
+/// frame's corners with the previous labels, verified, and the returned detection describes
+/// them (`decimation`, `trimmed`, `ambiguous` and `inverted` carried over; `square_px` the
+/// previous one scaled by the change of the corners' median step).
+pub fn track<P: Pixel>(
+    img: &ImageView<'_, P>,
+    board: Board,
+    prev: &Detection,
+    shift_px: (f64, f64),
+    corners: &mut [Corner],
+) -> Result<Detection, TrackFailure> {
+    let n = board.corners();
+    if board.cols < 2
+        || board.rows < 2
+        || board.cols > MAX_SIDE
+        || board.rows > MAX_SIDE
+        || prev.count != n
+        || prev.ambiguous
+        || corners.len() < n
+        || !(shift_px.0.is_finite() && shift_px.1.is_finite())
+    {
+        return Err(TrackFailure::InvalidPrevious);
+    }
+    let corners = corners.get_mut(..n).ok_or(TrackFailure::InvalidPrevious)?;
+    let labelled = corners
+        .iter()
+        .enumerate()
+        .all(|(k, c)| c.i as usize == k % board.cols && c.j as usize == k / board.cols);
+    if !labelled {
+        return Err(TrackFailure::InvalidPrevious);
+    }
+    // What the previous detection says before it is overwritten: each corner's shorter local
+    // lattice step (its window half-width follows from it, as the detector's last window round
+    // sets it), its flags, and the board's median step.
+    let mut steps = [0.0f32; MAX_SIDE * MAX_SIDE];
+    let mut flags = [0u8; MAX_SIDE * MAX_SIDE];
+    for (k, c) in corners.iter().enumerate() {
+        let step = refined_step(corners, board, k % board.cols, k / board.cols).ok_or(TrackFailure::InvalidPrevious)?;
+        if let (Some(s), Some(f)) = (steps.get_mut(k), flags.get_mut(k)) {
+            *s = step as f32;
+            *f = c.quality.flags;
+        }
+    }
+    let prev_step = median_step(corners, board).ok_or(TrackFailure::InvalidPrevious)?;
+
+    // Each corner starts at the shift its predecessor (row-major) was found at: what the
+    // prediction missed (an acceleration, a turn) is then fitted once, not 54 times.
+    let mut shift = shift_px;
+    for (k, c) in corners.iter_mut().enumerate() {
+        let (i, j) = (k % board.cols, k / board.cols);
+        let half = window_half_width(steps.get(k).copied().unwrap_or(0.0) as f64);
+        let fixed = c.quality.has(CornerQuality::FALLBACK);
+        let start = start_of(c, shift);
+        let fit = fit_corner(img, &start, half, c.quality.band as f64, fixed).map_err(|reason| TrackFailure::Fit {
+            i: i as u16,
+            j: j as u16,
+            reason,
+        })?;
+        // The same junction: its polarity and its edges where they were (a fit that turned an
+        // edge by a right angle or more, or flipped the contrast, is on another junction or on
+        // the same one described the other way round; either way not the previous label).
+        let turned = |a: f64, b: f32| {
+            crate::math::abs(crate::math::sin(a - b as f64)) > FRAC_1_SQRT_2 || crate::math::cos(a - b as f64) < 0.0
+        };
+        if (fit.model.a < 0.0) != (c.quality.levels[1] < 0.0)
+            || turned(fit.model.theta1, c.quality.theta[0])
+            || turned(fit.model.theta2, c.quality.theta[1])
+        {
+            return Err(TrackFailure::Label {
+                i: i as u16,
+                j: j as u16,
+            });
+        }
+        shift = (fit.model.cx - c.x, fit.model.cy - c.y);
+        *c = corner_of(i, j, &fit);
+    }
+
+    // The window half-widths from this frame's corners (the detector's window round): a corner
+    // whose half-width changed (the board came nearer or turned) is fitted again in its own.
+    let mut want = [0u16; MAX_SIDE * MAX_SIDE];
+    for (k, w) in want.iter_mut().enumerate().take(n) {
+        if let Some(step) = refined_step(corners, board, k % board.cols, k / board.cols) {
+            *w = window_half_width(step) as u16;
+        }
+    }
+    for (k, c) in corners.iter_mut().enumerate() {
+        let w = want.get(k).copied().unwrap_or(0);
+        if w == 0 || w == c.half_window_px {
+            continue;
+        }
+        let (i, j) = (k % board.cols, k / board.cols);
+        let fixed = c.quality.has(CornerQuality::FALLBACK);
+        let fit =
+            fit_corner(img, &start_of(c, (0.0, 0.0)), w as i64, c.quality.band as f64, fixed).map_err(|reason| {
+                TrackFailure::Fit {
+                    i: i as u16,
+                    j: j as u16,
+                    reason,
+                }
+            })?;
+        *c = corner_of(i, j, &fit);
+    }
+
+    // No two neighbours on one junction.
+    for k in 0..n {
+        let (i, j) = (k % board.cols, k / board.cols);
+        let (Some(c), Some(&min_step)) = (corners.get(k).copied(), steps.get(k)) else {
+            continue;
+        };
+        for (ni, nj) in [(i + 1, j), (i, j + 1)] {
+            if ni >= board.cols || nj >= board.rows {
+                continue;
+            }
+            if let Some(o) = corners.get(nj * board.cols + ni)
+                && !(norm2((o.x - c.x, o.y - c.y)) > 0.25 * min_step as f64)
+            {
+                return Err(TrackFailure::Fit {
+                    i: ni as u16,
+                    j: nj as u16,
+                    reason: RefineFailure::Moved,
+                });
+            }
+        }
+    }
+
+    let flagged = verify::verify(corners, board).map_err(|(i, j, reason)| TrackFailure::Fit { i, j, reason })?;
+    // The verification's flags are what the whole-frame detector would give for the same fits
+    // (each test's false alarms, 1e-3 per corner and test, included): a newly flagged corner is
+    // reported flagged with its sigma raised, as there. A new polarity flag (the label's parity)
+    // and more than MAX_NEW_FLAGS newly flagged corners (by chance: probability below 1e-3 on
+    // a 54-corner board) say that something changed on the board: refused.
+    let mut new_count = 0usize;
+    let mut first_new = None;
+    for (k, c) in corners.iter().enumerate() {
+        let new = c.quality.flags & !flags.get(k).copied().unwrap_or(0);
+        if new & CornerQuality::LABEL != 0 {
+            return Err(TrackFailure::Flagged {
+                i: c.i,
+                j: c.j,
+                flags: new,
+            });
+        }
+        if new != 0 {
+            new_count += 1;
+            first_new = first_new.or(Some((c.i, c.j, new)));
+        }
+    }
+    if new_count > MAX_NEW_FLAGS
+        && let Some((i, j, flags)) = first_new
+    {
+        return Err(TrackFailure::Flagged { i, j, flags });
+    }
+    let step = median_step(corners, board).ok_or(TrackFailure::Scale)?;
+    let ratio = step / prev_step;
+    if !((1.0 - MAX_SCALE_CHANGE)..=(1.0 / (1.0 - MAX_SCALE_CHANGE))).contains(&ratio) {
+        return Err(TrackFailure::Scale);
+    }
+    let var: f64 = corners.iter().map(|c| c.sigma_px * c.sigma_px).sum();
+    Ok(Detection {
+        count: n,
+        square_px: prev.square_px * ratio,
+        rms_sigma_px: sqrt(var / n as f64),
+        flagged,
+        ..*prev
+    })
+}

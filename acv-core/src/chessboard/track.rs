@@ -5,12 +5,14 @@
 //! X-junction response, no candidate search, no lattice growth or window choice, no labelling,
 //! and no first fit pass on the working image. What is left is the part of the detector that
 //! measures: each corner's full-resolution maximum-likelihood fit of the X-junction model
-//! (`refine`), warm-started from the previous fit (its edge directions and blur, the position
-//! moved by the shift, the levels solved for linearly on the new pixels), and stopped as soon
-//! as the Gauss–Newton step moves the geometry by less than [`TRACK_TOL_PX`]. The window is the
-//! one the whole-frame detector's final pass would use (half-width from the corners' own lattice
-//! step, the band from the fitted blur) and is placed again from the fit when the fit moved its
-//! centre pixel or its band, as the detector's final pass does.
+//! (`refine`), warm-started from the previous fit (its edge directions, blur and levels, its
+//! position moved by the shift; each corner after the first starts at the shift its
+//! predecessor in row-major order was found at, so a motion the prediction missed is followed
+//! once, not 54 times), and stopped as soon as the Gauss–Newton step moves the geometry by less
+//! than [`TRACK_TOL_PX`]. The window is the previous fit's (half-width from the corners' own
+//! lattice step, as the detector's last window round sets it, and the same band half-width)
+//! and is placed again from the fit when the fit moved its centre pixel or its blur moved the
+//! band by 0.5 px or more, as the detector's final pass does.
 //!
 //! The same checks make a tracked corner trustworthy as a detected one:
 //! - every fit passes the refiner's own checks (the corner stayed within half its half-width of
@@ -36,8 +38,8 @@
 //! occluder that does not touch a corner's window is not seen here).
 //!
 //! No heap: the corners are refined in place in the caller's slice (the previous detection in,
-//! this frame's out; after a failure its contents are unspecified), with about 3 KB of stack per
-//! call beyond the fit's own 11 KB.
+//! this frame's out; after a failure its contents are unspecified), with about 7 KB of stack per
+//! call (per-corner steps and flags of up to 32 × 32 corners) beyond the fit's own 11 KB.
 
 use super::model::CornerModel;
 use super::refine::{
@@ -51,9 +53,11 @@ use crate::math::sqrt;
 use core::f64::consts::FRAC_1_SQRT_2;
 
 /// A tracked fit stops when the Gauss–Newton step moves the geometry (corner, edge ends, blur)
-/// by less than this, px: a twentieth of the smallest corner uncertainty the detector reports
-/// on the instrument's frames (0.02 px at 5 m), so the tracked corner is within about 1e-3 px of
-/// where the fit would converge (the whole-frame detector goes on to 1e-5 px).
+/// by less than this, px. The step is applied when the fit stops, so what remains is of the
+/// order of its square over the blur scale (about 1e-6 px), far below the smallest corner sigma
+/// the detector reports (0.0018 px on the instrument's 12-bit frames at 5 m): measured with
+/// this stop and with the whole-frame detector's 1e-5 px, `acv-sim/tests/tracking.rs` prints
+/// the same differences from the whole-frame corners to three digits (3.66e-4 and 4.81e-4 px).
 pub const TRACK_TOL_PX: f64 = 1e-3;
 
 /// Most window placements per corner (the first, and re-fits when the fit moved its window).

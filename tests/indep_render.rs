@@ -6,16 +6,20 @@
 //!   issue 10 lists as refused with `RefinementFailed (7, 5) IterationLimit`);
 //! - `lowcontrast-mirror`: reflectances 0.30 / 0.60, a bright disc (2.5× white) inside square
 //!   (4, 3), squares of 29 px (the scene where two corners beside the mirror were 5.2 and 18 px
-//!   off with sigma 0.19 / 0.37 px).
+//!   off with sigma 0.19 / 0.37 px);
+//! - `blur3`: 9×6 board tilted 30°, Gaussian PSF 3 px, the default light ramp (0.25 / 0.15)
+//!   and vignetting (0.25): before the refiner modelled the contrast's gradient (see
+//!   `refine::contrast_gradient`), 52 of its 54 corners were beyond 3 sigma (up to 16.7 sigma,
+//!   0.19 px), now none.
 //!
 //! Asserted, per scene: the board is found with every corner; every label equals its nearest
 //! truth corner's (the pinned convention holds on another renderer's frame); the RMS distance to
 //! the truth is below SB's on the same frame (SB: `findChessboardCornersSB` EXHAUSTIVE |
 //! ACCURACY, committed in the truth file); no corner is a gross wrong corner in silence (more than
 //! 3 of its reported sigma *and* more than 0.3 px from the truth); and, as a ratchet that may only
-//! go down, the number of corners further than 3 sigma from the truth. Today the reported sigma is
-//! several times too small under blur >= 2 px and strong distortion (docs/front-end.md,
-//! "Independent renderer"), so that count is not yet 0 as issue 10 asks.
+//! go down, the number of corners further than 3 sigma from the truth (for a 2-D Gaussian error
+//! with the reported per-coordinate sigma, `P(d > 3 σ) = e^{-4.5}` = 1.1 %: 1.7 of 156 and 0.6 of
+//! 54 corners expected; docs/front-end.md, "Independent renderer").
 
 use std::path::PathBuf;
 
@@ -24,8 +28,9 @@ use acvision::detect::detect_file;
 
 /// Scene, board, today's count of corners beyond 3 sigma (ratchet: `<=`, lower it when it falls).
 const SCENES: &[(&str, (usize, usize), usize)] = &[
-    ("roll-170-k1-0.2-13x12", (13, 12), 132),
-    ("lowcontrast-mirror", (9, 6), 3),
+    ("roll-170-k1-0.2-13x12", (13, 12), 3),
+    ("lowcontrast-mirror", (9, 6), 2),
+    ("blur3", (9, 6), 0),
 ];
 
 #[test]

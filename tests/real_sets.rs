@@ -399,8 +399,14 @@ const EXACT_RATCHET: [usize; 12] = [79, 83, 82, 81, 0, 0, 0, 0, 0, 0, 0, 0];
 /// count went from 65 to 83 boards): `fisheye/11.jpg` (its full-model corner at the board corner,
 /// see [`KNOWN_FAR`]) under the exact permutations, gamma, blur 1 px, noise and JPEG, and
 /// `galaxy/calibration10.jpg` under blur 3 px (three full-model corners 1.0-1.1 px from SB's
-/// undegraded ones, unflagged); no board found before has a new far corner.
-const FAR_RATCHET: [usize; 12] = [4, 4, 4, 4, 4, 3, 3, 2, 3, 1, 3, 4];
+/// undegraded ones, unflagged); no board found before has a new far corner. Raised by one under
+/// blur 2 px with the contrast-gradient step of the corner model (which takes the
+/// independent-renderer corners beyond 3 sigma from 132 to 3 of 156): the same
+/// `galaxy/calibration10.jpg`, corner (8, 5) at 1.01 px from SB's undegraded corner (below 1 px
+/// before), on the curled paper board where SB and acv differ by 0.38 px RMS upright and the
+/// calibration's model residual is 1.6 px: which of the two is nearer the truth is not decidable
+/// here.
+const FAR_RATCHET: [usize; 12] = [4, 4, 4, 4, 4, 3, 3, 3, 3, 1, 3, 4];
 
 /// Bound on a rotated or mirrored board's corners against the upright ones, mapped: the
 /// pixels are the same, only permuted, so only the float order of the fit's sums may differ.

@@ -792,6 +792,82 @@ pub fn evaluate<S: Source>(
     ok.then_some(Normal { jtj, jtr, cost, n })
 }
 
+/// Parameters of the model extended by a contrast gradient (see [`extended`]).
+pub const EXT: usize = 11;
+
+/// The normal equations of the model extended by a linear gradient of the contrast,
+/// `μ = m + g·(p − p₀) + a (1 + h·(p − p₀)) E₁E₂`, at `h = 0` and the other nine parameters at
+/// `model`, over the window's runs: `JᵀJ` (11 × 11, the parameter order of [`CornerModel`]
+/// then `hx`, `hy`), `Jᵀr` and `½ Σ r²`. At `h = 0` the first nine columns are those of the
+/// nine-parameter model and the two new ones are `a E₁E₂ (x − x₀)` and `a E₁E₂ (y − y₀)`. One
+/// pass, every pixel through the full kernel, the products summed in `f64` per pixel (this runs
+/// once per corner, not once per iteration). `None` if a sum is not finite.
+#[allow(clippy::type_complexity)]
+pub fn extended<S: Source>(
+    img: &S,
+    runs: &Runs,
+    win: &Window,
+    model: &CornerModel,
+) -> Option<(SMatrix<f64, EXT, EXT>, SVector<f64, EXT>, f64)> {
+    const K: usize = EXT + 1;
+    let (ox, oy) = img.origin();
+    let (x0, y0) = ((win.x0 + ox as i64) as f64, (win.y0 + oy as i64) as f64);
+    let p = Model32::new(model, x0, y0);
+    // Upper triangle of Σ col_a col_b over the 11 parameter columns and the residual.
+    let mut sums = [0.0f64; K * (K + 1) / 2];
+    for_chunks(img, runs, win, |_, dxw, dy, obs, v, _| {
+        let mut r2 = [0.0f32; LANES];
+        let c = chunk(&p, dxw, dy, obs, v, &mut r2);
+        for k in 0..LANES {
+            let ae = p.a * c[5][k];
+            let col = [
+                c[0][k],
+                c[1][k],
+                c[2][k],
+                c[3][k],
+                c[4][k],
+                v[k],
+                c[5][k],
+                c[6][k],
+                c[7][k],
+                ae * dxw[k],
+                ae * dy,
+                c[8][k],
+            ];
+            let mut idx = 0usize;
+            for a in 0..K {
+                let ca = col[a] as f64;
+                for &cb in &col[a..] {
+                    if let Some(sl) = sums.get_mut(idx) {
+                        *sl += ca * cb as f64;
+                    }
+                    idx += 1;
+                }
+            }
+        }
+    });
+    let mut jtj = SMatrix::<f64, EXT, EXT>::zeros();
+    let mut jtr = SVector::<f64, EXT>::zeros();
+    let mut cost = 0.0;
+    let mut idx = 0usize;
+    for a in 0..K {
+        for b in a..K {
+            let v = sums.get(idx).copied().unwrap_or(0.0);
+            idx += 1;
+            match (a < EXT, b < EXT) {
+                (true, true) => {
+                    jtj[(a, b)] = v;
+                    jtj[(b, a)] = v;
+                }
+                (true, false) => jtr[a] = v,
+                _ => cost = 0.5 * v,
+            }
+        }
+    }
+    let ok = cost.is_finite() && jtr.iter().all(|x| x.is_finite()) && jtj.iter().all(|x| x.is_finite());
+    ok.then_some((jtj, jtr, cost))
+}
+
 /// Least-squares levels `(m, a)` for the geometry of `model` (the gradient set to zero): the
 /// linear start of a fit. `None` when the window has fewer than 16 pixels or no contrast.
 pub fn linear_levels<S: Source>(img: &S, runs: &Runs, win: &Window, model: &CornerModel) -> Option<(f64, f64)> {

@@ -656,7 +656,89 @@ fn settle<P: Pixel>(
             _ => break,
         }
     }
-    f
+    contrast_gradient(img, f, &win, fixed)
+}
+
+/// Largest step (px of geometry, see `step_size`), in units of the fitted blur `s`, that
+/// [`contrast_gradient`] applies: the model's Jacobian changes on the scale of `s`, so one
+/// Gauss–Newton step of `δ` leaves an error of about `δ / s` of itself, here at most a tenth of
+/// the correction. The renderer's frames need at most 0.063 s, sound fits on the real sets
+/// 0.01–0.05 s; beyond it (measured: degenerate near-step fits, `s` < 0.2 px, asking for
+/// steps of 1e2–1e6 px) the nine-parameter fit is kept with its sigma raised to cover the step.
+const LINEAR_STEP: f64 = 0.1;
+
+/// The fit extended by a linear gradient of the contrast, `a (1 + h·(p − p₀)) E₁E₂`: light falling
+/// unevenly on the print (a ramp, vignetting) scales its bright and dark squares alike, so the
+/// contrast varies across the window as the mean level does. The nine-parameter model's additive
+/// gradient describes the mean's part only; the contrast's part is odd about the corner, like a
+/// shift of the corner, and moves the fitted one: on the independent renderer's frames with a
+/// light ramp and vignetting by 0.02–0.19 px, up to 17 of the nine-parameter sigma
+/// (docs/front-end.md, "Independent renderer"). Here the two parameters `h` are solved for by
+/// one Gauss–Newton step of the eleven-parameter model from the converged nine-parameter fit
+/// (where `h = 0` and the gradient in the other nine is zero): the step's neglected second-order
+/// term is of the order of (the step / the blur)², under 1 % of the corrected bias for the
+/// 0.2 px / 2–3 px seen, and the step equals the full eleven-parameter fit to 0.001 px on the
+/// renderer's frames (numpy prototype). The corner's covariance is that of the eleven-parameter
+/// model (its position sigma 1–4 % above the nine-parameter one on those frames), with the noise
+/// from the residuals the step predicts. Pixels, window and equivariance are the fit's own. A
+/// step whose normal equations are singular or not finite keeps the nine-parameter fit.
+fn contrast_gradient<P: Pixel>(img: &ImageView<'_, P>, f: CornerFit, win: &Window, fixed: bool) -> CornerFit {
+    const P_EXT: usize = fastfit::EXT;
+    let runs = Runs::new(img, win);
+    let n = runs.pixels();
+    if n <= P_EXT + 1 {
+        return f;
+    }
+    let Some((mut jtj, mut jtr, cost)) = fastfit::extended(img, &runs, win, &f.model) else {
+        return f;
+    };
+    if fixed {
+        // The blur is not a parameter of a fixed-blur fit (as in `solve`).
+        jtr[4] = 0.0;
+        for i in 0..P_EXT {
+            jtj[(4, i)] = 0.0;
+            jtj[(i, 4)] = 0.0;
+        }
+        jtj[(4, 4)] = 1.0;
+    }
+    let Some(cov) = jtj.try_inverse() else {
+        return f;
+    };
+    let d = -(cov * jtr);
+    // ½ |r + J d|² at the Gauss–Newton step d = −(JᵀJ)⁻¹ Jᵀr.
+    let cost1 = (cost + 0.5 * jtr.dot(&d)).max(0.0);
+    let noise2 = 2.0 * cost1 / (n - P_EXT) as f64;
+    let var = |k: usize| cov[(k, k)] * noise2;
+    let (vx, vy) = (var(0), var(1));
+    if !(vx >= 0.0 && vy >= 0.0 && d.iter().all(|x| x.is_finite())) {
+        return f;
+    }
+    let mut d9 = SVector::<f64, 9>::zeros();
+    for k in 0..9 {
+        d9[k] = d[k];
+    }
+    let (sx, sy) = (sqrt(vx), sqrt(vy));
+    // Outside the step's linear regime (see `LINEAR_STEP`) the eleven-parameter estimate is not
+    // trusted and the nine-parameter corner is kept, its sigma covering the step.
+    if !(step_size(&d9, win.half as f64) <= LINEAR_STEP * f.model.s) {
+        let bias2 = 0.5 * (d[0] * d[0] + d[1] * d[1]);
+        return CornerFit {
+            sigma_xy: [
+                sqrt(f.sigma_xy[0] * f.sigma_xy[0] + bias2),
+                sqrt(f.sigma_xy[1] * f.sigma_xy[1] + bias2),
+            ],
+            ..f
+        };
+    }
+    CornerFit {
+        model: CornerModel::from_vec(&(f.model.to_vec() + d9)),
+        sigma_xy: [sx, sy],
+        noise: sqrt(noise2),
+        sigma_a: sqrt(var(6).max(0.0)),
+        sigma_theta: [sqrt(var(2).max(0.0)), sqrt(var(3).max(0.0))],
+        pixels: n,
+        ..f
+    }
 }
 
 /// The full nine-parameter model in two passes (see [`refine_corner_from`]).
@@ -761,7 +843,7 @@ fn corner_of(i: usize, j: usize, fit: &CornerFit) -> Corner {
         half_window_px: fit.half_window_px,
         quality: CornerQuality {
             noise2: (fit.noise * fit.noise) as f32,
-            dof: fit.pixels.saturating_sub(9) as u32,
+            dof: fit.pixels.saturating_sub(fastfit::EXT) as u32,
             theta: [fit.model.theta1 as f32, fit.model.theta2 as f32],
             blur: fit.model.s as f32,
             sigma_theta: [fit.sigma_theta[0] as f32, fit.sigma_theta[1] as f32],
@@ -950,15 +1032,22 @@ pub fn refine_all<P: Pixel>(
     for c in out.iter().take(n) {
         sum_var += c.sigma_px * c.sigma_px;
     }
+    let used = &mut steps[..ns];
+    used.sort_unstable_by(|a, b| a.total_cmp(b));
+    let square_px = used.get(ns / 2).copied().unwrap_or(0.0);
     // Two refined corners must not have converged onto the same junction: neighbours stay at
-    // least a quarter of the local step apart (else a fit slid to its neighbour's corner).
+    // least a quarter of the local step apart (else a fit slid to its neighbour's corner). The
+    // local step is the lattice's and can itself be degenerate where the lattice put two points
+    // on one junction (measured: 0.49 px on a fisheye photo rotated 90°, board median 27 px, and
+    // two corners 0.13 px apart passed), so it counts at least a quarter of the board's median
+    // step (a board foreshortened fourfold within itself keeps its local step).
     for j in 0..board.rows {
         for i in 0..board.cols {
             let k = j * board.cols + i;
             let (Some(c), Some(l)) = (out.get(k).copied(), lab.corner(i, j)) else {
                 continue;
             };
-            let min_step = norm2(l.a_i).min(norm2(l.a_j));
+            let min_step = norm2(l.a_i).min(norm2(l.a_j)).max(0.25 * square_px);
             for (ni, nj) in [(i + 1, j), (i, j + 1)] {
                 if ni >= board.cols || nj >= board.rows {
                     continue;
@@ -976,9 +1065,6 @@ pub fn refine_all<P: Pixel>(
             }
         }
     }
-    let used = &mut steps[..ns];
-    used.sort_unstable_by(|a, b| a.total_cmp(b));
-    let square_px = used.get(ns / 2).copied().unwrap_or(0.0);
     Ok(Detection {
         count: n,
         ambiguous: lab.ambiguous,

@@ -28,6 +28,12 @@ pub struct CameraArgs {
     /// Fix the tangential terms p1, p2 at 0.
     #[arg(long)]
     pub fix_tangential: bool,
+    /// Also fit the board's deformation, common to all views: a paraboloid
+    /// z = a ((x - x0)/Lx)^2 + b ((y - y0)/Ly)^2 over the board points' bounding box (centre x0,
+    /// y0, half-sizes Lx, Ly), so a and b (mm) are the sag of the edges' middles (a printed or
+    /// paper board is never flat).
+    #[arg(long)]
+    pub board_deformation: bool,
     /// Working distance for the projection-uncertainty map and the cross-validation, mm
     /// (default: the median distance of the calibration views).
     #[arg(long, value_name = "MM")]
@@ -207,6 +213,7 @@ pub fn calibrate_camera(args: &CameraArgs) -> Result<CameraReport, CalibrateErro
     let options = Options {
         free,
         reject_p: args.reject_p,
+        board_deformation: args.board_deformation,
         ..Options::default()
     };
     let calibration = calibrate(&detected.views, detected.width, detected.height, &options)?;
@@ -317,6 +324,21 @@ pub fn report_json(r: &CameraReport) -> Value {
     );
     out.insert("sigma0".into(), json!(c.sigma0));
     out.insert("floor_px".into(), json!(c.floor_px));
+    if let Some(cd) = &c.board_deformation_covariance {
+        out.insert("board_deformation_mm".into(), json!(c.board.deformation_mm));
+        out.insert(
+            "board_deformation_std_mm".into(),
+            json!([cd[0][0].sqrt(), cd[1][1].sqrt()]),
+        );
+        out.insert(
+            "board_deformation_correlation".into(),
+            json!(cd[0][1] / (cd[0][0] * cd[1][1]).sqrt()),
+        );
+        out.insert(
+            "board_shape".into(),
+            json!({"centre_mm": c.board.centre_mm, "half_size_mm": c.board.half_size_mm}),
+        );
+    }
     out.insert("dof".into(), json!(c.dof));
     out.insert("views_used".into(), json!(used));
     out.insert("views_rejected".into(), Value::Array(rejected));
@@ -402,6 +424,17 @@ pub fn report_text(r: &CameraReport) -> String {
         "  RMS reprojection {:.4} px; corner error beyond the detector's sigmas {:.4} px (each corner weighted by both); sigma0 {:.3}\n",
         c.rms_px, c.floor_px, c.sigma0
     ));
+    if let Some(cd) = &c.board_deformation_covariance {
+        s.push_str(&format!(
+            "  board deformation a = {:.4} ± {:.4} mm, b = {:.4} ± {:.4} mm (sag of the edges' middles over half-sizes {:.1} x {:.1} mm)\n",
+            c.board.deformation_mm[0],
+            cd[0][0].sqrt(),
+            c.board.deformation_mm[1],
+            cd[1][1].sqrt(),
+            c.board.half_size_mm[0],
+            c.board.half_size_mm[1]
+        ));
+    }
     s.push_str(&format!(
         "  projection uncertainty at {:.0} mm: {:.4} px at the centre, {:.4} px worst (1 sigma)\n",
         r.distance_mm, r.map.centre_px, r.map.worst_px

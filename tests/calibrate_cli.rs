@@ -209,6 +209,48 @@ fn the_published_calibration_of_a_real_set_is_reproduced() {
 }
 
 #[test]
+fn the_board_deformation_of_a_real_set_is_reported() {
+    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/boofcv_sony_dsc_hx5v_640x480");
+    if !d.is_dir() {
+        eprintln!("SKIPPED: ../shared/data not present (the photographs are not shipped)");
+        return;
+    }
+    let mut files: Vec<String> = std::fs::read_dir(&d)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "jpg"))
+        .map(|p| p.display().to_string())
+        .collect();
+    files.sort();
+    let args = ["--board", "6x4", "--square-mm", "30", "--fix-k3", "--fix-tangential"];
+    let flat = calibrate_json(&args, &files);
+    assert!(flat.get("board_deformation_mm").is_none());
+    let mut bent_args = args.to_vec();
+    bent_args.push("--board-deformation");
+    let bent = calibrate_json(&bent_args, &files);
+    let ab = bent["board_deformation_mm"].as_array().unwrap();
+    let s = bent["board_deformation_std_mm"].as_array().unwrap();
+    for (v, s) in ab.iter().zip(s) {
+        let (v, s) = (v.as_f64().unwrap(), s.as_f64().unwrap());
+        // A printed 150 x 90 mm board: a sag well under a millimetre, determined to a few
+        // hundredths (measured: 0.096 +- 0.023 and 0.072 +- 0.017 mm).
+        assert!(v.abs() < 0.5 && s > 0.0 && s < 0.1, "{v} +- {s}");
+    }
+    assert_eq!(bent["board_shape"]["half_size_mm"], serde_json::json!([75.0, 45.0]));
+    // Two more parameters of a nested model: the weighted fit can only improve, and the RMS
+    // with it (both keep every corner but at most one).
+    let (rf, rb) = (flat["rms_px"].as_f64().unwrap(), bent["rms_px"].as_f64().unwrap());
+    assert!(rb <= rf + 1e-3, "rms {rb} vs flat {rf}");
+    // The focal length moves by a few of its sigmas at most (measured: 5.1 px, 4 sigma).
+    let (ff, fb, sb) = (
+        flat["fx"].as_f64().unwrap(),
+        bent["fx"].as_f64().unwrap(),
+        bent["std"]["fx"].as_f64().unwrap(),
+    );
+    assert!((fb - ff).abs() < 6.0 * sb, "fx {fb} vs {ff} +- {sb}");
+}
+
+#[test]
 fn refusals_are_typed() {
     let dir = tmp("refusals");
     let blank = dir.join("blank.pgm");

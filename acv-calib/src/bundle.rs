@@ -75,6 +75,8 @@ pub struct Options {
     pub max_iterations: usize,
     /// Estimate the error floor (see [`Calibration::floor_px`]).
     pub estimate_floor: bool,
+    /// Fit the board's deformation (see [`BoardShape`]): two more global parameters.
+    pub board_deformation: bool,
 }
 
 impl Default for Options {
@@ -85,6 +87,7 @@ impl Default for Options {
             max_reject_fraction: 0.1,
             max_iterations: 500,
             estimate_floor: true,
+            board_deformation: false,
         }
     }
 }
@@ -162,6 +165,74 @@ pub struct Calibration {
     /// one (lens-model misfit, board flatness, JPEG), and a fit weighted by the detector's
     /// sigma alone would let the sharpest corners dominate the calibration.
     pub floor_px: f64,
+    /// The fitted board shape (`a = b = 0` when the deformation was not fitted).
+    pub board: BoardShape,
+    /// When the deformation was fitted: the covariance of `(a, b)`, mm², scaled by `sigma0²`
+    /// (the intrinsics' covariance above is then marginal over it).
+    pub board_deformation_covariance: Option<[[f64; 2]; 2]>,
+}
+
+/// The board's deformation, common to all views: the board point `(x, y, 0)` is at
+///
+/// ```text
+/// z = a · ((x − x₀)/Lx)² + b · ((y − y₀)/Ly)²
+/// ```
+///
+/// with `(x₀, y₀)` the centre of the board points' bounding box and `Lx`, `Ly` its half-sizes,
+/// so `a` and `b` (mm) are how far the middles of the board's edges stand off the plane through
+/// its centre, along the board's `z`. A paraboloid has no constant or linear term, which a
+/// view's pose would absorb; it is the first term of a curl (a sheet of paper bent about one
+/// axis is `a ≠ 0, b = 0`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BoardShape {
+    /// Centre of the board points, mm.
+    pub centre_mm: [f64; 2],
+    /// Half-sizes of the board points' bounding box, mm.
+    pub half_size_mm: [f64; 2],
+    /// The deformation `[a, b]`, mm.
+    pub deformation_mm: [f64; 2],
+}
+
+impl BoardShape {
+    /// The flat board spanned by the points of `views` (centre and half-sizes of their
+    /// bounding box; a degenerate extent is taken as 1 mm).
+    pub fn flat(views: &[View]) -> BoardShape {
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for p in views.iter().flat_map(|v| &v.points_mm) {
+            for a in 0..2 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+        let centre_mm = core::array::from_fn(|a| if lo[a].is_finite() { 0.5 * (lo[a] + hi[a]) } else { 0.0 });
+        let half_size_mm = core::array::from_fn(|a| {
+            let h = 0.5 * (hi[a] - lo[a]);
+            if h.is_finite() && h > 0.0 { h } else { 1.0 }
+        });
+        BoardShape {
+            centre_mm,
+            half_size_mm,
+            deformation_mm: [0.0; 2],
+        }
+    }
+
+    /// `∂z/∂a`, `∂z/∂b` at the board point `p`.
+    pub fn basis(&self, p: &[f64; 3]) -> [f64; 2] {
+        core::array::from_fn(|a| {
+            let s = (p[a] - self.centre_mm[a]) / self.half_size_mm[a];
+            s * s
+        })
+    }
+
+    /// The deformed position of the board point `p` (`z = 0` on the nominal board), mm.
+    pub fn point(&self, p: &[f64; 3]) -> Vec3 {
+        let e = self.basis(p);
+        Vec3::new(
+            p[0],
+            p[1],
+            p[2] + self.deformation_mm[0] * e[0] + self.deformation_mm[1] * e[1],
+        )
+    }
 }
 
 impl Calibration {
@@ -185,17 +256,31 @@ impl Calibration {
     }
 }
 
+/// The global block: the nine intrinsics, then the board's `a`, `b`.
+const NG: usize = N_INTRINSICS + 2;
 type M9 = SMatrix<f64, N_INTRINSICS, N_INTRINSICS>;
-type M96 = SMatrix<f64, N_INTRINSICS, 6>;
+type MG = SMatrix<f64, NG, NG>;
+type MG6 = SMatrix<f64, NG, 6>;
 type M6 = SMatrix<f64, 6, 6>;
-type V9 = SVector<f64, N_INTRINSICS>;
+type VG = SVector<f64, NG>;
 type V6 = SVector<f64, 6>;
+
+/// Which of the global parameters are free.
+fn global_free(options: &Options) -> [bool; NG] {
+    core::array::from_fn(|a| {
+        if a < N_INTRINSICS {
+            options.free.0[a]
+        } else {
+            options.board_deformation
+        }
+    })
+}
 
 /// The per-view blocks of the normal equations.
 struct Normal {
-    u: M9,
-    g_k: V9,
-    w: Vec<M96>,
+    u: MG,
+    g_k: VG,
+    w: Vec<MG6>,
     v: Vec<M6>,
     g_p: Vec<V6>,
     chi2: f64,
@@ -215,6 +300,9 @@ pub fn calibrate(views_in: &[View], width: u32, height: u32, options: &Options) 
     let mut floor_px = 0.0;
     let needed = needed_views(&options.free);
     let (mut k, start_poses) = zhang::start(views, width as f64, height as f64)?;
+    let mut board = BoardShape::flat(views_in);
+    let gfree = global_free(options);
+    let n_global = gfree.iter().filter(|f| **f).count();
     let mut rejected_views = Vec::new();
     let mut poses: Vec<Option<Pose>> = start_poses;
     for (i, p) in poses.iter().enumerate() {
@@ -236,11 +324,11 @@ pub fn calibrate(views_in: &[View], width: u32, height: u32, options: &Options) 
         if active < needed {
             return Err(CalibError::TooFewViews { usable: active, needed });
         }
-        iterations += run_lm(views, &used, &mut k, &mut poses, options)?;
+        iterations += run_lm(views, &used, &mut k, &mut board, &mut poses, options)?;
         if options.estimate_floor {
             // Alternate the fit and the floor until the floor settles (1 % or 1e-4 px).
             for _ in 0..8 {
-                let f = error_floor(views_in, &used, &k, &poses, options.free.count());
+                let f = error_floor(views_in, &used, &k, &board, &poses, n_global);
                 let settled = (f - floor_px).abs() <= 0.01 * floor_px + 1e-4;
                 floor_px = f;
                 for (v, v_in) in views.iter_mut().zip(views_in) {
@@ -251,7 +339,7 @@ pub fn calibrate(views_in: &[View], width: u32, height: u32, options: &Options) 
                 if settled {
                     break;
                 }
-                iterations += run_lm(views, &used, &mut k, &mut poses, options)?;
+                iterations += run_lm(views, &used, &mut k, &mut board, &mut poses, options)?;
             }
         }
         if !(options.reject_p > 0.0) {
@@ -267,7 +355,7 @@ pub fn calibrate(views_in: &[View], width: u32, height: u32, options: &Options) 
             let Some(pose) = poses[i] else { continue };
             for j in 0..v.pixels.len() {
                 if used[i][j] {
-                    zs.push(normalised(&k, &pose, v, j));
+                    zs.push(normalised(&k, &board, &pose, v, j));
                 }
             }
         }
@@ -278,10 +366,10 @@ pub fn calibrate(views_in: &[View], width: u32, height: u32, options: &Options) 
             let Some(pose) = poses[i] else { continue };
             let mut worst: Option<(usize, f64)> = None;
             for j in 0..v.pixels.len() {
-                let z = normalised(&k, &pose, v, j) / s2;
+                let z = normalised(&k, &board, &pose, v, j) / s2;
                 if z > q {
                     if !used[i][j] {
-                        next.push(rejection(&k, &pose, v, i, j, z));
+                        next.push(rejection(&k, &board, &pose, v, i, j, z));
                     } else if worst.is_none_or(|(_, zw)| z > zw) {
                         worst = Some((j, z));
                     }
@@ -293,7 +381,7 @@ pub fn calibrate(views_in: &[View], width: u32, height: u32, options: &Options) 
             if let Some((j, z)) = worst {
                 used[i][j] = false;
                 changed = true;
-                next.push(rejection(&k, &pose, v, i, j, z));
+                next.push(rejection(&k, &board, &pose, v, i, j, z));
             }
         }
         rounds += 1;
@@ -304,7 +392,7 @@ pub fn calibrate(views_in: &[View], width: u32, height: u32, options: &Options) 
             }
             rejected_corners.clear();
             capped = true;
-            iterations += run_lm(views, &used, &mut k, &mut poses, options)?;
+            iterations += run_lm(views, &used, &mut k, &mut board, &mut poses, options)?;
             break;
         }
         rejected_corners = next;
@@ -331,18 +419,18 @@ pub fn calibrate(views_in: &[View], width: u32, height: u32, options: &Options) 
             break;
         }
         if rounds >= MAX_ROUNDS {
-            iterations += run_lm(views, &used, &mut k, &mut poses, options)?;
+            iterations += run_lm(views, &used, &mut k, &mut board, &mut poses, options)?;
             break;
         }
     }
     // Final statistics at the solution.
-    let n = normal_equations(views, &used, &k, &poses, &options.free).ok_or(CalibError::Singular)?;
+    let n = normal_equations(views, &used, &k, &board, &poses, &gfree).ok_or(CalibError::Singular)?;
     let corners_used: usize = (0..views.len())
         .filter(|i| poses[*i].is_some())
         .map(|i| used[i].iter().filter(|u| **u).count())
         .sum();
     let active = poses.iter().filter(|p| p.is_some()).count();
-    let n_par = options.free.count() + 6 * active;
+    let n_par = n_global + 6 * active;
     let dof = (2 * corners_used).saturating_sub(n_par);
     if dof == 0 {
         return Err(CalibError::TooFewViews {
@@ -351,8 +439,8 @@ pub fn calibrate(views_in: &[View], width: u32, height: u32, options: &Options) 
         });
     }
     let sigma0 = (n.chi2 / dof as f64).sqrt();
-    let s = schur(&n, 0.0, &options.free).ok_or(CalibError::Singular)?;
-    let det = determinacy(&s, &options.free);
+    let s = schur(&n, 0.0, &gfree).ok_or(CalibError::Singular)?;
+    let det = determinacy(&s, &gfree);
     if !(det >= MIN_DETERMINACY) {
         return Err(CalibError::Singular);
     }
@@ -368,6 +456,17 @@ pub fn calibrate(views_in: &[View], width: u32, height: u32, options: &Options) 
     if !(0..N_INTRINSICS).all(|a| !options.free.0[a] || covariance[(a, a)] > 0.0) {
         return Err(CalibError::Singular);
     }
+    let board_deformation_covariance = if options.board_deformation {
+        let c: [[f64; 2]; 2] = core::array::from_fn(|a| {
+            core::array::from_fn(|b| s_inv[(N_INTRINSICS + a, N_INTRINSICS + b)] * sigma0 * sigma0)
+        });
+        if !(c[0][0] > 0.0 && c[1][1] > 0.0) {
+            return Err(CalibError::Singular);
+        }
+        Some(c)
+    } else {
+        None
+    };
     let mut residuals = Vec::with_capacity(views.len());
     let mut per_view_rms_px = Vec::with_capacity(views.len());
     let (mut ss, mut nn) = (0.0, 0usize);
@@ -380,7 +479,7 @@ pub fn calibrate(views_in: &[View], width: u32, height: u32, options: &Options) 
         let mut rv = Vec::with_capacity(v.pixels.len());
         let (mut s_v, mut n_v) = (0.0, 0usize);
         for j in 0..v.pixels.len() {
-            let r = residual(&k, &pose, v, j).unwrap_or([f64::NAN; 2]);
+            let r = residual(&k, &board, &pose, v, j).unwrap_or([f64::NAN; 2]);
             if used[i][j] {
                 s_v += r[0] * r[0] + r[1] * r[1];
                 n_v += 1;
@@ -409,6 +508,8 @@ pub fn calibrate(views_in: &[View], width: u32, height: u32, options: &Options) 
         rejection_capped: capped,
         iterations,
         floor_px,
+        board,
+        board_deformation_covariance,
     })
 }
 
@@ -434,13 +535,20 @@ fn median(v: &mut [f64]) -> f64 {
 /// The floor `s` with `Σ |r|² / (σ² + s²) = dof` over the used corners (σ the detector's
 /// sigma), by bisection on the monotone left side; 0 when the residuals are within the
 /// detector's sigmas already.
-fn error_floor(views: &[View], used: &[Vec<bool>], k: &Intrinsics, poses: &[Option<Pose>], n_free: usize) -> f64 {
+fn error_floor(
+    views: &[View],
+    used: &[Vec<bool>],
+    k: &Intrinsics,
+    board: &BoardShape,
+    poses: &[Option<Pose>],
+    n_free: usize,
+) -> f64 {
     let mut r2s = Vec::new();
     for (i, v) in views.iter().enumerate() {
         let Some(pose) = poses[i] else { continue };
         for j in 0..v.pixels.len() {
             if used[i][j]
-                && let Some(r) = residual(k, &pose, v, j)
+                && let Some(r) = residual(k, board, &pose, v, j)
             {
                 r2s.push((r[0] * r[0] + r[1] * r[1], v.sigma_px[j] * v.sigma_px[j]));
             }
@@ -471,14 +579,22 @@ fn error_floor(views: &[View], used: &[Vec<bool>], k: &Intrinsics, poses: &[Opti
 const MAX_ROUNDS: usize = 20;
 
 /// `|r|² / σ²` of corner `j` (infinite when it projects behind the camera).
-fn normalised(k: &Intrinsics, pose: &Pose, v: &View, j: usize) -> f64 {
-    residual(k, pose, v, j).map_or(f64::INFINITY, |r| {
+fn normalised(k: &Intrinsics, board: &BoardShape, pose: &Pose, v: &View, j: usize) -> f64 {
+    residual(k, board, pose, v, j).map_or(f64::INFINITY, |r| {
         (r[0] * r[0] + r[1] * r[1]) / (v.sigma_px[j] * v.sigma_px[j])
     })
 }
 
-fn rejection(k: &Intrinsics, pose: &Pose, v: &View, view: usize, corner: usize, z: f64) -> CornerRejection {
-    let residual_px = residual(k, pose, v, corner).map_or(f64::INFINITY, |r| r[0].hypot(r[1]));
+fn rejection(
+    k: &Intrinsics,
+    board: &BoardShape,
+    pose: &Pose,
+    v: &View,
+    view: usize,
+    corner: usize,
+    z: f64,
+) -> CornerRejection {
+    let residual_px = residual(k, board, pose, v, corner).map_or(f64::INFINITY, |r| r[0].hypot(r[1]));
     CornerRejection {
         view,
         corner,
@@ -488,19 +604,18 @@ fn rejection(k: &Intrinsics, pose: &Pose, v: &View, view: usize, corner: usize, 
 
 /// `observed − projected` of corner `j` of view `v`, px; `None` when it projects behind the
 /// camera.
-fn residual(k: &Intrinsics, pose: &Pose, v: &View, j: usize) -> Option<[f64; 2]> {
-    let p = v.points_mm[j];
-    let uv = k.project(&pose.transform(&Vec3::new(p[0], p[1], p[2]))).ok()?;
+fn residual(k: &Intrinsics, board: &BoardShape, pose: &Pose, v: &View, j: usize) -> Option<[f64; 2]> {
+    let uv = k.project(&pose.transform(&board.point(&v.points_mm[j]))).ok()?;
     Some([v.pixels[j][0] - uv.x, v.pixels[j][1] - uv.y])
 }
 
-fn chi2(views: &[View], used: &[Vec<bool>], k: &Intrinsics, poses: &[Option<Pose>]) -> f64 {
+fn chi2(views: &[View], used: &[Vec<bool>], k: &Intrinsics, board: &BoardShape, poses: &[Option<Pose>]) -> f64 {
     let mut c = 0.0;
     for (i, v) in views.iter().enumerate() {
         let Some(pose) = poses[i] else { continue };
         for j in 0..v.pixels.len() {
             if used[i][j] {
-                match residual(k, &pose, v, j) {
+                match residual(k, board, &pose, v, j) {
                     Some(r) => c += (r[0] * r[0] + r[1] * r[1]) / (v.sigma_px[j] * v.sigma_px[j]),
                     None => return f64::INFINITY,
                 }
@@ -514,13 +629,14 @@ fn normal_equations(
     views: &[View],
     used: &[Vec<bool>],
     k: &Intrinsics,
+    board: &BoardShape,
     poses: &[Option<Pose>],
-    free: &Free,
+    free: &[bool; NG],
 ) -> Option<Normal> {
     let mut n = Normal {
-        u: M9::zeros(),
-        g_k: V9::zeros(),
-        w: vec![M96::zeros(); views.len()],
+        u: MG::zeros(),
+        g_k: VG::zeros(),
+        w: vec![MG6::zeros(); views.len()],
         v: vec![M6::zeros(); views.len()],
         g_p: vec![V6::zeros(); views.len()],
         chi2: 0.0,
@@ -531,12 +647,17 @@ fn normal_equations(
             if !used[i][j] {
                 continue;
             }
-            let p = view.points_mm[j];
-            let x_a = Vec3::new(p[0], p[1], p[2]);
+            let x_a = board.point(&view.points_mm[j]);
             let proj = k.project_point(&pose, &x_a).ok()?;
             let x_c = pose.transform(&x_a);
-            let mut jk = k.jacobian_intrinsics(&x_c).ok()?;
-            for (c, f) in free.0.iter().enumerate() {
+            let ji = k.jacobian_intrinsics(&x_c).ok()?;
+            let e = board.basis(&view.points_mm[j]);
+            let dz = proj.d_point.column(2);
+            let mut jk = SMatrix::<f64, 2, NG>::zeros();
+            jk.fixed_columns_mut::<N_INTRINSICS>(0).copy_from(&ji);
+            jk.set_column(N_INTRINSICS, &(dz * e[0]));
+            jk.set_column(N_INTRINSICS + 1, &(dz * e[1]));
+            for (c, f) in free.iter().enumerate() {
                 if !f {
                     jk.column_mut(c).fill(0.0);
                 }
@@ -556,9 +677,9 @@ fn normal_equations(
 }
 
 /// The damped Schur complement on the intrinsics (fixed ones: identity rows and columns).
-fn schur(n: &Normal, lambda: f64, free: &Free) -> Option<M9> {
+fn schur(n: &Normal, lambda: f64, free: &[bool; NG]) -> Option<MG> {
     let mut s = n.u;
-    for a in 0..N_INTRINSICS {
+    for a in 0..NG {
         s[(a, a)] *= 1.0 + lambda;
     }
     for i in 0..n.v.len() {
@@ -568,8 +689,8 @@ fn schur(n: &Normal, lambda: f64, free: &Free) -> Option<M9> {
         let vi = damped_inverse(&n.v[i], lambda)?;
         s -= n.w[i] * vi * n.w[i].transpose();
     }
-    for a in 0..N_INTRINSICS {
-        if !free.0[a] {
+    for a in 0..NG {
+        if !free[a] {
             s.row_mut(a).fill(0.0);
             s.column_mut(a).fill(0.0);
             s[(a, a)] = 1.0;
@@ -582,11 +703,11 @@ fn schur(n: &Normal, lambda: f64, free: &Free) -> Option<M9> {
 /// form (`D^-1/2 S D^-1/2`, D its diagonal): 1 for independent parameters, 0 for a combination
 /// that the views do not determine. Below [`MIN_DETERMINACY`] the covariance is not a valid
 /// linearisation (a correlation of 1 − 1e-9 is a rank deficiency seen through noise).
-fn determinacy(s: &M9, free: &Free) -> f64 {
-    let mut c = M9::identity();
-    for a in 0..N_INTRINSICS {
-        for b in 0..N_INTRINSICS {
-            if free.0[a] && free.0[b] {
+fn determinacy(s: &MG, free: &[bool; NG]) -> f64 {
+    let mut c = MG::identity();
+    for a in 0..NG {
+        for b in 0..NG {
+            if free[a] && free[b] {
                 c[(a, b)] = s[(a, b)] / (s[(a, a)] * s[(b, b)]).sqrt();
             }
         }
@@ -613,17 +734,18 @@ fn run_lm(
     views: &[View],
     used: &[Vec<bool>],
     k: &mut Intrinsics,
+    board: &mut BoardShape,
     poses: &mut [Option<Pose>],
     options: &Options,
 ) -> Result<usize, CalibError> {
-    let free = &options.free;
+    let free = &global_free(options);
     let mut lambda = 1e-3;
-    let mut cost = chi2(views, used, k, poses);
+    let mut cost = chi2(views, used, k, board, poses);
     if !cost.is_finite() {
         return Err(CalibError::DegenerateStart);
     }
     for it in 0..options.max_iterations {
-        let n = normal_equations(views, used, k, poses, free).ok_or(CalibError::Singular)?;
+        let n = normal_equations(views, used, k, board, poses, free).ok_or(CalibError::Singular)?;
         let mut accepted = false;
         while lambda < 1e12 {
             let step = solve_step(&n, lambda, free);
@@ -632,15 +754,21 @@ fn run_lm(
                 if k_new.validate().is_err() {
                     k_new = *k;
                 }
+                let mut board_new = *board;
+                board_new.deformation_mm = [
+                    board.deformation_mm[0] + dk[N_INTRINSICS],
+                    board.deformation_mm[1] + dk[N_INTRINSICS + 1],
+                ];
                 let poses_new: Vec<Option<Pose>> = poses
                     .iter()
                     .zip(&dp)
                     .map(|(p, d)| p.map(|p| p.perturbed(&Vec3::new(d[0], d[1], d[2]), &Vec3::new(d[3], d[4], d[5]))))
                     .collect();
-                let c_new = chi2(views, used, &k_new, &poses_new);
+                let c_new = chi2(views, used, &k_new, &board_new, &poses_new);
                 if c_new.is_finite() && c_new <= cost {
                     let gain = cost - c_new;
                     *k = k_new;
+                    *board = board_new;
                     poses.copy_from_slice(&poses_new);
                     lambda = (lambda / 10.0).max(1e-12);
                     accepted = true;
@@ -666,7 +794,7 @@ fn run_lm(
 }
 
 /// The damped step: `Δk` from the Schur complement, then each view's `Δp`.
-fn solve_step(n: &Normal, lambda: f64, free: &Free) -> Option<(V9, Vec<V6>)> {
+fn solve_step(n: &Normal, lambda: f64, free: &[bool; NG]) -> Option<(VG, Vec<V6>)> {
     let s = schur(n, lambda, free)?;
     let mut rhs = n.g_k;
     let mut vinv = Vec::with_capacity(n.v.len());
@@ -679,8 +807,8 @@ fn solve_step(n: &Normal, lambda: f64, free: &Free) -> Option<(V9, Vec<V6>)> {
         rhs -= n.w[i] * vi * n.g_p[i];
         vinv.push(Some(vi));
     }
-    for a in 0..N_INTRINSICS {
-        if !free.0[a] {
+    for a in 0..NG {
+        if !free[a] {
             rhs[a] = 0.0;
         }
     }

@@ -37,7 +37,7 @@ pub mod zhang;
 pub use autocollimator::{
     AcCalibration, AcPoint, CubicFit, calibrate_autocollimator, calibrate_autocollimator_cubic, validate_autocollimator,
 };
-pub use bundle::{Calibration, CornerRejection, Free, Options, RejectReason, ViewRejection, calibrate};
+pub use bundle::{BoardShape, Calibration, CornerRejection, Free, Options, RejectReason, ViewRejection, calibrate};
 pub use mirror::{
     CmmInput, CmmNormal, MirrorCalibration, MirrorError, MirrorOptions, MirrorView, calibrate_mirror, mirror_from_cmm,
 };

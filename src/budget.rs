@@ -244,6 +244,10 @@ enum Step {
     Scale(f64),
     /// Add to the boresight's rotation vector, rad: `B = exp(β + δ)`.
     Boresight(Vec3),
+    /// Add to the channel's `focal_px, zero_x_px, zero_y_px, coupling_00, coupling_01,
+    /// coupling_10` (`[autocollimator.uncertainty] covariance`'s order); `coupling_11` follows
+    /// so that the coupling's determinant stays what it was.
+    AcChannel([f64; 6]),
 }
 
 impl Step {
@@ -288,6 +292,17 @@ impl Step {
             Step::Boresight(d) => {
                 let beta = log_so3(&c.autocollimator.boresight);
                 c.autocollimator.boresight = exp_so3(&(beta + d * sign));
+            }
+            Step::AcChannel(d) => {
+                let a = &mut c.autocollimator;
+                let det = a.coupling.determinant();
+                a.focal_px += sign * d[0];
+                a.zero_px.x += sign * d[1];
+                a.zero_px.y += sign * d[2];
+                a.coupling[(0, 0)] += sign * d[3];
+                a.coupling[(0, 1)] += sign * d[4];
+                a.coupling[(1, 0)] += sign * d[5];
+                a.coupling[(1, 1)] = (det + a.coupling[(0, 1)] * a.coupling[(1, 0)]) / a.coupling[(0, 0)];
             }
         }
         c
@@ -354,6 +369,36 @@ fn camera_sources(cov: &[[f64; 9]; 9], out: &mut Vec<Source>) {
     }
 }
 
+/// Independent unit steps whose outer products sum to the covariance `cov` (the eigenvectors of
+/// its correlation matrix scaled back by the standard uncertainties), named `axis{k}` in the
+/// order of decreasing eigenvalue; a parameter of standard uncertainty 0 takes no part.
+fn covariance_axes(cov: &[[f64; 6]; 6]) -> Vec<(String, [f64; 6])> {
+    let sd: [f64; 6] = std::array::from_fn(|i| cov[i][i].max(0.0).sqrt());
+    let r = nalgebra::SMatrix::<f64, 6, 6>::from_fn(|a, b| {
+        if sd[a] > 0.0 && sd[b] > 0.0 {
+            cov[a][b] / (sd[a] * sd[b])
+        } else {
+            0.0
+        }
+    });
+    let e = nalgebra::SymmetricEigen::new(r);
+    let max = e.eigenvalues.iter().fold(0.0f64, |m, &x| m.max(x));
+    let mut order: Vec<usize> = (0..6).collect();
+    order.sort_by(|&a, &b| e.eigenvalues[b].total_cmp(&e.eigenvalues[a]));
+    let mut out = Vec::new();
+    for (mode, &k) in order.iter().enumerate() {
+        let l = e.eigenvalues[k];
+        if !(l > 1e-12 * max) {
+            continue;
+        }
+        out.push((
+            format!("axis{mode}"),
+            std::array::from_fn(|i| sd[i] * e.eigenvectors[(i, k)] * l.sqrt()),
+        ));
+    }
+    out
+}
+
 /// The independent sources of every configured calibration uncertainty, with which components
 /// are configured.
 fn sources(cfg: &SystemConfig, obs: &Observation) -> (Vec<Source>, Vec<Component>) {
@@ -374,22 +419,30 @@ fn sources(cfg: &SystemConfig, obs: &Observation) -> (Vec<Source>, Vec<Component
                 active: true,
             })
         };
-        if let Some(s) = u.focal_px.filter(|s| *s > 0.0) {
-            add("focal_px", Step::AcFocal(s));
-        }
-        let z = u.zero_px.unwrap_or([0.0; 2]);
-        if z[0] > 0.0 {
-            add("zero_x_px", Step::AcZero([z[0], 0.0]));
-        }
-        if z[1] > 0.0 {
-            add("zero_y_px", Step::AcZero([0.0, z[1]]));
-        }
-        if let Some(s) = u.roll_arcsec.filter(|s| *s > 0.0) {
-            add("roll", Step::AcRoll(s / ARCSEC_PER_RAD));
-        }
-        if let Some(s) = u.coupling.filter(|s| *s > 0.0) {
-            add("coupling_01", Step::AcCoupling(0, s));
-            add("coupling_10", Step::AcCoupling(1, s));
+        // The full covariance (validated with the configuration) wins over the independent
+        // standard uncertainties, which are then its summaries.
+        if let Ok(Some(cov)) = u.channel_covariance() {
+            for (name, d) in covariance_axes(&cov) {
+                add(&name, Step::AcChannel(d));
+            }
+        } else {
+            if let Some(s) = u.focal_px.filter(|s| *s > 0.0) {
+                add("focal_px", Step::AcFocal(s));
+            }
+            let z = u.zero_px.unwrap_or([0.0; 2]);
+            if z[0] > 0.0 {
+                add("zero_x_px", Step::AcZero([z[0], 0.0]));
+            }
+            if z[1] > 0.0 {
+                add("zero_y_px", Step::AcZero([0.0, z[1]]));
+            }
+            if let Some(s) = u.roll_arcsec.filter(|s| *s > 0.0) {
+                add("roll", Step::AcRoll(s / ARCSEC_PER_RAD));
+            }
+            if let Some(s) = u.coupling.filter(|s| *s > 0.0) {
+                add("coupling_01", Step::AcCoupling(0, s));
+                add("coupling_10", Step::AcCoupling(1, s));
+            }
         }
     }
     if let Some(a) = &cfg.artefact_uncertainty {

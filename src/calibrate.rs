@@ -696,6 +696,11 @@ pub fn run_autocollimator(args: &AutocollimatorArgs) -> Result<String, AcCalibra
                 .as_ref()
                 .and_then(|u| u.boresight_sigma_arcsec)
                 .map(|b| [b[0], b[1], 0.0]),
+            covariance: Some(
+                (0..6)
+                    .map(|i| (0..6).map(|j| c.channel_covariance[(i, j)]).collect())
+                    .collect(),
+            ),
         });
         std::fs::write(out, f.to_toml()).map_err(|source| AcCalibrateError::Output {
             path: out.display().to_string(),
@@ -716,6 +721,10 @@ pub fn run_autocollimator(args: &AutocollimatorArgs) -> Result<String, AcCalibra
             "range_arcsec": c.range_rad * a,
             "tilt_sigma_from_calibration_arcsec": c.tilt_sigma_from_calibration_rad * a,
             "std": {"focal_px": c.std[0], "zero_x_px": c.std[1], "zero_y_px": c.std[2], "roll_arcsec": c.std[3] * a},
+            "covariance_order": acv_calib::CHANNEL_PARAMETERS,
+            "covariance": (0..6)
+                .map(|i| (0..6).map(|k| c.channel_covariance[(i, k)]).collect::<Vec<f64>>())
+                .collect::<Vec<_>>(),
         });
         if let Some((rms, max, n)) = validation {
             j["validation"] = json!({"rms_arcsec": rms * a, "max_arcsec": max * a, "n": n});

@@ -376,11 +376,71 @@ pub struct AutocollimatorUncertaintySection {
     /// rotation, the channel's roll against the camera: give one of them.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub boresight_sigma_arcsec: Option<[f64; 3]>,
+    /// The full 6×6 covariance of the channel's parameters in the order `focal_px, zero_x_px,
+    /// zero_y_px, coupling_00, coupling_01, coupling_10` (px², px², px², unitless;
+    /// `coupling_11` follows from the coupling's unit determinant), as `acv calibrate
+    /// autocollimator` estimates it. When given, the budget propagates it (correlations
+    /// included; the coupling carries the channel's roll) and `focal_px`, `zero_px`,
+    /// `roll_arcsec`, `coupling` are summaries, not propagated again.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub covariance: Option<Vec<Vec<f64>>>,
 }
 
 impl AutocollimatorUncertaintySection {
+    /// The 6×6 `covariance`, checked: 6 rows of 6 finite values, symmetric, positive
+    /// semi-definite, each standard uncertainty within a first-order budget's range (1000 px for
+    /// the focal length and the zero, 0.1 for a coupling element); `None` when not given.
+    pub fn channel_covariance(&self) -> Result<Option<[[f64; 6]; 6]>, ConfigError> {
+        const KEY: &str = "autocollimator.uncertainty.covariance";
+        let Some(rows) = &self.covariance else {
+            return Ok(None);
+        };
+        if rows.len() != 6 || rows.iter().any(|r| r.len() != 6) {
+            return Err(ConfigError::Definition(format!(
+                "{KEY} must be 6x6 (focal_px, zero_x_px, zero_y_px, coupling_00, coupling_01, coupling_10)"
+            )));
+        }
+        let mut c = [[0.0; 6]; 6];
+        for (a, r) in rows.iter().enumerate() {
+            for (b, v) in r.iter().enumerate() {
+                c[a][b] = finite(KEY, *v)?;
+            }
+        }
+        for a in 0..6 {
+            for b in 0..a {
+                let scale = (c[a][a].abs() * c[b][b].abs()).sqrt().max(f64::MIN_POSITIVE);
+                if (c[a][b] - c[b][a]).abs() > 1e-9 * scale {
+                    return Err(ConfigError::Definition(format!("{KEY} is not symmetric at ({a}, {b})")));
+                }
+            }
+        }
+        let m = nalgebra::SMatrix::<f64, 6, 6>::from_fn(|a, b| c[a][b]);
+        let tr = m.trace();
+        if (0..6).any(|a| c[a][a] < 0.0)
+            || (m + nalgebra::SMatrix::<f64, 6, 6>::identity() * (1e-12 * tr.max(f64::MIN_POSITIVE)))
+                .cholesky()
+                .is_none()
+        {
+            return Err(ConfigError::Definition(format!("{KEY} is not positive semi-definite")));
+        }
+        for (a, max) in [1e3, 1e3, 1e3, 0.1, 0.1, 0.1].into_iter().enumerate() {
+            let sd = c[a][a].sqrt();
+            if sd > max {
+                return Err(ConfigError::Range(format!(
+                    "{KEY}: the standard uncertainty of parameter {a} is {sd}; must be <= {max} for a first-order budget"
+                )));
+            }
+        }
+        Ok(Some(c))
+    }
+
     /// Every value finite and non-negative.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.channel_covariance()?.is_some() && self.boresight_sigma_arcsec.is_some_and(|b| b[2] > 0.0) {
+            return Err(ConfigError::Definition(
+                "autocollimator.uncertainty: covariance carries the channel's roll (in its coupling) and boresight_sigma_arcsec's z is that roll too: give it as 0".into(),
+            ));
+        }
         let z = self.zero_px.unwrap_or([0.0; 2]);
         for (key, v) in [
             ("autocollimator.uncertainty.tilt_arcsec", self.tilt_arcsec),
@@ -449,7 +509,11 @@ impl AutocollimatorUncertaintySection {
     /// (`focal_px`, `zero_px`, `roll_arcsec`, `coupling`; `tilt_arcsec` and the others are
     /// summaries of the same characterisation, reported but not propagated again).
     pub fn propagates(&self) -> bool {
-        self.focal_px.is_some() || self.zero_px.is_some() || self.roll_arcsec.is_some() || self.coupling.is_some()
+        self.covariance.is_some()
+            || self.focal_px.is_some()
+            || self.zero_px.is_some()
+            || self.roll_arcsec.is_some()
+            || self.coupling.is_some()
     }
 }
 

@@ -378,6 +378,32 @@ fn autocollimator_characterisation_end_to_end() {
     assert!(ok, "{err}");
     let cfg: Value = serde_json::from_str(&cfg).unwrap();
     assert_eq!(cfg["autocollimator"]["focal_px"], j["focal_px"]);
+    // The channel parameters' full covariance (focal, zero x, zero y, coupling 00, 01, 10):
+    // in the JSON and in the written [autocollimator.uncertainty], its diagonal the reported
+    // standard uncertainties (the same first-order propagation). On this symmetric run (a
+    // centred 7 x 7 grid) the correlations are small (0.004 at most).
+    let sys = acvision::config::SystemConfig::load(&out).unwrap();
+    let c = sys
+        .autocollimator_uncertainty
+        .unwrap()
+        .channel_covariance()
+        .unwrap()
+        .expect("--out writes the covariance");
+    assert_eq!(j["covariance"][0][0].as_f64().unwrap(), c[0][0]);
+    assert_eq!(j["covariance_order"][3], "coupling_00");
+    for (k, key) in ["focal_px", "zero_x_px", "zero_y_px"].iter().enumerate() {
+        let s = j["std"][key].as_f64().unwrap();
+        assert!(
+            (c[k][k].sqrt() - s).abs() < 1e-6 * s,
+            "{key}: {} vs {s}",
+            c[k][k].sqrt()
+        );
+    }
+    let max_corr = (0..6)
+        .flat_map(|a| (0..a).map(move |b| (a, b)))
+        .map(|(a, b)| (c[a][b] / (c[a][a] * c[b][b]).sqrt()).abs())
+        .fold(0.0f64, f64::max);
+    eprintln!("largest correlation of the channel's parameters: {max_corr:.3}");
     // Refusals name the cause.
     std::fs::write(
         dir.join("bad.csv"),

@@ -53,6 +53,12 @@ pub struct AcCalibration {
     pub covariance: SMatrix<f64, 6, 6>,
     /// Standard uncertainties of `focal_px`, `zero_x_px`, `zero_y_px`, `roll_rad` (first order).
     pub std: [f64; 4],
+    /// Covariance of the channel's own parameters in the order [`CHANNEL_PARAMETERS`]
+    /// (`focal_px`, `zero_x_px`, `zero_y_px`, `coupling_00`, `coupling_01`, `coupling_10`;
+    /// px², px², px², unitless; `coupling_11` follows from the unit determinant), first order
+    /// from [`AcCalibration::covariance`]: what `[autocollimator.uncertainty] covariance`
+    /// carries. The map from the fit's six parameters is one to one, so it is full rank.
+    pub channel_covariance: SMatrix<f64, 6, 6>,
     /// `√(χ²/dof)` against the reference uncertainties (1 when they explain the residuals).
     pub sigma0: f64,
     /// Residual (measured − reference) of each point, `(θ, ψ)`, rad.
@@ -67,6 +73,16 @@ pub struct AcCalibration {
 }
 
 const P: usize = 6;
+
+/// The order of [`AcCalibration::channel_covariance`].
+pub const CHANNEL_PARAMETERS: [&str; 6] = [
+    "focal_px",
+    "zero_x_px",
+    "zero_y_px",
+    "coupling_00",
+    "coupling_01",
+    "coupling_10",
+];
 
 /// The bundle direction `(a, b)` for a mirror with reference tilts `(θ, ψ)`.
 fn direction(theta: f64, psi: f64) -> Vector2<f64> {
@@ -202,6 +218,34 @@ pub fn calibrate_autocollimator(points: &[AcPoint]) -> Result<AcCalibration, Cal
         }
     }
     let cd = jd * covariance * jd.transpose();
+    let channel6 = |q: &SVector<f64, P>| {
+        channel(q).map(|(a, _)| {
+            [
+                a.focal_px,
+                a.zero_px.x,
+                a.zero_px.y,
+                a.coupling[(0, 0)],
+                a.coupling[(0, 1)],
+                a.coupling[(1, 0)],
+            ]
+        })
+    };
+    let mut j6 = SMatrix::<f64, 6, P>::zeros();
+    for k in 0..P {
+        let h = 1e-6 * covariance[(k, k)].sqrt().max(1e-12);
+        let mut qp = p_raw;
+        let mut qm = p_raw;
+        qp[k] += h;
+        qm[k] -= h;
+        let (Some(a), Some(b)) = (channel6(&qp), channel6(&qm)) else {
+            return Err(CalibError::Singular);
+        };
+        for m in 0..6 {
+            j6[(m, k)] = (a[m] - b[m]) / (2.0 * h);
+        }
+    }
+    let channel_covariance = j6 * covariance * j6.transpose();
+    let channel_covariance = (channel_covariance + channel_covariance.transpose()) * 0.5;
     let std = core::array::from_fn(|m| cd[(m, m)].max(0.0).sqrt());
     // Residuals in tilt.
     let mut residuals_rad = Vec::with_capacity(points.len());
@@ -248,6 +292,7 @@ pub fn calibrate_autocollimator(points: &[AcPoint]) -> Result<AcCalibration, Cal
         autocollimator: ac,
         roll_rad: roll,
         covariance,
+        channel_covariance,
         std,
         sigma0,
         residual_rms_rad: (ss / (2.0 * n)).sqrt(),

@@ -35,7 +35,8 @@ pub mod view;
 pub mod zhang;
 
 pub use autocollimator::{
-    AcCalibration, AcPoint, CubicFit, calibrate_autocollimator, calibrate_autocollimator_cubic, validate_autocollimator,
+    AcCalibration, AcPoint, CHANNEL_PARAMETERS, CubicFit, calibrate_autocollimator, calibrate_autocollimator_cubic,
+    validate_autocollimator,
 };
 pub use bundle::{BoardShape, Calibration, CornerRejection, Free, Options, RejectReason, ViewRejection, calibrate};
 pub use mirror::{

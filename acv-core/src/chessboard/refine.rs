@@ -688,7 +688,12 @@ const LINEAR_STEP: f64 = 0.1;
 /// model (its position sigma 1–4 % above the nine-parameter one on those frames), with the noise
 /// from the residuals the step predicts. Pixels, window and equivariance are the fit's own. A
 /// step whose normal equations are singular or not finite keeps the nine-parameter fit.
-fn contrast_gradient<P: Pixel>(img: &ImageView<'_, P>, f: CornerFit, win: &Window, fixed: bool) -> CornerFit {
+pub(super) fn contrast_gradient<P: Pixel>(
+    img: &ImageView<'_, P>,
+    f: CornerFit,
+    win: &Window,
+    fixed: bool,
+) -> CornerFit {
     const P_EXT: usize = fastfit::EXT;
     let runs = Runs::new(img, win);
     let n = runs.pixels();

@@ -43,8 +43,8 @@
 
 use super::model::CornerModel;
 use super::refine::{
-    BAND_SETTLE_PX, CornerFit, RefineFailure, check_pass, corner_of, fit_once, norm2, refined_step, window_for,
-    window_half_width,
+    BAND_SETTLE_PX, CornerFit, RefineFailure, check_pass, contrast_gradient, corner_of, fit_once, norm2, refined_step,
+    window_for, window_half_width,
 };
 use super::verify::{self, CornerQuality};
 use super::{Board, Corner, Detection, MAX_SIDE};
@@ -176,7 +176,9 @@ fn fit_corner<P: Pixel>(
         check_pass(&f, start, half as f64, s_limit)?;
         win = next;
     }
-    Ok(f)
+    // The whole-frame refiner's last step (the contrast's gradient across the window), so that
+    // a tracked corner is the same estimate as the whole frame's.
+    Ok(contrast_gradient(img, f, &win, fixed))
 }
 
 /// The start model of a corner of the previous detection moved by `shift_px`: its geometry,

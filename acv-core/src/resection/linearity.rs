@@ -243,11 +243,11 @@ fn profile<P: Problem<N>, const N: usize>(
         let mut accepted = None;
         for _ in 0..4 {
             let trial = z + step * scale;
-            if let Some(v) = eval(&trial, true) {
-                if v.0 < cost {
-                    accepted = Some((trial, v));
-                    break;
-                }
+            if let Some(v) = eval(&trial, true)
+                && v.0 < cost
+            {
+                accepted = Some((trial, v));
+                break;
             }
             scale *= 0.5;
         }

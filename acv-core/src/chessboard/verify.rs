@@ -29,7 +29,8 @@
 //!    divided by `max(1, median / median(χ²₂))` (a robust scale from the board, one for each class of
 //!    extrapolation: inside, on an edge, at a corner of the board) before it is
 //!    compared with the `1 − α` quantile `−2 ln α`. The worst failing corner is flagged
-//!    ([`CornerQuality::OFF_LATTICE`]) and left out of its neighbours' predictions, and the test is
+//!    ([`CornerQuality::OFF_LATTICE`]) and left out of its neighbours' predictions (as a corner
+//!    flagged [`CornerQuality::FIT_MISMATCH`] by the fit test is from the start), and the test is
 //!    repeated (at most [`MAX_ROUNDS`] rounds); a corner flagged while a worse neighbour still
 //!    spoiled its prediction is then cleared if it passes against the verified neighbours, so that
 //!    one bad corner does not condemn its neighbours. A flagged corner's `sigma_px` (whichever test flagged it) becomes
@@ -297,7 +298,11 @@ pub fn verify(corners: &mut [Corner], board: Board) -> Result<usize, (u16, u16, 
     // 2. The lattice: the robust scale from the first round over all measured corners, one per
     //    class of prediction (interpolated, extrapolated along one axis, along both): what a
     //    homography leaves of lens distortion grows with the extrapolation.
-    let exclude_base = CornerQuality::PREDICTED;
+    // A corner whose fit does not match the noise model (a mirror, a highlight or dust in its
+    // window) is not used to predict its neighbours: its position and edge directions would
+    // spoil theirs (measured: a mirror patch's corner at reduced chi2 270 flagged good corners
+    // two rows away by their edge directions).
+    let exclude_base = CornerQuality::PREDICTED | CornerQuality::FIT_MISMATCH;
     let mut scales = [1.0f64; 3];
     for (class, sc) in scales.iter_mut().enumerate() {
         let snapshot: &[Corner] = corners;

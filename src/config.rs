@@ -1301,7 +1301,32 @@ impl SystemFile {
             uncertainty.intrinsics_covariance = Some(c);
         }
         if let Some(acu) = &self.autocollimator.uncertainty {
-            if let Some(f) = acu.focal_px {
+            // The full covariance is what the budget propagates; focal_px, zero_px, roll_arcsec
+            // and coupling are then its summaries and are not drawn again.
+            let channel_cov = acu.channel_covariance()?;
+            if let Some(c) = channel_cov {
+                for (key, v) in [
+                    ("autocollimator_zero_sigma_px", u.autocollimator_zero_sigma_px),
+                    ("autocollimator_focal_rel_sigma", u.autocollimator_focal_rel_sigma),
+                    ("autocollimator_coupling_sigma", u.autocollimator_coupling_sigma),
+                    ("autocollimator_roll_sigma_arcsec", u.autocollimator_roll_sigma_arcsec),
+                ] {
+                    if v != 0.0 {
+                        return Err(given_elsewhere(
+                            &format!("uncertainty.{key}"),
+                            "autocollimator.uncertainty.covariance",
+                        ));
+                    }
+                }
+                if u.autocollimator_zero_sigma_xy_px.is_some() || u.autocollimator_covariance.is_some() {
+                    return Err(given_elsewhere(
+                        "uncertainty.autocollimator_zero_sigma_xy_px (or _covariance)",
+                        "autocollimator.uncertainty.covariance",
+                    ));
+                }
+                uncertainty.autocollimator_covariance = Some(c);
+            }
+            if let Some(f) = acu.focal_px.filter(|_| channel_cov.is_none()) {
                 if u.autocollimator_focal_rel_sigma != 0.0 {
                     return Err(given_elsewhere(
                         "uncertainty.autocollimator_focal_rel_sigma",
@@ -1310,7 +1335,7 @@ impl SystemFile {
                 }
                 uncertainty.autocollimator_focal_rel_sigma = f / ac.focal_px;
             }
-            if let Some(z) = acu.zero_px {
+            if let Some(z) = acu.zero_px.filter(|_| channel_cov.is_none()) {
                 if u.autocollimator_zero_sigma_px != 0.0 || u.autocollimator_zero_sigma_xy_px.is_some() {
                     return Err(given_elsewhere(
                         "uncertainty.autocollimator_zero_sigma_px (or _xy_px)",
@@ -1325,7 +1350,7 @@ impl SystemFile {
                     uncertainty.autocollimator_zero_sigma_xy_px = Some(z);
                 }
             }
-            if let Some(r) = acu.roll_arcsec {
+            if let Some(r) = acu.roll_arcsec.filter(|_| channel_cov.is_none()) {
                 if u.autocollimator_roll_sigma_arcsec != 0.0 {
                     return Err(given_elsewhere(
                         "uncertainty.autocollimator_roll_sigma_arcsec",
@@ -1334,7 +1359,7 @@ impl SystemFile {
                 }
                 uncertainty.autocollimator_roll_sigma_arcsec = r;
             }
-            if let Some(c) = acu.coupling {
+            if let Some(c) = acu.coupling.filter(|_| channel_cov.is_none()) {
                 if u.autocollimator_coupling_sigma != 0.0 {
                     return Err(given_elsewhere(
                         "uncertainty.autocollimator_coupling_sigma",

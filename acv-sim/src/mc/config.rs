@@ -230,6 +230,15 @@ pub struct UncertaintyConfig {
     /// distortion sigmas (two descriptions of one error).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub intrinsics_covariance: Option<[[f64; 9]; 9]>,
+    /// Autocollimator calibration as a full covariance of the channel's `focal_px, zero_x_px,
+    /// zero_y_px, coupling_00, coupling_01, coupling_10` (px², px², px², unitless; the order and
+    /// units of `[autocollimator.uncertainty] covariance` and `acv calibrate autocollimator`),
+    /// drawn correlated; `coupling_11` follows so that the coupling's determinant stays what it
+    /// was (the coupling carries the channel's roll). Exclusive with the scalar channel sigmas
+    /// (`autocollimator_zero_sigma_px` / `_xy_px`, `_focal_rel_sigma`, `_coupling_sigma`,
+    /// `_roll_sigma_arcsec`) and with the boresight sigma's `z`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub autocollimator_covariance: Option<[[f64; 6]; 6]>,
 }
 
 fn is_zero3(v: &[f64; 3]) -> bool {
@@ -251,6 +260,17 @@ impl UncertaintyConfig {
         let m = nalgebra::SMatrix::<f64, 9, 9>::from_fn(|i, j| 0.5 * (c[i][j] + c[j][i]));
         let e = m.symmetric_eigen();
         let d = nalgebra::SMatrix::<f64, 9, 9>::from_diagonal(&e.eigenvalues.map(|l| l.max(0.0).sqrt()));
+        let l = e.eigenvectors * d * e.eigenvectors.transpose();
+        Some(core::array::from_fn(|i| core::array::from_fn(|j| l[(i, j)])))
+    }
+
+    /// A factor `L` with `L Lᵀ = autocollimator_covariance` (the symmetric square root, as
+    /// [`UncertaintyConfig::intrinsics_sqrt`]), or `None` without a covariance.
+    pub fn autocollimator_sqrt(&self) -> Option<[[f64; 6]; 6]> {
+        let c = self.autocollimator_covariance?;
+        let m = nalgebra::SMatrix::<f64, 6, 6>::from_fn(|i, j| 0.5 * (c[i][j] + c[j][i]));
+        let e = m.symmetric_eigen();
+        let d = nalgebra::SMatrix::<f64, 6, 6>::from_diagonal(&e.eigenvalues.map(|l| l.max(0.0).sqrt()));
         let l = e.eigenvectors * d * e.eigenvectors.transpose();
         Some(core::array::from_fn(|i| core::array::from_fn(|j| l[(i, j)])))
     }
@@ -715,6 +735,52 @@ impl SimConfig {
             }
             if (c[0][0].sqrt() / self.camera.fx).max(c[1][1].sqrt() / self.camera.fy) >= 0.1 {
                 return Err(invalid(key, "fx, fy standard uncertainties must be < 10 % of fx, fy"));
+            }
+        }
+        if let Some(c) = &u.autocollimator_covariance {
+            let key = "uncertainty.autocollimator_covariance";
+            let scalars = [
+                u.autocollimator_zero_sigma_px,
+                u.autocollimator_focal_rel_sigma,
+                u.autocollimator_coupling_sigma,
+                u.autocollimator_roll_sigma_arcsec,
+                u.autocollimator_boresight_sigma_arcsec[2],
+            ];
+            if scalars.iter().any(|v| *v != 0.0) || u.autocollimator_zero_sigma_xy_px.is_some() {
+                return Err(invalid(
+                    key,
+                    "give either the covariance or autocollimator_zero_sigma_px (_xy_px) / _focal_rel_sigma / _coupling_sigma / _roll_sigma_arcsec / boresight z, not both (the coupling carries the roll)",
+                ));
+            }
+            let amax = c.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
+            for (i, row) in c.iter().enumerate() {
+                for (j, v) in row.iter().enumerate() {
+                    finite(key, *v)?;
+                    if (v - c[j][i]).abs() > 1e-9 * amax {
+                        return Err(invalid(key, "must be symmetric"));
+                    }
+                }
+                if row[i] < 0.0 {
+                    return Err(invalid(key, "variances must be >= 0"));
+                }
+            }
+            let m = nalgebra::SMatrix::<f64, 6, 6>::from_fn(|i, j| c[i][j]);
+            let min = m.symmetric_eigenvalues().iter().fold(f64::INFINITY, |a, v| a.min(*v));
+            if min < -1e-9 * amax {
+                return Err(invalid(key, "must be positive semi-definite"));
+            }
+            let focal = self.spot.focal_px.unwrap_or(self.camera.fx);
+            if c[0][0].sqrt() >= 0.1 * focal {
+                return Err(invalid(
+                    key,
+                    "the focal length's standard uncertainty must be < 10 % of it",
+                ));
+            }
+            if c[1][1].sqrt().max(c[2][2].sqrt()) > 1e3 {
+                return Err(invalid(key, "the zero's standard uncertainties must be <= 1000 px"));
+            }
+            if (3..6).any(|i| c[i][i].sqrt() >= 0.1) {
+                return Err(invalid(key, "the coupling's standard uncertainties must be < 0.1"));
             }
         }
         if u.focal_rel_sigma >= 0.1 {

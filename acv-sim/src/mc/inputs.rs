@@ -67,6 +67,10 @@ pub const AC_CAL_INPUTS: usize = 6;
 /// calibration in [`Perturbation::component_mut`] order.
 pub const N_INTRINSICS_COV: usize = 9;
 
+/// Inputs of a full autocollimator covariance: six unit normals, appended after the boresight
+/// in [`Perturbation::component_mut`] order.
+pub const N_AC_COV: usize = 6;
+
 impl Group {
     /// All groups in report order.
     pub const ALL: [Group; N_GROUPS] = [
@@ -132,6 +136,11 @@ pub struct Sigmas {
     /// p2, k3) when the camera's uncertainty is a full covariance: the draw is `L z` with `z`
     /// nine independent unit normals ([`Perturbation::intrinsics_z`]).
     pub intrinsics_sqrt: Option<[[f64; 9]; 9]>,
+    /// Factor `L` (`L Lᵀ` = the channel's 6×6 covariance, order focal_px, zero_x_px, zero_y_px,
+    /// coupling_00, coupling_01, coupling_10) when the autocollimator's calibration uncertainty
+    /// is a full covariance: the draw is `L z` with `z` six independent unit normals
+    /// ([`Perturbation::ac_cov_z`]).
+    pub ac_cal_sqrt: Option<[[f64; 6]; 6]>,
 }
 
 impl Sigmas {
@@ -150,7 +159,10 @@ impl Sigmas {
             Group::Autocollimation => self.ac_rad > 0.0,
             Group::Mirror => self.mirror_rad > 0.0,
             Group::Artefact => self.point_mm > 0.0,
-            Group::AutocollimatorCalibration => self.ac_cal().iter().any(|s| *s > 0.0),
+            Group::AutocollimatorCalibration => {
+                self.ac_cal().iter().any(|s| *s > 0.0)
+                    || self.ac_cal_sqrt.is_some_and(|l| l.iter().flatten().any(|v| *v != 0.0))
+            }
             Group::SquareScale => self.scale_rel > 0.0,
             Group::Boresight => self.boresight_rad.iter().any(|s| *s > 0.0),
         }
@@ -308,6 +320,7 @@ impl Model {
             scale_rel: u.square_scale_rel_sigma,
             boresight_rad: u.autocollimator_boresight_sigma_arcsec.map(|v| v / ARCSEC_PER_RAD),
             intrinsics_sqrt: u.intrinsics_sqrt(),
+            ac_cal_sqrt: u.autocollimator_sqrt(),
         };
         let mut model = Model {
             cam,
@@ -341,7 +354,14 @@ impl Model {
     pub fn calibration_tilt_sigma_rad(&self) -> Result<f64, McError> {
         let mut var = [0.0f64; 2];
         let mut p = Perturbation::zero(self.n_points());
-        let inputs = self.sigmas.ac_cal().into_iter().chain(self.sigmas.boresight_rad);
+        // The covariance's unit normals last (one standard uncertainty is 1: a column of `L`).
+        let cov = if self.sigmas.ac_cal_sqrt.is_some() { 1.0 } else { 0.0 };
+        let inputs = self
+            .sigmas
+            .ac_cal()
+            .into_iter()
+            .chain(self.sigmas.boresight_rad)
+            .chain([cov; N_AC_COV]);
         for (k, u) in inputs.enumerate() {
             if !(u > 0.0) {
                 continue;
@@ -350,8 +370,10 @@ impl Model {
                 let set = |p: &mut Perturbation, v: f64| {
                     if k < AC_CAL_INPUTS {
                         p.ac_cal[k] = v;
-                    } else {
+                    } else if k < AC_CAL_INPUTS + 3 {
                         p.boresight_rad[k - AC_CAL_INPUTS] = v;
+                    } else {
+                        p.ac_cov_z[k - AC_CAL_INPUTS - 3] = v;
                     }
                 };
                 set(&mut p, h);
@@ -420,6 +442,19 @@ impl Model {
             exp_so3(&(self.boresight_vector_rad + Vec3::from(p.boresight_rad)))
         };
         ch.boresight = exp_so3(&(-w)) * b * exp_so3(&Vec3::new(0.0, 0.0, c[3]));
+        if let Some(l) = &self.sigmas.ac_cal_sqrt {
+            // The covariance's draw `L z` on focal_px, zero_x_px, zero_y_px, coupling_00, _01,
+            // _10, with coupling_11 keeping the coupling's determinant (as
+            // `acvision::budget`'s step of the same covariance).
+            let d: [f64; N_AC_COV] = core::array::from_fn(|i| (0..N_AC_COV).map(|j| l[i][j] * p.ac_cov_z[j]).sum());
+            let det = ch.coupling.determinant();
+            ch.focal_px += d[0];
+            ch.zero_px += Vector2::new(d[1], d[2]);
+            ch.coupling[(0, 0)] += d[3];
+            ch.coupling[(0, 1)] += d[4];
+            ch.coupling[(1, 0)] += d[5];
+            ch.coupling[(1, 1)] = (det + ch.coupling[(0, 1)] * ch.coupling[(1, 0)]) / ch.coupling[(0, 0)];
+        }
         ch
     }
 
@@ -485,6 +520,14 @@ impl Model {
         if k < 3 {
             return Some((Group::Boresight, s.boresight_rad[k]));
         }
+        k -= 3;
+        if k < N_AC_COV {
+            // A unit normal, as the intrinsics covariance's.
+            return Some((
+                Group::AutocollimatorCalibration,
+                if s.ac_cal_sqrt.is_some() { 1.0 } else { 0.0 },
+            ));
+        }
         None
     }
 }
@@ -516,6 +559,9 @@ pub struct Perturbation {
     pub scale_rel: f64,
     /// The boresight's rotation-vector error (true minus believed), rad.
     pub boresight_rad: [f64; 3],
+    /// The six unit normals `z` of a full autocollimator covariance (the true channel is moved
+    /// by `L z`, [`Sigmas::ac_cal_sqrt`]); zero without one.
+    pub ac_cov_z: [f64; N_AC_COV],
 }
 
 impl Perturbation {
@@ -533,18 +579,20 @@ impl Perturbation {
             intrinsics_z: [0.0; N_INTRINSICS_COV],
             scale_rel: 0.0,
             boresight_rad: [0.0; 3],
+            ac_cov_z: [0.0; N_AC_COV],
         }
     }
 
     /// Number of scalar inputs for `n_points` points.
     pub fn len(n_points: usize) -> usize {
-        2 * n_points + 8 + 2 + 2 + 3 * n_points + AC_CAL_INPUTS + N_INTRINSICS_COV + 1 + 3
+        2 * n_points + 8 + 2 + 2 + 3 * n_points + AC_CAL_INPUTS + N_INTRINSICS_COV + 1 + 3 + N_AC_COV
     }
 
     /// The scalar input `k` in the order corners (u, v per point), focal, cx, cy, k1, k2, p1,
     /// p2, k3, autocollimation (2), mirror (2), points (x, y, z per point), autocollimator
     /// calibration ([`AC_CAL_INPUTS`]), the full-covariance intrinsics' unit normals
-    /// ([`N_INTRINSICS_COV`]), the board's scale, the boresight (3).
+    /// ([`N_INTRINSICS_COV`]), the board's scale, the boresight (3), the full-covariance
+    /// autocollimator calibration's unit normals ([`N_AC_COV`]).
     pub fn component_mut(&mut self, k: usize) -> Option<&mut f64> {
         let n = self.pixel_px.len();
         let mut k = k;
@@ -586,6 +634,10 @@ impl Perturbation {
         k -= 1;
         if k < 3 {
             return Some(&mut self.boresight_rad[k]);
+        }
+        k -= 3;
+        if k < N_AC_COV {
+            return Some(&mut self.ac_cov_z[k]);
         }
         None
     }
@@ -667,8 +719,18 @@ impl Perturbation {
             for (v, sv) in self.ac_cal.iter_mut().zip(s.ac_cal()) {
                 *v = sv * normal(&mut r);
             }
+            // Drawn after the scalar inputs from the same stream: without a covariance the
+            // stream, and every earlier draw, is what it was.
+            if s.ac_cal_sqrt.is_some() {
+                for z in &mut self.ac_cov_z {
+                    *z = normal(&mut r);
+                }
+            } else {
+                self.ac_cov_z = [0.0; N_AC_COV];
+            }
         } else {
             self.ac_cal = [0.0; AC_CAL_INPUTS];
+            self.ac_cov_z = [0.0; N_AC_COV];
         }
         // Groups added later draw from streams of their own (6 and 7), so every earlier
         // group's draws are what they were.

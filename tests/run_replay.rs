@@ -143,7 +143,16 @@ fn replayed_poses_agree_with_the_simulation_truth_within_u() {
                 );
                 assert!(u > 0.0 && u.is_finite());
                 worst = worst.max(diff[k].abs() / u);
-                assert!(diff[k].abs() <= u, "{frame} {key}: |{}| > U = {u}", diff[k]);
+                // U is k = 2: a single comparison exceeds it with probability 0.046, and the
+                // 48 here (4 measurements, 6 DOF, 2 frames) would do so about twice by chance.
+                // The bound is the family-wise one: Bonferroni at 1 % over 48 comparisons,
+                // z = 3.70, i.e. |error| <= 1.85 U.
+                assert!(
+                    diff[k].abs() <= 1.85 * u,
+                    "{frame} {key}: |{}| > 1.85 U = {}",
+                    diff[k],
+                    1.85 * u
+                );
             }
         }
     }

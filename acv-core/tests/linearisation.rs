@@ -178,30 +178,37 @@ fn run(z_mm: f64, sigma_px: f64, mode: Mode, seed: u64) -> Outcome {
     o
 }
 
+/// `TRIALS` 6-DOF boards at `z_mm` with `sigma_px`: U covers (>= 0.9 per DOF, both frames), the
+/// first-order U of the same trials is refused by the same test (so the check can fail), and at
+/// least 80 % of the results are flagged (measured 95-100 % in every weak case below).
+fn six_dof_is_flagged_and_covers(name: &str, z_mm: f64, sigma_px: f64, seed: u64) {
+    let o = run(z_mm, sigma_px, Mode::SixDof, seed);
+    println!(
+        "{name} 6dof: flagged {} ambiguous {} of {TRIALS}; inside U: A {:?} B {:?}; first-order U: A {:?} B {:?}",
+        o.flagged, o.ambiguous, o.reported[0], o.reported[1], o.first_order[0], o.first_order[1]
+    );
+    assert!(
+        refused(&o.reported).is_empty(),
+        "{name}: U too small: {:?}",
+        refused(&o.reported)
+    );
+    assert!(
+        !refused(&o.first_order).is_empty(),
+        "{name}: the first-order U should fail the coverage test here"
+    );
+    assert!(
+        o.flagged >= TRIALS * 8 / 10,
+        "{name}: only {} of {TRIALS} flagged",
+        o.flagged
+    );
+}
+
 /// 6-DOF at 50 m (0.05 px) and at 5 m with 5 px: flagged, and U covers (>= 0.9 per DOF, both
 /// frames); the first-order U of the same trials is refused.
 #[test]
 fn weak_geometry_six_dof_is_flagged_and_its_u_covers() {
     for (name, z, sigma, seed) in [("50 m", 50_000.0, 0.05, 11), ("5 px", 5000.0, 5.0, 12)] {
-        let o = run(z, sigma, Mode::SixDof, seed);
-        println!(
-            "{name} 6dof: flagged {} ambiguous {} of {TRIALS}; inside U: A {:?} B {:?}; first-order U: A {:?} B {:?}",
-            o.flagged, o.ambiguous, o.reported[0], o.reported[1], o.first_order[0], o.first_order[1]
-        );
-        assert!(
-            refused(&o.reported).is_empty(),
-            "{name}: U too small: {:?}",
-            refused(&o.reported)
-        );
-        assert!(
-            !refused(&o.first_order).is_empty(),
-            "{name}: the first-order U should fail the coverage test here"
-        );
-        assert!(
-            o.flagged >= TRIALS * 8 / 10,
-            "{name}: only {} of {TRIALS} flagged",
-            o.flagged
-        );
+        six_dof_is_flagged_and_covers(name, z, sigma, seed);
     }
 }
 
@@ -213,20 +220,7 @@ fn weak_geometry_six_dof_is_flagged_and_its_u_covers() {
 #[test]
 fn intermediate_geometry_six_dof_u_covers() {
     for (name, z, sigma, seed) in [("5 m 1 px", 5000.0, 1.0, 21), ("20 m", 20_000.0, 0.05, 22)] {
-        let o = run(z, sigma, Mode::SixDof, seed);
-        println!(
-            "{name} 6dof: flagged {} ambiguous {} of {TRIALS}; inside U: A {:?} B {:?}; first-order U: A {:?} B {:?}",
-            o.flagged, o.ambiguous, o.reported[0], o.reported[1], o.first_order[0], o.first_order[1]
-        );
-        assert!(
-            refused(&o.reported).is_empty(),
-            "{name}: U too small: {:?}",
-            refused(&o.reported)
-        );
-        assert!(
-            !refused(&o.first_order).is_empty(),
-            "{name}: the first-order U should fail the coverage test here"
-        );
+        six_dof_is_flagged_and_covers(name, z, sigma, seed);
     }
 }
 

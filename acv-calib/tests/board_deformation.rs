@@ -5,86 +5,24 @@
 
 use acv_calib::{BoardShape, Free, Options, View, calibrate};
 use acv_core::camera::{Intrinsics, N_INTRINSICS};
-use acv_core::math::Vec3;
-use acv_core::pose::Pose;
-use acv_core::rotation::exp_so3;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 
-const W: u32 = 1280;
-const H: u32 = 960;
+use common::{H, W, board, truth};
 
-fn truth() -> Intrinsics {
-    Intrinsics {
-        fx: 1200.0,
-        fy: 1192.0,
-        cx: 645.3,
-        cy: 478.1,
-        k1: -0.21,
-        k2: 0.12,
-        p1: 8e-4,
-        p2: -5e-4,
-        k3: 0.0,
-    }
-}
+mod common;
 
-/// A 9 x 6 board of 30 mm squares (half-sizes 120 x 75 mm), corners in row-major order.
-fn board() -> Vec<[f64; 3]> {
-    let mut p = Vec::new();
-    for j in 0..6 {
-        for i in 0..9 {
-            p.push([i as f64 * 30.0, j as f64 * 30.0, 0.0]);
-        }
-    }
-    p
-}
-
-/// `n` views at 450-800 mm, tilted 10-45 deg, of the board bent by `deformation_mm`, every
-/// corner inside the image, pixels with Gaussian noise `sigma`; the views carry the nominal
-/// (flat) board points, as a user's would.
 fn views(rng: &mut ChaCha8Rng, k: &Intrinsics, n: usize, sigma: f64, deformation_mm: [f64; 2]) -> Vec<View> {
-    let pts = board();
     let mut shape = BoardShape::flat(&[View {
         name: String::new(),
-        points_mm: pts.clone(),
+        points_mm: board(),
         pixels: Vec::new(),
         sigma_px: Vec::new(),
     }]);
     assert_eq!(shape.centre_mm, [120.0, 75.0]);
     assert_eq!(shape.half_size_mm, [120.0, 75.0]);
     shape.deformation_mm = deformation_mm;
-    let noise = Normal::new(0.0, sigma).unwrap();
-    let mut out = Vec::new();
-    while out.len() < n {
-        let tilt = rng.random_range(10f64..45.0).to_radians();
-        let az = rng.random_range(0.0..std::f64::consts::TAU);
-        let roll = rng.random_range(-0.5..0.5);
-        let r = exp_so3(&Vec3::new(tilt * az.cos(), tilt * az.sin(), 0.0)) * exp_so3(&Vec3::new(0.0, 0.0, roll));
-        let z = rng.random_range(450.0..800.0);
-        let c = r * Vec3::new(120.0, 75.0, 0.0);
-        let t = Vec3::new(rng.random_range(-150.0..150.0), rng.random_range(-110.0..110.0), z) - c;
-        let pose = Pose { r, t_mm: t };
-        let mut pixels = Vec::new();
-        let mut ok = true;
-        for p in &pts {
-            match k.project(&pose.transform(&shape.point(p))) {
-                Ok(uv) if uv.x > 5.0 && uv.y > 5.0 && uv.x < W as f64 - 6.0 && uv.y < H as f64 - 6.0 => {
-                    pixels.push([uv.x + noise.sample(rng), uv.y + noise.sample(rng)])
-                }
-                _ => ok = false,
-            }
-        }
-        if ok {
-            out.push(View {
-                name: format!("view{}", out.len()),
-                points_mm: pts.clone(),
-                pixels,
-                sigma_px: vec![sigma; pts.len()],
-            });
-        }
-    }
-    out
+    common::views(rng, k, n, sigma, |p| shape.point(p)).0
 }
 
 fn options(deformation: bool) -> Options {

@@ -21,6 +21,8 @@
 //! the channel's calibration uncertainty besides `sigma_arcsec` (docs/simulate.md), which changes
 //! its weighting; 4-DOF and 6-DOF estimates do not depend on that sigma.
 
+mod common;
+
 use std::path::Path;
 
 use acv_core::conventions::ARCSEC_PER_RAD;
@@ -244,13 +246,10 @@ fn measure_gum_u_agrees_with_the_simulate_monte_carlo_per_dof() {
 /// coupling `C + E`, boresight `exp(β + δ)`).
 #[test]
 fn coupling_and_boresight_are_the_twins_channel() {
-    use acv_core::nalgebra::{Matrix2, Vector2};
-    use acv_core::uncertainty::{Cov6, PoseCovariance};
     use acv_sim::mc::config::Start;
     use acv_sim::mc::gum::gum;
     use acv_sim::mc::inputs::Model;
     use acv_sim::mc::output_index;
-    use acvision::budget::{Observation, budget};
 
     let base = root().join("fixtures/sim");
     let text = std::fs::read_to_string(base.join("paper-5m.system.toml"))
@@ -272,26 +271,8 @@ fn coupling_and_boresight_are_the_twins_channel() {
     for (k, y) in g.y.iter().enumerate() {
         assert!(y.abs() < 1e-4, "nominal trial output {k}: {y}");
     }
-    let spot = model.channel.spot_from_normal(&model.n_c).unwrap();
-    let cov = Matrix2::identity() * 1e-6;
-    let r = model.channel.reading(&Vector2::new(spot.x, spot.y), &cov).unwrap();
-    for (s, mode) in [(0usize, Mode::SixDof), (1, Mode::FourDof), (2, Mode::Soft)] {
-        let obs = Observation {
-            mode,
-            pixels: model.ideal_px.clone(),
-            weights: vec![1.0; model.n_points()],
-            sigma_px: model.solver_sigma_px,
-            spot_px: spot,
-            spot_cov_px2: cov,
-            tilts_rad: [r.theta_rad, r.psi_rad],
-            sigma_tilt_used_rad: model.solver_sigma_tilt_rad,
-            pose: model.pose,
-        };
-        let zero = PoseCovariance {
-            frame_a: Cov6::zeros(),
-            frame_b: Cov6::zeros(),
-        };
-        let b = budget(&cfg, &obs, zero).unwrap();
+    let modes = [Mode::SixDof, Mode::FourDof, Mode::Soft];
+    for (s, (b, mode)) in common::ideal_budgets(&cfg, &model).into_iter().zip(modes).enumerate() {
         for (c, grp) in [
             (Component::AutocollimatorCalibration, Group::AutocollimatorCalibration),
             (Component::Boresight, Group::Boresight),

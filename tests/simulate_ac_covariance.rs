@@ -14,17 +14,16 @@
 //! standard error of `1/√(2(M − 1))` (1.6 % at `M = 2000`); it must agree within 4 such errors
 //! plus the 1 % of the first-order comparison.
 
+mod common;
+
 use std::path::Path;
 
-use acv_core::nalgebra::{Matrix2, Vector2};
-use acv_core::resection::Mode;
-use acv_core::uncertainty::{Cov6, PoseCovariance};
 use acv_sim::mc::config::{SimConfig, Start};
 use acv_sim::mc::gum::gum;
 use acv_sim::mc::inputs::{Group, Model};
 use acv_sim::mc::output_index;
 use acv_sim::mc::trial::{Scratch, point_trial};
-use acvision::budget::{Component, Observation, budget};
+use acvision::budget::Component;
 use acvision::config::{SystemConfig, SystemFile};
 use acvision::report::std6;
 
@@ -79,27 +78,8 @@ fn load(text: &str) -> (SystemConfig, SimConfig) {
 /// The measurement's `autocollimator_calibration` component at the twin's nominal observation,
 /// per mode (6-DOF, 4-DOF, soft) and frame.
 fn measure_component(cfg: &SystemConfig, model: &Model) -> [[[f64; 6]; 2]; 3] {
-    let spot = model.channel.spot_from_normal(&model.n_c).unwrap();
-    let cov = Matrix2::identity() * 1e-6;
-    let r = model.channel.reading(&Vector2::new(spot.x, spot.y), &cov).unwrap();
     let mut out = [[[0.0; 6]; 2]; 3];
-    for (s, mode) in [(0usize, Mode::SixDof), (1, Mode::FourDof), (2, Mode::Soft)] {
-        let obs = Observation {
-            mode,
-            pixels: model.ideal_px.clone(),
-            weights: vec![1.0; model.n_points()],
-            sigma_px: model.solver_sigma_px,
-            spot_px: spot,
-            spot_cov_px2: cov,
-            tilts_rad: [r.theta_rad, r.psi_rad],
-            sigma_tilt_used_rad: model.solver_sigma_tilt_rad,
-            pose: model.pose,
-        };
-        let zero = PoseCovariance {
-            frame_a: Cov6::zeros(),
-            frame_b: Cov6::zeros(),
-        };
-        let b = budget(cfg, &obs, zero).unwrap();
+    for (s, b) in common::ideal_budgets(cfg, model).into_iter().enumerate() {
         let c = b.component(Component::AutocollimatorCalibration).expect("configured");
         out[s] = [std6(&c.frame_a), std6(&c.frame_b)];
     }

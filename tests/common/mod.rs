@@ -48,3 +48,40 @@ pub fn pose_errors(est: &Pose, truth: &Pose) -> ([f64; 6], [f64; 6]) {
     ];
     (a, b)
 }
+
+/// `acv measure`'s calibration budget (no statistical part) at the twin's ideal observation of
+/// `model` (its noise-free pixels, the spot its true normal makes, a negligible spot covariance),
+/// in the modes 6-DOF, 4-DOF and soft, in that order: what the twin's GUM and Monte Carlo are
+/// compared with.
+pub fn ideal_budgets(
+    cfg: &acvision::config::SystemConfig,
+    model: &acv_sim::mc::inputs::Model,
+) -> Vec<acvision::budget::Budget> {
+    use acv_core::nalgebra::{Matrix2, Vector2};
+    use acv_core::resection::Mode;
+    use acv_core::uncertainty::{Cov6, PoseCovariance};
+    let spot = model.channel.spot_from_normal(&model.n_c).unwrap();
+    let cov = Matrix2::identity() * 1e-6;
+    let r = model.channel.reading(&Vector2::new(spot.x, spot.y), &cov).unwrap();
+    [Mode::SixDof, Mode::FourDof, Mode::Soft]
+        .into_iter()
+        .map(|mode| {
+            let obs = acvision::budget::Observation {
+                mode,
+                pixels: model.ideal_px.clone(),
+                weights: vec![1.0; model.n_points()],
+                sigma_px: model.solver_sigma_px,
+                spot_px: spot,
+                spot_cov_px2: cov,
+                tilts_rad: [r.theta_rad, r.psi_rad],
+                sigma_tilt_used_rad: model.solver_sigma_tilt_rad,
+                pose: model.pose,
+            };
+            let zero = PoseCovariance {
+                frame_a: Cov6::zeros(),
+                frame_b: Cov6::zeros(),
+            };
+            acvision::budget::budget(cfg, &obs, zero).unwrap()
+        })
+        .collect()
+}

@@ -11,8 +11,14 @@
 //!   found once per window as at most two runs of consecutive pixels per row ([`Runs`]), so the
 //!   inner loop never tests a pixel and reads the frame's rows as slices.
 //! - **Lanes**: each run is processed [`LANES`] pixels at a time in fixed-size `f32` arrays
-//!   (SSE2 on any x86-64, NEON on AArch64; plain scalar code on a Cortex-M4F), the last chunk of
-//!   a run padded with zero-weight pixels.
+//!   (four: one SSE2 register on any x86-64, NEON on AArch64; plain scalar code on a
+//!   Cortex-M4F), the last chunk of a run padded with zero-weight pixels. The lane count fixes
+//!   the order of the sums, so every target gives the same corners bit for bit. The
+//!   `wide-lanes` feature makes it eight, one AVX register when built for AVX2
+//!   (`-C target-cpu=x86-64-v3`): the tracked detector about 20 % faster there
+//!   (docs/benchmarks.md), but other sums, so corners that differ at the `f32` rounding, and on
+//!   a few degenerate corners of real photographs (whose fit converges on a knife's edge, with
+//!   sigmas of 0.1 px and more) by up to their sigma; the tests' ratchets are the default's.
 //! - **Edge profile** `E(z) = erf(z/√2)`: the rational approximation of Abramowitz & Stegun
 //!   7.1.26 (absolute error below 1.5e-7, ~1.3 `f32` ulps at 1), which needs `exp(−z²/2)` —
 //!   the very exponential that the derivative `E'(z) = √(2/π) exp(−z²/2)` needs, so one
@@ -106,8 +112,13 @@ impl Source for Small<'_> {
 }
 use crate::math::{cos, sin};
 
-/// Pixels per chunk of the inner loop (four `f32` lanes fill an SSE or NEON register).
+/// Pixels per chunk of the inner loop: four `f32` lanes (an SSE or NEON register), eight with
+/// the `wide-lanes` feature (an AVX register; see the module documentation).
+#[cfg(not(feature = "wide-lanes"))]
 pub const LANES: usize = 4;
+/// Pixels per chunk of the inner loop (see the module documentation).
+#[cfg(feature = "wide-lanes")]
+pub const LANES: usize = 8;
 
 /// Largest window side the fit allows (`2 · 40 + 1` px, see `refine::window_half_width`).
 const MAX_SIDE: usize = 81;
@@ -391,18 +402,27 @@ fn chunk_arm(p: &Model32, arm: Arm, dxw: &Lane, dy: f32, obs: &Lane, v: &Lane, r
     col
 }
 
-/// Chunks buffered per kernel before their products are summed.
-const BLOCK_CHUNKS: usize = 16;
+/// Chunks buffered per kernel before their products are summed (64 pixels).
+const BLOCK_CHUNKS: usize = 64 / LANES;
 
 /// The columns of up to [`BLOCK_CHUNKS`] chunks of one kernel and the lane sums they go into:
 /// `Σ col` (K) then `Σ col_a col_b` for `a ≤ b` without `Σ r²`. Summing a block at a time lets
 /// each product's accumulator stay in a register over the block instead of a load and a store
 /// per chunk.
+///
+/// A `wide` block moves its lane sums into `f64` every [`WIDE_BLOCKS`] blocks (see [`extended`]:
+/// the eleven-parameter normal equations are the worse conditioned).
 struct Block<const K: usize, const NSK: usize> {
     cols: [[Lane; BLOCK_CHUNKS]; K],
     n: usize,
     sums: [Lane; NSK],
+    wide: Option<[f64; NSK]>,
+    blocks: usize,
 }
+
+/// Blocks a wide [`Block`] sums in `f32` lanes before it moves the sums into `f64` (256 pixels:
+/// at most 32 products per lane in `f32`).
+const WIDE_BLOCKS: usize = 4;
 
 impl<const K: usize, const NSK: usize> Block<K, NSK> {
     fn new() -> Self {
@@ -410,6 +430,15 @@ impl<const K: usize, const NSK: usize> Block<K, NSK> {
             cols: [[[0.0; LANES]; BLOCK_CHUNKS]; K],
             n: 0,
             sums: [[0.0; LANES]; NSK],
+            wide: None,
+            blocks: 0,
+        }
+    }
+
+    fn new_wide() -> Self {
+        Block {
+            wide: Some([0.0; NSK]),
+            ..Self::new()
         }
     }
 
@@ -417,6 +446,19 @@ impl<const K: usize, const NSK: usize> Block<K, NSK> {
     fn reset(&mut self) {
         self.n = 0;
         self.sums = [[0.0; LANES]; NSK];
+        self.blocks = 0;
+        if let Some(w) = &mut self.wide {
+            *w = [0.0; NSK];
+        }
+    }
+
+    /// Sum `i` (`Σ col` then the products, see [`fold`]) over the lanes, in `f64`.
+    fn sum(&self, i: usize) -> f64 {
+        let lanes = self
+            .sums
+            .get(i)
+            .map_or(0.0, |l| l.iter().map(|&x| x as f64).sum::<f64>());
+        lanes + self.wide.as_ref().and_then(|w| w.get(i)).copied().unwrap_or(0.0)
     }
 
     #[inline(always)]
@@ -485,7 +527,14 @@ impl<const K: usize, const NSK: usize> Block<K, NSK> {
         if self.n == 0 {
             return;
         }
-        if K == 9 {
+        if K == 11 {
+            self.row_pair::<0, 10, H>();
+            self.row_pair::<1, 9, H>();
+            self.row_pair::<2, 8, H>();
+            self.row_pair::<3, 7, H>();
+            self.row_pair::<4, 6, H>();
+            self.row_pair::<5, 99, H>();
+        } else if K == 9 {
             self.row_pair::<0, 8, H>();
             self.row_pair::<1, 7, H>();
             self.row_pair::<2, 6, H>();
@@ -500,6 +549,16 @@ impl<const K: usize, const NSK: usize> Block<K, NSK> {
             self.row_pair::<7, 8, H>();
         }
         self.n = 0;
+        if let Some(w) = &mut self.wide {
+            self.blocks += 1;
+            if self.blocks >= WIDE_BLOCKS {
+                self.blocks = 0;
+                for (acc, lanes) in w.iter_mut().zip(self.sums.iter_mut()) {
+                    *acc += lanes.iter().map(|&x| x as f64).sum::<f64>();
+                    *lanes = [0.0; LANES];
+                }
+            }
+        }
     }
 }
 
@@ -527,19 +586,19 @@ fn accumulate<const K: usize, const A: usize, const H: bool>(
 }
 
 /// Add the sums of one kernel to the normal equations: `K` columns (the last the residual),
-/// `sums` = `Σ col` then `Σ col_a col_b` (`a ≤ b`, row-major, without `Σ r²`); the Jacobian of
+/// the block's sums `Σ col` then `Σ col_a col_b` (`a ≤ b`, row-major, without `Σ r²`); the Jacobian of
 /// parameter `p` is `coef[p] · col[cols[p]]` (`cols[p] = None`: the constant `coef[p]`, and
 /// `coef[p] = 0` for a parameter the kernel does not see) over its `n` pixels.
-fn fold<const K: usize>(
-    sums: &[Lane],
-    cols: &[Option<usize>; 9],
-    coef: &[f64; 9],
+fn fold<const K: usize, const NSK: usize, const N: usize>(
+    block: &Block<K, NSK>,
+    cols: &[Option<usize>; N],
+    coef: &[f64; N],
     n: f64,
     hessian: bool,
-    jtj: &mut SMatrix<f64, 9, 9>,
-    jtr: &mut SVector<f64, 9>,
+    jtj: &mut SMatrix<f64, N, N>,
+    jtr: &mut SVector<f64, N>,
 ) {
-    let s = |i: usize| sums.get(i).map_or(0.0, |l| l.iter().map(|&x| x as f64).sum::<f64>());
+    let s = |i: usize| block.sum(i);
     let r = K - 1;
     // Index of Σ col_a col_b (a ≤ b) after the K plain sums.
     let pair = |a: usize, b: usize| {
@@ -552,7 +611,7 @@ fn fold<const K: usize>(
         (Some(a), None) | (None, Some(a)) => s(a),
         (None, None) => n,
     };
-    for p in 0..9 {
+    for p in 0..N {
         if coef[p] == 0.0 {
             continue;
         }
@@ -560,7 +619,7 @@ fn fold<const K: usize>(
         if !hessian {
             continue;
         }
-        for q in p..9 {
+        for q in p..N {
             if coef[q] == 0.0 {
                 continue;
             }
@@ -573,24 +632,30 @@ fn fold<const K: usize>(
     }
 }
 
-/// The column buffers and sums of [`evaluate`] (about 7 KB), made once per fit rather than once
-/// per evaluation.
-pub struct Workspace {
-    full: Block<COLS, NS>,
-    arm1: Block<ARM_COLS, ARM_NS>,
-    arm2: Block<ARM_COLS, ARM_NS>,
+/// The column buffers and sums of one evaluation's three kernels (both edges, and either edge
+/// alone), made once per fit rather than once per evaluation: `K` columns and `NS` sums in the
+/// both-edge kernel, `KA` and `NA` in the arm kernels.
+pub struct Buffers<const K: usize, const NS: usize, const KA: usize, const NA: usize> {
+    full: Block<K, NS>,
+    arm1: Block<KA, NA>,
+    arm2: Block<KA, NA>,
 }
+
+/// The buffers of [`evaluate`] (about 9 KB, 11 KB with `wide-lanes`).
+pub type Workspace = Buffers<COLS, { NS }, ARM_COLS, { ARM_NS }>;
 
 impl Workspace {
     /// Empty buffers.
     pub fn new() -> Self {
-        Workspace {
+        Buffers {
             full: Block::new(),
             arm1: Block::new(),
             arm2: Block::new(),
         }
     }
+}
 
+impl<const K: usize, const NS: usize, const KA: usize, const NA: usize> Buffers<K, NS, KA, NA> {
     fn reset(&mut self) {
         self.full.reset();
         self.arm1.reset();
@@ -605,13 +670,13 @@ impl Default for Workspace {
 }
 
 /// The normal equations of one evaluation, in the parameter order of
-/// [`CornerModel`]: `cx, cy, θ₁, θ₂, s, m, a, gx, gy`.
+/// [`CornerModel`]: `cx, cy, θ₁, θ₂, s, m, a, gx, gy` (then `hx, hy` for [`extended`]).
 #[derive(Clone, Copy, Debug)]
-pub struct Normal {
+pub struct Normal<const N: usize = 9> {
     /// `JᵀJ`, complete and symmetric.
-    pub jtj: SMatrix<f64, 9, 9>,
+    pub jtj: SMatrix<f64, N, N>,
     /// `Jᵀr`.
-    pub jtr: SVector<f64, 9>,
+    pub jtr: SVector<f64, N>,
     /// `½ Σ r²`.
     pub cost: f64,
     /// Pixels.
@@ -662,24 +727,11 @@ fn for_chunks<S: Source>(img: &S, runs: &Runs, win: &Window, mut f: impl FnMut(u
     }
 }
 
-/// Evaluate the model at `model` (full-frame coordinates) over the window's runs: the normal
-/// equations, or `None` if any sum is not finite.
-///
-/// With `hessian` false only the gradient and the cost are summed and `jtj` is returned zero
-/// (for trial steps so small that the solver keeps the `JᵀJ` it has).
-pub fn evaluate<S: Source>(
-    img: &S,
-    runs: &Runs,
-    win: &Window,
-    model: &CornerModel,
-    hessian: bool,
-    ws: &mut Workspace,
-) -> Option<Normal> {
-    let (ox, oy) = img.origin();
-    let (x0, y0) = ((win.x0 + ox as i64) as f64, (win.y0 + oy as i64) as f64);
-    let p = Model32::new(model, x0, y0);
-    // Which kernel each run takes: 0 both edges, 1 edge 1 alone (edge 2 saturated), 2 edge 2
-    // alone. Saturation is tested at the run's ends (z is linear along a row).
+/// Which kernel each run takes: 0 both edges, 1 edge 1 alone (edge 2 saturated at the run's
+/// `sign`), 2 edge 2 alone; and the pixels of each kernel. Saturation is tested at the run's
+/// ends (z is linear along a row).
+#[allow(clippy::type_complexity)]
+fn run_kernels(runs: &Runs, win: &Window, p: &Model32) -> ([u8; MAX_RUNS], [f32; MAX_RUNS], [usize; 3]) {
     let mut mode = [0u8; MAX_RUNS];
     let mut sign = [0.0f32; MAX_RUNS];
     let mut count = [0usize; 3];
@@ -704,12 +756,34 @@ pub fn evaluate<S: Source>(
             (None, Some(sg)) => (2u8, sg),
             (None, None) => (0u8, 0.0),
         };
-        mode[ri] = m;
-        sign[ri] = sg;
-        count[m as usize] += run.n as usize;
+        if let (Some(mo), Some(si), Some(co)) = (mode.get_mut(ri), sign.get_mut(ri), count.get_mut(m as usize)) {
+            *mo = m;
+            *si = sg;
+            *co += run.n as usize;
+        }
     }
+    (mode, sign, count)
+}
+
+/// Evaluate the model at `model` (full-frame coordinates) over the window's runs: the normal
+/// equations, or `None` if any sum is not finite.
+///
+/// With `hessian` false only the gradient and the cost are summed and `jtj` is returned zero
+/// (for trial steps so small that the solver keeps the `JᵀJ` it has).
+pub fn evaluate<S: Source>(
+    img: &S,
+    runs: &Runs,
+    win: &Window,
+    model: &CornerModel,
+    hessian: bool,
+    ws: &mut Workspace,
+) -> Option<Normal> {
+    let (ox, oy) = img.origin();
+    let (x0, y0) = ((win.x0 + ox as i64) as f64, (win.y0 + oy as i64) as f64);
+    let p = Model32::new(model, x0, y0);
+    let (mode, sign, count) = run_kernels(runs, win, &p);
     ws.reset();
-    let Workspace { full, arm1, arm2 } = ws;
+    let Buffers { full, arm1, arm2 } = ws;
     let mut r2 = [0.0f32; LANES];
     let mut cost2 = 0.0f64;
     let arm = |k: usize, sign: f32| {
@@ -741,7 +815,7 @@ pub fn evaluate<S: Source>(
         arm1.flush::<false>();
         arm2.flush::<false>();
     }
-    let (full, arm1, arm2) = (&full.sums, &arm1.sums, &arm2.sums);
+    let (full, arm1, arm2) = (&*full, &*arm1, &*arm2);
     let mut jtj = SMatrix::<f64, 9, 9>::zeros();
     let mut jtr = SVector::<f64, 9>::zeros();
     // ∂μ/∂m = 1 is the constant column of every kernel. Full kernel: parameter p is its own
@@ -757,7 +831,7 @@ pub fn evaluate<S: Source>(
         Some(6),
         Some(7),
     ];
-    fold::<COLS>(
+    fold::<COLS, NS, 9>(
         full,
         &cols_full,
         &[1.0; 9],
@@ -766,27 +840,58 @@ pub fn evaluate<S: Source>(
         &mut jtj,
         &mut jtr,
     );
-    // Arms: ∂μ/∂c = A (s, −c), ∂μ/∂θ = −A t, ∂μ/∂s = −A z for the active edge.
-    for (k, sums, (sk, ck), theta) in [(1usize, arm1, (p.s1, p.c1), 2usize), (2, arm2, (p.s2, p.c2), 3)] {
+    for (k, sums, edge) in [(1usize, arm1, (p.s1, p.c1)), (2, arm2, (p.s2, p.c2))] {
         if count[k] == 0 {
             continue;
         }
-        let cols = [
-            Some(0),
-            Some(0),
-            Some(1),
-            Some(1),
-            Some(2),
-            None,
-            Some(3),
-            Some(4),
-            Some(5),
-        ];
-        let mut coef = [sk as f64, -(ck as f64), -1.0, -1.0, -1.0, 1.0, 1.0, 1.0, 1.0];
-        coef[5 - theta] = 0.0;
-        fold::<ARM_COLS>(sums, &cols, &coef, count[k] as f64, hessian, &mut jtj, &mut jtr);
+        let (cols, coef) = arm_map::<9>(k, edge, 0.0);
+        fold::<ARM_COLS, ARM_NS, 9>(sums, &cols, &coef, count[k] as f64, hessian, &mut jtj, &mut jtr);
     }
-    let n = runs.pixels();
+    normal(jtj, jtr, cost2, runs.pixels())
+}
+
+/// How the columns of an arm kernel make the Jacobian (see [`fold`]), for the nine parameters
+/// (`N = 9`) or the extended eleven (`N = 11`, contrast `a` for the `h` columns): for the active
+/// edge `k` with direction `(sin, cos)` = `edge`, `∂μ/∂c = A (s, −c)`, `∂μ/∂θ = −A t`,
+/// `∂μ/∂s = −A z`; the other edge's direction is not seen.
+fn arm_map<const N: usize>(k: usize, edge: (f32, f32), a: f64) -> ([Option<usize>; N], [f64; N]) {
+    const COLS: [Option<usize>; EXT] = [
+        Some(0),
+        Some(0),
+        Some(1),
+        Some(1),
+        Some(2),
+        None,
+        Some(3),
+        Some(4),
+        Some(5),
+        Some(6),
+        Some(7),
+    ];
+    let mut coef = [
+        edge.0 as f64,
+        -(edge.1 as f64),
+        -1.0,
+        -1.0,
+        -1.0,
+        1.0,
+        1.0,
+        1.0,
+        1.0,
+        a,
+        a,
+    ];
+    if let Some(c) = coef.get_mut(if k == 1 { 3 } else { 2 }) {
+        *c = 0.0;
+    }
+    (
+        core::array::from_fn(|i| COLS.get(i).copied().flatten()),
+        core::array::from_fn(|i| coef.get(i).copied().unwrap_or(0.0)),
+    )
+}
+
+/// The normal equations from the folded sums, `None` if any is not finite.
+fn normal<const N: usize>(jtj: SMatrix<f64, N, N>, jtr: SVector<f64, N>, cost2: f64, n: usize) -> Option<Normal<N>> {
     let cost = 0.5 * cost2;
     let ok = cost.is_finite() && jtr.iter().all(|x| x.is_finite()) && jtj.iter().all(|x| x.is_finite());
     ok.then_some(Normal { jtj, jtr, cost, n })
@@ -795,77 +900,210 @@ pub fn evaluate<S: Source>(
 /// Parameters of the model extended by a contrast gradient (see [`extended`]).
 pub const EXT: usize = 11;
 
+/// Columns of the extended model's kernel for pixels near both edges: the five geometry columns
+/// (with the local contrast `a (1 + h·p)`), `∂μ/∂a = (1 + h·p) E₁E₂`, `x`, `y`, `E₁E₂ x`,
+/// `E₁E₂ y` (`∂μ/∂h` over `a`) and the residual; `∂μ/∂m = 1` is the implicit column.
+const EXT_COLS: usize = 11;
+/// Lane sums of the extended kernel.
+const EXT_NS: usize = EXT_COLS + EXT_COLS * (EXT_COLS + 1) / 2 - 1;
+/// Columns of the extended arm kernel: `A`, `A·t`, `A·z` of the active edge, `∂μ/∂a`, `x`, `y`,
+/// `E x`, `E y` and the residual.
+const EXT_ARM_COLS: usize = 9;
+/// Lane sums of the extended arm kernel.
+const EXT_ARM_NS: usize = EXT_ARM_COLS + EXT_ARM_COLS * (EXT_ARM_COLS + 1) / 2 - 1;
+
+/// The contrast gradient `h` (per px, relative to the window centre) in `f32`.
+#[derive(Clone, Copy)]
+struct Gradient32 {
+    hx: f32,
+    hy: f32,
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn chunk_ext(p: &Model32, h: Gradient32, dxw: &Lane, dy: f32, obs: &Lane, v: &Lane, r2: &mut Lane) -> [Lane; EXT_COLS] {
+    let py = dy - p.cy;
+    let (b1, b2) = (p.c1 * py, p.c2 * py);
+    let (q1, q2) = (p.s1 * py, p.s2 * py);
+    let lin = p.m + p.gy * dy;
+    let hrow = 1.0 + h.hy * dy;
+    let mut col = [[0.0f32; LANES]; EXT_COLS];
+    for k in 0..LANES {
+        let px = dxw[k] - p.cx;
+        let z1 = (b1 - p.s1 * px) * p.inv_s;
+        let z2 = (b2 - p.s2 * px) * p.inv_s;
+        let (e1, g1) = edge(z1);
+        let (e2, g2) = edge(z2);
+        let e = e1 * e2;
+        let hp = hrow + h.hx * dxw[k];
+        let ah = p.a * hp;
+        let r = (lin + p.gx * dxw[k] + ah * e - obs[k]) * v[k];
+        let ai = ah * p.inv_s * v[k];
+        let a1 = ai * g1 * e2;
+        let a2 = ai * e1 * g2;
+        let t1 = p.c1 * px + q1;
+        let t2 = p.c2 * px + q2;
+        let ev = e * v[k];
+        col[0][k] = a1 * p.s1 + a2 * p.s2;
+        col[1][k] = -(a1 * p.c1 + a2 * p.c2);
+        col[2][k] = -(a1 * t1);
+        col[3][k] = -(a2 * t2);
+        col[4][k] = -(a1 * z1 + a2 * z2);
+        col[5][k] = ev * hp;
+        col[6][k] = dxw[k] * v[k];
+        col[7][k] = dy * v[k];
+        col[8][k] = ev * dxw[k];
+        col[9][k] = ev * dy;
+        col[10][k] = r;
+        r2[k] += r * r;
+    }
+    col
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn chunk_arm_ext(
+    p: &Model32,
+    arm: Arm,
+    h: Gradient32,
+    dxw: &Lane,
+    dy: f32,
+    obs: &Lane,
+    v: &Lane,
+    r2: &mut Lane,
+) -> [Lane; EXT_ARM_COLS] {
+    let py = dy - p.cy;
+    let (b, q) = (arm.c * py, arm.s * py);
+    let lin = p.m + p.gy * dy;
+    let hrow = 1.0 + h.hy * dy;
+    let mut col = [[0.0f32; LANES]; EXT_ARM_COLS];
+    for k in 0..LANES {
+        let px = dxw[k] - p.cx;
+        let z = (b - arm.s * px) * p.inv_s;
+        let (e1, g1) = edge(z);
+        let hp = hrow + h.hx * dxw[k];
+        let asig = p.a * arm.sign * hp;
+        let r = (lin + p.gx * dxw[k] + asig * e1 - obs[k]) * v[k];
+        let aa = asig * p.inv_s * g1 * v[k];
+        let t = arm.c * px + q;
+        let ev = e1 * arm.sign * v[k];
+        col[0][k] = aa;
+        col[1][k] = aa * t;
+        col[2][k] = aa * z;
+        col[3][k] = ev * hp;
+        col[4][k] = dxw[k] * v[k];
+        col[5][k] = dy * v[k];
+        col[6][k] = ev * dxw[k];
+        col[7][k] = ev * dy;
+        col[8][k] = r;
+        r2[k] += r * r;
+    }
+    col
+}
+
+/// The buffers of [`extended`] (about 12 KB, 15 KB with `wide-lanes`), their sums moved into
+/// `f64` every 256 pixels.
+pub type ExtWorkspace = Buffers<EXT_COLS, { EXT_NS }, EXT_ARM_COLS, { EXT_ARM_NS }>;
+
+impl ExtWorkspace {
+    /// Empty buffers.
+    pub fn new() -> Self {
+        Buffers {
+            full: Block::new_wide(),
+            arm1: Block::new_wide(),
+            arm2: Block::new_wide(),
+        }
+    }
+}
+
+impl Default for ExtWorkspace {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 /// The normal equations of the model extended by a linear gradient of the contrast,
-/// `μ = m + g·(p − p₀) + a (1 + h·(p − p₀)) E₁E₂`, at `h = 0` and the other nine parameters at
-/// `model`, over the window's runs: `JᵀJ` (11 × 11, the parameter order of [`CornerModel`]
-/// then `hx`, `hy`), `Jᵀr` and `½ Σ r²`. At `h = 0` the first nine columns are those of the
-/// nine-parameter model and the two new ones are `a E₁E₂ (x − x₀)` and `a E₁E₂ (y − y₀)`. One
-/// pass, every pixel through the full kernel, the products summed in `f64` per pixel (this runs
-/// once per corner, not once per iteration). `None` if a sum is not finite.
-#[allow(clippy::type_complexity)]
+/// `μ = m + g·(p − p₀) + a (1 + h·(p − p₀)) E₁E₂` (`p₀` the window centre), at the nine
+/// parameters of `model` and the gradient `h` (per px), over the window's runs: `JᵀJ` (11 × 11,
+/// the parameter order of [`CornerModel`] then `hx`, `hy`), `Jᵀr` and `½ Σ r²`. At `h = 0` the
+/// first nine columns are those of the nine-parameter model and the two new ones are
+/// `a E₁E₂ (x − x₀)` and `a E₁E₂ (y − y₀)`. The pixels go through the kernels of [`evaluate`]
+/// (both edges, or one edge with the other saturated) extended by the two columns, in `f32`
+/// lanes with the cost moved to `f64` after every run and the sums every 256 pixels (the
+/// worse-conditioned 11 × 11 equations keep `f64`'s resolution). `None` if a sum is not finite.
 pub fn extended<S: Source>(
     img: &S,
     runs: &Runs,
     win: &Window,
     model: &CornerModel,
-) -> Option<(SMatrix<f64, EXT, EXT>, SVector<f64, EXT>, f64)> {
-    const K: usize = EXT + 1;
+    h: [f64; 2],
+    ws: &mut ExtWorkspace,
+) -> Option<Normal<EXT>> {
     let (ox, oy) = img.origin();
     let (x0, y0) = ((win.x0 + ox as i64) as f64, (win.y0 + oy as i64) as f64);
     let p = Model32::new(model, x0, y0);
-    // Upper triangle of Σ col_a col_b over the 11 parameter columns and the residual.
-    let mut sums = [0.0f64; K * (K + 1) / 2];
-    for_chunks(img, runs, win, |_, dxw, dy, obs, v, _| {
-        let mut r2 = [0.0f32; LANES];
-        let c = chunk(&p, dxw, dy, obs, v, &mut r2);
-        for k in 0..LANES {
-            let ae = p.a * c[5][k];
-            let col = [
-                c[0][k],
-                c[1][k],
-                c[2][k],
-                c[3][k],
-                c[4][k],
-                v[k],
-                c[5][k],
-                c[6][k],
-                c[7][k],
-                ae * dxw[k],
-                ae * dy,
-                c[8][k],
-            ];
-            let mut idx = 0usize;
-            for a in 0..K {
-                let ca = col[a] as f64;
-                for &cb in &col[a..] {
-                    if let Some(sl) = sums.get_mut(idx) {
-                        *sl += ca * cb as f64;
-                    }
-                    idx += 1;
-                }
-            }
+    let g = Gradient32 {
+        hx: h[0] as f32,
+        hy: h[1] as f32,
+    };
+    let (mode, sign, count) = run_kernels(runs, win, &p);
+    ws.reset();
+    let Buffers { full, arm1, arm2 } = ws;
+    let mut r2 = [0.0f32; LANES];
+    let mut cost2 = 0.0f64;
+    let arm = |k: usize, sign: f32| {
+        let (s, c) = if k == 1 { (p.s1, p.c1) } else { (p.s2, p.c2) };
+        Arm { s, c, sign }
+    };
+    for_chunks(img, runs, win, |ri, dxw, dy, obs, v, end| {
+        let (m, sg) = (mode.get(ri).copied().unwrap_or(0), sign.get(ri).copied().unwrap_or(0.0));
+        match m {
+            1 => arm1.push::<true>(&chunk_arm_ext(&p, arm(1, sg), g, dxw, dy, obs, v, &mut r2)),
+            2 => arm2.push::<true>(&chunk_arm_ext(&p, arm(2, sg), g, dxw, dy, obs, v, &mut r2)),
+            _ => full.push::<true>(&chunk_ext(&p, g, dxw, dy, obs, v, &mut r2)),
+        }
+        if end {
+            cost2 += r2.iter().map(|&x| x as f64).sum::<f64>();
+            r2 = [0.0; LANES];
         }
     });
+    full.flush::<true>();
+    arm1.flush::<true>();
+    arm2.flush::<true>();
     let mut jtj = SMatrix::<f64, EXT, EXT>::zeros();
     let mut jtr = SVector::<f64, EXT>::zeros();
-    let mut cost = 0.0;
-    let mut idx = 0usize;
-    for a in 0..K {
-        for b in a..K {
-            let v = sums.get(idx).copied().unwrap_or(0.0);
-            idx += 1;
-            match (a < EXT, b < EXT) {
-                (true, true) => {
-                    jtj[(a, b)] = v;
-                    jtj[(b, a)] = v;
-                }
-                (true, false) => jtr[a] = v,
-                _ => cost = 0.5 * v,
-            }
+    let a = p.a as f64;
+    let cols_full = [
+        Some(0),
+        Some(1),
+        Some(2),
+        Some(3),
+        Some(4),
+        None,
+        Some(5),
+        Some(6),
+        Some(7),
+        Some(8),
+        Some(9),
+    ];
+    let coef_full = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, a, a];
+    fold::<EXT_COLS, EXT_NS, EXT>(
+        &*full,
+        &cols_full,
+        &coef_full,
+        count[0] as f64,
+        true,
+        &mut jtj,
+        &mut jtr,
+    );
+    for (k, sums, edge) in [(1usize, &*arm1, (p.s1, p.c1)), (2, &*arm2, (p.s2, p.c2))] {
+        if count[k] == 0 {
+            continue;
         }
+        let (cols, coef) = arm_map::<EXT>(k, edge, a);
+        fold::<EXT_ARM_COLS, EXT_ARM_NS, EXT>(sums, &cols, &coef, count[k] as f64, true, &mut jtj, &mut jtr);
     }
-    let ok = cost.is_finite() && jtr.iter().all(|x| x.is_finite()) && jtj.iter().all(|x| x.is_finite());
-    ok.then_some((jtj, jtr, cost))
+    normal(jtj, jtr, cost2, runs.pixels())
 }
 
 /// Least-squares levels `(m, a)` for the geometry of `model` (the gradient set to zero): the

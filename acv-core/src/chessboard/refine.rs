@@ -174,6 +174,10 @@ pub struct CornerFit {
     pub band_px: f64,
     /// The window's centre pixel (full-frame), to which the levels `m`, `gx`, `gy` refer.
     pub centre_px: [i64; 2],
+    /// The contrast's gradient `h` across the window (the model `a (1 + h·(p − centre)) E₁E₂`,
+    /// per px) of the eleven-parameter step (see [`contrast_gradient`]); zero when the
+    /// nine-parameter fit is the result.
+    pub contrast_gradient: [f64; 2],
     /// True when the full model did not converge and this is the fallback fit with the blur
     /// held fixed (see [`refine_corner`]); the detector flags such a corner
     /// [`CornerQuality::FALLBACK`].
@@ -390,6 +394,7 @@ pub(super) fn fit_once<S: Source>(
         half_window_px: win.half as u16,
         band_px: win.band,
         centre_px: [win.x0 + img.origin().0 as i64, win.y0 + img.origin().1 as i64],
+        contrast_gradient: [0.0; 2],
         fallback: fixed_blur,
     })
 }
@@ -434,7 +439,7 @@ pub fn corner_crb_for_window<P: Pixel>(
 const PASS1_TOL_PX: f64 = 1e-3;
 /// The final pass stops when the Gauss–Newton step moves the geometry by less than this (two
 /// orders of magnitude below the best corner uncertainty the tests see, 0.002 px) …
-const FINAL_TOL_PX: f64 = 1e-5;
+pub(super) const FINAL_TOL_PX: f64 = 1e-5;
 /// … or by less than `FAST_TOL_PX` while the solver contracts fast: at most
 /// `FAST_CONTRACTION` of the step before. The step is applied, and what remains is about the
 /// contraction times the step, below 5e-5 px (typically 0.02 × 1e-3 = 2e-5 px, 1 % of 0.002 px).
@@ -694,15 +699,106 @@ pub(super) fn contrast_gradient<P: Pixel>(
     win: &Window,
     fixed: bool,
 ) -> CornerFit {
+    let Some(st) = extended_step(img, win, &f.model, [0.0; 2], fixed, &mut fastfit::ExtWorkspace::new()) else {
+        return f;
+    };
+    // A window that does not determine the gradient (its position sigma grows by more than
+    // `EXT_SIGMA_RATIO`) keeps the nine-parameter fit: see `EXT_SIGMA_RATIO`.
+    if !(st.worst_sigma() <= EXT_SIGMA_RATIO * worst_sigma(&f)) {
+        return f;
+    }
+    // Outside the step's linear regime (see `LINEAR_STEP`) the eleven-parameter estimate is not
+    // trusted and the nine-parameter corner is kept, its sigma covering the step.
+    if !(st.geometry_px(win) <= LINEAR_STEP * f.model.s) {
+        let bias2 = 0.5 * (st.d[0] * st.d[0] + st.d[1] * st.d[1]);
+        return CornerFit {
+            sigma_xy: [
+                sqrt(f.sigma_xy[0] * f.sigma_xy[0] + bias2),
+                sqrt(f.sigma_xy[1] * f.sigma_xy[1] + bias2),
+            ],
+            ..f
+        };
+    }
+    st.apply(&f, &f.model, [0.0; 2])
+}
+
+/// One Gauss–Newton step of the eleven-parameter model (the nine of [`CornerModel`] and the
+/// contrast gradient `h`) from `model` and `h` in the window `win`, with the covariance of the
+/// eleven-parameter model and the noise from the residuals the step predicts.
+pub(super) struct ExtStep {
+    /// The step, in the order of [`CornerModel`] then `hx`, `hy`.
+    pub d: SVector<f64, { fastfit::EXT }>,
+    /// Standard uncertainties of `cx`, `cy`, px.
+    pub sigma_xy: [f64; 2],
+    /// Residual standard deviation after the step, grey levels.
+    pub noise: f64,
+    /// Standard uncertainty of the contrast `a`.
+    pub sigma_a: f64,
+    /// Standard uncertainties of the edge directions, rad.
+    pub sigma_theta: [f64; 2],
+    /// Pixels used.
+    pub pixels: usize,
+}
+
+/// Largest growth of a corner's position sigma from the nine-parameter fit to the eleven-parameter
+/// step that [`contrast_gradient`] accepts. Where the window determines the contrast's gradient
+/// the growth is small (1–4 % on the independent renderer's frames; on the real sets more
+/// than 1.05 for 19 of 3634 corners, at most 1.31); a window that does not (cut by the frame's edge, a corner on a fisheye board's rim)
+/// makes the 11 × 11 normal equations nearly singular, and there the step is not an estimate.
+/// Such a corner keeps the nine-parameter fit. No corner of the real sets or of the renderers'
+/// frames reaches the limit; the tracked detector uses the same limit against the previous
+/// frame's sigma to send such a corner down the whole frame's path.
+pub(super) const EXT_SIGMA_RATIO: f64 = 2.0;
+
+impl ExtStep {
+    /// The larger of the two position uncertainties, px.
+    pub fn worst_sigma(&self) -> f64 {
+        self.sigma_xy[0].max(self.sigma_xy[1])
+    }
+
+    /// The step's size in px of geometry (see `step_size`).
+    pub fn geometry_px(&self, win: &Window) -> f64 {
+        step_size(&self.nine(), win.half as f64)
+    }
+
+    fn nine(&self) -> SVector<f64, 9> {
+        SVector::<f64, 9>::from_fn(|k, _| self.d[k])
+    }
+
+    /// The fit `f` (its window, flags) with the step applied to `model` and `h`.
+    pub fn apply(&self, f: &CornerFit, model: &CornerModel, h: [f64; 2]) -> CornerFit {
+        CornerFit {
+            model: CornerModel::from_vec(&(model.to_vec() + self.nine())),
+            sigma_xy: self.sigma_xy,
+            noise: self.noise,
+            sigma_a: self.sigma_a,
+            sigma_theta: self.sigma_theta,
+            pixels: self.pixels,
+            contrast_gradient: [h[0] + self.d[9], h[1] + self.d[10]],
+            ..*f
+        }
+    }
+}
+
+/// [`ExtStep`] from `model` and `h` in `win` (`ws` the kernels' buffers, reused across calls): `None` when the window has too few pixels, or
+/// the normal equations are singular or not finite (the blur is not a parameter when `fixed`).
+pub(super) fn extended_step<P: Pixel>(
+    img: &ImageView<'_, P>,
+    win: &Window,
+    model: &CornerModel,
+    h: [f64; 2],
+    fixed: bool,
+    ws: &mut fastfit::ExtWorkspace,
+) -> Option<ExtStep> {
     const P_EXT: usize = fastfit::EXT;
     let runs = Runs::new(img, win);
     let n = runs.pixels();
     if n <= P_EXT + 1 {
-        return f;
+        return None;
     }
-    let Some((mut jtj, mut jtr, cost)) = fastfit::extended(img, &runs, win, &f.model) else {
-        return f;
-    };
+    let fastfit::Normal {
+        mut jtj, mut jtr, cost, ..
+    } = fastfit::extended(img, &runs, win, model, h, ws)?;
     if fixed {
         // The blur is not a parameter of a fixed-blur fit (as in `solve`).
         jtr[4] = 0.0;
@@ -712,9 +808,7 @@ pub(super) fn contrast_gradient<P: Pixel>(
         }
         jtj[(4, 4)] = 1.0;
     }
-    let Some(cov) = jtj.try_inverse() else {
-        return f;
-    };
+    let cov = jtj.try_inverse()?;
     let d = -(cov * jtr);
     // ½ |r + J d|² at the Gauss–Newton step d = −(JᵀJ)⁻¹ Jᵀr.
     let cost1 = (cost + 0.5 * jtr.dot(&d)).max(0.0);
@@ -722,34 +816,16 @@ pub(super) fn contrast_gradient<P: Pixel>(
     let var = |k: usize| cov[(k, k)] * noise2;
     let (vx, vy) = (var(0), var(1));
     if !(vx >= 0.0 && vy >= 0.0 && d.iter().all(|x| x.is_finite())) {
-        return f;
+        return None;
     }
-    let mut d9 = SVector::<f64, 9>::zeros();
-    for k in 0..9 {
-        d9[k] = d[k];
-    }
-    let (sx, sy) = (sqrt(vx), sqrt(vy));
-    // Outside the step's linear regime (see `LINEAR_STEP`) the eleven-parameter estimate is not
-    // trusted and the nine-parameter corner is kept, its sigma covering the step.
-    if !(step_size(&d9, win.half as f64) <= LINEAR_STEP * f.model.s) {
-        let bias2 = 0.5 * (d[0] * d[0] + d[1] * d[1]);
-        return CornerFit {
-            sigma_xy: [
-                sqrt(f.sigma_xy[0] * f.sigma_xy[0] + bias2),
-                sqrt(f.sigma_xy[1] * f.sigma_xy[1] + bias2),
-            ],
-            ..f
-        };
-    }
-    CornerFit {
-        model: CornerModel::from_vec(&(f.model.to_vec() + d9)),
-        sigma_xy: [sx, sy],
+    Some(ExtStep {
+        d,
+        sigma_xy: [sqrt(vx), sqrt(vy)],
         noise: sqrt(noise2),
         sigma_a: sqrt(var(6).max(0.0)),
         sigma_theta: [sqrt(var(2).max(0.0)), sqrt(var(3).max(0.0))],
         pixels: n,
-        ..f
-    }
+    })
 }
 
 /// The full nine-parameter model in two passes (see [`refine_corner_from`]).
@@ -865,6 +941,7 @@ pub(super) fn corner_of(i: usize, j: usize, fit: &CornerFit) -> Corner {
                 fit.model.gy as f32,
             ],
             centre: [fit.centre_px[0] as i32, fit.centre_px[1] as i32],
+            contrast: [fit.contrast_gradient[0] as f32, fit.contrast_gradient[1] as f32],
             sigma_theta: [fit.sigma_theta[0] as f32, fit.sigma_theta[1] as f32],
             polarity: if fit.model.a < 0.0 { -1 } else { 1 },
             flags: if fit.fallback { CornerQuality::FALLBACK } else { 0 },
@@ -1097,26 +1174,75 @@ pub fn refine_all<P: Pixel>(
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::lm::Loss;
 
-    /// A frame of the exact model with deterministic pseudo-random noise.
-    fn frame(truth: &CornerModel, w: usize, h: usize, noise: f64) -> [u16; 101 * 101] {
+    /// A 101 × 101 frame of the exact model with a contrast gradient `h` (per px, about the
+    /// centre (50, 50); zero: the nine-parameter model) and deterministic pseudo-random uniform
+    /// noise of `noise` DN peak to peak.
+    pub(in crate::chessboard) fn frame(truth: &CornerModel, h: [f64; 2], noise: f64) -> [u16; 101 * 101] {
         let mut data = [0u16; 101 * 101];
         let p = truth.prepare();
         let mut state = 0x2545_F491_4F6C_DD1Du64;
-        for y in 0..h {
-            for x in 0..w {
+        for y in 0..101 {
+            for x in 0..101 {
                 state ^= state << 13;
                 state ^= state >> 7;
                 state ^= state << 17;
                 let u = (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
-                let v = p.value(x as f64, y as f64, 50.0, 50.0) + noise * u;
-                data[y * w + x] = v.round().clamp(0.0, 65535.0) as u16;
+                let (xf, yf) = (x as f64, y as f64);
+                let mut v = p.value(xf, yf, 50.0, 50.0) + noise * u;
+                if h != [0.0; 2] {
+                    let e = p.eval(xf, yf, 50.0, 50.0).1[6];
+                    v += truth.a * (h[0] * (xf - 50.0) + h[1] * (yf - 50.0)) * e;
+                }
+                data[y * 101 + x] = v.round().clamp(0.0, 65535.0) as u16;
             }
         }
         data
+    }
+
+    /// Three junctions: edges in each of the kernels' arrangements, blurs 0.6–2.3 px, the second
+    /// of the other polarity.
+    pub(in crate::chessboard) fn junctions() -> [CornerModel; 3] {
+        let mut out = [CornerModel {
+            cx: 50.3,
+            cy: 49.6,
+            theta1: 0.0,
+            theta2: 0.0,
+            s: 1.0,
+            m: 2000.0,
+            a: 1500.0,
+            gx: 3.0,
+            gy: -2.0,
+        }; 3];
+        for (k, (t1, t2, s)) in [(0.3, 1.9, 1.1), (-0.05, 1.52, 0.6), (0.8, 2.6, 2.3)]
+            .into_iter()
+            .enumerate()
+        {
+            out[k].theta1 = t1;
+            out[k].theta2 = t2;
+            out[k].s = s;
+            if k == 1 {
+                out[k].a = -1500.0;
+            }
+        }
+        out
+    }
+
+    /// `truth` moved `off` times 0.4 px / 0.05 rad / 30 % of its blur / 10 % of its contrast.
+    fn offset(truth: &CornerModel, off: f64) -> CornerModel {
+        CornerModel {
+            cx: truth.cx + 0.4 * off,
+            cy: truth.cy - 0.3 * off,
+            theta1: truth.theta1 + 0.05 * off,
+            theta2: truth.theta2 - 0.04 * off,
+            s: truth.s * (1.0 + 0.3 * off),
+            m: truth.m + 20.0 * off,
+            a: truth.a * (1.0 - 0.1 * off),
+            ..*truth
+        }
     }
 
     /// The `f32` evaluation the fit uses gives the normal equations of the exact `f64` model
@@ -1125,34 +1251,11 @@ mod tests {
     /// of the kernels' arrangements.
     #[test]
     fn fast_normal_equations_match_the_exact_model() {
-        for (k, (theta1, theta2, s)) in [(0.3, 1.9, 1.1), (-0.05, 1.52, 0.6), (0.8, 2.6, 2.3)]
-            .into_iter()
-            .enumerate()
-        {
-            let truth = CornerModel {
-                cx: 50.3,
-                cy: 49.6,
-                theta1,
-                theta2,
-                s,
-                m: 2000.0,
-                a: if k == 1 { -1500.0 } else { 1500.0 },
-                gx: 3.0,
-                gy: -2.0,
-            };
-            let data = frame(&truth, 101, 101, 40.0);
+        for (k, truth) in junctions().into_iter().enumerate() {
+            let data = frame(&truth, [0.0; 2], 40.0);
             let img = ImageView::packed(&data, 101, 101).unwrap();
             for off in [0.0, 1.0] {
-                let at = CornerModel {
-                    cx: truth.cx + 0.4 * off,
-                    cy: truth.cy - 0.3 * off,
-                    theta1: truth.theta1 + 0.05 * off,
-                    theta2: truth.theta2 - 0.04 * off,
-                    s: truth.s * (1.0 + 0.3 * off),
-                    m: truth.m + 20.0 * off,
-                    a: truth.a * (1.0 - 0.1 * off),
-                    ..truth
-                };
+                let at = offset(&truth, off);
                 let win = window_for(&img, &at, 30, at.s);
                 let exact = lm::normal_equations(&Fit { img: &img, win }, &at.to_vec(), Loss::Squared).unwrap();
                 let runs = Runs::new(&img, &win);
@@ -1188,6 +1291,76 @@ mod tests {
         }
     }
 
+    /// The `f32` evaluation of the model extended by the contrast gradient gives the normal
+    /// equations of the exact `f64` extended model (the nine-parameter model's Jacobian scaled by
+    /// `1 + h·p` where the contrast enters, and the two columns `a E₁E₂ p`) to the `f32`
+    /// resolution of its sums, at `h = 0` and at a gradient of 0.4 % per px (±16 % of the
+    /// contrast across the window), with the edges in any of the kernels' arrangements.
+    #[test]
+    fn fast_extended_normal_equations_match_the_exact_model() {
+        for (k, truth) in junctions().into_iter().enumerate() {
+            let data = frame(&truth, [0.0; 2], 40.0);
+            let img = ImageView::packed(&data, 101, 101).unwrap();
+            for (off, h) in [(0.0, [0.0, 0.0]), (1.0, [0.0, 0.0]), (1.0, [0.004, -0.003])] {
+                let at = offset(&truth, off);
+                let win = window_for(&img, &at, 30, at.s);
+                let runs = Runs::new(&img, &win);
+                let (x0, y0) = (win.x0 as f64, win.y0 as f64);
+                let prep = at.prepare();
+                let mut jtj = SMatrix::<f64, 11, 11>::zeros();
+                let mut jtr = SVector::<f64, 11>::zeros();
+                let mut cost = 0.0;
+                let mut n = 0;
+                for run in runs.as_slice() {
+                    for x in run.x..run.x + run.n {
+                        let (xf, yf) = (x as f64, run.y as f64);
+                        let (mu, g9) = prep.eval(xf, yf, x0, y0);
+                        let (px, py) = (xf - x0, yf - y0);
+                        let hp = 1.0 + h[0] * px + h[1] * py;
+                        let e = g9[6];
+                        let mut j = SVector::<f64, 11>::zeros();
+                        for i in 0..9 {
+                            j[i] = if i < 5 || i == 6 { hp * g9[i] } else { g9[i] };
+                        }
+                        j[9] = at.a * e * px;
+                        j[10] = at.a * e * py;
+                        let r = mu + at.a * (hp - 1.0) * e - data[run.y as usize * 101 + x as usize] as f64;
+                        jtj += j * j.transpose();
+                        jtr += j * r;
+                        cost += 0.5 * r * r;
+                        n += 1;
+                    }
+                }
+                let fast = fastfit::extended(&img, &runs, &win, &at, h, &mut fastfit::ExtWorkspace::new()).unwrap();
+                assert_eq!(fast.n, n);
+                let rel_cost = (fast.cost - cost).abs() / cost;
+                assert!(
+                    rel_cost < 2e-6,
+                    "case {k} off {off} h {h:?}: cost {} vs {cost}",
+                    fast.cost
+                );
+                for i in 0..11 {
+                    let gi = (fast.jtr[i] - jtr[i]).abs() / (jtj[(i, i)] * 2.0 * cost).sqrt();
+                    assert!(
+                        gi < 1e-5,
+                        "case {k} off {off} h {h:?}: Jtr[{i}] {} vs {} ({gi:e})",
+                        fast.jtr[i],
+                        jtr[i]
+                    );
+                    for j in 0..11 {
+                        let e = (fast.jtj[(i, j)] - jtj[(i, j)]).abs() / (jtj[(i, i)] * jtj[(j, j)]).sqrt();
+                        assert!(
+                            e < 1e-5,
+                            "case {k} off {off} h {h:?}: JtJ[{i},{j}] {} vs {} ({e:e})",
+                            fast.jtj[(i, j)],
+                            jtj[(i, j)]
+                        );
+                    }
+                }
+            }
+        }
+    }
+
     /// A fit on the same frame recovers the corner to well within its reported uncertainty.
     #[test]
     fn fit_recovers_the_corner() {
@@ -1202,7 +1375,7 @@ mod tests {
             gx: 3.0,
             gy: -2.0,
         };
-        let data = frame(&truth, 101, 101, 40.0);
+        let data = frame(&truth, [0.0; 2], 40.0);
         let img = ImageView::packed(&data, 101, 101).unwrap();
         let start = CornerModel {
             cx: 51.2,

@@ -4,15 +4,19 @@
 //! What the whole-frame detector does and this does not: no working image (no downsampling), no
 //! X-junction response, no candidate search, no lattice growth or window choice, no labelling,
 //! and no first fit pass on the working image. What is left is the part of the detector that
-//! measures: each corner's full-resolution maximum-likelihood fit of the X-junction model
-//! (`refine`), warm-started from the previous fit (its edge directions, blur and levels, its
-//! position moved by the shift; each corner after the first starts at the shift its
-//! predecessor in row-major order was found at, so a motion the prediction missed is followed
-//! once, not 54 times), and stopped as soon as the Gauss–Newton step moves the geometry by less
-//! than [`TRACK_TOL_PX`]. The window is the previous fit's (half-width from the corners' own
-//! lattice step, as the detector's last window round sets it, and the same band half-width)
-//! and is placed again from the fit when the fit moved its centre pixel or its blur moved the
-//! band by 0.5 px or more, as the detector's final pass does.
+//! measures: each corner's full-resolution maximum-likelihood fit of the X-junction model with
+//! the contrast's gradient (`refine`'s eleven-parameter model), warm-started from the previous
+//! fit (its edge directions, blur, levels and contrast gradient, its position moved by the
+//! shift; each corner after the first starts at the shift its predecessor in row-major order
+//! was found at, so a motion the prediction missed is followed once, not 54 times). From a
+//! start that close, one Gauss–Newton step of the eleven-parameter model is the fit (see
+//! [`single_step`]: one evaluation of the model per corner); a corner whose step is too large
+//! for that takes the refiner's path, the nine-parameter fit stopped as soon as its step moves
+//! the geometry by less than [`TRACK_TOL_PX`], then the contrast step. The window is the
+//! previous fit's (half-width from the corners' own lattice step, as the detector's last window
+//! round sets it, and the same band half-width) and is placed again from the fit when the fit
+//! moved its centre pixel or its blur moved the band by 0.5 px or more, as the detector's final
+//! pass does.
 //!
 //! The same checks make a tracked corner trustworthy as a detected one:
 //! - every fit passes the refiner's own checks (the corner stayed within half its half-width of
@@ -39,12 +43,14 @@
 //!
 //! No heap: the corners are refined in place in the caller's slice (the previous detection in,
 //! this frame's out; after a failure its contents are unspecified), with about 7 KB of stack per
-//! call (per-corner steps and flags of up to 32 × 32 corners) beyond the fit's own 11 KB.
+//! call (per-corner steps and flags of up to 32 × 32 corners) and the eleven-parameter kernels'
+//! buffers ([`ExtWorkspace`], about 12 KB, reused by every corner) beyond the fit's own 11 KB.
 
+use super::fastfit::ExtWorkspace;
 use super::model::CornerModel;
 use super::refine::{
-    BAND_SETTLE_PX, CornerFit, RefineFailure, check_pass, contrast_gradient, corner_of, fit_once, norm2, refined_step,
-    window_for, window_half_width,
+    BAND_SETTLE_PX, CornerFit, EXT_SIGMA_RATIO, RefineFailure, check_pass, contrast_gradient, corner_of, extended_step,
+    fit_once, norm2, refined_step, window_for, window_half_width,
 };
 use super::verify::{self, CornerQuality};
 use super::{Board, Corner, Detection, MAX_SIDE};
@@ -62,6 +68,11 @@ pub const TRACK_TOL_PX: f64 = 1e-3;
 
 /// Most window placements per corner (the first, and re-fits when the fit moved its window).
 const MAX_PLACEMENTS: usize = 3;
+
+/// A tracked corner is one Gauss–Newton step of the eleven-parameter model (see
+/// [`single_step`]) when what that step leaves, of the order of its square over the blur
+/// (`δ²/s`), is at most this share of the corner's own standard uncertainty.
+const ONE_STEP_SHARE: f64 = 0.1;
 
 /// Most corners the verification may flag anew (see [`track`]) before the tracked detection is
 /// refused.
@@ -146,19 +157,26 @@ fn median_step(corners: &[Corner], board: Board) -> Option<f64> {
     used.get(ns / 2).copied()
 }
 
-/// One corner fitted from `start` in windows of half-width `half`, placed first around the
+/// One corner fitted from `from` in windows of half-width `half`, placed first around the
 /// start and then around the fit until the fit stays in its window.
 fn fit_corner<P: Pixel>(
     img: &ImageView<'_, P>,
-    start: &CornerModel,
+    from: &Start,
     half: i64,
     band_px: f64,
     fixed: bool,
+    ws: &mut ExtWorkspace,
 ) -> Result<CornerFit, RefineFailure> {
     let s_limit = if fixed { f64::INFINITY } else { half as f64 };
+    let start = &from.model;
     let mut win = window_for(img, start, half, start.s);
     if band_px > 0.0 {
         win.band = band_px.min(half as f64);
+    }
+    if start.a != 0.0
+        && let Some(f) = single_step(img, from, win, half, s_limit, fixed, ws)
+    {
+        return Ok(f);
     }
     // The levels are the previous fit's (solved for again when there are none).
     let levels = start.a == 0.0;
@@ -181,27 +199,123 @@ fn fit_corner<P: Pixel>(
     Ok(contrast_gradient(img, f, &win, fixed))
 }
 
-/// The start model of a corner of the previous detection moved by `shift_px`: its geometry,
-/// blur and levels as fitted (the mean level `m` referred to the pixel nearest the new
-/// position, the window centre of the first placement).
-fn start_of(c: &Corner, shift_px: (f64, f64)) -> CornerModel {
+/// The corner as one Gauss–Newton step of the eleven-parameter model (the nine of the junction
+/// and the contrast gradient, as the whole-frame refiner's last step, [`contrast_gradient`]) from
+/// the start, which is the previous frame's eleven-parameter fit moved by the prediction: one
+/// evaluation of the model per corner instead of the nine-parameter fit's one or two and the
+/// contrast step's one. The step is the result when what it leaves is negligible: of the order
+/// of `δ²/s` for a step `δ` (px of geometry) at blur `s` (the Jacobian changes on the scale of
+/// `s`; measured 0.4–0.9 of it, `tests::one_step_leaves_less_than_the_square_of_the_step_over_the_blur`),
+/// at most [`ONE_STEP_SHARE`] of the corner's sigma (`δ` ≤ 0.017 px for σ = 0.003 px at
+/// `s` = 1 px: a still board's noise, a prediction off by a hundredth of a pixel); the
+/// estimate is then the eleven-parameter fit's to a few hundredths of its sigma, as the whole
+/// frame's is. The window is placed
+/// again from the step when it moved the centre pixel or the band, as the full path does. A
+/// larger step, a sigma more than [`EXT_SIGMA_RATIO`] times the previous corner's (a window
+/// that does not determine the gradient, where the whole frame keeps the nine-parameter fit), a
+/// failed check or singular normal equations return `None`, and the corner takes the full path
+/// (nine-parameter fit, then the contrast step).
+fn single_step<P: Pixel>(
+    img: &ImageView<'_, P>,
+    from: &Start,
+    win: crate::chessboard::model::Window,
+    half: i64,
+    s_limit: f64,
+    fixed: bool,
+    ws: &mut ExtWorkspace,
+) -> Option<CornerFit> {
+    let (start, prev_sigma_px) = (&from.model, from.prev_sigma_px);
+    let (mut model, mut h, mut win) = (from.model, from.contrast_gradient, win);
+    for _ in 0..MAX_PLACEMENTS {
+        let st = extended_step(img, &win, &model, h, fixed, ws)?;
+        let d = st.geometry_px(&win);
+        let sigma = sqrt(0.5 * (st.sigma_xy[0] * st.sigma_xy[0] + st.sigma_xy[1] * st.sigma_xy[1]));
+        if !(d * d <= ONE_STEP_SHARE * sigma * model.s && sigma <= EXT_SIGMA_RATIO * prev_sigma_px) {
+            return None;
+        }
+        let (ox, oy) = img.origin();
+        let base = CornerFit {
+            model,
+            sigma_xy: st.sigma_xy,
+            noise: st.noise,
+            sigma_a: st.sigma_a,
+            sigma_theta: st.sigma_theta,
+            pixels: st.pixels,
+            half_window_px: half as u16,
+            band_px: win.band,
+            centre_px: [win.x0 + ox as i64, win.y0 + oy as i64],
+            contrast_gradient: h,
+            fallback: fixed,
+        };
+        let f = st.apply(&base, &model, h);
+        check_pass(&f, start, half as f64, s_limit).ok()?;
+        let next = window_for(img, &f.model, half, f.model.s);
+        if next.x0 == win.x0 && next.y0 == win.y0 && crate::math::abs(next.band - win.band) < BAND_SETTLE_PX {
+            return Some(f);
+        }
+        (model, h) = rereferenced(
+            &f.model,
+            f.contrast_gradient,
+            (next.x0 - win.x0) as f64,
+            (next.y0 - win.y0) as f64,
+        );
+        win = next;
+    }
+    None
+}
+
+/// `model` and the contrast gradient `h` with their levels referred to a window centre moved by
+/// `(dx, dy)` px: `m + g·Δ`, and the contrast `a (1 + h·Δ)` with `h / (1 + h·Δ)`, the same
+/// model of the pixels.
+fn rereferenced(model: &CornerModel, h: [f64; 2], dx: f64, dy: f64) -> (CornerModel, [f64; 2]) {
+    let k = 1.0 + h[0] * dx + h[1] * dy;
+    let mut m = *model;
+    m.m += m.gx * dx + m.gy * dy;
+    if !(k > 0.0) {
+        // A gradient that reverses the contrast within a window's move is no gradient to carry.
+        return (m, [0.0; 2]);
+    }
+    m.a *= k;
+    (m, [h[0] / k, h[1] / k])
+}
+
+/// The start model of a corner of the previous detection moved by `shift_px`, and its contrast
+/// gradient: its geometry, blur, levels and gradient as fitted (referred to the pixel nearest the
+/// new position, the window centre of the first placement).
+fn start_of(c: &Corner, shift_px: (f64, f64)) -> Start {
     let (cx, cy) = (c.x + shift_px.0, c.y + shift_px.1);
     let [m, a, gx, gy] = c.quality.levels.map(|v| v as f64);
     let (dx, dy) = (
         libm::round(cx) - c.quality.centre[0] as f64,
         libm::round(cy) - c.quality.centre[1] as f64,
     );
-    CornerModel {
+    let model = CornerModel {
         cx,
         cy,
         theta1: c.quality.theta[0] as f64,
         theta2: c.quality.theta[1] as f64,
         s: c.quality.blur as f64,
-        m: m + gx * dx + gy * dy,
+        m,
         a,
         gx,
         gy,
+    };
+    let (model, contrast_gradient) = rereferenced(&model, c.quality.contrast.map(|v| v as f64), dx, dy);
+    Start {
+        model,
+        contrast_gradient,
+        prev_sigma_px: c.sigma_px,
     }
+}
+
+/// Where a tracked corner's fit starts (see [`start_of`]).
+struct Start {
+    /// The previous fit's model moved by the shift.
+    model: CornerModel,
+    /// Its contrast gradient, per px.
+    contrast_gradient: [f64; 2],
+    /// The previous corner's sigma, px.
+    prev_sigma_px: f64,
 }
 
 /// Refine the corners of the previous detection `prev` (in `corners`, row-major, as
@@ -254,15 +368,18 @@ pub fn track<P: Pixel>(
     // Each corner starts at the shift its predecessor (row-major) was found at: what the
     // prediction missed (an acceleration, a turn) is then fitted once, not 54 times.
     let mut shift = shift_px;
+    let mut ws = ExtWorkspace::new();
     for (k, c) in corners.iter_mut().enumerate() {
         let (i, j) = (k % board.cols, k / board.cols);
         let half = window_half_width(steps.get(k).copied().unwrap_or(0.0) as f64);
         let fixed = c.quality.has(CornerQuality::FALLBACK);
         let start = start_of(c, shift);
-        let fit = fit_corner(img, &start, half, c.quality.band as f64, fixed).map_err(|reason| TrackFailure::Fit {
-            i: i as u16,
-            j: j as u16,
-            reason,
+        let fit = fit_corner(img, &start, half, c.quality.band as f64, fixed, &mut ws).map_err(|reason| {
+            TrackFailure::Fit {
+                i: i as u16,
+                j: j as u16,
+                reason,
+            }
         })?;
         // The same junction: its polarity and its edges where they were (a fit that turned an
         // edge by a right angle or more, or flipped the contrast, is on another junction or on
@@ -298,14 +415,14 @@ pub fn track<P: Pixel>(
         }
         let (i, j) = (k % board.cols, k / board.cols);
         let fixed = c.quality.has(CornerQuality::FALLBACK);
-        let fit =
-            fit_corner(img, &start_of(c, (0.0, 0.0)), w as i64, c.quality.band as f64, fixed).map_err(|reason| {
-                TrackFailure::Fit {
-                    i: i as u16,
-                    j: j as u16,
-                    reason,
-                }
-            })?;
+        let start = start_of(c, (0.0, 0.0));
+        let fit = fit_corner(img, &start, w as i64, c.quality.band as f64, fixed, &mut ws).map_err(|reason| {
+            TrackFailure::Fit {
+                i: i as u16,
+                j: j as u16,
+                reason,
+            }
+        })?;
         *c = corner_of(i, j, &fit);
     }
 
@@ -371,4 +488,66 @@ pub fn track<P: Pixel>(
         flagged,
         ..*prev
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::chessboard::refine::FINAL_TOL_PX;
+    use crate::chessboard::refine::tests::{frame, junctions};
+    extern crate std;
+
+    /// What one Gauss–Newton step of the eleven-parameter model leaves, from a start `δ` away
+    /// from the model's optimum, against the `δ²/s` that [`single_step`] accepts it by: on a
+    /// junction with a contrast gradient (±8 % across the window) and noise, from starts 0.005
+    /// to 0.1 px off in position (and the angles and blur moved alike), the remaining error is
+    /// below `δ²/s` every time (measured: 0.41–0.86 of it, above the `f32` sums' floor of about 1e-5 px).
+    #[test]
+    fn one_step_leaves_less_than_the_square_of_the_step_over_the_blur() {
+        for truth in junctions() {
+            let s = truth.s;
+            let h = [0.002, -0.0015];
+            let data = frame(&truth, h, 40.0);
+            let img = ImageView::packed(&data, 101, 101).unwrap();
+            let win = window_for(&img, &truth, 30, truth.s);
+            // The optimum: the nine-parameter fit, then eleven-parameter steps to convergence.
+            let f = fit_once(&img, truth, win, false, FINAL_TOL_PX, false).unwrap();
+            let (mut opt, mut oh) = (f.model, [0.0; 2]);
+            for _ in 0..10 {
+                let st = extended_step(&img, &win, &opt, oh, false, &mut ExtWorkspace::new()).unwrap();
+                let g = st.apply(&f, &opt, oh);
+                (opt, oh) = (g.model, g.contrast_gradient);
+            }
+            let last = extended_step(&img, &win, &opt, oh, false, &mut ExtWorkspace::new()).unwrap();
+            assert!(
+                last.geometry_px(&win) < 1e-5,
+                "not converged: {}",
+                last.geometry_px(&win)
+            );
+            for delta in [0.005, 0.01, 0.02, 0.05, 0.1] {
+                let start = CornerModel {
+                    cx: opt.cx + 0.8 * delta,
+                    cy: opt.cy - 0.6 * delta,
+                    theta1: opt.theta1 + 0.5 * delta / 30.0,
+                    theta2: opt.theta2 - 0.5 * delta / 30.0,
+                    s: opt.s + 0.5 * delta,
+                    ..opt
+                };
+                let st = extended_step(&img, &win, &start, oh, false, &mut ExtWorkspace::new()).unwrap();
+                let g = st.apply(&f, &start, oh);
+                let err = libm::hypot(g.model.cx - opt.cx, g.model.cy - opt.cy);
+                let d = st.geometry_px(&win);
+                std::println!(
+                    "s {s}: delta {delta} px, step {d:.4} px, left {err:.2e} px = {:.3} of d^2/s, sigma {:.4} px",
+                    err / (d * d / s),
+                    g.sigma_xy[0]
+                );
+                // Below 1e-5 px the f32 sums' resolution is the floor (the converged step above).
+                assert!(
+                    err < d * d / s + 1e-5,
+                    "s {s} delta {delta}: left {err:e} px, step {d} px"
+                );
+            }
+        }
+    }
 }

@@ -90,6 +90,8 @@ pub struct CornerQuality {
     // The final fit's levels (m, a, gx, gy) and the window centre (full-frame px) they refer to.
     pub(crate) levels: [f32; 4],
     pub(crate) centre: [i32; 2],
+    // The final fit's contrast gradient h (per px, about `centre`; a tracked re-fit starts from it).
+    pub(crate) contrast: [f32; 2],
     pub(crate) sigma_theta: [f32; 2],
     pub(crate) polarity: i8,
     pub(crate) edge_stat: f32,

@@ -15,7 +15,11 @@
 //! - `pair/*`: one AC + PG measurement of a running continuous sequence (spot, board, 4-DOF
 //!   fusion, interpolation), steady state: `full_frame` with tracking off, `tracked` with the
 //!   periodic whole-frame check off, `tracked_check8` with the default check every 8th frame
-//!   (the same still frames every time: the tracked detector's best case, see `pg/track_still`).
+//!   (the same still frames every time: the tracked detector's best case, see `pg/track_still`);
+//!   `pair_moving/tracked`: the same with the board translating at constant velocity (the
+//!   fixture's scene rendered with the board moved 3 mm and −1 mm per frame at 5 m, 8.7 px and
+//!   −2.9 px; its tilt and so the spot unchanged), 12 PG frames in turn, the periodic check off;
+//!   the sequence is restarted untimed after the last frame.
 //!
 //! Run: `cargo bench -p acv-sim --bench tracking`. Goal (issue 13): ≤ 2 ms per PG frame and
 //! ≤ 4 ms per pair tracked.
@@ -95,6 +99,23 @@ fn moving_frames() -> Vec<acv_frames::Frame> {
             sc.seed = 40 + k;
             sc.pose.translation_mm = [3.0 * k as f64, -(k as f64), 5000.0];
             sc.pose.rotation_vector_rad = [0.02, -0.01, 0.3];
+            acv_sim::render_board(&sc).expect("render")
+        })
+        .collect()
+}
+
+/// The scene of `fixtures/frames/board-5m-full.png` (its `.scene.json`) rendered `n` times with
+/// the board translated by `k · (3, −1, 0)` mm and its own noise seed.
+fn translating_frames(n: usize) -> Vec<acv_frames::Frame> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/frames/board-5m-full.scene.json");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p).expect("scene")).expect("JSON");
+    let scene: acv_sim::BoardScene = serde_json::from_value(v["board"].clone()).expect("board scene");
+    (0..n)
+        .map(|k| {
+            let mut sc = scene.clone();
+            sc.seed = scene.seed + 100 + k as u64;
+            sc.pose.translation_mm[0] += 3.0 * k as f64;
+            sc.pose.translation_mm[1] -= k as f64;
             acv_sim::render_board(&sc).expect("render")
         })
         .collect()
@@ -230,6 +251,44 @@ fn bench(c: &mut Criterion) {
         assert_eq!(m.search.board, want, "{name}");
         g.bench_function(name, |b| b.iter(|| drv.next(&mut seq, black_box(&ac), black_box(&pg))));
     }
+    // The translating board: each pair gets the next frame; a new sequence (untimed, its first
+    // two pairs whole-frame) after the last one.
+    let frames = translating_frames(12);
+    let views: Vec<_> = frames
+        .iter()
+        .map(|f| ImageView::packed(&f.data, w, h).unwrap().with_bits(f.bits).unwrap())
+        .collect();
+    let tracked = TrackingConfig {
+        full_frame_every: u32::MAX,
+        ..TrackingConfig::default()
+    };
+    g.bench_function("pair_moving/tracked", |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            let mut done = 0u64;
+            while done < iters {
+                let mut store = CornerStore::<54>::default();
+                let mut c2 = cfg;
+                c2.tracking = tracked;
+                let mut seq = Sequence::new(c2, artefact, store.buffers(&mut scratch)).expect("config");
+                let mut drv = Driver { now_us: 1_000_000 };
+                for v in &views[..2] {
+                    drv.next(&mut seq, &ac, v);
+                }
+                for v in &views[2..] {
+                    if done == iters {
+                        break;
+                    }
+                    let t = std::time::Instant::now();
+                    let m = drv.next(&mut seq, black_box(&ac), black_box(v));
+                    total += t.elapsed();
+                    assert_eq!(m.search.board, SearchPath::Tracked, "moving pair");
+                    done += 1;
+                }
+            }
+            total
+        })
+    });
     g.finish();
 }
 

@@ -497,6 +497,26 @@ mod tests {
     use crate::chessboard::refine::tests::{frame, junctions};
     extern crate std;
 
+    /// Levels and contrast gradient referred to a moved window centre describe the same pixels:
+    /// `m + g·p + a (1 + h·p) E` about the old centre equals the same about the new one, at
+    /// pixels across the window.
+    #[test]
+    fn rereferenced_levels_describe_the_same_pixels() {
+        let truth = junctions()[0];
+        let h = [0.004, -0.003];
+        let (dx, dy) = (3.0, -2.0);
+        let (moved, h2) = rereferenced(&truth, h, dx, dy);
+        let (p0, p1) = (truth.prepare(), moved.prepare());
+        let (x0, y0) = (50.0, 50.0);
+        for (x, y) in [(20.0, 70.0), (50.3, 49.6), (80.0, 35.0), (61.0, 52.0)] {
+            let (mu0, g0) = p0.eval(x, y, x0, y0);
+            let (mu1, g1) = p1.eval(x, y, x0 + dx, y0 + dy);
+            let v0 = mu0 + truth.a * (h[0] * (x - x0) + h[1] * (y - y0)) * g0[6];
+            let v1 = mu1 + moved.a * (h2[0] * (x - x0 - dx) + h2[1] * (y - y0 - dy)) * g1[6];
+            assert!((v0 - v1).abs() < 1e-9 * v0.abs(), "at ({x}, {y}): {v0} vs {v1}");
+        }
+    }
+
     /// What one Gauss–Newton step of the eleven-parameter model leaves, from a start `δ` away
     /// from the model's optimum, against the `δ²/s` that [`single_step`] accepts it by: on a
     /// junction with a contrast gradient (±8 % across the window) and noise, from starts 0.005

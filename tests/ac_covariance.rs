@@ -8,6 +8,9 @@ use acvision::budget::Component;
 use acvision::config::SystemConfig;
 use acvision::measure::measure;
 
+mod common;
+use common::covariance_rows as rows;
+
 const UNC: &str = "focal_px = 7.246376811594203
 zero_px = [0.2, 0.2]
 roll_arcsec = 30.0
@@ -19,19 +22,6 @@ fn demo() -> (String, std::path::PathBuf) {
     let text = std::fs::read_to_string(root.join("system.toml")).unwrap();
     assert!(text.contains(UNC), "the demo's [autocollimator.uncertainty] changed");
     (text, root)
-}
-
-fn rows(c: &[[f64; 6]; 6]) -> String {
-    let r: Vec<String> = c
-        .iter()
-        .map(|r| {
-            format!(
-                "[{}]",
-                r.iter().map(|v| format!("{v:e}")).collect::<Vec<_>>().join(", ")
-            )
-        })
-        .collect();
-    format!("covariance = [{}]", r.join(", "))
 }
 
 fn diag(d: [f64; 6]) -> [[f64; 6]; 6] {

@@ -15,6 +15,7 @@
 //! plus the 1 % of the first-order comparison.
 
 mod common;
+use common::covariance_rows as rows;
 
 use std::path::Path;
 
@@ -40,19 +41,6 @@ fn with_uncertainty(section: &str) -> String {
         ANCHOR,
         &format!("sigma_arcsec = 7.5\n\n[autocollimator.uncertainty]\n{section}"),
     )
-}
-
-fn rows(c: &[[f64; 6]; 6]) -> String {
-    let r: Vec<String> = c
-        .iter()
-        .map(|r| {
-            format!(
-                "[{}]",
-                r.iter().map(|v| format!("{v:e}")).collect::<Vec<_>>().join(", ")
-            )
-        })
-        .collect();
-    format!("covariance = [{}]", r.join(", "))
 }
 
 /// A covariance from standard uncertainties and correlations `(a, b, r)`.

@@ -343,6 +343,33 @@ impl Tracker {
         *self = Self::new();
     }
 
+    /// The tracked board moved to `t`: its state, the predicted shift (px), its corners' hull in
+    /// the coordinates of a `width × height` view at `origin`, and the margin (px) for the
+    /// prediction's error; `None` when nothing is tracked, tracking is off, the periodic
+    /// full-frame check is due, or the board with its outer squares is predicted to reach outside
+    /// the view (where the detector's own refusal must come).
+    fn board_moved(
+        &self,
+        cfg: &TrackingConfig,
+        t: Instant,
+        origin: (usize, usize),
+        width: usize,
+        height: usize,
+    ) -> Option<(BoardState, (f64, f64), Box2, f64)> {
+        let s = self.board?;
+        if !cfg.enabled || self.board_since_full + 1 >= cfg.full_frame_every || width == 0 || height == 0 {
+            return None;
+        }
+        let shift = s.motion.shift_to(t);
+        let (ox, oy) = (origin.0 as f64, origin.1 as f64);
+        let hull = s.hull.shifted(shift.0 - ox, shift.1 - oy);
+        let margin = cfg.min_margin_px + cfg.motion_factor * norm2(shift) + 3.0 * s.sigma_px;
+        if !hull.grown(s.square_px + margin).inside(width, height) {
+            return None;
+        }
+        Some((s, shift, hull, margin))
+    }
+
     /// The prediction for the tracked detector on a `width × height` view at `origin` taken at
     /// `t`; `None`: search the whole frame (nothing tracked, tracking off, the periodic
     /// full-frame check, or the board with its outer squares predicted to reach outside the
@@ -357,17 +384,7 @@ impl Tracker {
         width: usize,
         height: usize,
     ) -> Option<BoardPrediction> {
-        let s = self.board?;
-        if !cfg.enabled || self.board_since_full + 1 >= cfg.full_frame_every || width == 0 || height == 0 {
-            return None;
-        }
-        let shift = s.motion.shift_to(t);
-        let (ox, oy) = (origin.0 as f64, origin.1 as f64);
-        let hull = s.hull.shifted(shift.0 - ox, shift.1 - oy);
-        let margin = cfg.min_margin_px + cfg.motion_factor * norm2(shift) + 3.0 * s.sigma_px;
-        if !hull.grown(s.square_px + margin).inside(width, height) {
-            return None;
-        }
+        let (s, shift, _, margin) = self.board_moved(cfg, t, origin, width, height)?;
         Some(BoardPrediction {
             shift_px: shift,
             detection: s.detection,
@@ -399,21 +416,9 @@ impl Tracker {
         width: usize,
         height: usize,
     ) -> Option<BoardWindow> {
-        let s = self.board?;
-        if !cfg.enabled || self.board_since_full + 1 >= cfg.full_frame_every || width == 0 || height == 0 {
-            return None;
-        }
+        let (s, shift, hull, margin) = self.board_moved(cfg, t, origin, width, height)?;
         let d = chessboard::decimation(width, height);
-        let shift = s.motion.shift_to(t);
-        let motion_px = norm2(shift);
         let (ox, oy) = (origin.0 as f64, origin.1 as f64);
-        let hull = s.hull.shifted(shift.0 - ox, shift.1 - oy);
-        let margin = cfg.min_margin_px + cfg.motion_factor * motion_px + 3.0 * s.sigma_px;
-        // The board itself with its outer squares must be in the frame.
-        let board = hull.grown(s.square_px + margin);
-        if !board.inside(width, height) {
-            return None;
-        }
         let grow = 1.5 * s.square_px + 8.0 * d as f64 + margin;
         let mut roi = roi_of(&hull.grown(grow), width, height, d);
         // Keep the full frame's decimation: widen along the longer side (see the module docs).

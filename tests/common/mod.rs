@@ -85,3 +85,18 @@ pub fn ideal_budgets(
         })
         .collect()
 }
+
+/// The `covariance = [[...], ...]` line of an `[autocollimator.uncertainty]` section for the
+/// 6 × 6 matrix `c` (every entry in exponent notation, exactly as parsed back).
+pub fn covariance_rows(c: &[[f64; 6]; 6]) -> String {
+    let r: Vec<String> = c
+        .iter()
+        .map(|r| {
+            format!(
+                "[{}]",
+                r.iter().map(|v| format!("{v:e}")).collect::<Vec<_>>().join(", ")
+            )
+        })
+        .collect();
+    format!("covariance = [{}]", r.join(", "))
+}

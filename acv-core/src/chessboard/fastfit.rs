@@ -310,6 +310,20 @@ impl Model32 {
     }
 }
 
+impl Model32 {
+    /// `model` relative to the centre of `win` in `img` (the coordinates the kernels use).
+    fn in_window<S: Source>(img: &S, win: &Window, model: &CornerModel) -> Self {
+        let (ox, oy) = img.origin();
+        Model32::new(model, (win.x0 + ox as i64) as f64, (win.y0 + oy as i64) as f64)
+    }
+
+    /// Edge `k` (1 or 2) as the active edge of an arm, the other saturated at `sign`.
+    fn arm(&self, k: usize, sign: f32) -> Arm {
+        let (s, c) = if k == 1 { (self.s1, self.c1) } else { (self.s2, self.c2) };
+        Arm { s, c, sign }
+    }
+}
+
 /// Columns of one pixel's Jacobian row as summed: `∂μ/∂(cx, cy, θ₁, θ₂, s)`, `E₁E₂` (`∂μ/∂a`),
 /// `x`, `y` (`∂μ/∂g`) and the residual; `∂μ/∂m = 1` is the implicit column of plain sums.
 const COLS: usize = 9;
@@ -778,18 +792,13 @@ pub fn evaluate<S: Source>(
     hessian: bool,
     ws: &mut Workspace,
 ) -> Option<Normal> {
-    let (ox, oy) = img.origin();
-    let (x0, y0) = ((win.x0 + ox as i64) as f64, (win.y0 + oy as i64) as f64);
-    let p = Model32::new(model, x0, y0);
+    let p = Model32::in_window(img, win, model);
     let (mode, sign, count) = run_kernels(runs, win, &p);
     ws.reset();
     let Buffers { full, arm1, arm2 } = ws;
     let mut r2 = [0.0f32; LANES];
     let mut cost2 = 0.0f64;
-    let arm = |k: usize, sign: f32| {
-        let (s, c) = if k == 1 { (p.s1, p.c1) } else { (p.s2, p.c2) };
-        Arm { s, c, sign }
-    };
+    let arm = |k: usize, sign: f32| p.arm(k, sign);
     for_chunks(img, runs, win, |ri, dxw, dy, obs, v, end| {
         match (mode[ri], hessian) {
             (1, true) => arm1.push::<true>(&chunk_arm(&p, arm(1, sign[ri]), dxw, dy, obs, v, &mut r2)),
@@ -1039,9 +1048,7 @@ pub fn extended<S: Source>(
     h: [f64; 2],
     ws: &mut ExtWorkspace,
 ) -> Option<Normal<EXT>> {
-    let (ox, oy) = img.origin();
-    let (x0, y0) = ((win.x0 + ox as i64) as f64, (win.y0 + oy as i64) as f64);
-    let p = Model32::new(model, x0, y0);
+    let p = Model32::in_window(img, win, model);
     let g = Gradient32 {
         hx: h[0] as f32,
         hy: h[1] as f32,
@@ -1051,10 +1058,7 @@ pub fn extended<S: Source>(
     let Buffers { full, arm1, arm2 } = ws;
     let mut r2 = [0.0f32; LANES];
     let mut cost2 = 0.0f64;
-    let arm = |k: usize, sign: f32| {
-        let (s, c) = if k == 1 { (p.s1, p.c1) } else { (p.s2, p.c2) };
-        Arm { s, c, sign }
-    };
+    let arm = |k: usize, sign: f32| p.arm(k, sign);
     for_chunks(img, runs, win, |ri, dxw, dy, obs, v, end| {
         let (m, sg) = (mode.get(ri).copied().unwrap_or(0), sign.get(ri).copied().unwrap_or(0.0));
         match m {
@@ -1109,9 +1113,7 @@ pub fn extended<S: Source>(
 /// Least-squares levels `(m, a)` for the geometry of `model` (the gradient set to zero): the
 /// linear start of a fit. `None` when the window has fewer than 16 pixels or no contrast.
 pub fn linear_levels<S: Source>(img: &S, runs: &Runs, win: &Window, model: &CornerModel) -> Option<(f64, f64)> {
-    let (ox, oy) = img.origin();
-    let (x0, y0) = ((win.x0 + ox as i64) as f64, (win.y0 + oy as i64) as f64);
-    let p = Model32::new(model, x0, y0);
+    let p = Model32::in_window(img, win, model);
     let mut acc = [[0.0f32; LANES]; 4];
     let (mut s12, mut s22, mut b1, mut b2) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
     let mut n = 0usize;

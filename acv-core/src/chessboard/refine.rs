@@ -742,11 +742,11 @@ pub(super) struct ExtStep {
 
 /// Largest growth of a corner's position sigma from the nine-parameter fit to the eleven-parameter
 /// step that [`contrast_gradient`] accepts. Where the window determines the contrast's gradient
-/// the growth is small (1–4 % on the independent renderer's frames; on the real sets more
-/// than 1.05 for 19 of 3634 corners, at most 1.31); a window that does not (cut by the frame's edge, a corner on a fisheye board's rim)
-/// makes the 11 × 11 normal equations nearly singular, and there the step is not an estimate.
-/// Such a corner keeps the nine-parameter fit. No corner of the real sets or of the renderers'
-/// frames reaches the limit; the tracked detector uses the same limit against the previous
+/// the growth is small (1–4 % on the independent renderer's frames; on the real sets above 1.05
+/// for 19 of 3634 corners, at most 1.31, so the limit is never reached there); a window that
+/// does not (cut by the frame's edge, a corner on a fisheye board's rim) makes the 11 × 11
+/// normal equations nearly singular, and there the step is not an estimate: such a corner keeps
+/// the nine-parameter fit. The tracked detector uses the same limit against the previous
 /// frame's sigma to send such a corner down the whole frame's path.
 pub(super) const EXT_SIGMA_RATIO: f64 = 2.0;
 

@@ -4,7 +4,7 @@
 //! that differ in the last bit from a Cortex-M. Everything goes through [`libm`] instead, so host
 //! and firmware agree bit for bit.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 /// 3-vector of `f64`.
 pub type Vec3 = Vector3<f64>;
@@ -84,6 +84,42 @@ pub fn norm3(a: &Vec3) -> f64 {
 #[inline]
 pub fn all_finite(xs: &[f64]) -> bool {
     xs.iter().all(|x| x.is_finite())
+}
+
+/// Solve `A x = b` for a symmetric positive definite `A` (normal equations, an information
+/// matrix) by Cholesky, with the diagonal entries `(A⁻¹)ₖₖ` for each `k` of `diag`: the
+/// variances a caller needs, without the whole inverse (an `N = 11` inverse by LU is ~15 k
+/// instructions, this ~2 k; the detector's tracked path does one per corner and frame).
+/// `(A⁻¹)ₖₖ = |L⁻¹ eₖ|²` with `A = L Lᵀ`, one forward substitution from row `k` on. `None`
+/// when `A` is not positive definite to working precision (or not finite).
+pub fn spd_solve_diag<const N: usize, const K: usize>(
+    a: SMatrix<f64, N, N>,
+    b: &SVector<f64, N>,
+    diag: [usize; K],
+) -> Option<(SVector<f64, N>, [f64; K])> {
+    let ch = a.cholesky()?;
+    let x = ch.solve(b);
+    let l = ch.l_dirty();
+    let mut out = [0.0; K];
+    for (slot, &k) in out.iter_mut().zip(diag.iter()) {
+        if k >= N {
+            return None;
+        }
+        // y = L⁻¹ eₖ: zero above row k.
+        let mut y = [0.0f64; N];
+        let mut sum2 = 0.0;
+        for i in k..N {
+            let mut acc = if i == k { 1.0 } else { 0.0 };
+            for j in k..i {
+                acc -= l[(i, j)] * y[j];
+            }
+            let yi = acc / l[(i, i)];
+            y[i] = yi;
+            sum2 += yi * yi;
+        }
+        *slot = sum2;
+    }
+    (x.iter().all(|v| v.is_finite()) && out.iter().all(|v| v.is_finite())).then_some((x, out))
 }
 
 /// Two unit vectors that complete the unit vector `n` to a right-handed orthonormal basis

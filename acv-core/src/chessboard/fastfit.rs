@@ -178,7 +178,8 @@ impl Runs {
                 } else {
                     let centre = r.cx + c * py / s;
                     let hw = b / crate::math::abs(s);
-                    (libm::ceil(centre - hw), libm::floor(centre + hw))
+                    let clamp = |x: f64| x.clamp(xa as f64 - 1.0, xb as f64 + 1.0);
+                    (-floor_in(-clamp(centre - hw)), floor_in(clamp(centre + hw)))
                 };
                 let (lo, hi) = (lo.max(xa as f64), hi.min(xb as f64));
                 if lo <= hi {
@@ -221,6 +222,20 @@ impl Runs {
     pub fn pixels(&self) -> usize {
         self.pixels
     }
+}
+
+/// `floor(x)` of a pixel coordinate (`|x|` far below 2⁵³, here clamped to the window) by
+/// truncation: `libm::floor` is a call of some dozens of instructions in its generic form, and
+/// the run builder rounds four interval ends per row of every window. The clamp to one pixel
+/// beyond the window leaves the runs as they were: an end outside the window is cut to it.
+/// NaN stays NaN.
+#[inline]
+fn floor_in(x: f64) -> f64 {
+    if x.is_nan() {
+        return x;
+    }
+    let t = x as i64 as f64;
+    if t > x { t - 1.0 } else { t }
 }
 
 const SQRT_2_OVER_PI: f32 = crate::math::SQRT_2_OVER_PI as f32;
@@ -466,13 +481,15 @@ impl<const K: usize, const NSK: usize> Block<K, NSK> {
         }
     }
 
-    /// Sum `i` (`Σ col` then the products, see [`fold`]) over the lanes, in `f64`.
-    fn sum(&self, i: usize) -> f64 {
-        let lanes = self
-            .sums
-            .get(i)
-            .map_or(0.0, |l| l.iter().map(|&x| x as f64).sum::<f64>());
-        lanes + self.wide.as_ref().and_then(|w| w.get(i)).copied().unwrap_or(0.0)
+    /// The sums (`Σ col` then the products, see [`fold`]) over the lanes, in `f64`, each
+    /// computed once for the fold.
+    fn totals(&self) -> [f64; NSK] {
+        let mut out = [0.0; NSK];
+        for (i, (o, l)) in out.iter_mut().zip(self.sums.iter()).enumerate() {
+            let lanes = l.iter().map(|&x| x as f64).sum::<f64>();
+            *o = lanes + self.wide.as_ref().and_then(|w| w.get(i)).copied().unwrap_or(0.0);
+        }
+        out
     }
 
     #[inline(always)]
@@ -612,7 +629,8 @@ fn fold<const K: usize, const NSK: usize, const N: usize>(
     jtj: &mut SMatrix<f64, N, N>,
     jtr: &mut SVector<f64, N>,
 ) {
-    let s = |i: usize| block.sum(i);
+    let totals = block.totals();
+    let s = |i: usize| totals.get(i).copied().unwrap_or(0.0);
     let r = K - 1;
     // Index of Σ col_a col_b (a ≤ b) after the K plain sums.
     let pair = |a: usize, b: usize| {
@@ -741,22 +759,150 @@ fn for_chunks<S: Source>(img: &S, runs: &Runs, win: &Window, mut f: impl FnMut(u
     }
 }
 
-/// Which kernel each run takes: 0 both edges, 1 edge 1 alone (edge 2 saturated at the run's
-/// `sign`), 2 edge 2 alone; and the pixels of each kernel. Saturation is tested at the run's
-/// ends (z is linear along a row).
-#[allow(clippy::type_complexity)]
-fn run_kernels(runs: &Runs, win: &Window, p: &Model32) -> ([u8; MAX_RUNS], [f32; MAX_RUNS], [usize; 3]) {
-    let mut mode = [0u8; MAX_RUNS];
-    let mut sign = [0.0f32; MAX_RUNS];
-    let mut count = [0usize; 3];
-    for (ri, run) in runs.as_slice().iter().enumerate() {
-        let dy = (run.y as i64 - win.y0) as f64;
-        let px0 = (run.x as i64 - win.x0) as f64 - p.cx as f64;
-        let px1 = px0 + (run.n as f64 - 1.0);
-        let py = dy - p.cy as f64;
-        let z = |s: f32, c: f32, px: f64| (c as f64 * py - s as f64 * px) * p.inv_s as f64;
-        let sat = |s: f32, c: f32| {
-            let (za, zb) = (z(s, c, px0), z(s, c, px1));
+/// Iterate the runs as slices of their row: `f(run, px, x, dy)` with `x` and `dy` the run's
+/// first pixel and its row relative to the window centre. The caller picks a kernel once per
+/// run and gives it to [`run_into`], whose chunk loop then holds the kernel's invariants (the
+/// model's broadcast parameters) outside the loop: a chunk at a time through one closure
+/// (`for_chunks`) dispatched and broadcast again for each chunk, some sixty instructions of
+/// a chunk's three hundred. Same chunks, same lanes, same order of the sums.
+#[inline(always)]
+fn for_runs<S: Source>(img: &S, runs: &Runs, win: &Window, mut f: impl FnMut(&Run, &[S::T], f32, f32)) {
+    for run in runs.as_slice() {
+        let row = img.row(run.y as usize);
+        let Some(px) = row.get(run.x as usize..(run.x + run.n) as usize) else {
+            continue;
+        };
+        if px.is_empty() {
+            continue;
+        }
+        f(run, px, (run.x as i64 - win.x0) as f32, (run.y as i64 - win.y0) as f32);
+    }
+}
+
+/// A kernel of `K` columns for one chunk of a run (see [`chunk`]): a trait rather than a
+/// closure so that its `#[inline(always)]` reaches into [`run_into`]'s loop (a closure around
+/// the kernel was left a call per chunk, and its invariants with it).
+trait Kernel<const K: usize> {
+    fn chunk(&self, dxw: &Lane, dy: f32, obs: &Lane, v: &Lane, r2: &mut Lane) -> [Lane; K];
+}
+
+/// Both edges, nine parameters ([`chunk`]).
+struct Both<'a>(&'a Model32);
+/// One edge, the other saturated, nine parameters ([`chunk_arm`]).
+struct OneEdge<'a>(&'a Model32, Arm);
+/// Both edges, eleven parameters ([`chunk_ext`]).
+struct BothExt<'a>(&'a Model32, Gradient32);
+/// One edge, eleven parameters ([`chunk_arm_ext`]).
+struct OneEdgeExt<'a>(&'a Model32, Arm, Gradient32);
+
+impl Kernel<COLS> for Both<'_> {
+    #[inline(always)]
+    fn chunk(&self, dxw: &Lane, dy: f32, obs: &Lane, v: &Lane, r2: &mut Lane) -> [Lane; COLS] {
+        chunk(self.0, dxw, dy, obs, v, r2)
+    }
+}
+
+impl Kernel<ARM_COLS> for OneEdge<'_> {
+    #[inline(always)]
+    fn chunk(&self, dxw: &Lane, dy: f32, obs: &Lane, v: &Lane, r2: &mut Lane) -> [Lane; ARM_COLS] {
+        chunk_arm(self.0, self.1, dxw, dy, obs, v, r2)
+    }
+}
+
+impl Kernel<EXT_COLS> for BothExt<'_> {
+    #[inline(always)]
+    fn chunk(&self, dxw: &Lane, dy: f32, obs: &Lane, v: &Lane, r2: &mut Lane) -> [Lane; EXT_COLS] {
+        chunk_ext(self.0, self.1, dxw, dy, obs, v, r2)
+    }
+}
+
+impl Kernel<EXT_ARM_COLS> for OneEdgeExt<'_> {
+    #[inline(always)]
+    fn chunk(&self, dxw: &Lane, dy: f32, obs: &Lane, v: &Lane, r2: &mut Lane) -> [Lane; EXT_ARM_COLS] {
+        chunk_arm_ext(self.0, self.1, self.2, dxw, dy, obs, v, r2)
+    }
+}
+
+/// One run's pixels `px` (the first at `x`, the row at `dy`, both relative to the window
+/// centre) through `kernel` into `block`, `LANES` at a time, the last chunk padded with
+/// zero-weight pixels, as [`for_chunks`] gives them; the squared residuals into `r2`. (The
+/// chunk loop is [`for_chunks`]'s, written out again: built on one closure-taking iterator
+/// shared with it, the kernel was again left a call per chunk, 1.3 M instructions more per
+/// tracked frame.)
+#[inline(always)]
+fn run_into<S: Source, const K: usize, const NSK: usize, const H: bool>(
+    px: &[S::T],
+    x: f32,
+    dy: f32,
+    block: &mut Block<K, NSK>,
+    r2: &mut Lane,
+    kernel: impl Kernel<K>,
+) {
+    const ONES: Lane = [1.0; LANES];
+    let mut base = x;
+    let chunks = px.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for c in chunks {
+        let mut obs = [0.0f32; LANES];
+        let mut dxw = [0.0f32; LANES];
+        for k in 0..LANES {
+            obs[k] = S::value(c[k]);
+            dxw[k] = base + k as f32;
+        }
+        block.push::<H>(&kernel.chunk(&dxw, dy, &obs, &ONES, r2));
+        base += LANES as f32;
+    }
+    if !rest.is_empty() {
+        let mut obs = [0.0f32; LANES];
+        let mut dxw = [0.0f32; LANES];
+        let mut v = [0.0f32; LANES];
+        for k in 0..LANES {
+            dxw[k] = base + k as f32;
+            if let Some(p) = rest.get(k) {
+                obs[k] = S::value(*p);
+                v[k] = 1.0;
+            }
+        }
+        block.push::<H>(&kernel.chunk(&dxw, dy, &obs, &v, r2));
+    }
+}
+
+/// A piece of a run that one kernel takes: `len` pixels from the run's pixel `start`, and the
+/// kernel: `mode` 0 both edges, 1 edge 1 alone (edge 2 saturated at `sign`), 2 edge 2 alone.
+#[derive(Clone, Copy, Default)]
+struct Segment {
+    start: u32,
+    len: u32,
+    mode: u8,
+    sign: f32,
+}
+
+/// Segments a run is cut into at most (see [`segments`]).
+const MAX_SEGMENTS: usize = 5;
+
+/// The kernels of a run. Whole (`split` false): one segment, its kernel chosen for the whole
+/// run, saturation tested at the run's ends (z is linear along a row). Split: the kernel chosen
+/// per chunk of `LANES` pixels and runs of equal chunks joined, so that the part of a run past
+/// the corner where one edge is saturated goes to the one-edge kernel (half the exponentials,
+/// 53 sums instead of 76 for eleven parameters) instead of taking the whole run into the
+/// both-edge kernel: measured on the tracked frame, 82 % of the both-edge kernel's pixels.
+/// Cuts are at chunk boundaries of the run, so only its last chunk is padded, as whole. The
+/// one-edge kernel sets the saturated edge to `±1` and its slope to 0, which `f32` resolves as
+/// `1 − 2e-9` and `1.2e-8` at `|z| = 6`: the sums change at the rounding of `f32`.
+fn segments(run: &Run, win: &Window, p: &Model32, split: bool) -> ([Segment; MAX_SEGMENTS], usize) {
+    let dy = (run.y as i64 - win.y0) as f64;
+    let px0 = (run.x as i64 - win.x0) as f64 - p.cx as f64;
+    let py = dy - p.cy as f64;
+    // z of either edge along the run: z(i) = z₀ + ż i at the run's pixel i.
+    let line = |s: f32, c: f32| {
+        let inv = p.inv_s as f64;
+        ((c as f64 * py - s as f64 * px0) * inv, -(s as f64) * inv)
+    };
+    let (e1, e2) = (line(p.s1, p.c1), line(p.s2, p.c2));
+    // The kernel of the run's pixels a..=b.
+    let kind = |a: u32, b: u32| {
+        let sat = |(z0, dz): (f64, f64)| {
+            let (za, zb) = (z0 + dz * a as f64, z0 + dz * b as f64);
             if za > SATURATED && zb > SATURATED {
                 Some(1.0f32)
             } else if za < -SATURATED && zb < -SATURATED {
@@ -765,18 +911,88 @@ fn run_kernels(runs: &Runs, win: &Window, p: &Model32) -> ([u8; MAX_RUNS], [f32;
                 None
             }
         };
-        let (m, sg) = match (sat(p.s2, p.c2), sat(p.s1, p.c1)) {
+        match (sat(e2), sat(e1)) {
             (Some(sg), _) => (1u8, sg),
             (None, Some(sg)) => (2u8, sg),
             (None, None) => (0u8, 0.0),
+        }
+    };
+    let mut out = [Segment::default(); MAX_SEGMENTS];
+    if run.n == 0 {
+        return (out, 0);
+    }
+    let (mode, sign) = kind(0, run.n - 1);
+    out[0] = Segment {
+        start: 0,
+        len: run.n,
+        mode,
+        sign,
+    };
+    if !split || mode != 0 || run.n <= LANES as u32 {
+        return (out, 1);
+    }
+    // Along the run each edge's saturated pixels are a prefix and a suffix (z is monotone):
+    // chunk `c` lies in edge k's prefix for c < cp_k, in its suffix for c ≥ cs_k.
+    let n = run.n as f64;
+    let chunks = run.n.div_ceil(LANES as u32);
+    let ends = |(z0, dz): (f64, f64)| {
+        // Pixels i with z(i) > 6 and with z(i) < −6, as (prefix length, its sign, suffix start,
+        // its sign), in pixels.
+        let index = |v: f64| ((v - z0) / dz).clamp(-1.0, n + 1.0);
+        let (first, last) = if dz < 0.0 {
+            // z falls along the run: z > 6 before, z < −6 after.
+            (-floor_in(-index(SATURATED)), floor_in(index(-SATURATED)) + 1.0)
+        } else if dz > 0.0 {
+            (-floor_in(-index(-SATURATED)), floor_in(index(SATURATED)) + 1.0)
+        } else {
+            (0.0, n)
         };
-        if let (Some(mo), Some(si), Some(co)) = (mode.get_mut(ri), sign.get_mut(ri), count.get_mut(m as usize)) {
-            *mo = m;
-            *si = sg;
-            *co += run.n as usize;
+        let (sp, ss) = if dz < 0.0 { (1.0f32, -1.0f32) } else { (-1.0, 1.0) };
+        let (lp, fs) = (first.clamp(0.0, n) as u32, last.clamp(0.0, n) as u32);
+        let cp = if lp >= run.n { chunks } else { lp / LANES as u32 };
+        let cs = fs.div_ceil(LANES as u32);
+        (cp, sp, cs.max(cp), ss)
+    };
+    let (k1, k2) = (ends(e1), ends(e2));
+    let of = |c: u32| {
+        if c < k2.0 {
+            (1u8, k2.1)
+        } else if c >= k2.2 {
+            (1, k2.3)
+        } else if c < k1.0 {
+            (2, k1.1)
+        } else if c >= k1.2 {
+            (2, k1.3)
+        } else {
+            (0, 0.0)
+        }
+    };
+    let mut cuts = [0, k2.0, k2.2, k1.0, k1.2, chunks].map(|c| c.min(chunks));
+    cuts.sort_unstable();
+    let mut len = 0usize;
+    for w in cuts.windows(2) {
+        let (u, v) = (w[0], w[1]);
+        if u >= v {
+            continue;
+        }
+        let (mode, sign) = of(u);
+        let (a, b) = (u * LANES as u32, (v * LANES as u32).min(run.n));
+        match len.checked_sub(1).and_then(|i| out.get_mut(i)) {
+            Some(last) if (last.mode, last.sign) == (mode, sign) => last.len += b - a,
+            _ => {
+                if let Some(seg) = out.get_mut(len) {
+                    *seg = Segment {
+                        start: a,
+                        len: b - a,
+                        mode,
+                        sign,
+                    };
+                    len += 1;
+                }
+            }
         }
     }
-    (mode, sign, count)
+    (out, len)
 }
 
 /// Evaluate the model at `model` (full-frame coordinates) over the window's runs: the normal
@@ -793,27 +1009,35 @@ pub fn evaluate<S: Source>(
     ws: &mut Workspace,
 ) -> Option<Normal> {
     let p = Model32::in_window(img, win, model);
-    let (mode, sign, count) = run_kernels(runs, win, &p);
     ws.reset();
     let Buffers { full, arm1, arm2 } = ws;
     let mut r2 = [0.0f32; LANES];
     let mut cost2 = 0.0f64;
+    let mut count = [0usize; 3];
     let arm = |k: usize, sign: f32| p.arm(k, sign);
-    for_chunks(img, runs, win, |ri, dxw, dy, obs, v, end| {
-        match (mode[ri], hessian) {
-            (1, true) => arm1.push::<true>(&chunk_arm(&p, arm(1, sign[ri]), dxw, dy, obs, v, &mut r2)),
-            (2, true) => arm2.push::<true>(&chunk_arm(&p, arm(2, sign[ri]), dxw, dy, obs, v, &mut r2)),
-            (_, true) => full.push::<true>(&chunk(&p, dxw, dy, obs, v, &mut r2)),
-            (1, false) => arm1.push::<false>(&chunk_arm(&p, arm(1, sign[ri]), dxw, dy, obs, v, &mut r2)),
-            (2, false) => arm2.push::<false>(&chunk_arm(&p, arm(2, sign[ri]), dxw, dy, obs, v, &mut r2)),
-            (_, false) => full.push::<false>(&chunk(&p, dxw, dy, obs, v, &mut r2)),
+    for_runs(img, runs, win, |run, px, x, dy| {
+        let (segs, n) = segments(run, win, &p, false);
+        for seg in segs.get(..n).unwrap_or_default() {
+            let Some(px) = px.get(seg.start as usize..(seg.start + seg.len) as usize) else {
+                continue;
+            };
+            let (x, sg, r2) = (x + seg.start as f32, seg.sign, &mut r2);
+            if let Some(c) = count.get_mut(seg.mode as usize) {
+                *c += px.len();
+            }
+            match (seg.mode, hessian) {
+                (1, true) => run_into::<S, _, _, true>(px, x, dy, arm1, r2, OneEdge(&p, arm(1, sg))),
+                (2, true) => run_into::<S, _, _, true>(px, x, dy, arm2, r2, OneEdge(&p, arm(2, sg))),
+                (_, true) => run_into::<S, _, _, true>(px, x, dy, full, r2, Both(&p)),
+                (1, false) => run_into::<S, _, _, false>(px, x, dy, arm1, r2, OneEdge(&p, arm(1, sg))),
+                (2, false) => run_into::<S, _, _, false>(px, x, dy, arm2, r2, OneEdge(&p, arm(2, sg))),
+                (_, false) => run_into::<S, _, _, false>(px, x, dy, full, r2, Both(&p)),
+            }
         }
-        if end {
-            // The cost leaves the lanes after every run (its rounding must stay small: the
-            // solver compares costs).
-            cost2 += r2.iter().map(|&x| x as f64).sum::<f64>();
-            r2 = [0.0; LANES];
-        }
+        // The cost leaves the lanes after every run (its rounding must stay small: the solver
+        // compares costs).
+        cost2 += r2.iter().map(|&x| x as f64).sum::<f64>();
+        r2 = [0.0; LANES];
     });
     if hessian {
         full.flush::<true>();
@@ -1040,12 +1264,19 @@ impl Default for ExtWorkspace {
 /// (both edges, or one edge with the other saturated) extended by the two columns, in `f32`
 /// lanes with the cost moved to `f64` after every run and the sums every 256 pixels (the
 /// worse-conditioned 11 × 11 equations keep `f64`'s resolution). `None` if a sum is not finite.
+///
+/// `split`: each run's kernel chosen per chunk rather than for the whole run ([`segments`]),
+/// the tracked detector's one evaluation per corner (2.2 M of its 16.6 M instructions a frame
+/// fewer, docs/benchmarks.md). The sums then differ from the whole runs' at the rounding of
+/// `f32`, and depend on where a run's chunks start, so on the direction of the row: the
+/// whole-frame detector keeps whole runs, whose corners a rotated photograph reproduces.
 pub fn extended<S: Source>(
     img: &S,
     runs: &Runs,
     win: &Window,
     model: &CornerModel,
     h: [f64; 2],
+    split: bool,
     ws: &mut ExtWorkspace,
 ) -> Option<Normal<EXT>> {
     let p = Model32::in_window(img, win, model);
@@ -1053,23 +1284,30 @@ pub fn extended<S: Source>(
         hx: h[0] as f32,
         hy: h[1] as f32,
     };
-    let (mode, sign, count) = run_kernels(runs, win, &p);
     ws.reset();
     let Buffers { full, arm1, arm2 } = ws;
     let mut r2 = [0.0f32; LANES];
     let mut cost2 = 0.0f64;
+    let mut count = [0usize; 3];
     let arm = |k: usize, sign: f32| p.arm(k, sign);
-    for_chunks(img, runs, win, |ri, dxw, dy, obs, v, end| {
-        let (m, sg) = (mode.get(ri).copied().unwrap_or(0), sign.get(ri).copied().unwrap_or(0.0));
-        match m {
-            1 => arm1.push::<true>(&chunk_arm_ext(&p, arm(1, sg), g, dxw, dy, obs, v, &mut r2)),
-            2 => arm2.push::<true>(&chunk_arm_ext(&p, arm(2, sg), g, dxw, dy, obs, v, &mut r2)),
-            _ => full.push::<true>(&chunk_ext(&p, g, dxw, dy, obs, v, &mut r2)),
+    for_runs(img, runs, win, |run, px, x, dy| {
+        let (segs, n) = segments(run, win, &p, split);
+        for seg in segs.get(..n).unwrap_or_default() {
+            let Some(px) = px.get(seg.start as usize..(seg.start + seg.len) as usize) else {
+                continue;
+            };
+            let (x, sg, r2) = (x + seg.start as f32, seg.sign, &mut r2);
+            if let Some(c) = count.get_mut(seg.mode as usize) {
+                *c += px.len();
+            }
+            match seg.mode {
+                1 => run_into::<S, _, _, true>(px, x, dy, arm1, r2, OneEdgeExt(&p, arm(1, sg), g)),
+                2 => run_into::<S, _, _, true>(px, x, dy, arm2, r2, OneEdgeExt(&p, arm(2, sg), g)),
+                _ => run_into::<S, _, _, true>(px, x, dy, full, r2, BothExt(&p, g)),
+            }
         }
-        if end {
-            cost2 += r2.iter().map(|&x| x as f64).sum::<f64>();
-            r2 = [0.0; LANES];
-        }
+        cost2 += r2.iter().map(|&x| x as f64).sum::<f64>();
+        r2 = [0.0; LANES];
     });
     full.flush::<true>();
     arm1.flush::<true>();
@@ -1182,6 +1420,92 @@ mod tests {
         // About 4 f32 ulps at 1: a few 1e-5 grey levels of model error for a contrast of 100.
         assert!(worst_e < 5e-7, "E error {worst_e} at z = {at}");
         assert!(worst_g < 2e-7, "E' error {worst_g}");
+    }
+
+    /// The split of a run into kernels against every pixel's own z: the segments cover the run
+    /// in order from chunk boundaries, an arm segment's other edge is saturated with its sign at
+    /// every pixel, and a chunk goes to the both-edge kernel only when some pixel of it has both
+    /// edges below saturation or its edge's sign changes within it. Seeded random corners
+    /// (position, angles, blur) and rows through and beside the corner.
+    #[test]
+    fn split_runs_match_each_pixels_saturation() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xAC5E_6001);
+        let mut split_pixels = 0usize;
+        for _ in 0..400 {
+            let model = CornerModel {
+                cx: 100.0 + rng.random_range(-0.5..0.5),
+                cy: 100.0 + rng.random_range(-0.5..0.5),
+                theta1: rng.random_range(-3.2..3.2),
+                theta2: rng.random_range(-3.2..3.2),
+                s: rng.random_range(0.4..3.0),
+                m: 100.0,
+                a: 50.0,
+                gx: 0.0,
+                gy: 0.0,
+            };
+            let win = Window {
+                x0: 100,
+                y0: 100,
+                half: 30,
+                band: 8.0,
+                reference: model,
+            };
+            let p = Model32::new(&model, 100.0, 100.0);
+            for _ in 0..8 {
+                let run = Run {
+                    y: rng.random_range(70..=130),
+                    x: rng.random_range(70..=110),
+                    n: rng.random_range(1..=40),
+                };
+                let z = |k: usize, i: u32| {
+                    let (s, c) = if k == 1 { (p.s1, p.c1) } else { (p.s2, p.c2) };
+                    let px = (run.x as i64 - 100) as f64 + i as f64 - p.cx as f64;
+                    let py = (run.y as i64 - 100) as f64 - p.cy as f64;
+                    (c as f64 * py - s as f64 * px) * p.inv_s as f64
+                };
+                let (segs, n) = segments(&run, &win, &p, true);
+                let mut next = 0u32;
+                for seg in &segs[..n] {
+                    assert_eq!(seg.start, next, "segments in order and contiguous");
+                    assert_eq!(seg.start % LANES as u32, 0, "cut at a chunk boundary");
+                    assert!(seg.len > 0);
+                    for i in seg.start..seg.start + seg.len {
+                        match seg.mode {
+                            // Edge 2 saturated, with the segment's sign (1e-9: the rounding of
+                            // the index of z = ±6).
+                            1 => assert!(z(2, i) * seg.sign as f64 > SATURATED - 1e-9, "{:?}", z(2, i)),
+                            2 => assert!(z(1, i) * seg.sign as f64 > SATURATED - 1e-9, "{:?}", z(1, i)),
+                            _ => {}
+                        }
+                    }
+                    if seg.mode == 0 {
+                        // Every chunk of a both-edge segment needs both edges, or mixes signs.
+                        for c in (seg.start..seg.start + seg.len).step_by(LANES) {
+                            let last = (c + LANES as u32).min(run.n) - 1;
+                            let sat = |k: usize| {
+                                let (a, b) = (z(k, c), z(k, last));
+                                (a > SATURATED + 1e-9 && b > SATURATED + 1e-9)
+                                    || (a < -SATURATED - 1e-9 && b < -SATURATED - 1e-9)
+                            };
+                            assert!(!sat(1) && !sat(2), "chunk {c} of a both-edge segment is saturated");
+                        }
+                    } else if n > 1 {
+                        split_pixels += seg.len as usize;
+                    }
+                    next = seg.start + seg.len;
+                }
+                assert_eq!(next, run.n, "the run covered");
+                // Whole: one segment, the same as the split's when it is one.
+                let (whole, m) = segments(&run, &win, &p, false);
+                assert_eq!((m, whole[0].start, whole[0].len), (1, 0, run.n));
+            }
+        }
+        // The split does cut runs (a test of the cutting, not only of the whole runs).
+        assert!(
+            split_pixels > 10_000,
+            "{split_pixels} pixels in arm segments of split runs"
+        );
     }
 
     #[test]

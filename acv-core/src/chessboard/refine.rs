@@ -699,7 +699,15 @@ pub(super) fn contrast_gradient<P: Pixel>(
     win: &Window,
     fixed: bool,
 ) -> CornerFit {
-    let Some(st) = extended_step(img, win, &f.model, [0.0; 2], fixed, &mut fastfit::ExtWorkspace::new()) else {
+    let Some(st) = extended_step(
+        img,
+        win,
+        &f.model,
+        [0.0; 2],
+        fixed,
+        false,
+        &mut fastfit::ExtWorkspace::new(),
+    ) else {
         return f;
     };
     // A window that does not determine the gradient (its position sigma grows by more than
@@ -781,13 +789,17 @@ impl ExtStep {
 }
 
 /// [`ExtStep`] from `model` and `h` in `win` (`ws` the kernels' buffers, reused across calls): `None` when the window has too few pixels, or
-/// the normal equations are singular or not finite (the blur is not a parameter when `fixed`).
+/// the normal equations are not positive definite or not finite (the blur is not a parameter when `fixed`).
+/// `split` cuts the runs into kernels per chunk (the tracked path, see `fastfit::extended`);
+/// the whole frame keeps whole runs, whose sums do not depend on the direction of a row (the
+/// rotated and mirrored photographs' corners agree to 0.01 px, `tests/real_sets.rs`).
 pub(super) fn extended_step<P: Pixel>(
     img: &ImageView<'_, P>,
     win: &Window,
     model: &CornerModel,
     h: [f64; 2],
     fixed: bool,
+    split: bool,
     ws: &mut fastfit::ExtWorkspace,
 ) -> Option<ExtStep> {
     const P_EXT: usize = fastfit::EXT;
@@ -798,7 +810,7 @@ pub(super) fn extended_step<P: Pixel>(
     }
     let fastfit::Normal {
         mut jtj, mut jtr, cost, ..
-    } = fastfit::extended(img, &runs, win, model, h, ws)?;
+    } = fastfit::extended(img, &runs, win, model, h, split, ws)?;
     if fixed {
         // The blur is not a parameter of a fixed-blur fit (as in `solve`).
         jtr[4] = 0.0;
@@ -808,22 +820,22 @@ pub(super) fn extended_step<P: Pixel>(
         }
         jtj[(4, 4)] = 1.0;
     }
-    let cov = jtj.try_inverse()?;
-    let d = -(cov * jtr);
+    // The step and the variances of cx, cy, θ₁, θ₂, a: (JᵀJ)⁻¹'s diagonal, not the whole inverse.
+    let (x, [c0, c1, c2, c3, c6]) = crate::math::spd_solve_diag(jtj, &jtr, [0, 1, 2, 3, 6])?;
+    let d = -x;
     // ½ |r + J d|² at the Gauss–Newton step d = −(JᵀJ)⁻¹ Jᵀr.
     let cost1 = (cost + 0.5 * jtr.dot(&d)).max(0.0);
     let noise2 = 2.0 * cost1 / (n - P_EXT) as f64;
-    let var = |k: usize| cov[(k, k)] * noise2;
-    let (vx, vy) = (var(0), var(1));
-    if !(vx >= 0.0 && vy >= 0.0 && d.iter().all(|x| x.is_finite())) {
+    let (vx, vy) = (c0 * noise2, c1 * noise2);
+    if !(vx >= 0.0 && vy >= 0.0) {
         return None;
     }
     Some(ExtStep {
         d,
         sigma_xy: [sqrt(vx), sqrt(vy)],
         noise: sqrt(noise2),
-        sigma_a: sqrt(var(6).max(0.0)),
-        sigma_theta: [sqrt(var(2).max(0.0)), sqrt(var(3).max(0.0))],
+        sigma_a: sqrt((c6 * noise2).max(0.0)),
+        sigma_theta: [sqrt((c2 * noise2).max(0.0)), sqrt((c3 * noise2).max(0.0))],
         pixels: n,
     })
 }
@@ -1331,7 +1343,8 @@ pub(super) mod tests {
                         n += 1;
                     }
                 }
-                let fast = fastfit::extended(&img, &runs, &win, &at, h, &mut fastfit::ExtWorkspace::new()).unwrap();
+                let fast =
+                    fastfit::extended(&img, &runs, &win, &at, h, true, &mut fastfit::ExtWorkspace::new()).unwrap();
                 assert_eq!(fast.n, n);
                 let rel_cost = (fast.cost - cost).abs() / cost;
                 assert!(

@@ -227,7 +227,7 @@ fn single_step<P: Pixel>(
     let (start, prev_sigma_px) = (&from.model, from.prev_sigma_px);
     let (mut model, mut h, mut win) = (from.model, from.contrast_gradient, win);
     for _ in 0..MAX_PLACEMENTS {
-        let st = extended_step(img, &win, &model, h, fixed, ws)?;
+        let st = extended_step(img, &win, &model, h, fixed, true, ws)?;
         let d = st.geometry_px(&win);
         let sigma = sqrt(0.5 * (st.sigma_xy[0] * st.sigma_xy[0] + st.sigma_xy[1] * st.sigma_xy[1]));
         if !(d * d <= ONE_STEP_SHARE * sigma * model.s && sigma <= EXT_SIGMA_RATIO * prev_sigma_px) {
@@ -534,11 +534,11 @@ mod tests {
             let f = fit_once(&img, truth, win, false, FINAL_TOL_PX, false).unwrap();
             let (mut opt, mut oh) = (f.model, [0.0; 2]);
             for _ in 0..10 {
-                let st = extended_step(&img, &win, &opt, oh, false, &mut ExtWorkspace::new()).unwrap();
+                let st = extended_step(&img, &win, &opt, oh, false, true, &mut ExtWorkspace::new()).unwrap();
                 let g = st.apply(&f, &opt, oh);
                 (opt, oh) = (g.model, g.contrast_gradient);
             }
-            let last = extended_step(&img, &win, &opt, oh, false, &mut ExtWorkspace::new()).unwrap();
+            let last = extended_step(&img, &win, &opt, oh, false, true, &mut ExtWorkspace::new()).unwrap();
             assert!(
                 last.geometry_px(&win) < 1e-5,
                 "not converged: {}",
@@ -553,7 +553,7 @@ mod tests {
                     s: opt.s + 0.5 * delta,
                     ..opt
                 };
-                let st = extended_step(&img, &win, &start, oh, false, &mut ExtWorkspace::new()).unwrap();
+                let st = extended_step(&img, &win, &start, oh, false, true, &mut ExtWorkspace::new()).unwrap();
                 let g = st.apply(&f, &start, oh);
                 let err = libm::hypot(g.model.cx - opt.cx, g.model.cy - opt.cy);
                 let d = st.geometry_px(&win);

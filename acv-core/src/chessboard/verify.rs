@@ -205,18 +205,20 @@ fn predict(corners: &[Corner], board: Board, i: usize, j: usize, exclude: u8) ->
         return None;
     }
     // Linear DLT with h₃₃ = 1: x (h₆u + h₇v + 1) = h₀u + h₁v + h₂, the same for y.
-    let mut ata = SMatrix::<f64, 8, 8>::zeros();
+    let mut ata = Gram::default();
     let mut atb = SVector::<f64, 8>::zeros();
     for &(u, v, x, y) in used {
         let (x, y) = (x / scale, y / scale);
-        let rx = SVector::<f64, 8>::from_column_slice(&[u, v, 1.0, 0.0, 0.0, 0.0, -u * x, -v * x]);
-        let ry = SVector::<f64, 8>::from_column_slice(&[0.0, 0.0, 0.0, u, v, 1.0, -u * y, -v * y]);
-        ata += rx * rx.transpose() + ry * ry.transpose();
-        atb += rx * x + ry * y;
+        let rx = [u, v, 1.0, 0.0, 0.0, 0.0, -u * x, -v * x];
+        let ry = [0.0, 0.0, 0.0, u, v, 1.0, -u * y, -v * y];
+        ata.add(&rx, &ry);
+        for k in 0..8 {
+            atb[k] += rx[k] * x + ry[k] * y;
+        }
     }
-    let h = ata.cholesky()?.solve(&atb);
+    let h = ata.matrix().cholesky()?.solve(&atb);
     // Gauss–Newton information of the fitted homography (the mapping's Jacobian at each point).
-    let mut info = SMatrix::<f64, 8, 8>::zeros();
+    let mut info = Gram::default();
     for &(u, v, _, _) in used {
         let w = h[6] * u + h[7] * v + 1.0;
         if !(libm::fabs(w) > 1e-6) {
@@ -224,16 +226,15 @@ fn predict(corners: &[Corner], board: Board, i: usize, j: usize, exclude: u8) ->
         }
         let fx = (h[0] * u + h[1] * v + h[2]) / w;
         let fy = (h[3] * u + h[4] * v + h[5]) / w;
-        let jx =
-            SVector::<f64, 8>::from_column_slice(&[u / w, v / w, 1.0 / w, 0.0, 0.0, 0.0, -u * fx / w, -v * fx / w]);
-        let jy =
-            SVector::<f64, 8>::from_column_slice(&[0.0, 0.0, 0.0, u / w, v / w, 1.0 / w, -u * fy / w, -v * fy / w]);
-        info += jx * jx.transpose() + jy * jy.transpose();
+        let jx = [u / w, v / w, 1.0 / w, 0.0, 0.0, 0.0, -u * fx / w, -v * fx / w];
+        let jy = [0.0, 0.0, 0.0, u / w, v / w, 1.0 / w, -u * fy / w, -v * fy / w];
+        info.add(&jx, &jy);
     }
-    let cov = info.try_inverse()?;
-    // At (u, v) = (0, 0): the prediction is (h₂, h₅) and its Jacobian picks those two entries.
+    // At (u, v) = (0, 0): the prediction is (h₂, h₅) and its Jacobian picks those two entries of
+    // the inverse information.
+    let (_, [c22, c55]) = crate::math::spd_solve_diag(info.matrix(), &SVector::zeros(), [2, 5])?;
     let var_nb = var_sum / n as f64;
-    let var = 0.5 * (cov[(2, 2)] + cov[(5, 5)]) * var_nb;
+    let var = 0.5 * (c22 + c55) * var_nb;
     // Lattice line directions: ∂f/∂u and ∂f/∂v at the origin.
     let du = (h[0] - h[6] * h[2], h[3] - h[6] * h[5]);
     let dv = (h[1] - h[7] * h[2], h[4] - h[7] * h[5]);
@@ -243,6 +244,45 @@ fn predict(corners: &[Corner], board: Board, i: usize, j: usize, exclude: u8) ->
         var: var.max(0.0),
         dir: [atan2(du.1, du.0), atan2(dv.1, dv.0)],
     })
+}
+
+/// `Σ (x xᵀ + y yᵀ)` over the point pairs of a homography fit, 8 × 8: an `x` is zero in 3..6
+/// and a `y` in 0..3, so a pair adds 3 blocks of products instead of two whole outer products
+/// (the verification predicts every corner about twice a frame).
+#[derive(Default)]
+struct Gram {
+    m: [[f64; 8]; 8],
+}
+
+impl Gram {
+    fn add(&mut self, x: &[f64; 8], y: &[f64; 8]) {
+        // Lower triangle: rows 0..3 see x only, rows 3..6 y only, rows 6..8 both.
+        for r in 0..3 {
+            for c in 0..=r {
+                self.m[r][c] += x[r] * x[c];
+            }
+        }
+        for r in 3..6 {
+            for c in 3..=r {
+                self.m[r][c] += y[r] * y[c];
+            }
+        }
+        for r in 6..8 {
+            for c in 0..3 {
+                self.m[r][c] += x[r] * x[c];
+            }
+            for c in 3..6 {
+                self.m[r][c] += y[r] * y[c];
+            }
+            for c in 6..=r {
+                self.m[r][c] += x[r] * x[c] + y[r] * y[c];
+            }
+        }
+    }
+
+    fn matrix(&self) -> SMatrix<f64, 8, 8> {
+        SMatrix::<f64, 8, 8>::from_fn(|r, c| if c <= r { self.m[r][c] } else { self.m[c][r] })
+    }
 }
 
 /// How far the corner's 3 × 3 prediction block extrapolates: 0 inside, 1 on an edge of the

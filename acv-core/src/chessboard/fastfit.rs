@@ -15,8 +15,8 @@
 //!   Cortex-M4F), the last chunk of a run padded with zero-weight pixels. The lane count fixes
 //!   the order of the sums, so every target gives the same corners bit for bit. The
 //!   `wide-lanes` feature makes it eight, one AVX register when built for AVX2
-//!   (`-C target-cpu=x86-64-v3`): the tracked detector about 20 % faster there
-//!   (docs/benchmarks.md), but other sums, so corners that differ at the `f32` rounding, and on
+//!   (`-C target-cpu=x86-64-v3`): the whole-frame detector about 15 % faster there, the
+//!   tracked one not (docs/benchmarks.md), but other sums, so corners that differ at the `f32` rounding, and on
 //!   a few degenerate corners of real photographs (whose fit converges on a knife's edge, with
 //!   sigmas of 0.1 px and more) by up to their sigma; the tests' ratchets are the default's.
 //! - **Edge profile** `E(z) = erf(z/√2)`: the rational approximation of Abramowitz & Stegun

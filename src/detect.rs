@@ -4,6 +4,8 @@
 //! [`acv_core::chessboard::CornerQuality`]'s bits, empty for a clean corner; a flagged corner's
 //! `sigma_px` is raised to cover how far it can be off), its fit's `reduced_chi2` and its
 //! distance from the lattice prediction `lattice_sigmas`; `flagged` counts the flagged ones.
+//! `excluded_px`: pixels its fit left out because something covered the print there (a mirror
+//! on the board, a highlight: 0 for an ordinary corner).
 
 use std::path::Path;
 
@@ -77,6 +79,7 @@ pub fn run(image: &Path, board: &str) -> Result<Value, DetectCommandError> {
                 "quality_flags": flag_names(c.quality.flags),
                 "reduced_chi2": c.quality.reduced_chi2,
                 "lattice_sigmas": c.quality.lattice_sigmas,
+                "excluded_px": c.quality.excluded_px,
             })
         })
         .collect();

@@ -15,7 +15,7 @@
 //! below 0.8×, which would mean the bound or the test is wrong).
 
 use acv_core::chessboard::{Board as DBoard, ChessboardError, Corner, detect, scratch_len};
-use acv_core::chessboard::{CornerModel, corner_crb_for_window, refine_corner};
+use acv_core::chessboard::{CornerModel, CornerQuality, corner_crb_for_window, refine_corner};
 use acv_core::image::ImageView;
 use acv_frames::Frame;
 use acv_sim::*;
@@ -315,6 +315,82 @@ fn a_mirror_or_a_highlight_in_a_low_contrast_square_never_moves_a_corner_beyond_
         }
     }
     clean.assert_honest("low contrast with a disc");
+}
+
+/// A bright round mirror (2.5 times the white, clipping) centred in one white square of a
+/// low-contrast board, its rim a third of a square from the edges (the independent renderer's
+/// `lowcontrast-mirror` scene, which left the square's four corners 2.1–2.3 px off with their
+/// sigma raised to 1.6 px): the corners around it are measured, not only flagged. Each of the
+/// four is fitted without the mirror's pixels (`excluded_px` > 0, `refine::masked_refit`),
+/// passes the verification, and is within 3 of its sigma of the truth, that sigma within twice
+/// the board's median; no other corner of the board, nor any corner of the same board without
+/// the mirror, leaves a pixel out.
+#[test]
+fn a_mirror_inside_a_square_is_left_out_of_the_fits_around_it() {
+    let cam = CameraSpec::pinhole(1024, 768, 1400.0);
+    let t = 20.0f64.to_radians();
+    let pose = PoseSpec {
+        rotation_vector_rad: [t * 0.6, -t * 0.8, 0.05],
+        translation_mm: [20.0, -10.0, 1500.0],
+    };
+    let mut board = Board::new(9, 6, 30.0);
+    board.white = 0.60;
+    board.black = 0.30;
+    let around = |i: i64, j: i64| (i == 3 || i == 4) && (j == 2 || j == 3);
+    for mirror in [true, false] {
+        let mut sc = BoardScene::new(cam, pose.clone(), board.clone());
+        sc.blur = Blur::Gaussian { sigma_px: 1.0 };
+        sc.sensor = gaussian_sensor(150.0);
+        sc.exposure_e = 30000.0;
+        // The square between corners (3, 2) and (4, 3) is square (4, 3) of the pinned convention
+        // (square (0, 0) black): white.
+        let c = sc.board.corner_mm(3, 2);
+        let s = sc.board.square_mm;
+        if mirror {
+            sc.occluders = Patch::disc([c[0] + 0.5 * s, c[1] + 0.5 * s], 0.3 * s, 2.5, 32);
+        }
+        let truth = board_truth(&sc).unwrap();
+        let electrons = render_board_electrons(&sc).unwrap();
+        let f = expose(&sc.sensor, &electrons, 77, 0).unwrap();
+        let corners = detect_frame(&f, DBoard::new(9, 6)).expect("board found");
+        let mut sigmas: Vec<f64> = corners.iter().map(|c| c.sigma_px).collect();
+        sigmas.sort_by(f64::total_cmp);
+        let median = sigmas[sigmas.len() / 2];
+        for c in &corners {
+            let (x, y) = truth_of(&truth, c.i as i64, c.j as i64).unwrap();
+            let e = (c.x - x).hypot(c.y - y);
+            let masked = c.quality.excluded_px;
+            println!(
+                "mirror {mirror} ({}, {}): error {e:.4} px, sigma {:.4} px, excluded {masked} px, flags {}",
+                c.i, c.j, c.sigma_px, c.quality.flags
+            );
+            if mirror && around(c.i as i64, c.j as i64) {
+                assert!(masked > 0, "({}, {}) fitted with the mirror in its window", c.i, c.j);
+                assert!(
+                    !c.quality.has(CornerQuality::FIT_MISMATCH),
+                    "({}, {}) still mismatched",
+                    c.i,
+                    c.j
+                );
+                assert!(
+                    e < 3.0 * c.sigma_px,
+                    "({}, {}): {e:.4} px, sigma {:.4}",
+                    c.i,
+                    c.j,
+                    c.sigma_px
+                );
+                assert!(
+                    c.sigma_px < 2.0 * median,
+                    "({}, {}): sigma {:.4} against {median:.4}",
+                    c.i,
+                    c.j,
+                    c.sigma_px
+                );
+            } else {
+                assert_eq!(masked, 0, "mirror {mirror}: ({}, {}) left pixels out", c.i, c.j);
+            }
+        }
+    }
 }
 
 /// A 13 × 12 board 1.2 m away, rolled −170°, through a lens with k1 = −0.20 (barrel), PSF 2 px:

@@ -110,7 +110,7 @@ impl Source for Small<'_> {
         v
     }
 }
-use crate::math::{cos, sin};
+use crate::math::{cos, sin, sqrt};
 
 /// Pixels per chunk of the inner loop: four `f32` lanes (an SSE or NEON register), eight with
 /// the `wide-lanes` feature (an AVX register; see the module documentation).
@@ -123,8 +123,8 @@ pub const LANES: usize = 8;
 /// Largest window side the fit allows (`2 · 40 + 1` px, see `refine::window_half_width`).
 const MAX_SIDE: usize = 81;
 
-/// Most runs a window can have: two per row.
-pub const MAX_RUNS: usize = 2 * MAX_SIDE;
+/// Most runs a window can have: two per row, three where an excluded disc cuts one of them.
+pub const MAX_RUNS: usize = 3 * MAX_SIDE;
 
 /// A run of consecutive pixels in one row of the view: `n` pixels from `(x, y)`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -147,7 +147,8 @@ pub struct Runs {
 
 impl Runs {
     /// The pixels of `win` in `img`: the square window cut to the frame, and in it every pixel
-    /// within `win.band` of either edge line of `win.reference` (`|d_k| ≤ band`).
+    /// within `win.band` of either edge line of `win.reference` (`|d_k| ≤ band`), less the
+    /// pixels of `win.exclude`.
     pub fn new<S: Source>(img: &S, win: &Window) -> Self {
         let mut out = Runs {
             runs: [Run::default(); MAX_RUNS],
@@ -188,7 +189,35 @@ impl Runs {
             }
             let [a, c] = if iv[0].0 <= iv[1].0 { iv } else { [iv[1], iv[0]] };
             let (a_ok, c_ok) = (a.0 <= a.1, c.0 <= c.1);
+            // The excluded disc's pixels of this row, `gap.0..=gap.1` (empty when it misses).
+            let gap = win.exclude.map_or((1i64, 0i64), |d| {
+                let dy = y as f64 - d.cy;
+                let h2 = d.r * d.r - dy * dy;
+                if !(h2 >= 0.0) {
+                    return (1, 0);
+                }
+                let h = sqrt(h2);
+                let clamp = |x: f64| x.clamp(xa as f64 - 1.0, xb as f64 + 1.0);
+                (-floor_in(-clamp(d.cx - h)) as i64, floor_in(clamp(d.cx + h)) as i64)
+            });
             let mut push = |lo: i64, hi: i64| {
+                if gap.0 <= gap.1 && lo <= gap.1 && gap.0 <= hi {
+                    // The run minus the gap: the parts before and after it.
+                    for (l, h) in [(lo, gap.0 - 1), (gap.1 + 1, hi)] {
+                        if l <= h
+                            && let Some(slot) = out.runs.get_mut(out.len)
+                        {
+                            *slot = Run {
+                                y: y as u32,
+                                x: l as u32,
+                                n: (h - l + 1) as u32,
+                            };
+                            out.len += 1;
+                            out.pixels += (h - l + 1) as usize;
+                        }
+                    }
+                    return;
+                }
                 if let Some(slot) = out.runs.get_mut(out.len) {
                     *slot = Run {
                         y: y as u32,
@@ -1450,6 +1479,7 @@ mod tests {
                 half: 30,
                 band: 8.0,
                 reference: model,
+                exclude: None,
             };
             let p = Model32::new(&model, 100.0, 100.0);
             for _ in 0..8 {

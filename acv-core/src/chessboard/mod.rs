@@ -65,7 +65,7 @@ pub(crate) mod window;
 
 // The refinement stage's model, single-corner fit and Cramér–Rao bound are stable building blocks:
 // the simulator's corner-accuracy tests compare the fit with the bound on rendered corners.
-pub use model::{CornerModel, Window};
+pub use model::{CornerModel, Disc, Window};
 pub use refine::{CornerFit, RefineFailure, corner_crb, corner_crb_for_window, refine_corner};
 // The tracked mode: the previous detection refined again on the next frame.
 pub use track::{MAX_NEW_FLAGS, MAX_SCALE_CHANGE, TRACK_TOL_PX, TrackFailure, track};
@@ -384,6 +384,9 @@ fn refine_and_verify<P: Pixel>(
 ) -> Result<(Detection, usize), ChessboardError> {
     let det = refine::refine_all(img, Some(small), labelled, board, out)?;
     let corners = out.get_mut(..board.corners()).unwrap_or_default();
+    // A corner whose window holds something that is not the print (a mirror, a highlight)
+    // fitted again without it, before the verification tests every corner.
+    refine::mask_mismatched(img, corners, board);
     let flagged =
         verify::verify(corners, board).map_err(|(i, j, reason)| ChessboardError::RefinementFailed { i, j, reason })?;
     Ok((det, flagged))

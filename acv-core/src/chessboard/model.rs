@@ -170,4 +170,21 @@ pub struct Window {
     pub band: f64,
     /// The model whose edges define the band.
     pub reference: CornerModel,
+    /// Pixels left out: a disc of the window where the print is hidden or outshone (a mirror,
+    /// a highlight, dust), found from the residuals of a fit that did not match (see
+    /// `refine::masked_refit`). `None` for an ordinary corner.
+    pub exclude: Option<Disc>,
+}
+
+/// A disc of pixels, in the window's (view) coordinates: a pixel is inside when its centre is
+/// within `r` of `(cx, cy)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Disc {
+    /// Centre x, px.
+    pub cx: f64,
+    /// Centre y, px.
+    pub cy: f64,
+    /// Radius, px.
+    pub r: f64,
 }

@@ -43,12 +43,12 @@ use nalgebra::{SMatrix, SVector};
 use super::candidates::Small;
 use super::fastfit::{self, Runs, Source};
 use super::identify::Labelling;
-use super::model::{CornerModel, Window};
+use super::model::{CornerModel, Disc, Window};
 use super::verify::CornerQuality;
 use super::{Board, ChessboardError, Corner, Detection, MAX_SIDE};
 use crate::image::{ImageView, Pixel};
 use crate::lm::{self, Accumulator, InvalidState, Problem};
-use crate::math::sqrt;
+use crate::math::{cos, sin, sqrt};
 
 struct Fit<'a, P: Pixel> {
     img: &'a ImageView<'a, P>,
@@ -182,6 +182,11 @@ pub struct CornerFit {
     /// held fixed (see [`refine_corner`]); the detector flags such a corner
     /// [`CornerQuality::FALLBACK`].
     pub fallback: bool,
+    /// The disc of pixels the fit left out (full-frame px), see [`Window::exclude`], and how
+    /// many pixels of the window's band it took.
+    pub exclude: Option<Disc>,
+    /// Pixels of the band left out.
+    pub excluded_px: usize,
 }
 
 /// Why the fit's own solver stopped without converging.
@@ -396,6 +401,18 @@ pub(super) fn fit_once<S: Source>(
         centre_px: [win.x0 + img.origin().0 as i64, win.y0 + img.origin().1 as i64],
         contrast_gradient: [0.0; 2],
         fallback: fixed_blur,
+        exclude: win.exclude.map(|d| Disc {
+            cx: d.cx + img.origin().0 as f64,
+            cy: d.cy + img.origin().1 as f64,
+            ..d
+        }),
+        excluded_px: if win.exclude.is_some() {
+            Runs::new(img, &Window { exclude: None, ..win })
+                .pixels()
+                .saturating_sub(n)
+        } else {
+            0
+        },
     })
 }
 
@@ -420,6 +437,26 @@ pub fn window_for<S: Source>(img: &S, model: &CornerModel, half: i64, band_s: f6
             cy: model.cy - oy as f64,
             ..*model
         },
+        exclude: None,
+    }
+}
+
+/// [`window_for`] with the pixels of `exclude` (full-frame px) left out.
+pub(super) fn window_without<S: Source>(
+    img: &S,
+    model: &CornerModel,
+    half: i64,
+    band_s: f64,
+    exclude: Option<Disc>,
+) -> Window {
+    let (ox, oy) = img.origin();
+    Window {
+        exclude: exclude.map(|d| Disc {
+            cx: d.cx - ox as f64,
+            cy: d.cy - oy as f64,
+            ..d
+        }),
+        ..window_for(img, model, half, band_s)
     }
 }
 
@@ -641,7 +678,10 @@ fn settle<P: Pixel>(
 ) -> CornerFit {
     let s_limit = if fixed { f64::INFINITY } else { half as f64 };
     for _ in 0..MAX_SETTLE {
-        let next = window_for(img, &f.model, half, f.model.s);
+        let next = Window {
+            exclude: win.exclude,
+            ..window_for(img, &f.model, half, f.model.s)
+        };
         let (ox, oy) = (img.origin().0 as f64, img.origin().1 as f64);
         let reference = CornerModel {
             cx: win.reference.cx + ox,
@@ -957,6 +997,8 @@ pub(super) fn corner_of(i: usize, j: usize, fit: &CornerFit) -> Corner {
             sigma_theta: [fit.sigma_theta[0] as f32, fit.sigma_theta[1] as f32],
             polarity: if fit.model.a < 0.0 { -1 } else { 1 },
             flags: if fit.fallback { CornerQuality::FALLBACK } else { 0 },
+            excluded_px: fit.excluded_px.min(u16::MAX as usize) as u16,
+            exclude: fit.exclude,
             ..CornerQuality::default()
         },
     }
@@ -1005,6 +1047,246 @@ fn refit<P: Pixel>(img: &ImageView<'_, P>, c: &Corner, half: i64) -> Result<Corn
     let s_limit = if fixed { f64::INFINITY } else { half as f64 };
     check_pass(&f, &start, half as f64, s_limit)?;
     Ok(settle(img, f, win, &start, half, fixed))
+}
+
+/// A flat pixel (both edges more than [`FLAT_BLURS`] blurs away, where the model is one level)
+/// whose residual exceeds this many of the board's pixel noise is not the print.
+const OUTLIER_SIGMAS: f64 = 6.0;
+/// Distance from both edges, in blurs, beyond which the model of a window is flat: the edge
+/// profile there is within `1 − E(3) = 0.27 %` of its level.
+const FLAT_BLURS: f64 = 3.0;
+/// Fewest outlying flat pixels that are taken for something covering the print.
+const MIN_OUTLIERS: usize = 6;
+/// Bins of the histogram whose median is a side's flat level.
+const LEVEL_BINS: usize = 256;
+/// The masked re-fit replaces a corner when its residual variance is at most this share of
+/// the first fit's: the excluded pixels must explain most of the mismatch.
+const MASK_GAIN: f64 = 0.5;
+
+/// A corner whose fit does not match the board's noise, fitted again without what covers the
+/// print in its window (a mirror on the board, a specular highlight, dust). The window is placed
+/// at the lattice prediction `at` (full-frame px) with the lattice line directions `dirs` and
+/// the board's median blur `blur_px`, so that the first fit's error does not place the mask.
+/// Its flat parts (both edges more than [`FLAT_BLURS`] blurs away) have one level per side of
+/// the junction, taken as the median of that side's pixels; a flat pixel more than
+/// [`OUTLIER_SIGMAS`] of the board's noise `noise_dn` off its side's level is not the print.
+/// The pixels left out are those beyond the outlier nearest the corner, along the direction
+/// from the corner to the outliers' centroid, less two blurs and a pixel for the covering
+/// object's blurred rim (a disc so large that it is that half-plane within the window, so that
+/// a mirror cut by the window's edge is not enclosed by a circle reaching towards the corner).
+/// Refused (`None`): fewer than [`MIN_OUTLIERS`] outliers (nothing to mask), a mask reaching
+/// within [`FLAT_BLURS`] blurs of the corner or leaving out an outlier (the junction itself or
+/// something on two sides of it), a mask taking half of the band, a re-fit that fails its
+/// checks, or one that does not explain the mismatch ([`MASK_GAIN`]).
+pub(super) fn masked_refit<P: Pixel>(
+    img: &ImageView<'_, P>,
+    c: &Corner,
+    at: (f64, f64),
+    dirs: [f64; 2],
+    blur_px: f64,
+    noise_dn: f64,
+) -> Option<CornerFit> {
+    let half = c.half_window_px as i64;
+    // The board's blur: the mismatched fit's own may be what the covering object made of it.
+    let s = blur_px.clamp(0.5, half as f64 / 4.0);
+    // The lattice direction nearest (mod π) to the corner's own edge, so that the junction keeps
+    // its orientation.
+    let th = |a: usize| {
+        let own = c.quality.theta.get(a).copied().unwrap_or(0.0) as f64;
+        let d = own - dirs.get(a).copied().unwrap_or(0.0);
+        own - crate::math::atan2(sin(2.0 * d), cos(2.0 * d)) / 2.0
+    };
+    let start = CornerModel {
+        cx: at.0,
+        cy: at.1,
+        theta1: th(0),
+        theta2: th(1),
+        s,
+        m: 0.0,
+        a: 0.0,
+        gx: 0.0,
+        gy: 0.0,
+    };
+    let win = window_for(img, &start, half, s);
+    let runs = Runs::new(img, &win);
+    let geometry = win.reference.prepare();
+    // The flat pixels of the window: view px, value, and the side of the junction (±1, the
+    // sign of E₁E₂ there).
+    let (w, h) = (img.width() as i64, img.height() as i64);
+    let (x0, y0) = (win.x0 as f64, win.y0 as f64);
+    let flat = |f: &mut dyn FnMut(f64, f64, f64, f64)| {
+        for y in (win.y0 - half).max(0)..=(win.y0 + half).min(h - 1) {
+            let row = Source::row(img, y as usize);
+            for x in (win.x0 - half).max(0)..=(win.x0 + half).min(w - 1) {
+                let Some(&v) = row.get(x as usize) else { continue };
+                let (d1, d2) = geometry.distances(x as f64, y as f64);
+                if crate::math::abs(d1) <= FLAT_BLURS * s || crate::math::abs(d2) <= FLAT_BLURS * s {
+                    continue;
+                }
+                let side = if (d1 > 0.0) == (d2 > 0.0) { 1.0 } else { -1.0 };
+                f(
+                    x as f64 - x0,
+                    y as f64 - y0,
+                    <ImageView<'_, P> as Source>::value(v) as f64,
+                    side,
+                );
+            }
+        }
+    };
+    // The level of either side of the junction's flat parts, as the median of its pixels (a
+    // histogram of LEVEL_BINS bins over their range): robust to what covers the print up to
+    // half of a side's flat pixels, where a least-squares level with a gradient is not (the
+    // gradient leans towards a mirror filling much of one square and the fit then rejects the
+    // print instead of the mirror, measured on the independent renderer's mirror scene).
+    let thr = OUTLIER_SIGMAS * noise_dn;
+    let mut range = [(f64::INFINITY, f64::NEG_INFINITY); 2];
+    let slot = |side: f64| usize::from(side < 0.0);
+    flat(&mut |_, _, v, side| {
+        if let Some(r) = range.get_mut(slot(side)) {
+            *r = (r.0.min(v), r.1.max(v));
+        }
+    });
+    let mut hist = [[0u32; LEVEL_BINS]; 2];
+    let bin = |v: f64, (lo, hi): (f64, f64)| {
+        let w = (hi - lo).max(1e-9) / LEVEL_BINS as f64;
+        (((v - lo) / w) as usize).min(LEVEL_BINS - 1)
+    };
+    flat(&mut |_, _, v, side| {
+        let k = slot(side);
+        if let (Some(h), Some(&r)) = (hist.get_mut(k), range.get(k))
+            && let Some(c) = h.get_mut(bin(v, r))
+        {
+            *c += 1;
+        }
+    });
+    let mut level = [0.0f64; 2];
+    for k in 0..2 {
+        let (h, (lo, hi)) = (hist[k], range[k]);
+        let total: u32 = h.iter().sum();
+        if total == 0 {
+            return None;
+        }
+        let (mut acc, mut at) = (0u32, 0usize);
+        while at + 1 < LEVEL_BINS && 2 * (acc + h[at]) < total {
+            acc += h[at];
+            at += 1;
+        }
+        level[k] = lo + (at as f64 + 0.5) * (hi - lo).max(1e-9) / LEVEL_BINS as f64;
+    }
+    let lv = level;
+    // The outlying flat pixels (window coordinates): their count and centroid.
+    let outlying = |_: f64, _: f64, v: f64, side: f64| crate::math::abs(v - lv[slot(side)]) > thr;
+    let (mut n, mut sx, mut sy) = (0usize, 0.0, 0.0);
+    flat(&mut |x, y, v, side| {
+        if outlying(x, y, v, side) {
+            n += 1;
+            sx += x;
+            sy += y;
+        }
+    });
+    if n < MIN_OUTLIERS {
+        return None;
+    }
+    // The mask: a disc on the far side of the outliers from the corner, so large that within
+    // the window it is the half-plane beyond the outlier nearest the corner (along the
+    // direction from the corner to their centroid) less a margin of two blurs and a pixel for
+    // the blurred rim. It must hold every outlier and stay FLAT_BLURS blurs off the corner.
+    let (qx, qy) = (win.reference.cx - x0, win.reference.cy - y0);
+    let (ux, uy) = (sx / n as f64 - qx, sy / n as f64 - qy);
+    let len = sqrt(ux * ux + uy * uy);
+    if !(len > 0.0) {
+        return None;
+    }
+    let (ux, uy) = (ux / len, uy / len);
+    let margin = 2.0 * s + 1.0;
+    let mut near = f64::INFINITY;
+    flat(&mut |x, y, v, side| {
+        if outlying(x, y, v, side) {
+            near = near.min((x - qx) * ux + (y - qy) * uy);
+        }
+    });
+    let t = near - margin;
+    if !(t >= FLAT_BLURS * s) {
+        return None;
+    }
+    let r = 8.0 * half as f64;
+    let (dcx, dcy) = (qx + ux * (t + r), qy + uy * (t + r));
+    let mut outside = false;
+    flat(&mut |x, y, v, side| {
+        let (dx, dy) = (x - dcx, y - dcy);
+        if outlying(x, y, v, side) && dx * dx + dy * dy > (r - 1.0) * (r - 1.0) {
+            outside = true;
+        }
+    });
+    if outside {
+        return None;
+    }
+    let (m, a) = (0.5 * (lv[0] + lv[1]), 0.5 * (lv[0] - lv[1]));
+    let (dcx, dcy) = (dcx + x0, dcy + y0);
+    let masked = Window {
+        exclude: Some(Disc { cx: dcx, cy: dcy, r }),
+        ..win
+    };
+    if 2 * Runs::new(img, &masked).pixels() < runs.pixels() {
+        return None;
+    }
+    let start = CornerModel { m, a, ..start };
+    let f = fit_once(img, start, masked, true, FINAL_TOL_PX, false).ok()?;
+    check_pass(&f, &start, half as f64, half as f64).ok()?;
+    let f = settle(img, f, masked, &start, half, false);
+    let old = c.quality.noise2 as f64;
+    (f.noise * f.noise <= MASK_GAIN * old).then_some(f)
+}
+
+/// The masked re-fit ([`masked_refit`]) of every corner whose fit does not match the board's
+/// noise, in place: each from its neighbours' lattice prediction without the other mismatched
+/// corners (the corners around a mirror all are). Returns how many corners were replaced.
+pub(super) fn mask_mismatched<P: Pixel>(img: &ImageView<'_, P>, corners: &mut [Corner], board: Board) -> usize {
+    use super::verify::{NoiseModel, median, predict};
+    let Some(noise) = NoiseModel::of(corners) else {
+        return 0;
+    };
+    let Some(blur) = median(corners, |c| {
+        (NoiseModel::tested(c) && !noise.mismatched(c)).then_some(c.quality.blur as f64)
+    }) else {
+        return 0;
+    };
+    let mut any = false;
+    for c in corners.iter_mut() {
+        if noise.mismatched(c) {
+            c.quality.flags |= CornerQuality::FIT_MISMATCH;
+            any = true;
+        }
+    }
+    if !any {
+        return 0;
+    }
+    let exclude = CornerQuality::FIT_MISMATCH | CornerQuality::PREDICTED;
+    let mut replaced = 0;
+    for k in 0..corners.len() {
+        let Some(c) = corners.get(k).copied() else { continue };
+        if !c.quality.has(CornerQuality::FIT_MISMATCH) {
+            continue;
+        }
+        let (i, j) = (c.i as usize, c.j as usize);
+        let fit = predict(corners, board, i, j, exclude)
+            .and_then(|p| masked_refit(img, &c, (p.x, p.y), p.dir, blur, noise.noise()));
+        if let Some(slot) = corners.get_mut(k) {
+            match fit {
+                Some(f) => {
+                    *slot = corner_of(i, j, &f);
+                    replaced += 1;
+                }
+                // The verification tests it again (and flags it there).
+                None => slot.quality.flags &= !CornerQuality::FIT_MISMATCH,
+            }
+        }
+    }
+    // The flags set here were only for the predictions; the verification sets its own.
+    for c in corners.iter_mut() {
+        c.quality.flags &= !CornerQuality::FIT_MISMATCH;
+    }
+    replaced
 }
 
 /// Rounds of [`refine_all`]'s window sweep (see there).

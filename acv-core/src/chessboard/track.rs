@@ -47,10 +47,10 @@
 //! buffers ([`ExtWorkspace`], about 12 KB, reused by every corner) beyond the fit's own 11 KB.
 
 use super::fastfit::ExtWorkspace;
-use super::model::CornerModel;
+use super::model::{CornerModel, Disc};
 use super::refine::{
     BAND_SETTLE_PX, CornerFit, EXT_SIGMA_RATIO, RefineFailure, check_pass, contrast_gradient, corner_of, extended_step,
-    fit_once, norm2, refined_step, window_for, window_half_width,
+    fit_once, norm2, refined_step, window_half_width, window_without,
 };
 use super::verify::{self, CornerQuality};
 use super::{Board, Corner, Detection, MAX_SIDE};
@@ -169,7 +169,7 @@ fn fit_corner<P: Pixel>(
 ) -> Result<CornerFit, RefineFailure> {
     let s_limit = if fixed { f64::INFINITY } else { half as f64 };
     let start = &from.model;
-    let mut win = window_for(img, start, half, start.s);
+    let mut win = window_without(img, start, half, start.s, from.exclude);
     if band_px > 0.0 {
         win.band = band_px.min(half as f64);
     }
@@ -183,7 +183,7 @@ fn fit_corner<P: Pixel>(
     let mut f = fit_once(img, *start, win, levels, TRACK_TOL_PX, fixed)?;
     check_pass(&f, start, half as f64, s_limit)?;
     for _ in 1..MAX_PLACEMENTS {
-        let next = window_for(img, &f.model, half, f.model.s);
+        let next = window_without(img, &f.model, half, f.model.s, from.exclude);
         if next.x0 == win.x0 && next.y0 == win.y0 && crate::math::abs(next.band - win.band) < BAND_SETTLE_PX {
             break;
         }
@@ -246,10 +246,12 @@ fn single_step<P: Pixel>(
             centre_px: [win.x0 + ox as i64, win.y0 + oy as i64],
             contrast_gradient: h,
             fallback: fixed,
+            exclude: from.exclude,
+            excluded_px: from.excluded_px,
         };
         let f = st.apply(&base, &model, h);
         check_pass(&f, start, half as f64, s_limit).ok()?;
-        let next = window_for(img, &f.model, half, f.model.s);
+        let next = window_without(img, &f.model, half, f.model.s, from.exclude);
         if next.x0 == win.x0 && next.y0 == win.y0 && crate::math::abs(next.band - win.band) < BAND_SETTLE_PX {
             return Some(f);
         }
@@ -305,6 +307,13 @@ fn start_of(c: &Corner, shift_px: (f64, f64)) -> Start {
         model,
         contrast_gradient,
         prev_sigma_px: c.sigma_px,
+        // The excluded disc is on the board (a mirror, a highlight): it moves with the corner.
+        exclude: c.quality.exclude.map(|d| Disc {
+            cx: d.cx + shift_px.0,
+            cy: d.cy + shift_px.1,
+            ..d
+        }),
+        excluded_px: c.quality.excluded_px as usize,
     }
 }
 
@@ -316,6 +325,9 @@ struct Start {
     contrast_gradient: [f64; 2],
     /// The previous corner's sigma, px.
     prev_sigma_px: f64,
+    /// The pixels its fit left out (full-frame px), moved with it, and how many there were.
+    exclude: Option<Disc>,
+    excluded_px: usize,
 }
 
 /// Refine the corners of the previous detection `prev` (in `corners`, row-major, as
@@ -493,8 +505,8 @@ pub fn track<P: Pixel>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::chessboard::refine::FINAL_TOL_PX;
     use crate::chessboard::refine::tests::{frame, junctions};
+    use crate::chessboard::refine::{FINAL_TOL_PX, window_for};
     extern crate std;
 
     /// Levels and contrast gradient referred to a moved window centre describe the same pixels:

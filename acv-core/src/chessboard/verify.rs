@@ -48,6 +48,7 @@
 
 use nalgebra::{SMatrix, SVector};
 
+use super::model::Disc;
 use super::refine::RefineFailure;
 use super::{Board, Corner};
 use crate::math::{atan2, cos, sin, sqrt};
@@ -99,6 +100,12 @@ pub struct CornerQuality {
     pub(crate) resid2: f32,
     pub(crate) pred_var: f32,
     pub(crate) failure: Option<RefineFailure>,
+    /// Pixels of the fit's band left out because something covered the print there (a
+    /// mirror, a highlight, dust: pixels of a flat part of the window far off the board's
+    /// noise, see `refine::masked_refit`); 0 for an ordinary corner.
+    pub excluded_px: u16,
+    // The disc they were in (full-frame px; a tracked re-fit leaves it out too).
+    pub(crate) exclude: Option<Disc>,
 }
 
 impl CornerQuality {
@@ -133,7 +140,7 @@ impl CornerQuality {
 }
 
 /// The board median of `f` over up to [`SAMPLES`] corners for which `f` is `Some`.
-fn median(corners: &[Corner], f: impl Fn(&Corner) -> Option<f64>) -> Option<f64> {
+pub(super) fn median(corners: &[Corner], f: impl Fn(&Corner) -> Option<f64>) -> Option<f64> {
     let mut buf = [0.0f64; SAMPLES];
     let mut n = 0usize;
     let stride = corners.len().div_ceil(SAMPLES).max(1);
@@ -152,20 +159,20 @@ fn median(corners: &[Corner], f: impl Fn(&Corner) -> Option<f64>) -> Option<f64>
 }
 
 /// The local homography prediction of a corner from its neighbours.
-struct Prediction {
+pub(super) struct Prediction {
     /// Predicted position, px.
-    x: f64,
-    y: f64,
+    pub(super) x: f64,
+    pub(super) y: f64,
     /// Variance of each predicted coordinate, px².
     var: f64,
     /// Directions of the lattice lines through the prediction (along `i`, along `j`), rad.
-    dir: [f64; 2],
+    pub(super) dir: [f64; 2],
 }
 
 /// Fit a homography from board offsets `(u, v)` to the neighbours' positions around corner
 /// `(i, j)` (leaving out corners with any flag in `exclude`) and predict the corner. `None` with
 /// fewer than 4 neighbours or a degenerate configuration.
-fn predict(corners: &[Corner], board: Board, i: usize, j: usize, exclude: u8) -> Option<Prediction> {
+pub(super) fn predict(corners: &[Corner], board: Board, i: usize, j: usize, exclude: u8) -> Option<Prediction> {
     let start = |k: usize, n: usize| if n < 3 { 0 } else { k.saturating_sub(1).min(n - 3) };
     let (i0, j0) = (start(i, board.cols), start(j, board.rows));
     let me = corners.get(j * board.cols + i)?;
@@ -311,6 +318,49 @@ fn lattice_stat(corners: &[Corner], board: Board, k: usize, exclude: u8) -> Opti
     Some(((dx * dx + dy * dy) / var, p))
 }
 
+/// The board's noise model, against which each corner's fit is tested: the median of the
+/// corners' residual variances and their spread (the median absolute deviation of the logs).
+pub(super) struct NoiseModel {
+    med_ln: f64,
+    mad: f64,
+}
+
+impl NoiseModel {
+    /// The model from the measured corners of a board, `None` without any.
+    pub(super) fn of(corners: &[Corner]) -> Option<Self> {
+        let med_ln = median(corners, |c| Self::tested(c).then(|| libm::log(c.quality.noise2 as f64)))?;
+        let mad = median(corners, |c| {
+            Self::tested(c).then(|| libm::fabs(libm::log(c.quality.noise2 as f64) - med_ln))
+        })
+        .unwrap_or(0.0);
+        Some(NoiseModel { med_ln, mad })
+    }
+
+    /// A corner whose fit is tested (a measured one).
+    pub(super) fn tested(c: &Corner) -> bool {
+        !c.quality.has(CornerQuality::PREDICTED) && c.quality.noise2 > 0.0
+    }
+
+    /// The board's pixel noise, grey levels (the square root of the median residual variance).
+    pub(super) fn noise(&self) -> f64 {
+        libm::exp(0.5 * self.med_ln)
+    }
+
+    /// The corner's residual variance over the board's.
+    pub(super) fn reduced_chi2(&self, c: &Corner) -> f64 {
+        libm::exp(libm::log(c.quality.noise2 as f64) - self.med_ln)
+    }
+
+    /// The one-sided test at [`FALSE_ALARM`]: the corner's residual variance is above the
+    /// board's by more than the chi-square spread of its degrees of freedom (or the board's own
+    /// spread, when that is larger).
+    pub(super) fn mismatched(&self, c: &Corner) -> bool {
+        let dev = libm::log(c.quality.noise2 as f64) - self.med_ln;
+        let spread = sqrt(2.0 / c.quality.dof.max(1) as f64).max(1.4826 * self.mad);
+        Self::tested(c) && dev > Z_ALPHA * spread
+    }
+}
+
 /// Verify the refined corners of `board` in `corners` (row-major, `cols · rows`), setting their
 /// [`CornerQuality`] and raising the sigma of failing corners. Returns the number of flagged
 /// corners, or the refinement failure of a fallback corner that cannot be predicted from its
@@ -320,18 +370,10 @@ pub fn verify(corners: &mut [Corner], board: Board) -> Result<usize, (u16, u16, 
     let corners = corners.get_mut(..n).unwrap_or_default();
 
     // 1. The fit against the board's noise model.
-    let ok_fit = |c: &Corner| !c.quality.has(CornerQuality::PREDICTED) && c.quality.noise2 > 0.0;
-    let med_ln = median(corners, |c| ok_fit(c).then(|| libm::log(c.quality.noise2 as f64)));
-    if let Some(med_ln) = med_ln {
-        let mad = median(corners, |c| {
-            ok_fit(c).then(|| libm::fabs(libm::log(c.quality.noise2 as f64) - med_ln))
-        })
-        .unwrap_or(0.0);
-        for c in corners.iter_mut().filter(|c| ok_fit(c)) {
-            let dev = libm::log(c.quality.noise2 as f64) - med_ln;
-            c.quality.reduced_chi2 = libm::exp(dev) as f32;
-            let spread = sqrt(2.0 / c.quality.dof.max(1) as f64).max(1.4826 * mad);
-            if dev > Z_ALPHA * spread {
+    if let Some(noise) = NoiseModel::of(corners) {
+        for c in corners.iter_mut().filter(|c| NoiseModel::tested(c)) {
+            c.quality.reduced_chi2 = noise.reduced_chi2(c) as f32;
+            if noise.mismatched(c) {
                 c.quality.flags |= CornerQuality::FIT_MISMATCH;
             }
         }

@@ -353,6 +353,44 @@ fn a_mirror_inside_a_square_is_left_out_of_the_fits_around_it() {
         let electrons = render_board_electrons(&sc).unwrap();
         let f = expose(&sc.sensor, &electrons, 77, 0).unwrap();
         let corners = detect_frame(&f, DBoard::new(9, 6)).expect("board found");
+        // The tracked detector on the next frame (same scene, other noise) from these corners
+        // leaves the same pixels out: its corners around the mirror within their sigma of the
+        // truth too, with pixels excluded.
+        let g = expose(&sc.sensor, &electrons, 78, 0).unwrap();
+        let view = ImageView::packed(&g.data, g.width as usize, g.height as usize)
+            .unwrap()
+            .with_bits(g.bits)
+            .unwrap();
+        let mut scratch = vec![0.0f32; scratch_len(f.width as usize, f.height as usize)];
+        let mut first = vec![Corner::default(); 54];
+        let fv = ImageView::packed(&f.data, f.width as usize, f.height as usize)
+            .unwrap()
+            .with_bits(f.bits)
+            .unwrap();
+        let det = detect(&fv, DBoard::new(9, 6), &mut scratch, &mut first).unwrap();
+        let mut tracked = first.clone();
+        acv_core::chessboard::track(&view, DBoard::new(9, 6), &det, (0.0, 0.0), &mut tracked).expect("tracked");
+        for c in tracked.iter().filter(|c| mirror && around(c.i as i64, c.j as i64)) {
+            let (x, y) = truth_of(&truth, c.i as i64, c.j as i64).unwrap();
+            let e = (c.x - x).hypot(c.y - y);
+            println!(
+                "tracked ({}, {}): error {e:.4} px, sigma {:.4} px, excluded {} px",
+                c.i, c.j, c.sigma_px, c.quality.excluded_px
+            );
+            assert!(
+                c.quality.excluded_px > 0,
+                "tracked ({}, {}) fitted with the mirror",
+                c.i,
+                c.j
+            );
+            assert!(
+                e < 3.0 * c.sigma_px,
+                "tracked ({}, {}): {e:.4} px, sigma {:.4}",
+                c.i,
+                c.j,
+                c.sigma_px
+            );
+        }
         let mut sigmas: Vec<f64> = corners.iter().map(|c| c.sigma_px).collect();
         sigmas.sort_by(f64::total_cmp);
         let median = sigmas[sigmas.len() / 2];

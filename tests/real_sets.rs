@@ -167,6 +167,18 @@ fn every_set_against_sb() {
                     found += 1;
                     assert_eq!(det.count, board.corners());
                     assert_labels(&corners, board, &format!("{set}/{f}"));
+                    // Nothing covers the print on these boards: the masked re-fit of a
+                    // mismatched corner (`refine::masked_refit`) must find nothing to leave out
+                    // (measured: 7 mismatched corners on the 83 boards, none masked).
+                    let masked: Vec<_> = corners
+                        .iter()
+                        .filter(|c| c.quality.excluded_px > 0)
+                        .map(|c| (c.i, c.j, c.quality.excluded_px))
+                        .collect();
+                    assert!(
+                        masked.is_empty(),
+                        "{set}/{f}: corners fitted with pixels left out {masked:?}"
+                    );
                     if let Some(sbc) = sbc {
                         both += 1;
                         let xy: Vec<_> = corners.iter().map(|c| (c.x, c.y)).collect();

@@ -132,3 +132,45 @@ pub fn tangent_basis(n: &Vec3) -> (Vec3, Vec3) {
     let b2 = n.cross(&b1);
     (b1, b2)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The Cholesky solve and the selected variances against the LU inverse, on seeded random
+    /// normal equations as badly scaled as the corner fit's (columns from 1e-3 to 1e3), and a
+    /// matrix that is not positive definite refused.
+    #[test]
+    fn spd_solve_diag_matches_the_inverse() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xAC5D_0011);
+        for _ in 0..200 {
+            let scale = SVector::<f64, 11>::from_fn(|_, _| 10f64.powf(rng.random_range(-3.0..3.0)));
+            let j = SMatrix::<f64, 40, 11>::from_fn(|_, c| rng.random_range(-1.0..1.0) * scale[c]);
+            let a = j.transpose() * j;
+            let b = SVector::<f64, 11>::from_fn(|_, _| rng.random_range(-1.0..1.0));
+            let inv = a.try_inverse().unwrap();
+            let (x, d) = spd_solve_diag(a, &b, [0, 1, 2, 3, 6, 10]).unwrap();
+            let x_ref = inv * b;
+            for k in 0..11 {
+                assert!(
+                    (x[k] - x_ref[k]).abs() <= 1e-8 * x_ref.amax(),
+                    "x[{k}] {} vs {}",
+                    x[k],
+                    x_ref[k]
+                );
+            }
+            for (v, k) in d.iter().zip([0, 1, 2, 3, 6, 10]) {
+                assert!(
+                    (v - inv[(k, k)]).abs() <= 1e-8 * inv[(k, k)],
+                    "({k}, {k}): {v} vs {}",
+                    inv[(k, k)]
+                );
+            }
+        }
+        let mut a = SMatrix::<f64, 3, 3>::identity();
+        a[(2, 2)] = -1.0;
+        assert!(spd_solve_diag(a, &SVector::zeros(), [0]).is_none());
+        assert!(spd_solve_diag(SMatrix::<f64, 3, 3>::identity(), &SVector::zeros(), [3]).is_none());
+    }
+}

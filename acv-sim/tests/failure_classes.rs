@@ -37,13 +37,17 @@ fn noise_dn(sc: &BoardScene) -> f64 {
 }
 
 fn detect_frame(f: &Frame, board: DBoard) -> Result<Vec<Corner>, ChessboardError> {
-    let img = ImageView::packed(&f.data, f.width as usize, f.height as usize)
-        .unwrap()
-        .with_bits(f.bits)
-        .unwrap();
+    let img = view(f);
     let mut scratch = vec![0.0f32; scratch_len(f.width as usize, f.height as usize)];
     let mut out = vec![Corner::default(); board.corners()];
     detect(&img, board, &mut scratch, &mut out).map(|_| out)
+}
+
+fn view(f: &Frame) -> ImageView<'_, u16> {
+    ImageView::packed(&f.data, f.width as usize, f.height as usize)
+        .unwrap()
+        .with_bits(f.bits)
+        .unwrap()
 }
 
 fn truth_of(t: &BoardTruth, i: i64, j: i64) -> Option<(f64, f64)> {
@@ -145,10 +149,7 @@ impl Tally {
 /// for each, the model fitted there from the truth, moved to the truth, and the bound for the
 /// window the detector used (see `corner_accuracy.rs`).
 fn crb_rms(clean: &Frame, board: DBoard, truth: &BoardTruth, noise_dn: f64) -> f64 {
-    let img = ImageView::packed(&clean.data, clean.width as usize, clean.height as usize)
-        .unwrap()
-        .with_bits(clean.bits)
-        .unwrap();
+    let img = view(clean);
     let reference = detect_frame(clean, board).expect("noise-free board found");
     let mut crb2 = 0.0;
     for c in &reference {
@@ -352,24 +353,15 @@ fn a_mirror_inside_a_square_is_left_out_of_the_fits_around_it() {
         let truth = board_truth(&sc).unwrap();
         let electrons = render_board_electrons(&sc).unwrap();
         let f = expose(&sc.sensor, &electrons, 77, 0).unwrap();
-        let corners = detect_frame(&f, DBoard::new(9, 6)).expect("board found");
-        // The tracked detector on the next frame (same scene, other noise) from these corners
-        // leaves the same pixels out: its corners around the mirror within their sigma of the
-        // truth too, with pixels excluded.
-        let g = expose(&sc.sensor, &electrons, 78, 0).unwrap();
-        let view = ImageView::packed(&g.data, g.width as usize, g.height as usize)
-            .unwrap()
-            .with_bits(g.bits)
-            .unwrap();
         let mut scratch = vec![0.0f32; scratch_len(f.width as usize, f.height as usize)];
-        let mut first = vec![Corner::default(); 54];
-        let fv = ImageView::packed(&f.data, f.width as usize, f.height as usize)
-            .unwrap()
-            .with_bits(f.bits)
-            .unwrap();
-        let det = detect(&fv, DBoard::new(9, 6), &mut scratch, &mut first).unwrap();
-        let mut tracked = first.clone();
-        acv_core::chessboard::track(&view, DBoard::new(9, 6), &det, (0.0, 0.0), &mut tracked).expect("tracked");
+        let mut corners = vec![Corner::default(); 54];
+        let det = detect(&view(&f), DBoard::new(9, 6), &mut scratch, &mut corners).expect("board found");
+        // The tracked detector on the next frame (same scene, other noise) from these corners
+        // leaves the same pixels out: its corners around the mirror within 3 sigma of the truth
+        // too, with pixels excluded.
+        let g = expose(&sc.sensor, &electrons, 78, 0).unwrap();
+        let mut tracked = corners.clone();
+        acv_core::chessboard::track(&view(&g), DBoard::new(9, 6), &det, (0.0, 0.0), &mut tracked).expect("tracked");
         for c in tracked.iter().filter(|c| mirror && around(c.i as i64, c.j as i64)) {
             let (x, y) = truth_of(&truth, c.i as i64, c.j as i64).unwrap();
             let e = (c.x - x).hypot(c.y - y);
